@@ -1,0 +1,338 @@
+"""Discrete differential operators on a point cloud: Laplace–Beltrami (stiffness L, mass M) and
+the tangent-plane gradient.
+
+The Laplacian is the cotangent Laplacian of the *local Delaunay triangulation* in each point's
+tangent plane, computed through its dual, the local Voronoi cell: for a point i with neighbours
+p_j projected to its tangent plane, the cell is the intersection of the half-planes
+{x : x·p_j ≤ |p_j|²/2}. A neighbour whose half-plane bounds the cell is a Delaunay neighbour, and
+the cotangent weight of edge ij equals (length of the Voronoi edge) / |p_j| (the classical
+identity behind the cotan formula, e.g. Meyer et al. 2003, "Discrete differential-geometry
+operators"). The cell's area is the lumped mass. Weights are symmetrised, w_ij = (w_ij + w_ji)/2,
+as in the point-cloud Laplacian of Sharp & Crane (2020) whose local triangulations do not agree
+between neighbours either. All weights are non-negative, so L is an M-matrix-generating graph
+Laplacian: the maximum principle holds and M + tL is an M-matrix for every t > 0.
+
+Where the neighbours leave an angular gap wider than π/2 (the scan's open edge, PCL's boundary
+criterion) the cell is closed by the line through the point across the gap, the way a mesh's
+boundary closes the dual cell of a boundary vertex; this keeps the natural zero-Neumann condition
+at the edge of a partial view.
+
+The cell of every point is found at once for the whole cloud: its half-planes are points
+q_j = 2 p_j/|p_j|² of the polar dual, and the cell's edges are the vertices of their convex hull.
+With the q_j sorted by angle around the origin the hull is found by removing, in vectorised passes,
+every vertex that is not convex with respect to its current neighbours.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numba
+import numpy as np
+import scipy.sparse as sp
+from scipy.spatial import cKDTree
+
+from .neighbors import Neighbors
+
+#: A gap between consecutive neighbours (by angle in the tangent plane) wider than this marks the
+#: scan's open boundary (PCL BoundaryEstimation's default criterion).
+OPEN_GAP_ANGLE = 0.5 * np.pi
+
+_SAFETY_DIRECTIONS = 6  # far half-planes that keep every cell bounded, whatever the neighbours
+_SAFETY_RADIUS = 3.0  # in local spacings: a cell reaching this far is open
+_GAP_CLIP_OFFSET = 0.01  # the clip line across a gap, in local spacings from the point
+
+
+@dataclass(frozen=True)
+class TangentFrames:
+    """Per-point orthonormal tangent bases (e1, e2) with e1 × e2 = n."""
+
+    e1: np.ndarray  # (N, 3)
+    e2: np.ndarray  # (N, 3)
+
+
+def tangent_frames(normals: np.ndarray) -> TangentFrames:
+    """An orthonormal tangent basis per point, built from the axis least aligned with the normal.
+
+    Unlike a basis built from (n_y, −n_x, 0), this never degenerates (e.g. on an exactly planar,
+    z-facing cloud).
+    """
+    n = np.asarray(normals, dtype=np.float64)
+    axis = np.zeros_like(n)
+    axis[np.arange(len(n)), np.argmin(np.abs(n), axis=1)] = 1.0
+    e1 = np.cross(n, axis)
+    e1 /= np.linalg.norm(e1, axis=1, keepdims=True)
+    e2 = np.cross(n, e1)
+    return TangentFrames(e1, e2)
+
+
+def project_neighbors(
+    points: np.ndarray,
+    frames: TangentFrames,
+    neighbors: Neighbors,
+    origin: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Neighbour offsets p_j − p_i in each point's tangent coordinates: x (N, k), y (N, k).
+
+    ``origin`` holds the p_i when the rows are a slice of the cloud (default: ``points``).
+    """
+    origin = points if origin is None else origin
+    d = points[neighbors.index] - origin[:, None, :]
+    x = np.einsum("nkc,nc->nk", d, frames.e1)
+    y = np.einsum("nkc,nc->nk", d, frames.e2)
+    return x, y
+
+
+def angular_gaps(x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Angles of neighbours sorted around each point and the gap after each one (wrap included).
+
+    Returns (sorted angles (N, k), gaps (N, k)); gap[:, j] is the angle from the j-th to the next.
+    """
+    ang = np.sort(np.arctan2(y, x), axis=1)
+    gaps = np.empty_like(ang)
+    gaps[:, :-1] = np.diff(ang, axis=1)
+    gaps[:, -1] = 2.0 * np.pi - (ang[:, -1] - ang[:, 0])
+    return ang, gaps
+
+
+@dataclass(frozen=True)
+class LaplaceBeltrami:
+    """Stiffness and lumped mass of the Laplace–Beltrami operator, Δu ≈ −M⁻¹ L u.
+
+    ``L`` is symmetric positive semi-definite with non-positive off-diagonals (``L = D − W``);
+    ``mass`` holds the diagonal of M (cell areas). ``open_boundary`` marks the points where the
+    cell had to be closed across an angular gap wider than π/2 (the scan's edge).
+    """
+
+    L: sp.csr_matrix
+    mass: np.ndarray
+    weights: sp.csr_matrix  # W, symmetric, non-negative, zero diagonal
+    open_boundary: np.ndarray  # (N,) bool
+
+    @property
+    def M(self) -> sp.dia_matrix:
+        return sp.diags(self.mass)
+
+    def restricted(self, domain: np.ndarray) -> sp.csr_matrix:
+        """The stiffness of the subgraph on ``domain`` (bool mask): zero Neumann at its border.
+
+        Couplings to points outside the domain are dropped together with their share of the
+        diagonal, so no flux leaves through the border (unlike ``L[domain][:, domain]``, which
+        would hold the outside at zero).
+        """
+        idx = np.flatnonzero(domain)
+        w = self.weights[idx][:, idx]
+        return (sp.diags(np.asarray(w.sum(axis=1)).ravel()) - w).tocsr()
+
+
+def laplace_beltrami(
+    points: np.ndarray,
+    normals: np.ndarray,
+    neighbors: Neighbors,
+    *,
+    tree: cKDTree | None = None,
+) -> LaplaceBeltrami:
+    """The point-cloud Laplace–Beltrami operator from local Voronoi cells (see module docstring).
+
+    A cell is certain once every candidate that could still cut it has been seen: a neighbour
+    farther than twice the cell's farthest vertex cannot. Uncertain cells (sparse or irregular
+    sampling) are recomputed with twice, then four times as many candidates. A cell that still
+    reaches two spacings away is on the scan's open edge and is closed across its wide gaps.
+    """
+    points = np.asarray(points, dtype=np.float64)
+    n, k = neighbors.index.shape
+    frames = tangent_frames(normals)
+    spacing = np.mean(neighbors.distance[:, : min(6, k)], axis=1)
+    spacing = np.where(spacing > 0, spacing, np.max(spacing))
+    tree = cKDTree(points) if tree is None else tree
+
+    rows = np.arange(n)
+    nb = neighbors
+    parts: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
+    area = np.zeros(n)
+    open_boundary = np.zeros(n, dtype=bool)
+    for attempt in range(3):
+        last = attempt == 2 or nb.k >= n - 1
+        w, a, reach, far = _voronoi_cells(
+            points,
+            frames.e1,
+            frames.e2,
+            rows,
+            np.ascontiguousarray(nb.index),
+            spacing,
+            last,
+            _SAFETY_DIRECTIONS,
+            _SAFETY_RADIUS,
+            OPEN_GAP_ANGLE,
+            _GAP_CLIP_OFFSET,
+        )
+        done = (
+            np.ones(len(rows), dtype=bool) if last else ~(far | (2.0 * reach > nb.distance[:, -1]))
+        )
+        wd = w[done]
+        nz = wd > 0
+        r_local = np.broadcast_to(rows[done][:, None], wd.shape)
+        parts.append((r_local[nz], nb.index[done][nz], wd[nz]))
+        area[rows[done]] = a[done]
+        if last:
+            open_boundary[rows] = far
+            break
+        rows = rows[~done]
+        if len(rows) == 0:
+            break
+        kk = min(n - 1, 2 * nb.k)
+        nb = _query(tree, points, rows, kk)
+    W = sp.csr_matrix(
+        (
+            np.concatenate([p[2] for p in parts]),
+            (np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts])),
+        ),
+        shape=(n, n),
+    )
+    W = ((W + W.T) * 0.5).tocsr()
+    W.eliminate_zeros()
+    L = (sp.diags(np.asarray(W.sum(axis=1)).ravel()) - W).tocsr()
+    return LaplaceBeltrami(L=L, mass=area, weights=W, open_boundary=open_boundary)
+
+
+def _query(tree: cKDTree, points: np.ndarray, rows: np.ndarray, k: int) -> Neighbors:
+    """The k nearest neighbours of points[rows], themselves excluded."""
+    dist, idx = tree.query(points[rows], k=k + 1, workers=-1)
+    keep = idx != rows[:, None]
+    # Keep exactly k per row: drop self where present, else the farthest.
+    drop_last = keep.all(axis=1)
+    keep[drop_last, -1] = False
+    return Neighbors(idx[keep].reshape(len(rows), k), dist[keep].reshape(len(rows), k))
+
+
+@numba.njit(cache=True)
+def _cell(qx, qy, tag, m, r, w_out):  # pragma: no cover - compiled
+    """Voronoi cell of the origin bounded by the lines q·v = 1 (polar points q, m of them).
+
+    Writes the cotangent weight (Voronoi edge length / distance) of every real neighbour on the
+    cell into ``w_out``; returns (area, farthest vertex distance, whether a far safety line
+    bounds the cell).
+    """
+    ang = np.empty(m)
+    for j in range(m):
+        ang[j] = np.arctan2(qy[j], qx[j])
+    order = np.argsort(ang)
+    px = qx[order]
+    py = qy[order]
+    pt = tag[order]
+    prv = np.empty(m, np.int64)
+    nxt = np.empty(m, np.int64)
+    for j in range(m):
+        prv[j] = (j - 1) % m
+        nxt[j] = (j + 1) % m
+    alive = np.ones(m, np.bool_)
+    count = m
+    changed = True
+    # Convex hull of a polygon that is star-shaped around the origin: drop non-convex vertices
+    # until none is left (each one lies inside the triangle of its neighbours and the origin).
+    while changed and count > 3:
+        changed = False
+        for j in range(m):
+            if not alive[j] or count <= 3:
+                continue
+            a = prv[j]
+            b = nxt[j]
+            cross = (px[j] - px[a]) * (py[b] - py[j]) - (py[j] - py[a]) * (px[b] - px[j])
+            scale = px[j] * px[j] + py[j] * py[j] + px[a] * px[a] + py[a] * py[a]
+            if cross <= 1e-12 * scale:
+                alive[j] = False
+                nxt[a] = b
+                prv[b] = a
+                count -= 1
+                changed = True
+    vx = np.zeros(m)
+    vy = np.zeros(m)
+    for j in range(m):
+        if alive[j]:
+            b = nxt[j]
+            det = px[j] * py[b] - py[j] * px[b]
+            if det != 0.0:
+                vx[j] = (py[b] - py[j]) / det
+                vy[j] = (px[j] - px[b]) / det
+    area = 0.0
+    reach = 0.0
+    far = False
+    for j in range(m):
+        if alive[j]:
+            a = prv[j]
+            area += 0.5 * abs(vx[a] * vy[j] - vy[a] * vx[j])
+            reach = max(reach, np.hypot(vx[j], vy[j]))
+            if pt[j] >= 0:
+                w_out[pt[j]] = np.hypot(vx[j] - vx[a], vy[j] - vy[a]) / r[pt[j]]
+            elif pt[j] == -2:
+                far = True
+    return area, reach, far
+
+
+@numba.njit(cache=True, parallel=True)
+def _voronoi_cells(
+    points, e1, e2, rows, index, spacing, clip, n_far, far_radius, gap_angle, clip_offset
+):  # pragma: no cover - compiled
+    """Local Voronoi cells of points[rows] among their neighbours points[index], projected to
+    the tangent planes spanned by e1, e2.
+
+    Returns the cotangent weights (n, k) (zero for neighbours that are not Delaunay neighbours),
+    the cell areas (n,), the farthest vertex distance (n,), and whether the cell reaches the far
+    safety lines (n,). With ``clip``, such a cell is closed across its gaps wider than
+    ``gap_angle`` by a line through the point.
+    """
+    n, k = index.shape
+    weights = np.zeros((n, k))
+    area = np.zeros(n)
+    reach = np.zeros(n)
+    open_ = np.zeros(n, np.bool_)
+    cap = k + 3 + n_far
+    for i in numba.prange(n):
+        p = rows[i]
+        qx = np.empty(cap)
+        qy = np.empty(cap)
+        tag = np.empty(cap, np.int64)
+        r = np.empty(k)
+        m = 0
+        s = spacing[p]
+        for j in range(k):
+            q = index[i, j]
+            dx = points[q, 0] - points[p, 0]
+            dy = points[q, 1] - points[p, 1]
+            dz = points[q, 2] - points[p, 2]
+            x = dx * e1[p, 0] + dy * e1[p, 1] + dz * e1[p, 2]
+            y = dx * e2[p, 0] + dy * e2[p, 1] + dz * e2[p, 2]
+            r2 = x * x + y * y
+            r[j] = np.sqrt(r2)
+            if r2 > 1e-12 * s * s:
+                qx[m] = 2.0 * x / r2
+                qy[m] = 2.0 * y / r2
+                tag[m] = j
+                m += 1
+        n_real = m
+        for f in range(n_far):
+            phi = 2.0 * np.pi * f / n_far
+            qx[m] = np.cos(phi) / (far_radius * s)
+            qy[m] = np.sin(phi) / (far_radius * s)
+            tag[m] = -2
+            m += 1
+        a, rho, far = _cell(qx, qy, tag, m, r, weights[i])
+        open_[i] = far
+        if clip and far and n_real > 0:
+            ang = np.sort(np.arctan2(qy[:n_real], qx[:n_real]))
+            extra = 0
+            for j in range(n_real):
+                gap = (ang[j + 1] - ang[j]) if j + 1 < n_real else (2 * np.pi - ang[j] + ang[0])
+                if gap > gap_angle and extra < 3:
+                    mid = ang[j] + 0.5 * gap
+                    qx[m] = np.cos(mid) / (clip_offset * s)
+                    qy[m] = np.sin(mid) / (clip_offset * s)
+                    tag[m] = -1
+                    m += 1
+                    extra += 1
+            if extra > 0:
+                weights[i, :] = 0.0
+                a, rho, _ = _cell(qx, qy, tag, m, r, weights[i])
+        area[i] = a
+        reach[i] = rho
+    return weights, area, reach, open_
