@@ -1,0 +1,1 @@
+"""Scenario dataclasses and the diagram builder (installed as ``teleop_vf.diagrams``)."""
