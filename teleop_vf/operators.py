@@ -131,13 +131,15 @@ def laplace_beltrami(
     neighbors: Neighbors,
     *,
     tree: cKDTree | None = None,
+    first: int | None = None,
 ) -> LaplaceBeltrami:
     """The point-cloud Laplace–Beltrami operator from local Voronoi cells (see module docstring).
 
     A cell is certain once every candidate that could still cut it has been seen: a neighbour
     farther than twice the cell's farthest vertex cannot. Uncertain cells (sparse or irregular
-    sampling) are recomputed with twice, then four times as many candidates. A cell that still
-    reaches two spacings away is on the scan's open edge and is closed across its wide gaps.
+    sampling) are recomputed with more candidates: the ``first`` nearest, then all of
+    ``neighbors``, then twice as many again (queried from ``tree``). A cell that still reaches
+    three spacings away is on the scan's open edge and is closed across its wide gaps.
     """
     points = np.asarray(points, dtype=np.float64)
     n, k = neighbors.index.shape
@@ -147,7 +149,8 @@ def laplace_beltrami(
     tree = cKDTree(points) if tree is None else tree
 
     rows = np.arange(n)
-    nb = neighbors
+    first = k if first is None else max(3, min(first, k))
+    nb = neighbors.first(first)
     parts: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
     area = np.zeros(n)
     open_boundary = np.zeros(n, dtype=bool)
@@ -180,8 +183,10 @@ def laplace_beltrami(
         rows = rows[~done]
         if len(rows) == 0:
             break
-        kk = min(n - 1, 2 * nb.k)
-        nb = _query(tree, points, rows, kk)
+        if nb.k < k:
+            nb = Neighbors(neighbors.index[rows], neighbors.distance[rows])
+        else:
+            nb = _query(tree, points, rows, min(n - 1, 2 * nb.k))
     W = sp.csr_matrix(
         (
             np.concatenate([p[2] for p in parts]),
@@ -336,3 +341,64 @@ def _voronoi_cells(
         area[i] = a
         reach[i] = rho
     return weights, area, reach, open_
+
+
+@dataclass(frozen=True)
+class TangentGradient:
+    """Sparse tangent-plane gradient: ``grad(u)`` gives (N, 3) tangent vectors.
+
+    Built once per cloud by Gaussian-weighted least squares of a linear function in each tangent
+    plane (exact for linear functions). ``C`` holds the neighbour coefficients; the gradient at i
+    is Σ_j c_ij (u_j − u_i). Within a sub-domain, the differences to outside neighbours are taken
+    as zero — a ghost value equal to u_i, i.e. zero Neumann.
+    """
+
+    C: sp.csr_matrix  # (3N, N), rows [x-block; y-block; z-block]
+    row_sums: np.ndarray  # (3N,) = C @ 1
+
+    @property
+    def n(self) -> int:
+        return self.C.shape[1]
+
+    def grad(self, u: np.ndarray, domain: np.ndarray | None = None) -> np.ndarray:
+        """Tangent gradient (N, 3) of the point values ``u``; optionally within ``domain`` only."""
+        u = np.asarray(u, dtype=np.float64)
+        if domain is None:
+            g = self.C @ u - self.row_sums * np.tile(u, 3)
+        else:
+            g = self.C @ np.where(domain, u, 0.0) - (self.C @ domain.astype(np.float64)) * np.tile(
+                u, 3
+            )
+        return g.reshape(3, self.n).T
+
+
+def tangent_gradient(
+    points: np.ndarray, normals: np.ndarray, neighbors: Neighbors, k: int = 8
+) -> TangentGradient:
+    """The least-squares tangent gradient over the ``k`` nearest neighbours of each point."""
+    points = np.asarray(points, dtype=np.float64)
+    nb = neighbors.first(min(k, neighbors.k))
+    n, kk = nb.index.shape
+    frames = tangent_frames(normals)
+    x, y = project_neighbors(points, frames, nb)
+    s2 = np.mean(nb.distance**2, axis=1, keepdims=True)
+    s2 = np.where(s2 > 0, s2, 1.0)
+    w = np.exp(-(x * x + y * y) / (2.0 * s2))
+    axx = np.sum(w * x * x, 1)
+    axy = np.sum(w * x * y, 1)
+    ayy = np.sum(w * y * y, 1)
+    reg = 1e-9 * (axx + ayy) + 1e-300
+    axx = axx + reg
+    ayy = ayy + reg
+    det = axx * ayy - axy * axy
+    # (AᵀWA)⁻¹ Aᵀ W per neighbour: coefficients in the tangent basis (e1, e2), then in 3-D.
+    cx = w * (ayy[:, None] * x - axy[:, None] * y) / det[:, None]
+    cy = w * (axx[:, None] * y - axy[:, None] * x) / det[:, None]
+    rows = np.repeat(np.arange(n), kk)
+    cols = nb.index.ravel()
+    blocks = []
+    for a in range(3):
+        c = cx * frames.e1[:, None, a] + cy * frames.e2[:, None, a]
+        blocks.append(sp.csr_matrix((c.ravel(), (rows, cols)), shape=(n, n)))
+    C = sp.vstack(blocks).tocsr()
+    return TangentGradient(C=C, row_sums=np.asarray(C.sum(axis=1)).ravel())

@@ -1,0 +1,242 @@
+"""Diffusion on a point cloud: steady Laplace and one backward-Euler heat step, with Dirichlet
+values imposed by elimination and zero Neumann wherever the domain ends.
+
+A :class:`DiffusionProblem` says *where* (domain, Dirichlet set) and *how long* (``time``: None
+for the steady state L u = 0, else t for (M + tL) u = M u0); a :class:`DiffusionSolver` factors
+the reduced matrix once and solves any number of right-hand sides (values and initial states).
+Following the paper's eq. (2)–(4): Dirichlet values g on ∂Ω_D, zero Neumann on the rest of the
+domain's border — obtained by restricting the operator to the domain's own subgraph, so no flux
+leaves through the border.
+
+Elimination, not row overwriting: the unknowns are the non-Dirichlet domain points U, and
+A_UU u_U = b_U − A_UD g_D. Overwriting rows of L with identity rows does not impose a value in a
+heat step, where M is left untouched.
+
+Relative accuracy: all weights are non-negative, so A_UU is an M-matrix; its LU factors without
+pivoting keep that sign structure, and forward and back substitution then add only non-negative
+terms for non-negative data. Tiny values (a heat step decays like exp(−d/h)) therefore keep their
+relative accuracy down to the float64 underflow; :func:`heat_log_potential` continues beyond it.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import weakref
+from collections import OrderedDict
+from dataclasses import dataclass, field
+
+import numpy as np
+import scipy.sparse as sp
+from scipy.sparse.csgraph import connected_components
+from scipy.sparse.linalg import splu
+
+from .operators import LaplaceBeltrami
+
+#: Values below this are recomputed by continuation (far above the float64 underflow, 2.2e-308).
+RELIABLE_FLOOR = 1e-200
+
+
+class DiffusionError(ValueError):
+    """A diffusion problem that has no solution as posed."""
+
+
+@dataclass(frozen=True)
+class DiffusionProblem:
+    """Where and how long to diffuse.
+
+    ``domain``: points where u is defined (bool, N). ``dirichlet``: points of the domain with
+    prescribed values. ``time``: None for steady Laplace, else the backward-Euler step t.
+    """
+
+    domain: np.ndarray
+    dirichlet: np.ndarray
+    time: float | None = None
+
+    def __post_init__(self) -> None:
+        if self.domain.shape != self.dirichlet.shape:
+            raise DiffusionError("domain and Dirichlet masks differ in length")
+        if np.any(self.dirichlet & ~self.domain):
+            raise DiffusionError("Dirichlet points must lie in the domain")
+        if self.time is not None and not (np.isfinite(self.time) and self.time > 0):
+            raise DiffusionError(f"diffusion time must be positive and finite, got {self.time}")
+
+    def key(self) -> tuple:
+        h = hashlib.blake2b(digest_size=16)
+        h.update(np.packbits(self.domain).tobytes())
+        h.update(np.packbits(self.dirichlet).tobytes())
+        return (h.hexdigest(), len(self.domain), self.time)
+
+
+@dataclass(frozen=True)
+class DiffusionSolver:
+    """A factored diffusion problem on one operator; solves many right-hand sides.
+
+    ``unconstrained`` marks domain points in connected components without any Dirichlet point:
+    for the steady problem their values are not determined (any constant solves L u = 0), so
+    they are excluded from the solve and set to the caller's ``fallback`` value.
+    """
+
+    problem: DiffusionProblem
+    unknown: np.ndarray  # indices U
+    known: np.ndarray  # indices D
+    coupling: sp.csr_matrix  # A_UD
+    mass: np.ndarray  # M on U (for the heat step's right-hand side)
+    unconstrained: np.ndarray  # (N,) bool
+    _lu: object = field(repr=False)
+
+    def solve(
+        self,
+        values: np.ndarray | None = None,
+        initial: np.ndarray | None = None,
+        fallback: float | np.ndarray = 0.0,
+    ) -> np.ndarray:
+        """u on the whole cloud (N,) or (N, m) for m right-hand sides.
+
+        ``values`` (N[, m]) are read at the Dirichlet points, ``initial`` (N[, m]) is u(·, 0) for
+        a heat step. Points outside the domain are 0; unconstrained points get ``fallback``.
+        """
+        n = len(self.problem.domain)
+        vector = all(a is None or np.ndim(a) == 1 for a in (values, initial))
+        cols = max(
+            [np.shape(a)[1] for a in (values, initial) if a is not None and np.ndim(a) == 2] or [1]
+        )
+
+        def columns(a: np.ndarray, rows: np.ndarray) -> np.ndarray:
+            a = np.asarray(a, dtype=np.float64)
+            a = a[:, None] if a.ndim == 1 else a
+            return np.broadcast_to(a[rows], (len(rows), cols))
+
+        g = np.zeros((len(self.known), cols)) if values is None else columns(values, self.known)
+        rhs = -(self.coupling @ g)
+        if initial is not None:
+            rhs = rhs + self.mass[:, None] * columns(initial, self.unknown)
+        out = np.zeros((n, cols))
+        if len(self.unknown):
+            out[self.unknown] = self._lu.solve(np.ascontiguousarray(rhs))
+        out[self.known] = g
+        out[self.unconstrained] = fallback
+        return out[:, 0] if vector else out
+
+
+def factor(matrix: sp.spmatrix) -> object:
+    """Sparse LU of a symmetric M-matrix: minimum-degree ordering on A + Aᵀ, symmetric mode and
+    diagonal pivots (no row exchanges), which keeps the factors' sign structure."""
+    return splu(
+        sp.csc_matrix(matrix),
+        permc_spec="MMD_AT_PLUS_A",
+        diag_pivot_thresh=0.0,
+        options={"SymmetricMode": True},
+    )
+
+
+def build_solver(operator: LaplaceBeltrami, problem: DiffusionProblem) -> DiffusionSolver:
+    """Factor the problem's reduced matrix (see module docstring)."""
+    domain, dirichlet = problem.domain, problem.dirichlet
+    n = len(domain)
+    dom_idx = np.flatnonzero(domain)
+    w = operator.weights[dom_idx][:, dom_idx].tocsr()
+    lap = (sp.diags(np.asarray(w.sum(axis=1)).ravel()) - w).tocsr()
+    mass = operator.mass[dom_idx]
+    a = lap if problem.time is None else (sp.diags(mass) + problem.time * lap).tocsr()
+
+    unconstrained = np.zeros(n, dtype=bool)
+    local_free = ~dirichlet[dom_idx]
+    if problem.time is None:
+        ncomp, comp = connected_components(w, directed=False)
+        has_dirichlet = np.zeros(ncomp, dtype=bool)
+        has_dirichlet[comp[~local_free]] = True
+        floating = ~has_dirichlet[comp]
+        unconstrained[dom_idx[floating]] = True
+        local_free &= ~floating
+    u_loc = np.flatnonzero(local_free)
+    d_loc = np.flatnonzero(~local_free & ~unconstrained[dom_idx])
+    a_uu = a[u_loc][:, u_loc]
+    lu = factor(a_uu) if len(u_loc) else None
+    return DiffusionSolver(
+        problem=problem,
+        unknown=dom_idx[u_loc],
+        known=dom_idx[d_loc],
+        coupling=a[u_loc][:, d_loc].tocsr(),
+        mass=mass[u_loc],
+        unconstrained=unconstrained,
+        _lu=lu,
+    )
+
+
+class SolverCache:
+    """Factorizations kept while the cloud (operator) and the boundary sets are unchanged.
+
+    Keyed on the operator and a digest of the problem's masks and time; least recently used
+    entries are dropped beyond ``capacity``. ``hits`` and ``misses`` count lookups.
+    """
+
+    def __init__(self, capacity: int = 16) -> None:
+        self._entries: OrderedDict[tuple, tuple[weakref.ref, DiffusionSolver]] = OrderedDict()
+        self.capacity = capacity
+        self.hits = 0
+        self.misses = 0
+
+    def get(self, operator: LaplaceBeltrami, problem: DiffusionProblem) -> DiffusionSolver:
+        key = (id(operator), *problem.key())
+        entry = self._entries.get(key)
+        if entry is not None and entry[0]() is operator:
+            self._entries.move_to_end(key)
+            self.hits += 1
+            return entry[1]
+        self.misses += 1
+        solver = build_solver(operator, problem)
+        self._entries[key] = (weakref.ref(operator), solver)
+        while len(self._entries) > self.capacity:
+            self._entries.popitem(last=False)
+        return solver
+
+
+def heat_log_response(
+    operator: LaplaceBeltrami,
+    domain: np.ndarray,
+    dirichlet: np.ndarray,
+    values: np.ndarray,
+    time: float,
+    cache: SolverCache | None = None,
+) -> np.ndarray:
+    """log u (N, m) for one heat step with non-negative Dirichlet data ``values`` (N, m) on
+    ``dirichlet``, u(·,0) = 0, zero Neumann at the domain's border — finite at every point the
+    heat reaches, however far. All m columns share one factorization.
+
+    One step with t = h² decays like exp(−d/h) and underflows float64 beyond about 700 spacings.
+    Where every column falls below :data:`RELIABLE_FLOOR`, the same equations are solved again on
+    the remaining points with Dirichlet data from the reliable layer next to them, rescaled by a
+    common factor: by linearity and uniqueness that is the same field times a known factor.
+    Points the heat never reaches (no path to a Dirichlet point) get −inf.
+    """
+    cache = cache if cache is not None else SolverCache(capacity=4)
+    values = np.asarray(values, dtype=np.float64)
+    if values.ndim == 1:
+        values = values[:, None]
+    if np.any(values[dirichlet] < 0):
+        raise DiffusionError("heat responses need non-negative Dirichlet data")
+    n, m = values.shape
+    log_u = np.full((n, m), -np.inf)
+    solver = cache.get(operator, DiffusionProblem(domain, dirichlet & domain, time))
+    with np.errstate(divide="ignore"):
+        u = solver.solve(values=values)
+        shift = 0.0
+        active = domain.copy()
+        while True:
+            good = active & (np.max(u, axis=1) >= RELIABLE_FLOOR)
+            log_u[good] = np.log(u[good]) + shift
+            remaining = active & ~good
+            if not remaining.any() or not good.any():
+                break
+            # The reliable points next to the remaining ones become the next Dirichlet layer.
+            near = np.asarray(operator.weights[:, np.flatnonzero(remaining)].sum(axis=1)).ravel()
+            layer = (near > 0) & domain & ~remaining & np.isfinite(log_u).any(axis=1)
+            if not layer.any():
+                break
+            shift = float(np.max(log_u[layer]))
+            layer_values = np.zeros((n, m))
+            layer_values[layer] = np.exp(log_u[layer] - shift)
+            sub = build_solver(operator, DiffusionProblem(remaining | layer, layer, time))
+            u = sub.solve(values=layer_values)
+            active = remaining
+    return log_u

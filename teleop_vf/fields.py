@@ -1,0 +1,224 @@
+"""Fixture fields: behaviours of marked regions diffused over the whole surface.
+
+The paper's two experiments (Bilaloglu, Löw, Calinon, "Diffusion-based Virtual Fixtures"):
+
+- a *behaviour field*: one value per region (a contact force, a tangential speed) interpolated
+  over the free region Ω0 with Dirichlet values on the region boundaries ∂Ωi and zero Neumann at
+  the scan's edge — by Laplace's equation (eq. 4, the smoothest interpolation) or by one heat
+  step with t_D = c·h² (eq. 2, a local interpolation whose reach grows with t_D);
+- a *guidance field*: an obstacle potential inside each obstacle (heat from u = 1 on its border,
+  u(·,0) = 0) whose gradient points outward, and a target potential on Ω0 ∪ ∂Ω_target (u = 1 on
+  the target's border, zero Neumann toward obstacles and at the scan's edge) whose gradient leads
+  to the nearest target along the surface. Their unit gradients make the guidance flow.
+
+Every result is a frozen value computed in full by its constructor function.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+
+from .diffusion import DiffusionProblem, SolverCache, heat_log_response
+from .regions import Segmentation, boundary_of, conormal_toward, region_boundaries
+from .surface import Surface
+
+
+class FieldError(ValueError):
+    """A field that cannot be computed from the given regions and behaviours."""
+
+
+def unit_vectors(v: np.ndarray, floor: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+    """Unit directions and magnitudes of (N, 3) vectors; zero direction where |v| ≤ floor
+    (never NaN)."""
+    mag = np.linalg.norm(v, axis=1)
+    ok = mag > floor
+    out = np.zeros_like(v)
+    out[ok] = v[ok] / mag[ok, None]
+    return out, mag
+
+
+@dataclass(frozen=True)
+class BehaviourField:
+    """A scalar behaviour diffused over the surface.
+
+    ``value`` holds each region's own value inside it and the interpolation over Ω0;
+    ``gradient`` is its tangent gradient. ``unconstrained`` marks free points in components that
+    no region touches: they hold ``fallback`` (by default the smallest region value — the
+    gentlest force, the slowest speed).
+    """
+
+    value: np.ndarray  # (N,)
+    gradient: np.ndarray  # (N, 3)
+    method: str  # "laplace" | "heat"
+    time: float | None  # t_D of the heat step
+    unconstrained: np.ndarray  # (N,) bool
+    fallback: float
+
+
+def behaviour_field(
+    surface: Surface,
+    segmentation: Segmentation,
+    values: Sequence[float],
+    *,
+    method: str = "laplace",
+    heat_time_factor: float = 1.0,
+    fallback: float | None = None,
+    cache: SolverCache | None = None,
+) -> BehaviourField:
+    """Interpolate one value per region over the free region (see module docstring).
+
+    The heat variant diffuses each region's border separately, u_r = 1 on ∂Ω_r and 0 on the
+    other borders, all as columns of one factorization, and takes the normalised average
+    Σ_r g_r u_r / Σ_r u_r (computed from log u_r, so it stays defined where u underflows).
+    """
+    g = np.asarray(values, dtype=np.float64)
+    if len(g) != segmentation.count:
+        raise FieldError(f"{len(g)} values for {segmentation.count} regions")
+    if segmentation.count == 0:
+        raise FieldError("no region with a value: nothing to diffuse (no Dirichlet region)")
+    if not np.all(np.isfinite(g)):
+        raise FieldError("region values must be finite")
+    if method not in ("laplace", "heat"):
+        raise FieldError(f"unknown interpolation '{method}' (use laplace or heat)")
+    cache = cache if cache is not None else SolverCache()
+    region = segmentation.region
+    op = surface.operator
+    inside = region > 0
+    dirichlet = inside & region_boundaries(region, op.weights)
+    domain = ~inside | dirichlet
+    fallback = float(np.min(g)) if fallback is None else float(fallback)
+    g_at = np.zeros(len(region))
+    g_at[inside] = g[region[inside] - 1]
+
+    if method == "laplace":
+        time = None
+        solver = cache.get(op, DiffusionProblem(domain, dirichlet, None))
+        value = solver.solve(values=g_at, fallback=fallback)
+        unconstrained = solver.unconstrained.copy()
+    else:
+        time = heat_time_factor * surface.spacing**2
+        columns = np.zeros((len(region), segmentation.count))
+        columns[dirichlet, region[dirichlet] - 1] = 1.0
+        log_u = heat_log_response(op, domain, dirichlet, columns, time, cache=cache)
+        top = np.max(log_u, axis=1)
+        unconstrained = domain & ~np.isfinite(top)
+        weights = np.exp(log_u - np.where(np.isfinite(top), top, 0.0)[:, None])
+        weights[unconstrained] = 0.0
+        total = weights.sum(axis=1)
+        value = np.divide(weights @ g, total, out=np.full(len(region), fallback), where=total > 0)
+    value = np.where(inside, g_at, value)
+    return BehaviourField(
+        value=value,
+        gradient=surface.gradient.grad(value),
+        method=method,
+        time=time,
+        unconstrained=unconstrained & ~inside,
+        fallback=fallback,
+    )
+
+
+@dataclass(frozen=True)
+class GuidanceField:
+    """Target pull and obstacle push on the surface.
+
+    ``target_log_potential`` is log u of the target heat step (finite wherever a target is
+    reachable along the surface, −inf elsewhere) and ``target_potential`` = u (it underflows to
+    0 far from targets; the flow does not). ``flow`` is a unit tangent direction per point:
+    toward the nearest target on Ω0, outward inside obstacles, zero inside targets and where no
+    target is reachable (``unreached``). It never points into an obstacle or off the scan's
+    edge. ``strength`` is |∇ log u|·h, the gradient's magnitude kept apart from its direction.
+    """
+
+    target_potential: np.ndarray  # (N,)
+    target_log_potential: np.ndarray  # (N,)
+    obstacle_potential: np.ndarray  # (N,)
+    gradient: np.ndarray  # (N, 3) tangent gradient of the target potential
+    flow: np.ndarray  # (N, 3)
+    strength: np.ndarray  # (N,)
+    obstacle: np.ndarray  # (N,) bool
+    target: np.ndarray  # (N,) bool
+    unreached: np.ndarray  # (N,) bool
+    time: float
+
+
+def guidance_field(
+    surface: Surface,
+    segmentation: Segmentation,
+    roles: Sequence[str],
+    *,
+    heat_time_factor: float = 1.0,
+    cache: SolverCache | None = None,
+) -> GuidanceField:
+    """Obstacle and target potentials by one heat step each (t_D = c·h²) and their flow."""
+    if len(roles) != segmentation.count:
+        raise FieldError(f"{len(roles)} roles for {segmentation.count} regions")
+    bad = [r for r in roles if r not in ("obstacle", "target")]
+    if bad:
+        raise FieldError(f"unknown role '{bad[0]}' (use obstacle or target)")
+    if "target" not in roles:
+        raise FieldError("guidance needs at least one target region (no Dirichlet region)")
+    cache = cache if cache is not None else SolverCache()
+    op = surface.operator
+    region = segmentation.region
+    role_of = np.array(["free", *roles])
+    obstacle = role_of[region] == "obstacle"
+    target = role_of[region] == "target"
+    free = region == 0
+    time = heat_time_factor * surface.spacing**2
+
+    # Target potential on Ω0 ∪ ∂Ω_target: u = 1 on the target's border, zero Neumann elsewhere.
+    target_border = target & boundary_of(target.astype(np.int64), 1, op.weights)
+    domain_t = free | target_border
+    log_t = heat_log_response(
+        op, domain_t, target_border, target_border[:, None] * 1.0, time, cache=cache
+    )[:, 0]
+    reach_t = np.isfinite(log_t)
+    g_t = surface.gradient.grad(np.where(reach_t, log_t, 0.0), domain=domain_t & reach_t)
+
+    # Obstacle potential inside each obstacle: u = 1 on its border, u(·,0) = 0 inside.
+    log_o = np.full(len(region), -np.inf)
+    if obstacle.any():
+        obstacle_border = obstacle & boundary_of(obstacle.astype(np.int64), 1, op.weights)
+        if obstacle_border.any():
+            log_o = heat_log_response(
+                op, obstacle, obstacle_border, obstacle_border[:, None] * 1.0, time, cache=cache
+            )[:, 0]
+    reach_o = np.isfinite(log_o)
+    g_o = surface.gradient.grad(np.where(reach_o, log_o, 0.0), domain=obstacle & reach_o)
+
+    raw = np.zeros_like(surface.points)
+    raw[free] = g_t[free]
+    raw[obstacle] = g_o[obstacle]
+    # Zero Neumann made exact for the flow: on Ω0 no component toward an obstacle, and nowhere
+    # a component off the scan's edge.
+    toward_obstacle = conormal_toward(surface.points, surface.normals, op.weights, ~obstacle)
+    raw = _remove_outward(raw, toward_obstacle, free)
+    raw = _remove_outward(raw, surface.edge.outward, surface.edge.mask)
+    flow, mag = unit_vectors(raw, floor=1e-12 / surface.spacing)
+    unreached = free & ~reach_t
+    flow[unreached | target] = 0.0
+    u_t = np.exp(log_t)
+    return GuidanceField(
+        target_potential=u_t,
+        target_log_potential=log_t,
+        obstacle_potential=np.exp(log_o),
+        gradient=surface.gradient.grad(u_t, domain=domain_t),
+        flow=flow,
+        strength=mag * surface.spacing,
+        obstacle=obstacle,
+        target=target,
+        unreached=unreached,
+        time=time,
+    )
+
+
+def _remove_outward(v: np.ndarray, outward: np.ndarray, where: np.ndarray) -> np.ndarray:
+    """Remove the component of v along ``outward`` where it is positive (at ``where`` rows)."""
+    along = np.einsum("nc,nc->n", v, outward)
+    cut = where & (along > 0)
+    out = v.copy()
+    out[cut] -= along[cut, None] * outward[cut]
+    return out

@@ -1,0 +1,209 @@
+"""Regions Ω1…ΩN of a cloud selected by label, colour or geometry, the free region Ω0, their
+boundaries ∂Ωi, and the scan's own open boundary.
+
+The paper maps each point (p, c) to a behaviour; here a selector picks the points of a region
+and the region's behaviour is attached by the caller (``fields``).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+import numpy as np
+import scipy.sparse as sp
+
+from .cloud import PointCloud
+from .neighbors import Neighbors
+from .operators import OPEN_GAP_ANGLE, angular_gaps, project_neighbors, tangent_frames
+
+
+class RegionError(ValueError):
+    """A region selection that cannot be used (selects nothing, overlaps another, …)."""
+
+
+@dataclass(frozen=True)
+class LabelSelector:
+    """Points whose integer label equals ``label``."""
+
+    label: int
+
+    def mask(self, cloud: PointCloud) -> np.ndarray:
+        if cloud.labels is None:
+            raise RegionError(f"select by label {self.label}: the cloud has no labels")
+        return np.asarray(cloud.labels) == self.label
+
+
+@dataclass(frozen=True)
+class ColorSelector:
+    """Points whose RGB colour (0–255) is within Euclidean distance ``tol`` of ``color``."""
+
+    color: tuple[float, float, float]
+    tol: float = 30.0
+
+    def mask(self, cloud: PointCloud) -> np.ndarray:
+        if cloud.colors is None:
+            raise RegionError(f"select by colour {list(self.color)}: the cloud has no colours")
+        d = np.asarray(cloud.colors, dtype=np.float64) - np.asarray(self.color, dtype=np.float64)
+        return np.einsum("nc,nc->n", d, d) <= self.tol**2
+
+
+@dataclass(frozen=True)
+class SphereSelector:
+    """Points within ``radius`` of ``center``."""
+
+    center: tuple[float, float, float]
+    radius: float
+
+    def mask(self, cloud: PointCloud) -> np.ndarray:
+        d = np.asarray(cloud.points) - np.asarray(self.center, dtype=np.float64)
+        return np.einsum("nc,nc->n", d, d) <= self.radius**2
+
+
+@dataclass(frozen=True)
+class BoxSelector:
+    """Points inside the axis-aligned box [min, max]."""
+
+    min: tuple[float, float, float]
+    max: tuple[float, float, float]
+
+    def mask(self, cloud: PointCloud) -> np.ndarray:
+        p = np.asarray(cloud.points)
+        return np.all((p >= np.asarray(self.min)) & (p <= np.asarray(self.max)), axis=1)
+
+
+@dataclass(frozen=True)
+class IndexSelector:
+    """Points given by index into the cloud."""
+
+    indices: tuple[int, ...]
+
+    def mask(self, cloud: PointCloud) -> np.ndarray:
+        idx = np.asarray(self.indices, dtype=np.int64)
+        n = len(cloud)
+        if len(idx) and (idx.min() < -n or idx.max() >= n):
+            raise RegionError(f"select by index: indices outside 0..{n - 1}")
+        m = np.zeros(n, dtype=bool)
+        m[idx] = True
+        return m
+
+
+Selector = LabelSelector | ColorSelector | SphereSelector | BoxSelector | IndexSelector
+
+
+@dataclass(frozen=True)
+class Segmentation:
+    """Disjoint regions of a cloud.
+
+    ``region[i]`` is 0 for the free region Ω0 and r for the r-th named region (1-based), in the
+    order of ``names``.
+    """
+
+    region: np.ndarray  # (N,) int64
+    names: tuple[str, ...]
+
+    @property
+    def count(self) -> int:
+        return len(self.names)
+
+    def mask(self, r: int) -> np.ndarray:
+        return self.region == r
+
+    def name_of(self, r: int) -> str:
+        return "free" if r == 0 else self.names[r - 1]
+
+
+def segment(cloud: PointCloud, regions: Sequence[tuple[str, Selector]]) -> Segmentation:
+    """Select each named region; unselected points form Ω0. Empty or overlapping selections are
+    errors, since a point cannot carry two behaviours."""
+    n = len(cloud)
+    region = np.zeros(n, dtype=np.int64)
+    names: list[str] = []
+    for r, (name, selector) in enumerate(regions, start=1):
+        m = np.asarray(selector.mask(cloud), dtype=bool)
+        count = int(m.sum())
+        if count == 0:
+            raise RegionError(f"region '{name}' selects no points")
+        clash = m & (region > 0)
+        if clash.any():
+            other = names[int(region[clash][0]) - 1]
+            raise RegionError(
+                f"regions '{other}' and '{name}' overlap in {int(clash.sum())} points"
+            )
+        region[m] = r
+        names.append(name)
+    if len(set(names)) != len(names):
+        raise RegionError("region names must be unique")
+    return Segmentation(region=region, names=tuple(names))
+
+
+def region_boundaries(region: np.ndarray, adjacency: sp.spmatrix) -> np.ndarray:
+    """Points next to a point of another region (∂Ωi of every region, Ω0 included).
+
+    ``adjacency`` is the operator's symmetric neighbour graph (its weights matrix), so the
+    boundaries are exactly where the solvers couple regions.
+    """
+    a = sp.coo_matrix(adjacency)
+    differ = region[a.row] != region[a.col]
+    out = np.zeros(len(region), dtype=bool)
+    out[a.row[differ]] = True
+    return out
+
+
+def boundary_of(region: np.ndarray, r: int, adjacency: sp.spmatrix) -> np.ndarray:
+    """∂Ωr: points of region r next to a point outside it."""
+    inside = region == r
+    a = sp.coo_matrix(adjacency)
+    crossing = inside[a.row] & ~inside[a.col]
+    out = np.zeros(len(region), dtype=bool)
+    out[a.row[crossing]] = True
+    return out
+
+
+@dataclass(frozen=True)
+class OpenBoundary:
+    """The scan's open boundary and, there, the outward tangent direction (toward the gap)."""
+
+    mask: np.ndarray  # (N,) bool
+    outward: np.ndarray  # (N, 3), zero where not on the boundary
+
+
+def open_boundary(
+    points: np.ndarray,
+    normals: np.ndarray,
+    neighbors: Neighbors,
+    max_gap: float = OPEN_GAP_ANGLE,
+) -> OpenBoundary:
+    """PCL's BoundaryEstimation criterion, vectorised: a point is on the boundary when the
+    neighbours projected to its tangent plane leave an angular gap wider than ``max_gap``.
+
+    The wrap-around gap counts, the point is never its own neighbour, and the tangent basis is
+    well defined on exactly planar clouds. Irregular (random) sampling needs ≥ 30 neighbours to
+    avoid false positives; grid-like depth-camera clouds need far fewer.
+    """
+    frames = tangent_frames(normals)
+    x, y = project_neighbors(np.asarray(points, dtype=np.float64), frames, neighbors)
+    ang, gaps = angular_gaps(x, y)
+    j = np.argmax(gaps, axis=1)
+    widest = gaps[np.arange(len(gaps)), j]
+    mask = widest > max_gap
+    mid = ang[np.arange(len(ang)), j] + 0.5 * widest
+    out = np.cos(mid)[:, None] * frames.e1 + np.sin(mid)[:, None] * frames.e2
+    out[~mask] = 0.0
+    return OpenBoundary(mask=mask, outward=out)
+
+
+def conormal_toward(
+    points: np.ndarray, normals: np.ndarray, adjacency: sp.spmatrix, inside: np.ndarray
+) -> np.ndarray:
+    """For points of ``inside`` next to points outside it: the unit tangent direction toward the
+    outside neighbours (the outward co-normal of the border); zero elsewhere."""
+    a = sp.coo_matrix(adjacency)
+    crossing = inside[a.row] & ~inside[a.col]
+    r, c, w = a.row[crossing], a.col[crossing], a.data[crossing]
+    d = (points[c] - points[r]) * w[:, None]
+    acc = np.zeros_like(points)
+    np.add.at(acc, r, d)
+    acc -= np.einsum("nc,nc->n", acc, normals)[:, None] * normals
+    norm = np.linalg.norm(acc, axis=1, keepdims=True)
+    return np.divide(acc, norm, out=np.zeros_like(acc), where=norm > 0)

@@ -1,0 +1,78 @@
+"""The discrete surface of a cloud: everything the fields need that depends on geometry only,
+computed once per cloud and shared by every field (one kNN graph, normals, spacing h, the
+Laplace–Beltrami operator, the tangent gradient, the scan's open boundary, components)."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from .cloud import connected_components, estimate_normals, mean_spacing, surface_rank_check
+from .neighbors import Neighbors, knn
+from .operators import LaplaceBeltrami, TangentGradient, laplace_beltrami, tangent_gradient
+from .regions import OpenBoundary, open_boundary
+
+#: Neighbours queried once per cloud: PCL's boundary criterion needs about 30 on irregular
+#: samples; normals use the first 16, the gradient the first 8.
+NEIGHBORS = 30
+NORMAL_NEIGHBORS = 16
+OPERATOR_NEIGHBORS = 16
+GRADIENT_NEIGHBORS = 8
+
+
+@dataclass(frozen=True)
+class Surface:
+    """Geometry of one cloud. ``spacing`` is h, the mean distance between neighbouring points
+    (mean distance to the 6 nearest), the length scale of t_D = h²."""
+
+    points: np.ndarray
+    normals: np.ndarray
+    neighbors: Neighbors
+    tree: cKDTree
+    spacing: float
+    operator: LaplaceBeltrami
+    gradient: TangentGradient
+    edge: OpenBoundary
+    components: np.ndarray  # (N,) component label
+    n_components: int
+
+    def __len__(self) -> int:
+        return len(self.points)
+
+
+def build_surface(
+    points: np.ndarray,
+    *,
+    viewpoint: np.ndarray | None = None,
+    normals: np.ndarray | None = None,
+    name: str = "cloud",
+) -> Surface:
+    """Neighbours, normals (toward ``viewpoint`` when known, else by propagation), spacing,
+    operators, open boundary and connected components of a cleaned cloud."""
+    points = np.ascontiguousarray(points, dtype=np.float64)
+    surface_rank_check(points, name=name)
+    tree = cKDTree(points)
+    nb = knn(points, NEIGHBORS, tree=tree)
+    if normals is None:
+        normals = estimate_normals(
+            points, nb.first(min(NORMAL_NEIGHBORS, nb.k)), viewpoint=viewpoint
+        )
+    normals = np.ascontiguousarray(normals, dtype=np.float64)
+    op = laplace_beltrami(points, normals, nb, tree=tree, first=OPERATOR_NEIGHBORS)
+    grad = tangent_gradient(points, normals, nb, k=GRADIENT_NEIGHBORS)
+    edge = open_boundary(points, normals, nb)
+    ncomp, comp = connected_components(nb.first(min(OPERATOR_NEIGHBORS, nb.k)), len(points))
+    return Surface(
+        points=points,
+        normals=normals,
+        neighbors=nb,
+        tree=tree,
+        spacing=mean_spacing(nb),
+        operator=op,
+        gradient=grad,
+        edge=edge,
+        components=comp,
+        n_components=ncomp,
+    )
