@@ -1,0 +1,729 @@
+"""Point clouds: reading, writing, cleaning, normals, spacing and connectivity.
+
+A :class:`PointCloud` is an immutable value (its arrays are read-only), so it can be handed across
+threads. Everything a user can get wrong with a file raises :class:`CloudError` with one line that
+names the file and the problem.
+"""
+
+from __future__ import annotations
+
+import warnings
+import zipfile
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+from scipy import sparse
+from scipy.sparse import csgraph
+
+from teleop_vf.neighbors import Neighbors, knn
+
+__all__ = [
+    "CloudError",
+    "PointCloud",
+    "clean",
+    "connected_components",
+    "estimate_normals",
+    "local_spacing",
+    "mean_spacing",
+    "read_cloud",
+    "surface_rank_check",
+    "write_cloud_ply",
+]
+
+SUPPORTED_FORMATS = (".ply", ".pcd", ".xyz", ".npz")
+
+# Property names accepted for colours and labels, in order of preference.
+_COLOR_NAMES = (
+    ("red", "green", "blue"),
+    ("r", "g", "b"),
+    ("diffuse_red", "diffuse_green", "diffuse_blue"),
+)
+_LABEL_NAMES = ("label", "labels", "class", "scalar_label")
+
+
+class CloudError(ValueError):
+    """A point cloud that cannot be used, with one line naming the file and the problem."""
+
+
+def _readonly(array: np.ndarray) -> np.ndarray:
+    array.setflags(write=False)
+    return array
+
+
+def _owned(value: object, dtype: type) -> np.ndarray:
+    """A read-only array of ``dtype`` that nobody else can write; copies unless it already is."""
+    if (
+        isinstance(value, np.ndarray)
+        and value.dtype == dtype
+        and not value.flags.writeable
+        and value.flags.owndata  # a read-only view could still change through its base
+    ):
+        return value
+    return _readonly(np.array(value, dtype=dtype, copy=True))
+
+
+@dataclass(frozen=True)
+class PointCloud:
+    """Points with optional per-point colours and labels, and the camera position if known.
+
+    ``points`` (N, 3) float64 (may hold non-finite rows until :func:`clean`), ``colors`` (N, 3)
+    uint8, ``labels`` (N,) int64, ``viewpoint`` (3,) float64. All arrays are read-only.
+    """
+
+    points: np.ndarray
+    colors: np.ndarray | None = None
+    labels: np.ndarray | None = None
+    viewpoint: np.ndarray | None = None
+
+    def __post_init__(self) -> None:
+        points = _owned(self.points, np.float64)
+        if points.ndim != 2 or points.shape[1] != 3:
+            raise CloudError(f"PointCloud: points have shape {points.shape}, expected (N, 3)")
+        n = len(points)
+        object.__setattr__(self, "points", points)
+        if self.colors is not None:
+            colors = np.asarray(self.colors)
+            if colors.shape != (n, 3):
+                raise CloudError(f"PointCloud: colors have shape {colors.shape}, expected ({n}, 3)")
+            if colors.dtype != np.uint8:
+                if colors.dtype.kind not in "iu" or (
+                    colors.size and (colors.min() < 0 or colors.max() > 255)
+                ):
+                    raise CloudError(
+                        f"PointCloud: colors must be integers in 0..255, got {colors.dtype}"
+                    )
+            object.__setattr__(self, "colors", _owned(colors, np.uint8))
+        if self.labels is not None:
+            labels = np.asarray(self.labels)
+            if labels.shape != (n,):
+                raise CloudError(f"PointCloud: labels have shape {labels.shape}, expected ({n},)")
+            if labels.dtype.kind not in "iub":
+                raise CloudError(f"PointCloud: labels must be integers, got {labels.dtype}")
+            object.__setattr__(self, "labels", _owned(labels, np.int64))
+        if self.viewpoint is not None:
+            viewpoint = _owned(self.viewpoint, np.float64)
+            if viewpoint.shape != (3,) or not np.isfinite(viewpoint).all():
+                raise CloudError(f"PointCloud: viewpoint must be 3 finite numbers, got {viewpoint}")
+            object.__setattr__(self, "viewpoint", viewpoint)
+
+    def __len__(self) -> int:
+        return len(self.points)
+
+    def subset(self, mask_or_index: np.ndarray) -> PointCloud:
+        """The cloud restricted to a boolean mask (N,) or an integer index array, same viewpoint."""
+        selector = np.asarray(mask_or_index)
+        if selector.dtype == bool:
+            if selector.shape != (len(self),):
+                raise CloudError(
+                    f"PointCloud.subset: mask has shape {selector.shape}, expected ({len(self)},)"
+                )
+        elif selector.dtype.kind in "iu":
+            selector = selector.astype(np.int64, copy=False).reshape(-1)
+        else:
+            raise CloudError("PointCloud.subset: expected a boolean mask or integer index array")
+        return PointCloud(
+            points=self.points[selector],
+            colors=None if self.colors is None else self.colors[selector],
+            labels=None if self.labels is None else self.labels[selector],
+            viewpoint=self.viewpoint,
+        )
+
+
+# ----------------------------------------------------------------------------------------------
+# Reading and writing
+
+
+def _colors_to_uint8(colors: np.ndarray, name: str) -> np.ndarray:
+    """Colours as uint8: integers 0–255 kept, floats with max ≤ 1 scaled by 255, else rounded."""
+    colors = np.asarray(colors)
+    if colors.dtype == np.uint8:
+        return colors
+    if colors.dtype.kind == "b":
+        return colors.astype(np.uint8) * 255
+    if colors.dtype.kind not in "iuf":
+        raise CloudError(f"{name}: colours have non-numeric type {colors.dtype}")
+    values = colors.astype(np.float64)
+    if values.size == 0:
+        return values.astype(np.uint8)
+    if not np.isfinite(values).all():
+        raise CloudError(f"{name}: colours contain non-finite values")
+    if colors.dtype.kind == "f" and values.max() <= 1.0:
+        values = values * 255.0
+    if values.min() < 0 or values.max() > 255:
+        raise CloudError(
+            f"{name}: colours span {values.min():g}..{values.max():g}, expected 0..255 or 0..1"
+        )
+    return np.rint(values).astype(np.uint8)
+
+
+def _labels_to_int64(labels: np.ndarray, name: str) -> np.ndarray:
+    """Integer labels as int64; float-typed labels are accepted when every value is integral."""
+    labels = np.asarray(labels).reshape(-1)
+    if labels.dtype.kind in "iub":
+        return labels.astype(np.int64)
+    if labels.dtype.kind == "f":
+        if not np.isfinite(labels).all() or not np.array_equal(labels, np.rint(labels)):
+            raise CloudError(f"{name}: labels are not all integers")
+        return labels.astype(np.int64)
+    raise CloudError(f"{name}: labels have non-numeric type {labels.dtype}")
+
+
+def _one_line(error: BaseException) -> str:
+    text = " ".join(str(error).split())
+    return text if text else type(error).__name__
+
+
+def _finished(cloud: PointCloud, name: str) -> PointCloud:
+    """Refuse clouds that have no points or no finite point."""
+    n = len(cloud)
+    if n == 0:
+        raise CloudError(f"{name}: no points")
+    if not np.isfinite(cloud.points).all(axis=1).any():
+        raise CloudError(f"{name}: all {n} points are non-finite")
+    return cloud
+
+
+def _read_ply(path: Path, name: str) -> PointCloud:
+    from plyfile import PlyData
+
+    try:
+        with open(path, "rb") as stream:
+            if stream.read(3) != b"ply":
+                raise CloudError(f"{name}: not a PLY file (it does not start with 'ply')")
+            stream.seek(0)
+            data = PlyData.read(stream, mmap=False)
+    except CloudError:
+        raise
+    except Exception as error:  # plyfile raises many types for corrupt input
+        raise CloudError(f"{name}: not a readable PLY file ({_one_line(error)})") from None
+    if "vertex" not in data:
+        raise CloudError(f"{name}: PLY file has no 'vertex' element")
+    vertex = data["vertex"].data
+    fields = vertex.dtype.names or ()
+    missing = [axis for axis in "xyz" if axis not in fields]
+    if missing:
+        raise CloudError(f"{name}: PLY vertices lack the {'/'.join(missing)} coordinate")
+    points = np.column_stack([np.asarray(vertex[axis], dtype=np.float64) for axis in "xyz"])
+    colors = None
+    for channels in _COLOR_NAMES:
+        if all(channel in fields for channel in channels):
+            colors = _colors_to_uint8(np.column_stack([vertex[c] for c in channels]), name)
+            break
+    labels = None
+    for label_name in _LABEL_NAMES:
+        if label_name in fields:
+            labels = _labels_to_int64(vertex[label_name], name)
+            break
+    viewpoint = None
+    for comment in list(data.comments) + list(data.obj_info):
+        words = comment.split()
+        if len(words) == 4 and words[0].lower() == "viewpoint":
+            try:
+                viewpoint = np.array([float(w) for w in words[1:]])
+            except ValueError:
+                raise CloudError(f"{name}: malformed comment '{comment}'") from None
+    return _finished(PointCloud(points, colors, labels, viewpoint), name)
+
+
+def _pcd_header_words(path: Path) -> list[list[bytes]]:
+    with open(path, "rb") as stream:
+        return [raw.split() for raw in stream.read(4096).split(b"\n")]
+
+
+def _pcd_viewpoint(path: Path) -> np.ndarray | None:
+    """The translation of a PCD header's VIEWPOINT, unless it is the default origin."""
+    for words in _pcd_header_words(path):
+        if words[:1] == [b"DATA"]:
+            break
+        if words[:1] == [b"VIEWPOINT"] and len(words) >= 4:
+            try:
+                translation = np.array([float(w) for w in words[1:4]])
+            except ValueError:
+                return None
+            return translation if np.any(translation != 0) else None
+    return None
+
+
+def _read_pcd(path: Path, name: str) -> PointCloud:
+    import open3d as o3d
+
+    try:
+        with o3d.utility.VerbosityContextManager(o3d.utility.VerbosityLevel.Error):
+            cloud = o3d.t.io.read_point_cloud(
+                str(path), remove_nan_points=False, remove_infinite_points=False
+            )
+    except Exception as error:
+        raise CloudError(f"{name}: not a readable PCD file ({_one_line(error)})") from None
+    attributes = cloud.point
+    if "positions" not in attributes or len(attributes["positions"]) == 0:
+        header = _pcd_header_words(path)
+        if any(words[:2] == [b"POINTS", b"0"] for words in header):
+            raise CloudError(f"{name}: no points")
+        if not any(words[:1] == [b"FIELDS"] for words in header):
+            raise CloudError(f"{name}: not a PCD file (no FIELDS line in its header)")
+        raise CloudError(f"{name}: not a readable PCD file (open3d could not parse it)")
+    points = attributes["positions"].numpy().astype(np.float64)
+    colors = None
+    if "colors" in attributes:
+        colors = _colors_to_uint8(attributes["colors"].numpy(), name)
+    labels = None
+    for label_name in _LABEL_NAMES:
+        if label_name in attributes:
+            labels = _labels_to_int64(attributes[label_name].numpy(), name)
+            break
+    return _finished(PointCloud(points, colors, labels, _pcd_viewpoint(path)), name)
+
+
+def _read_xyz(path: Path, name: str) -> PointCloud:
+    try:
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", UserWarning)  # "input contained no data"
+            table = np.loadtxt(path, comments="#", dtype=np.float64, ndmin=2, encoding="utf-8")
+    except UnicodeDecodeError:
+        raise CloudError(f"{name}: not a readable XYZ file (not UTF-8 text)") from None
+    except ValueError as error:
+        reason = _one_line(error).split("; use `usecols`")[0]  # numpy's hint does not apply
+        raise CloudError(f"{name}: not a readable XYZ file ({reason})") from None
+    if table.size == 0:
+        raise CloudError(f"{name}: no points")
+    if table.shape[1] not in (3, 6):
+        raise CloudError(
+            f"{name}: XYZ rows have {table.shape[1]} columns, expected 3 (x y z) or 6 (x y z r g b)"
+        )
+    colors = None
+    if table.shape[1] == 6:
+        colors = _colors_to_uint8(table[:, 3:], name)  # 0..255 as written, or 0..1 floats
+    return _finished(PointCloud(table[:, :3], colors), name)
+
+
+def _read_npz(path: Path, name: str) -> PointCloud:
+    with open(path, "rb") as stream:
+        if stream.read(4) != b"PK\x03\x04":
+            raise CloudError(f"{name}: not an NPZ file (not a zip archive)")
+    try:
+        archive = np.load(path, allow_pickle=False)
+    except (OSError, ValueError, EOFError, zipfile.BadZipFile) as error:
+        raise CloudError(f"{name}: not a readable NPZ file ({_one_line(error)})") from None
+    with archive:
+        try:
+            arrays = {key: archive[key] for key in archive.files}
+        except (OSError, ValueError, EOFError, zipfile.BadZipFile) as error:
+            raise CloudError(f"{name}: corrupt NPZ archive ({_one_line(error)})") from None
+    if "points" not in arrays:
+        found = ", ".join(sorted(arrays)) or "nothing"
+        raise CloudError(f"{name}: no 'points' array (found {found})")
+    points = arrays["points"]
+    if points.ndim != 2 or points.shape[1] != 3 or points.dtype.kind not in "iuf":
+        raise CloudError(f"{name}: 'points' has shape {points.shape}, expected (N, 3) numbers")
+    n = len(points)
+    colors = arrays.get("colors")
+    if colors is not None:
+        if colors.shape != (n, 3):
+            raise CloudError(f"{name}: 'colors' has shape {colors.shape}, expected ({n}, 3)")
+        colors = _colors_to_uint8(colors, name)
+    labels = arrays.get("labels")
+    if labels is not None:
+        if labels.shape not in ((n,), (n, 1)):
+            raise CloudError(f"{name}: 'labels' has shape {labels.shape}, expected ({n},)")
+        labels = _labels_to_int64(labels, name)
+    viewpoint = arrays.get("viewpoint")
+    if viewpoint is not None:
+        viewpoint = np.asarray(viewpoint, dtype=np.float64).reshape(-1)
+        if viewpoint.shape != (3,) or not np.isfinite(viewpoint).all():
+            raise CloudError(f"{name}: 'viewpoint' must be 3 finite numbers")
+    return _finished(PointCloud(points, colors, labels, viewpoint), name)
+
+
+_READERS = {".ply": _read_ply, ".pcd": _read_pcd, ".xyz": _read_xyz, ".npz": _read_npz}
+
+
+def read_cloud(path: str | Path) -> PointCloud:
+    """Read a point cloud from PLY (ASCII or binary), PCD, XYZ text or NPZ, chosen by extension.
+
+    Non-finite rows are kept (see :func:`clean`); a file without points, or without a single
+    finite point, is refused.
+    """
+    path = Path(path)
+    name = str(path)
+    if not path.exists():
+        raise CloudError(f"{name}: no such file")
+    if path.is_dir():
+        raise CloudError(f"{name}: is a directory, not a cloud file")
+    suffix = path.suffix.lower()
+    reader = _READERS.get(suffix)
+    if reader is None:
+        shown = suffix if suffix else "(no extension)"
+        raise CloudError(
+            f"{name}: unsupported cloud format '{shown}' (use .ply, .pcd, .xyz or .npz)"
+        )
+    try:
+        if path.stat().st_size == 0:
+            raise CloudError(f"{name}: empty file, no points")
+        return reader(path, name)
+    except PermissionError:
+        raise CloudError(f"{name}: permission denied") from None
+    except OSError as error:
+        raise CloudError(f"{name}: cannot read ({_one_line(error)})") from None
+
+
+def _ply_scalar(values: np.ndarray, prop: str, double: bool) -> tuple[np.ndarray, str]:
+    """A PLY-compatible scalar column: float → f4 (f8 if double), bool/uint8 → u1, ints → i4."""
+    kind = values.dtype.kind
+    if kind == "b" or values.dtype == np.uint8:
+        return values.astype(np.uint8), "u1"
+    if kind in "iu":
+        if values.size and (values.min() < -(2**31) or values.max() > 2**31 - 1):
+            raise CloudError(f"write_cloud_ply: property '{prop}' does not fit in int32")
+        return values.astype(np.int32), "i4"
+    if kind == "f":
+        return (values.astype(np.float64), "f8") if double else (values.astype(np.float32), "f4")
+    raise CloudError(f"write_cloud_ply: property '{prop}' has unsupported type {values.dtype}")
+
+
+def write_cloud_ply(
+    path: str | Path,
+    points: np.ndarray,
+    *,
+    viewpoint: np.ndarray | None = None,
+    double: bool = False,
+    **vertex_properties: np.ndarray | None,
+) -> None:
+    """Write a binary little-endian PLY with per-vertex properties, for MeshLab or CloudCompare.
+
+    Each property is (N,) — float, int, uint8 or bool (stored as uchar) — or (N, 3), split into
+    ``<name>_x/_y/_z``; ``colors`` becomes ``red/green/blue`` uchar. ``None`` values are skipped.
+    Coordinates and floats are float32 unless ``double``. ``viewpoint`` is kept as a
+    ``comment viewpoint x y z`` line, which :func:`read_cloud` understands.
+    """
+    from plyfile import PlyData, PlyElement
+
+    points = np.asarray(points, dtype=np.float64)
+    if points.ndim != 2 or points.shape[1] != 3:
+        raise CloudError(f"write_cloud_ply: points have shape {points.shape}, expected (N, 3)")
+    n = len(points)
+    coord = "f8" if double else "f4"
+    columns: list[tuple[str, np.ndarray, str]] = [
+        (axis, points[:, i].astype(coord), coord) for i, axis in enumerate("xyz")
+    ]
+    for prop, value in vertex_properties.items():
+        if value is None:
+            continue
+        value = np.asarray(value)
+        if value.ndim == 0 or len(value) != n:
+            raise CloudError(f"write_cloud_ply: property '{prop}' does not have {n} rows")
+        if prop == "colors":
+            if value.shape != (n, 3):
+                raise CloudError(f"write_cloud_ply: colors have shape {value.shape}, need ({n}, 3)")
+            rgb = _colors_to_uint8(value, "write_cloud_ply")
+            columns += [(c, rgb[:, i], "u1") for i, c in enumerate(("red", "green", "blue"))]
+        elif value.shape == (n,):
+            columns.append((prop, *_ply_scalar(value, prop, double)))
+        elif value.shape == (n, 3):
+            for i, axis in enumerate("xyz"):
+                columns.append((f"{prop}_{axis}", *_ply_scalar(value[:, i], prop, double)))
+        else:
+            raise CloudError(
+                f"write_cloud_ply: property '{prop}' has shape {value.shape}, need ({n},) or ({n}, 3)"
+            )
+    names = [column[0] for column in columns]
+    if len(set(names)) != len(names):
+        raise CloudError(f"write_cloud_ply: duplicate property names in {names}")
+    table = np.empty(n, dtype=[(col, "<" + dtype) for col, _, dtype in columns])
+    for col, values, _ in columns:
+        table[col] = values
+    comments = []
+    if viewpoint is not None:
+        vp = np.asarray(viewpoint, dtype=np.float64).reshape(-1)
+        if vp.shape != (3,) or not np.isfinite(vp).all():
+            raise CloudError("write_cloud_ply: viewpoint must be 3 finite numbers")
+        comments.append("viewpoint " + " ".join(repr(float(v)) for v in vp))
+    element = PlyElement.describe(table, "vertex")
+    PlyData([element], text=False, byte_order="<", comments=comments).write(str(path))
+
+
+# ----------------------------------------------------------------------------------------------
+# Cleaning
+
+
+def _unique_rows_first(rows: np.ndarray) -> np.ndarray:
+    """Indices of the first occurrence of each distinct row, in input order."""
+    _, first = np.unique(rows, axis=0, return_index=True)
+    return np.sort(first)
+
+
+def _voxel_groups(points: np.ndarray, voxel_size: float) -> tuple[np.ndarray, int]:
+    """The voxel number (0..V-1) of each point on a grid of cubes of side ``voxel_size``."""
+    cells = np.floor((points - points.min(axis=0)) / voxel_size).astype(np.int64)
+    extent = cells.max(axis=0) + 1
+    if float(extent[0]) * float(extent[1]) * float(extent[2]) < 2.0**62:
+        key = cells[:, 0] + extent[0] * (cells[:, 1] + extent[1] * cells[:, 2])
+        _, group = np.unique(key, return_inverse=True)
+    else:
+        _, group = np.unique(cells, axis=0, return_inverse=True)
+    group = group.reshape(-1)
+    return group, int(group.max()) + 1
+
+
+def _first_per_group(group: np.ndarray, *order_keys: np.ndarray) -> np.ndarray:
+    """For each group, the index of the element that sorts first by ``order_keys`` (primary last)."""
+    order = np.lexsort((*order_keys, group))
+    starts = np.flatnonzero(np.r_[True, group[order][1:] != group[order][:-1]])
+    return order[starts]
+
+
+def _majority(group: np.ndarray, n_groups: int, labels: np.ndarray) -> np.ndarray:
+    """The most frequent label of each group; ties go to the smallest label."""
+    values, code = np.unique(labels, return_inverse=True)
+    key = group.astype(np.int64) * len(values) + code.reshape(-1)
+    pairs, counts = np.unique(key, return_counts=True)
+    pair_group = pairs // len(values)
+    pair_code = pairs % len(values)
+    best = _first_per_group(pair_group, pair_code, -counts)
+    result = np.empty(n_groups, dtype=np.int64)
+    result[pair_group[best]] = values[pair_code[best]]
+    return result
+
+
+def _voxel_downsample(cloud: PointCloud, voxel_size: float) -> tuple[PointCloud, np.ndarray]:
+    points = cloud.points
+    group, n_groups = _voxel_groups(points, voxel_size)
+    counts = np.bincount(group, minlength=n_groups).astype(np.float64)
+    means = np.column_stack(
+        [np.bincount(group, weights=points[:, i], minlength=n_groups) / counts for i in range(3)]
+    )
+    # The representative is the input point closest to its voxel's mean.
+    offset = np.einsum("ij,ij->i", points - means[group], points - means[group])
+    representative = _first_per_group(group, offset)
+    colors = None
+    if cloud.colors is not None:
+        channels = cloud.colors.astype(np.float64)
+        colors = np.column_stack(
+            [
+                np.bincount(group, weights=channels[:, i], minlength=n_groups) / counts
+                for i in range(3)
+            ]
+        )
+        colors = np.clip(np.rint(colors), 0, 255).astype(np.uint8)
+    labels = None if cloud.labels is None else _majority(group, n_groups, cloud.labels)
+    return PointCloud(means, colors, labels, cloud.viewpoint), representative
+
+
+def _statistical_inliers(points: np.ndarray, k: int, std_ratio: float) -> np.ndarray:
+    """Mask of points whose mean distance to their ``k`` nearest is ≤ mean + std_ratio·std."""
+    if len(points) < 2:
+        return np.ones(len(points), dtype=bool)
+    mean_distance = knn(points, k).distance.mean(axis=1)
+    threshold = mean_distance.mean() + std_ratio * mean_distance.std()
+    return mean_distance <= threshold
+
+
+def clean(
+    cloud: PointCloud,
+    *,
+    voxel_size: float | None = None,
+    outlier_neighbors: int | None = None,
+    outlier_std_ratio: float = 2.0,
+) -> tuple[PointCloud, np.ndarray]:
+    """Drop non-finite and duplicate points, then optionally voxel-downsample and drop outliers.
+
+    Duplicates keep their first occurrence. A voxel becomes the mean of its points (colours
+    averaged, labels by majority). Statistical outlier removal drops points whose mean distance to
+    their ``outlier_neighbors`` nearest exceeds the cloud's mean of that by ``outlier_std_ratio``
+    standard deviations. Returns the cleaned cloud and, for each of its points, the index of the
+    input point it comes from (for a voxel: the input point nearest to the voxel's mean).
+    """
+    if voxel_size is not None and not (np.isfinite(voxel_size) and voxel_size > 0):
+        raise CloudError(f"clean: voxel_size must be a positive number, got {voxel_size}")
+    if outlier_neighbors is not None and outlier_neighbors < 1:
+        raise CloudError(f"clean: outlier_neighbors must be at least 1, got {outlier_neighbors}")
+    n = len(cloud)
+    if n == 0:
+        raise CloudError("cloud: no points")
+    finite = np.flatnonzero(np.isfinite(cloud.points).all(axis=1))
+    if len(finite) == 0:
+        raise CloudError(f"cloud: all {n} points are non-finite")
+    index = finite[_unique_rows_first(cloud.points[finite])]
+    result = cloud.subset(index)
+    if voxel_size is not None:
+        result, representative = _voxel_downsample(result, float(voxel_size))
+        index = index[representative]
+    if outlier_neighbors is not None:
+        keep = _statistical_inliers(result.points, int(outlier_neighbors), outlier_std_ratio)
+        result = result.subset(keep)
+        index = index[keep]
+    return result, index
+
+
+# ----------------------------------------------------------------------------------------------
+# Geometry on the kNN graph
+
+
+def surface_rank_check(points: np.ndarray, *, name: str = "cloud") -> None:
+    """Refuse clouds that cannot carry a surface: fewer than 4 points, or all on one line.
+
+    Non-finite rows are ignored. Exactly planar clouds pass.
+    """
+    points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    points = points[np.isfinite(points).all(axis=1)]
+    if len(points) < 4:
+        raise CloudError(f"{name}: {len(points)} finite points, fewer than 4 points: no surface")
+    singular = np.linalg.svd(points - points.mean(axis=0), compute_uv=False)
+    if singular[0] == 0:
+        raise CloudError(f"{name}: all {len(points)} points coincide: no surface")
+    if singular[1] < 1e-9 * singular[0]:
+        raise CloudError(f"{name}: points lie on a line: no surface")
+
+
+def local_spacing(neighbors: Neighbors, k: int = 6) -> np.ndarray:
+    """Per point, the mean distance to its ``k`` nearest neighbours (N,)."""
+    return neighbors.first(k).distance.mean(axis=1)
+
+
+def mean_spacing(neighbors: Neighbors, k: int = 6) -> float:
+    """h: the mean distance between neighbouring points (over each point's ``k`` nearest).
+
+    This is the h of the diffusion time t_D = h² recommended for the heat method.
+    """
+    return float(neighbors.first(k).distance.mean())
+
+
+def _knn_edges(neighbors: Neighbors) -> tuple[np.ndarray, np.ndarray]:
+    n, k = neighbors.index.shape
+    return np.repeat(np.arange(n, dtype=np.int64), k), neighbors.index.reshape(-1)
+
+
+def connected_components(
+    neighbors: Neighbors, n: int, *, max_edge_factor: float | None = 3.0
+) -> tuple[int, np.ndarray]:
+    """Components of the symmetric kNN graph, numbered by decreasing size (0 is the largest).
+
+    An edge longer than ``max_edge_factor`` times the larger local spacing (mean distance to the 6
+    nearest) of its two endpoints is cut, so pieces of a scan that kNN bridges stay apart.
+    """
+    if neighbors.index.shape[0] != n:
+        raise CloudError(
+            f"connected_components: {neighbors.index.shape[0]} neighbour rows, not {n}"
+        )
+    rows, cols = _knn_edges(neighbors)
+    if max_edge_factor is not None:
+        spacing = local_spacing(neighbors, min(6, neighbors.k))
+        limit = max_edge_factor * np.maximum(spacing[rows], spacing[cols])
+        keep = neighbors.distance.reshape(-1) <= limit
+        rows, cols = rows[keep], cols[keep]
+    graph = sparse.coo_matrix((np.ones(len(rows), dtype=np.int8), (rows, cols)), shape=(n, n))
+    count, labels = csgraph.connected_components(graph.tocsr(), directed=False)
+    sizes = np.bincount(labels, minlength=count)
+    rank = np.empty(count, dtype=np.int64)
+    rank[np.argsort(-sizes, kind="stable")] = np.arange(count)
+    return int(count), rank[labels]
+
+
+def _pca_normals(points: np.ndarray, index: np.ndarray, chunk: int = 16384) -> np.ndarray:
+    """Unit normals: smallest-eigenvalue eigenvector of each point's neighbourhood covariance."""
+    n = len(points)
+    normals = np.empty((n, 3))
+    for start in range(0, n, chunk):  # cache-sized batches, not a per-point loop
+        stop = min(start + chunk, n)
+        hood = np.concatenate([np.arange(start, stop)[:, None], index[start:stop]], axis=1)
+        local = points[hood]
+        local -= local.mean(axis=1, keepdims=True)
+        covariance = np.matmul(local.transpose(0, 2, 1), local)  # batched einsum nki,nkj->nij
+        _, vectors = np.linalg.eigh(covariance)
+        normals[start:stop] = vectors[:, :, 0]
+    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+    return normals
+
+
+def _tree_signs(parent: np.ndarray, edge_sign: np.ndarray) -> np.ndarray:
+    """Product of edge signs from each node to its root, by pointer doubling (no per-node loop).
+
+    ``parent[root] == root`` and ``edge_sign[root] == 1``.
+    """
+    pointer = parent.copy()
+    sign = edge_sign.copy()
+    while True:
+        grand = pointer[pointer]
+        if np.array_equal(grand, pointer):
+            return sign
+        sign = sign * sign[pointer]
+        pointer = grand
+
+
+def _orient_by_propagation(
+    points: np.ndarray, normals: np.ndarray, neighbors: Neighbors
+) -> np.ndarray:
+    n = len(points)
+    rows, cols = _knn_edges(neighbors)
+    alignment = np.abs(np.einsum("ij,ij->i", normals[rows], normals[cols]))
+    # Hoppe's 1 − |n_i·n_j|, plus how far the edge leaves the tangent planes: an edge across a
+    # thin part (the two sides of the bunny's ear) has parallel normals but runs along them.
+    offset = points[cols] - points[rows]
+    offset /= np.maximum(np.linalg.norm(offset, axis=1, keepdims=True), np.finfo(float).tiny)
+    leaving = 0.5 * (
+        np.abs(np.einsum("ij,ij->i", normals[rows], offset))
+        + np.abs(np.einsum("ij,ij->i", normals[cols], offset))
+    )
+    weight = 1.0 - np.minimum(alignment, 1.0) + leaving + 1e-6
+    # Each undirected edge once, in the upper triangle; the MST reads the graph as undirected.
+    # Mutual neighbours give an edge twice with identical weights: the imaginary part counts the
+    # copies that the CSR conversion sums, and the sum is divided by it.
+    low, high = np.minimum(rows, cols), np.maximum(rows, cols)
+    summed = sparse.csr_matrix((weight + 1j, (low, high)), shape=(n, n))
+    graph = sparse.csr_matrix(
+        (summed.data.real / summed.data.imag, summed.indices, summed.indptr), shape=(n, n)
+    )
+    tree = csgraph.minimum_spanning_tree(graph)
+    count, component = csgraph.connected_components(tree, directed=False)
+    # One root per component, tied to a virtual super-root so a single BFS covers the forest.
+    _, roots = np.unique(component, return_index=True)
+    tree = sparse.coo_matrix(tree)
+    super_rows = np.concatenate([tree.row, np.full(count, n)])
+    super_cols = np.concatenate([tree.col, roots])
+    forest = sparse.csr_matrix(
+        (np.ones(len(super_rows)), (super_rows, super_cols)), shape=(n + 1, n + 1)
+    )
+    _, predecessor = csgraph.breadth_first_order(
+        forest, n, directed=False, return_predecessors=True
+    )
+    parent = predecessor[:n].astype(np.int64)
+    parent[roots] = roots
+    edge_sign = np.where(np.einsum("ij,ij->i", normals, normals[parent]) < 0, -1.0, 1.0)
+    normals = normals * _tree_signs(parent, edge_sign)[:, None]
+    # Per component, the global sign that makes most normals point away from its centroid.
+    sizes = np.bincount(component, minlength=count).astype(np.float64)
+    centroid = (
+        np.column_stack(
+            [np.bincount(component, weights=points[:, i], minlength=count) for i in range(3)]
+        )
+        / sizes[:, None]
+    )
+    outward = np.sign(np.einsum("ij,ij->i", normals, points - centroid[component]))
+    votes = np.bincount(component, weights=outward, minlength=count)
+    flip = np.where(votes < 0, -1.0, 1.0)
+    return normals * flip[component][:, None]
+
+
+def estimate_normals(
+    points: np.ndarray, neighbors: Neighbors, *, viewpoint: np.ndarray | None = None
+) -> np.ndarray:
+    """Unit normals (N, 3) by PCA over each point and its neighbours, consistently oriented.
+
+    With a ``viewpoint`` (camera position) each normal faces it. Without, signs are propagated
+    along a minimum spanning tree of the symmetric kNN graph weighted by 1 − |n_i·n_j| plus the
+    mean |n·e| of the edge direction e (so the tree avoids edges that cross thin parts), and each
+    connected component is then turned so that most of its normals point away from its centroid.
+    """
+    points = np.asarray(points, dtype=np.float64)
+    if neighbors.index.shape[0] != len(points):
+        raise CloudError(
+            f"estimate_normals: {len(points)} points but {neighbors.index.shape[0]} neighbour rows"
+        )
+    if neighbors.k < 2:
+        raise CloudError("estimate_normals: needs at least 2 neighbours per point")
+    normals = _pca_normals(points, neighbors.index)
+    if viewpoint is not None:
+        viewpoint = np.asarray(viewpoint, dtype=np.float64).reshape(3)
+        facing = np.einsum("ij,ij->i", normals, viewpoint - points)
+        return normals * np.where(facing < 0, -1.0, 1.0)[:, None]
+    return _orient_by_propagation(points, normals, neighbors)
