@@ -15,11 +15,11 @@ from .operators import LaplaceBeltrami, TangentGradient, laplace_beltrami, tange
 from .regions import OpenBoundary, open_boundary
 
 #: Neighbours queried once per cloud: PCL's boundary criterion needs about 30 on irregular
-#: samples; normals use the first 16, the gradient the first 8.
+#: samples; normals and the gradient use the first 16 (more are steadier on noisy scans).
 NEIGHBORS = 30
 NORMAL_NEIGHBORS = 16
 OPERATOR_NEIGHBORS = 16
-GRADIENT_NEIGHBORS = 8
+GRADIENT_NEIGHBORS = 16
 
 
 @dataclass(frozen=True)

@@ -1,0 +1,114 @@
+"""Figures of fields on a cloud (PNG, matplotlib's Agg backend): the three panels of the paper's
+Figure 1 — segmented cloud with boundaries, a diffused behaviour, a flow with agent paths.
+
+Clouds are drawn as seen from a viewpoint (an orthographic view along the viewing direction),
+far points first so near ones cover them.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+REGION_COLORS = ["#bdbdbd", "#00bcd4", "#e91e63", "#ff9800", "#4caf50", "#9c27b0"]
+
+
+def _view_basis(points: np.ndarray, viewpoint: np.ndarray | None) -> np.ndarray:
+    """Rows: image-right, image-up, toward-viewer."""
+    c = points.mean(axis=0)
+    v = (
+        np.asarray(viewpoint, dtype=np.float64)
+        if viewpoint is not None
+        else c + np.array([0.0, 0.0, 1.0])
+    )
+    back = (v - c) / np.linalg.norm(v - c)
+    up_hint = np.array([0.0, 1.0, 0.0]) if abs(back[1]) < 0.9 else np.array([0.0, 0.0, 1.0])
+    right = np.cross(up_hint, back)
+    right /= np.linalg.norm(right)
+    up = np.cross(back, right)
+    return np.stack([right, up, back])
+
+
+def _project(points: np.ndarray, basis: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    q = points @ basis.T
+    return q[:, :2], q[:, 2]
+
+
+def _axes(ax, title: str) -> None:
+    ax.set_title(title, fontsize=10)
+    ax.set_aspect("equal")
+    ax.set_xticks([])
+    ax.set_yticks([])
+
+
+def figure_one(
+    path: str | Path,
+    points: np.ndarray,
+    region: np.ndarray,
+    boundary: np.ndarray,
+    names: list[str],
+    value: np.ndarray,
+    value_label: str,
+    flow: np.ndarray,
+    paths: np.ndarray | None,
+    viewpoint: np.ndarray | None = None,
+    flow_region: np.ndarray | None = None,
+) -> Path:
+    """The paper's Figure 1: (a) regions and boundaries, (b) a behaviour field, (c) the flow
+    with agent paths (steps, m, 3)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    basis = _view_basis(points, viewpoint)
+    xy, depth = _project(points, basis)
+    order = np.argsort(depth)
+    fig, axes = plt.subplots(1, 3, figsize=(15, 5.2), constrained_layout=True)
+
+    ax = axes[0]
+    colors = np.array(REGION_COLORS)[np.minimum(region, len(REGION_COLORS) - 1)]
+    ax.scatter(xy[order, 0], xy[order, 1], c=colors[order], s=3, linewidths=0)
+    b = order[boundary[order]]
+    ax.scatter(xy[b, 0], xy[b, 1], c="#1a237e", s=4, linewidths=0)
+    for r, name in enumerate(["Ω0 free", *names]):
+        ax.scatter([], [], c=REGION_COLORS[min(r, len(REGION_COLORS) - 1)], label=name)
+    ax.scatter([], [], c="#1a237e", label="boundaries ∂Ω")
+    ax.legend(loc="lower left", fontsize=8, markerscale=2)
+    _axes(ax, "(a) segmented cloud and boundaries")
+
+    ax = axes[1]
+    sc = ax.scatter(xy[order, 0], xy[order, 1], c=value[order], s=3, cmap="viridis", linewidths=0)
+    fig.colorbar(sc, ax=ax, shrink=0.8, label=value_label)
+    _axes(ax, f"(b) diffused {value_label}")
+
+    ax = axes[2]
+    fr = region if flow_region is None else flow_region
+    colors = np.array(REGION_COLORS)[np.minimum(fr, len(REGION_COLORS) - 1)]
+    ax.scatter(xy[order, 0], xy[order, 1], c=colors[order], s=3, linewidths=0, alpha=0.6)
+    facing = (points @ basis[2]) >= np.median(depth) - 10
+    pick = np.flatnonzero(facing)[:: max(1, len(points) // 700)]
+    fxy = flow[pick] @ basis[:2].T
+    scale = 0.02 * np.ptp(xy[:, 0])
+    ax.quiver(
+        xy[pick, 0],
+        xy[pick, 1],
+        fxy[:, 0] * scale,
+        fxy[:, 1] * scale,
+        angles="xy",
+        scale_units="xy",
+        scale=1,
+        width=0.002,
+        color="#37474f",
+    )
+    if paths is not None and len(paths):
+        for a in range(paths.shape[1]):
+            pxy, _ = _project(paths[:, a], basis)
+            ax.plot(pxy[:, 0], pxy[:, 1], color="black", lw=1.0)
+            ax.plot(pxy[0, 0], pxy[0, 1], "o", color="black", ms=3)
+    _axes(ax, "(c) guidance flow and agent paths")
+    p = Path(path)
+    fig.savefig(p, dpi=110)
+    plt.close(fig)
+    return p

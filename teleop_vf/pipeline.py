@@ -1,0 +1,164 @@
+"""From a cloud and a field specification to a computed fixture field, and its export.
+
+cleaning → surface (normals, spacing, operators, open boundary) → regions and boundaries →
+field (behaviour or guidance) → per-point values, gradients and flow.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from .cloud import CloudError, PointCloud, clean, write_cloud_ply
+from .diffusion import SolverCache
+from .fields import BehaviourField, GuidanceField, behaviour_field, guidance_field
+from .regions import Segmentation, region_boundaries, segment
+from .spec import FieldSpec
+from .surface import Surface, build_surface
+
+
+@dataclass(frozen=True)
+class FieldResult:
+    """A computed field on a cleaned cloud: everything a controller or a file needs.
+
+    ``source_index`` maps each point back to the input cloud. Exactly one of ``behaviour`` and
+    ``guidance`` is set, by the spec's field kind.
+    """
+
+    spec: FieldSpec
+    cloud: PointCloud
+    source_index: np.ndarray
+    surface: Surface
+    segmentation: Segmentation
+    boundary: np.ndarray  # (N,) bool: points next to another region (∂Ωi, Ω0 included)
+    behaviour: BehaviourField | None
+    guidance: GuidanceField | None
+
+    @property
+    def value(self) -> np.ndarray:
+        """The behaviour field, or the target potential for guidance."""
+        if self.behaviour is not None:
+            return self.behaviour.value
+        assert self.guidance is not None
+        return self.guidance.target_potential
+
+    @property
+    def gradient(self) -> np.ndarray:
+        if self.behaviour is not None:
+            return self.behaviour.gradient
+        assert self.guidance is not None
+        return self.guidance.gradient
+
+    @property
+    def flow(self) -> np.ndarray | None:
+        return None if self.guidance is None else self.guidance.flow
+
+
+def compute_field(
+    cloud: PointCloud, spec: FieldSpec, *, cache: SolverCache | None = None, name: str = "cloud"
+) -> FieldResult:
+    """Run the whole pipeline of the spec on a cloud."""
+    cleaned, index = clean(
+        cloud,
+        voxel_size=spec.cleaning.voxel_size,
+        outlier_neighbors=spec.cleaning.outlier_neighbors,
+        outlier_std_ratio=spec.cleaning.outlier_std_ratio,
+    )
+    viewpoint = spec.viewpoint if spec.viewpoint is not None else cleaned.viewpoint
+    surface = build_surface(cleaned.points, viewpoint=viewpoint, name=name)
+    seg = segment(cleaned, [(r.name, r.select) for r in spec.regions])
+    cache = cache if cache is not None else SolverCache()
+    behaviour = guidance = None
+    if spec.field == "guidance":
+        guidance = guidance_field(
+            surface, seg, spec.roles, heat_time_factor=spec.heat_time_factor, cache=cache
+        )
+    else:
+        behaviour = behaviour_field(
+            surface,
+            seg,
+            spec.values,
+            method=spec.field,
+            heat_time_factor=spec.heat_time_factor,
+            fallback=spec.fallback,
+            cache=cache,
+        )
+    return FieldResult(
+        spec=spec,
+        cloud=cleaned,
+        source_index=index,
+        surface=surface,
+        segmentation=seg,
+        boundary=region_boundaries(seg.region, surface.operator.weights),
+        behaviour=behaviour,
+        guidance=guidance,
+    )
+
+
+def result_arrays(result: FieldResult) -> dict[str, np.ndarray]:
+    """The per-point arrays of a result, by name (the NPZ and PLY layout of the README)."""
+    s = result.surface
+    out: dict[str, np.ndarray] = {
+        "points": s.points,
+        "normals": s.normals,
+        "region": result.segmentation.region,
+        "boundary": result.boundary,
+        "open_boundary": s.edge.mask,
+        "value": result.value,
+        "gradient": result.gradient,
+        "source_index": result.source_index,
+    }
+    if result.cloud.colors is not None:
+        out["colors"] = np.asarray(result.cloud.colors)
+    if result.guidance is not None:
+        g = result.guidance
+        out["flow"] = g.flow
+        out["flow_strength"] = g.strength
+        out["target_log_potential"] = np.where(
+            np.isfinite(g.target_log_potential), g.target_log_potential, np.nan
+        )
+        out["obstacle_potential"] = g.obstacle_potential
+        out["unreached"] = g.unreached
+    if result.behaviour is not None:
+        out["unconstrained"] = result.behaviour.unconstrained
+    return out
+
+
+def value_colors(value: np.ndarray) -> np.ndarray:
+    """Viridis-like colours (uint8) for a scalar field, for viewers that show vertex colours."""
+    v = np.asarray(value, dtype=np.float64)
+    finite = np.isfinite(v)
+    lo, hi = (np.min(v[finite]), np.max(v[finite])) if finite.any() else (0.0, 1.0)
+    t = np.clip((v - lo) / (hi - lo if hi > lo else 1.0), 0, 1)
+    t = np.where(finite, t, 0.0)
+    # Piecewise-linear viridis: dark purple → teal → yellow.
+    stops = np.array([[68, 1, 84], [59, 82, 139], [33, 145, 140], [94, 201, 98], [253, 231, 37]])
+    x = t * (len(stops) - 1)
+    i = np.minimum(x.astype(int), len(stops) - 2)
+    f = (x - i)[:, None]
+    return np.round(stops[i] * (1 - f) + stops[i + 1] * f).astype(np.uint8)
+
+
+def write_result(result: FieldResult, path: str | Path) -> Path:
+    """Write a result as .npz (arrays by name) or .ply (vertex properties, coloured by value)."""
+    p = Path(path)
+    arrays = result_arrays(result)
+    suffix = p.suffix.lower()
+    if suffix not in (".npz", ".ply"):
+        raise CloudError(f"{p}: unsupported output format '{p.suffix}' (use .npz or .ply)")
+    if p.parent and not p.parent.exists():
+        raise CloudError(f"{p}: the folder {p.parent} does not exist")
+    if suffix == ".npz":
+        np.savez_compressed(p, **arrays)
+    else:
+        props = {k: v for k, v in arrays.items() if k not in ("points", "colors")}
+        props["region"] = props["region"].astype(np.int32)
+        props["source_index"] = props["source_index"].astype(np.int32)
+        if "target_log_potential" in props:
+            props["target_log_potential"] = np.nan_to_num(
+                props["target_log_potential"], nan=-3.0e38
+            )
+        write_cloud_ply(p, arrays["points"], colors=value_colors(arrays["value"]), **props)
+    return p

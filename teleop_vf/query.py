@@ -1,0 +1,204 @@
+"""Query a computed field at any 3-D point near the surface: the nearest surface point, normal,
+region, values, gradient and flow, interpolated between the nearest cloud points.
+
+A controller asks one point per control step, so single queries go through a uniform grid and a
+compiled search (a few microseconds, where a kd-tree costs more than that in call overhead
+alone); batches go through the kd-tree on all cores.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import TYPE_CHECKING
+
+import numba
+import numpy as np
+from scipy.spatial import cKDTree
+
+if TYPE_CHECKING:
+    from .pipeline import FieldResult
+
+#: Neighbours interpolated per query.
+QUERY_NEIGHBORS = 4
+
+
+@dataclass(frozen=True)
+class SurfaceSample:
+    """The field at one query point. ``point`` is the query projected onto the local surface
+    (the tangent plane of the interpolated normal through the nearest cloud point); ``distance``
+    is the query's distance to the nearest cloud point."""
+
+    index: int
+    point: np.ndarray
+    normal: np.ndarray
+    region: int
+    value: float
+    gradient: np.ndarray
+    flow: np.ndarray
+    distance: float
+
+
+@dataclass(frozen=True)
+class _Grid:
+    origin: np.ndarray
+    cell: float
+    dims: np.ndarray  # (3,) int64
+    order: np.ndarray  # point indices sorted by cell
+    start: np.ndarray  # (ncells + 1,) offsets into order
+
+
+def _build_grid(points: np.ndarray, spacing: float) -> _Grid:
+    lo = points.min(axis=0)
+    extent = np.maximum(points.max(axis=0) - lo, 1e-12)
+    cell = max(2.0 * spacing, float(np.prod(extent) / (8.0 * len(points))) ** (1.0 / 3.0))
+    dims = np.maximum(1, np.ceil(extent / cell).astype(np.int64) + 1)
+    while np.prod(dims) > 16 * len(points) + 1024:
+        cell *= 1.5
+        dims = np.maximum(1, np.ceil(extent / cell).astype(np.int64) + 1)
+    ijk = np.minimum(((points - lo) / cell).astype(np.int64), dims - 1)
+    lin = (ijk[:, 0] * dims[1] + ijk[:, 1]) * dims[2] + ijk[:, 2]
+    order = np.argsort(lin, kind="stable")
+    counts = np.bincount(lin, minlength=int(np.prod(dims)))
+    start = np.zeros(len(counts) + 1, dtype=np.int64)
+    np.cumsum(counts, out=start[1:])
+    return _Grid(lo, cell, dims, order.astype(np.int64), start)
+
+
+@numba.njit(cache=True)
+def _grid_knn(x, points, origin, cell, dims, order, start, k, idx, d2):  # pragma: no cover
+    """The k nearest points within one cell of x's grid cell; returns False when the result may
+    not be exact (fewer than k found, or the k-th farther than one cell)."""
+    for j in range(k):
+        idx[j] = -1
+        d2[j] = np.inf
+    c = np.empty(3, np.int64)
+    for a in range(3):
+        v = int((x[a] - origin[a]) / cell)
+        c[a] = min(max(v, 0), dims[a] - 1)
+    for i in range(max(c[0] - 1, 0), min(c[0] + 2, dims[0])):
+        for j in range(max(c[1] - 1, 0), min(c[1] + 2, dims[1])):
+            for m in range(max(c[2] - 1, 0), min(c[2] + 2, dims[2])):
+                lin = (i * dims[1] + j) * dims[2] + m
+                for s in range(start[lin], start[lin + 1]):
+                    p = order[s]
+                    dx = points[p, 0] - x[0]
+                    dy = points[p, 1] - x[1]
+                    dz = points[p, 2] - x[2]
+                    dd = dx * dx + dy * dy + dz * dz
+                    if dd < d2[k - 1]:
+                        q = k - 1
+                        while q > 0 and d2[q - 1] > dd:
+                            d2[q] = d2[q - 1]
+                            idx[q] = idx[q - 1]
+                            q -= 1
+                        d2[q] = dd
+                        idx[q] = p
+    return idx[k - 1] >= 0 and d2[k - 1] <= cell * cell
+
+
+def _weights(d2: np.ndarray, spacing: float) -> np.ndarray:
+    """Inverse-square-distance weights, regularised at 0.1·h so a query on a point is finite."""
+    w = 1.0 / (d2 + (0.1 * spacing) ** 2)
+    return w / w.sum(axis=-1, keepdims=True)
+
+
+class FieldQuery:
+    """A computed field, queryable at any 3-D point near the surface. Immutable after
+    construction (every array is read-only), so it can be shared across threads."""
+
+    def __init__(
+        self,
+        points: np.ndarray,
+        normals: np.ndarray,
+        region: np.ndarray,
+        value: np.ndarray,
+        gradient: np.ndarray,
+        spacing: float,
+        flow: np.ndarray | None = None,
+    ) -> None:
+        def frozen(a: np.ndarray, dtype: type = np.float64) -> np.ndarray:
+            a = np.ascontiguousarray(a, dtype=dtype).copy()
+            a.setflags(write=False)
+            return a
+
+        self.points = frozen(points)
+        self.normals = frozen(normals)
+        self.region = frozen(region, np.int64)
+        self.value = frozen(value)
+        self.gradient = frozen(gradient)
+        self.flow = frozen(np.zeros_like(self.points) if flow is None else flow)
+        self.spacing = float(spacing)
+        self._tree = cKDTree(self.points)
+        self._grid = _build_grid(self.points, self.spacing)
+
+    @classmethod
+    def from_result(cls, result: FieldResult) -> FieldQuery:
+        """The query of a :class:`teleop_vf.pipeline.FieldResult`."""
+        return cls(
+            result.surface.points,
+            result.surface.normals,
+            result.segmentation.region,
+            result.value,
+            result.gradient,
+            result.surface.spacing,
+            result.flow,
+        )
+
+    def _nearest(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        g = self._grid
+        # Buffers per call keep concurrent callers independent.
+        idx = np.empty(QUERY_NEIGHBORS, np.int64)
+        d2 = np.empty(QUERY_NEIGHBORS)
+        if _grid_knn(
+            x, self.points, g.origin, g.cell, g.dims, g.order, g.start, QUERY_NEIGHBORS, idx, d2
+        ):
+            return idx, d2
+        d, i = self._tree.query(x, k=QUERY_NEIGHBORS)
+        return np.asarray(i, np.int64), np.asarray(d) ** 2
+
+    def at(self, x: np.ndarray) -> SurfaceSample:
+        """The field at one point (a controller's per-step query)."""
+        x = np.asarray(x, dtype=np.float64).reshape(3)
+        if not np.all(np.isfinite(x)):
+            raise ValueError("query point must be finite")
+        idx, d2 = self._nearest(x)
+        w = _weights(d2, self.spacing)
+        n = w @ self.normals[idx]
+        n /= np.linalg.norm(n)
+        f = w @ self.flow[idx]
+        fn = np.linalg.norm(f)
+        p0 = self.points[idx[0]]
+        r = x - p0
+        return SurfaceSample(
+            index=int(idx[0]),
+            point=x - (r @ n) * n,
+            normal=n,
+            region=int(self.region[idx[0]]),
+            value=float(w @ self.value[idx]),
+            gradient=w @ self.gradient[idx],
+            flow=f / fn if fn > 1e-12 else np.zeros(3),
+            distance=float(np.sqrt(d2[0])),
+        )
+
+    def many(self, xs: np.ndarray) -> dict[str, np.ndarray]:
+        """The field at many points at once: arrays keyed like :class:`SurfaceSample`'s fields."""
+        xs = np.asarray(xs, dtype=np.float64).reshape(-1, 3)
+        if not np.all(np.isfinite(xs)):
+            raise ValueError("query points must be finite")
+        d, idx = self._tree.query(xs, k=QUERY_NEIGHBORS, workers=-1)
+        w = _weights(d**2, self.spacing)
+        n = np.einsum("qk,qkc->qc", w, self.normals[idx])
+        n /= np.linalg.norm(n, axis=1, keepdims=True)
+        f = np.einsum("qk,qkc->qc", w, self.flow[idx])
+        fn = np.linalg.norm(f, axis=1, keepdims=True)
+        r = xs - self.points[idx[:, 0]]
+        return {
+            "index": idx[:, 0],
+            "point": xs - np.einsum("qc,qc->q", r, n)[:, None] * n,
+            "normal": n,
+            "region": self.region[idx[:, 0]],
+            "value": np.einsum("qk,qk->q", w, self.value[idx]),
+            "gradient": np.einsum("qk,qkc->qc", w, self.gradient[idx]),
+            "flow": np.divide(f, fn, out=np.zeros_like(f), where=fn > 1e-12),
+            "distance": d[:, 0],
+        }

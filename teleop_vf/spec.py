@@ -1,0 +1,228 @@
+"""The field specification: which regions, selected how, with which behaviour, diffused how.
+
+Read from YAML (see the README's "Field specification"); every problem is a :class:`SpecError`
+naming the offending entry.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any
+
+import yaml
+
+from .regions import (
+    BoxSelector,
+    ColorSelector,
+    IndexSelector,
+    LabelSelector,
+    Selector,
+    SphereSelector,
+)
+
+FIELD_KINDS = ("laplace", "heat", "guidance")
+ROLES = ("obstacle", "target")
+
+
+class SpecError(ValueError):
+    """A field specification that cannot be used."""
+
+
+@dataclass(frozen=True)
+class RegionSpec:
+    """One region: its name, how its points are selected, and its behaviour (a value for
+    laplace/heat fields, a role for guidance)."""
+
+    name: str
+    select: Selector
+    value: float | None = None
+    role: str | None = None
+
+
+@dataclass(frozen=True)
+class CleaningSpec:
+    voxel_size: float | None = None
+    outlier_neighbors: int | None = None
+    outlier_std_ratio: float = 2.0
+
+
+@dataclass(frozen=True)
+class FieldSpec:
+    regions: tuple[RegionSpec, ...]
+    field: str = "laplace"
+    heat_time_factor: float = 1.0
+    fallback: float | None = None
+    cleaning: CleaningSpec = CleaningSpec()
+    viewpoint: tuple[float, float, float] | None = None
+
+    @property
+    def values(self) -> list[float]:
+        return [float(r.value) for r in self.regions]  # type: ignore[arg-type]
+
+    @property
+    def roles(self) -> list[str]:
+        return [str(r.role) for r in self.regions]
+
+
+def _number(x: Any, where: str, *, positive: bool = False) -> float:
+    if isinstance(x, bool) or not isinstance(x, (int, float)):
+        raise SpecError(f"{where} must be a number, got {x!r}")
+    v = float(x)
+    if not math.isfinite(v):
+        raise SpecError(f"{where} must be finite, got {x!r}")
+    if positive and v <= 0:
+        raise SpecError(f"{where} must be positive, got {x!r}")
+    return v
+
+
+def _vector(x: Any, n: int, where: str) -> tuple[float, ...]:
+    if not isinstance(x, (list, tuple)) or len(x) != n:
+        raise SpecError(f"{where} must be a list of {n} numbers, got {x!r}")
+    return tuple(_number(v, f"{where}[{i}]") for i, v in enumerate(x))
+
+
+def _selector(sel: Any, where: str) -> Selector:
+    if not isinstance(sel, Mapping) or not sel:
+        raise SpecError(f"{where}.select must be a mapping such as {{label: 1}}")
+    keys = set(sel) - {"tol"}
+    if len(keys) != 1:
+        raise SpecError(
+            f"{where}.select needs exactly one of label, color, sphere, box, indices; got "
+            f"{sorted(sel)}"
+        )
+    (kind,) = keys
+    arg = sel[kind]
+    if kind == "label":
+        if isinstance(arg, bool) or not isinstance(arg, int):
+            raise SpecError(f"{where}.select.label must be an integer, got {arg!r}")
+        return LabelSelector(int(arg))
+    if kind == "color":
+        tol = _number(sel.get("tol", 30.0), f"{where}.select.tol", positive=True)
+        return ColorSelector(_vector(arg, 3, f"{where}.select.color"), tol)  # type: ignore[arg-type]
+    if kind == "sphere":
+        if not isinstance(arg, Mapping):
+            raise SpecError(f"{where}.select.sphere must be {{center: [x, y, z], radius: r}}")
+        return SphereSelector(
+            _vector(arg.get("center"), 3, f"{where}.select.sphere.center"),  # type: ignore[arg-type]
+            _number(arg.get("radius"), f"{where}.select.sphere.radius", positive=True),
+        )
+    if kind == "box":
+        if not isinstance(arg, Mapping):
+            raise SpecError(f"{where}.select.box must be {{min: [x, y, z], max: [x, y, z]}}")
+        return BoxSelector(
+            _vector(arg.get("min"), 3, f"{where}.select.box.min"),  # type: ignore[arg-type]
+            _vector(arg.get("max"), 3, f"{where}.select.box.max"),  # type: ignore[arg-type]
+        )
+    if kind == "indices":
+        if not isinstance(arg, list) or not all(
+            isinstance(i, int) and not isinstance(i, bool) for i in arg
+        ):
+            raise SpecError(f"{where}.select.indices must be a list of integers")
+        return IndexSelector(tuple(arg))
+    raise SpecError(
+        f"{where}.select: unknown selector '{kind}' (use label, color, sphere, box or indices)"
+    )
+
+
+def parse_spec(data: Any) -> FieldSpec:
+    """A :class:`FieldSpec` from the parsed YAML document."""
+    if not isinstance(data, Mapping):
+        raise SpecError("the spec must be a YAML mapping with 'regions' and 'field'")
+    unknown = set(data) - {
+        "regions",
+        "field",
+        "heat_time_factor",
+        "fallback",
+        "cleaning",
+        "viewpoint",
+    }
+    if unknown:
+        raise SpecError(f"unknown spec key(s): {', '.join(sorted(map(str, unknown)))}")
+    kind = data.get("field", "laplace")
+    if kind not in FIELD_KINDS:
+        raise SpecError(f"unknown field kind {kind!r} (use laplace, heat or guidance)")
+    raw_regions = data.get("regions")
+    if not isinstance(raw_regions, list) or not raw_regions:
+        raise SpecError("the spec needs a non-empty list 'regions' (no Dirichlet region)")
+    regions = []
+    for i, r in enumerate(raw_regions):
+        where = f"regions[{i}]"
+        if not isinstance(r, Mapping):
+            raise SpecError(f"{where} must be a mapping with name, select and value or role")
+        name = r.get("name", f"region{i + 1}")
+        if not isinstance(name, str) or not name:
+            raise SpecError(f"{where}.name must be a non-empty string")
+        where = f"region '{name}'"
+        extra = set(r) - {"name", "select", "value", "role"}
+        if extra:
+            raise SpecError(f"{where}: unknown key(s) {', '.join(sorted(map(str, extra)))}")
+        sel = _selector(r.get("select"), where)
+        if kind == "guidance":
+            role = r.get("role")
+            if role not in ROLES:
+                raise SpecError(f"{where}: guidance needs role obstacle or target, got {role!r}")
+            regions.append(RegionSpec(name, sel, role=role))
+        else:
+            if "value" not in r:
+                raise SpecError(f"{where}: a {kind} field needs a value per region")
+            regions.append(RegionSpec(name, sel, value=_number(r["value"], f"{where}.value")))
+    names = [r.name for r in regions]
+    if len(set(names)) != len(names):
+        raise SpecError("region names must be unique")
+    if kind == "guidance" and not any(r.role == "target" for r in regions):
+        raise SpecError("guidance needs at least one region with role target (no Dirichlet region)")
+    c = data.get("cleaning") or {}
+    if not isinstance(c, Mapping) or set(c) - {
+        "voxel_size",
+        "outlier_neighbors",
+        "outlier_std_ratio",
+    }:
+        raise SpecError("cleaning takes voxel_size, outlier_neighbors and outlier_std_ratio")
+    cleaning = CleaningSpec(
+        voxel_size=None
+        if c.get("voxel_size") is None
+        else _number(c["voxel_size"], "cleaning.voxel_size", positive=True),
+        outlier_neighbors=None
+        if c.get("outlier_neighbors") is None
+        else int(_number(c["outlier_neighbors"], "cleaning.outlier_neighbors", positive=True)),
+        outlier_std_ratio=_number(
+            c.get("outlier_std_ratio", 2.0), "cleaning.outlier_std_ratio", positive=True
+        ),
+    )
+    return FieldSpec(
+        regions=tuple(regions),
+        field=kind,
+        heat_time_factor=_number(
+            data.get("heat_time_factor", 1.0), "heat_time_factor", positive=True
+        ),
+        fallback=None if data.get("fallback") is None else _number(data["fallback"], "fallback"),
+        cleaning=cleaning,
+        viewpoint=None
+        if data.get("viewpoint") is None
+        else _vector(data["viewpoint"], 3, "viewpoint"),  # type: ignore[arg-type]
+    )
+
+
+def load_spec(path: str | Path) -> FieldSpec:
+    """Read and validate a YAML field specification."""
+    p = Path(path)
+    try:
+        text = p.read_text()
+    except FileNotFoundError:
+        raise SpecError(f"{p}: no such spec file") from None
+    except OSError as e:
+        raise SpecError(f"{p}: cannot read spec ({e.strerror or e})") from None
+    try:
+        data = yaml.safe_load(text)
+    except yaml.YAMLError as e:
+        mark = getattr(e, "problem_mark", None)
+        at = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""
+        problem = getattr(e, "problem", None) or "malformed YAML"
+        raise SpecError(f"{p}: malformed YAML{at}: {problem}") from None
+    try:
+        return parse_spec(data)
+    except SpecError as e:
+        raise SpecError(f"{p}: {e}") from None
