@@ -1,0 +1,478 @@
+"""Benchmark: our field pipeline against the authors' reference stack (:mod:`teleop_vf.anchor`).
+
+For each size the bunny is resampled once and both stacks run the whole pipeline on the same
+cloud with the same two sphere regions (an obstacle on the bunny's face, a target on its tail):
+cleaning → normals → boundaries → operator → Laplace and heat behaviour fields, obstacle and
+target potentials → gradients. Runs are interleaved (ours, reference, ours, reference, …) in one
+process so machine noise hits both, timed with ``time.perf_counter``; medians over the repeats.
+One untimed warm-up run of both stacks comes first, so numba's JIT (or cache load) and the
+imports of Open3D, robust_laplacian and pcdiff are not counted.
+
+Accuracy: the steady Dirichlet problem on the unit sphere, u = 1 on the cap θ ≤ 30°, u = 0 for
+θ ≥ 120°, whose exact solution is u = a + b·ln tan(θ/2), solved with each operator.
+"""
+
+from __future__ import annotations
+
+import os
+import platform
+import resource
+import statistics
+import sys
+import time
+from collections.abc import Callable, Sequence
+from dataclasses import asdict, dataclass
+
+import numpy as np
+import scipy
+import scipy.sparse as sp
+
+from . import anchor
+from .cloud import (
+    PointCloud,
+    clean,
+    connected_components,
+    estimate_normals,
+    surface_rank_check,
+)
+from .data import bunny_cloud, load_bunny_mesh
+from .diffusion import SolverCache
+from .fields import behaviour_field, guidance_field
+from .neighbors import knn
+from .operators import laplace_beltrami, tangent_gradient
+from .regions import SphereSelector, open_boundary, segment
+from .surface import (
+    GRADIENT_NEIGHBORS,
+    NEIGHBORS,
+    NORMAL_NEIGHBORS,
+    OPERATOR_NEIGHBORS,
+    build_surface,
+)
+
+__all__ = [
+    "BenchReport",
+    "BenchRow",
+    "Machine",
+    "bench_regions",
+    "run_bench",
+    "sphere_errors",
+    "sphere_points",
+]
+
+Progress = Callable[[str], None] | None
+
+#: Region radius as a fraction of the bunny's bounding-box diagonal.
+REGION_RADIUS = 0.12
+#: Behaviour values of the obstacle and target regions (e.g. contact forces in N).
+VALUES = (5.0, 20.0)
+#: Cap boundaries of the sphere test (polar angle from +z).
+CAP_HOT, CAP_COLD = np.radians(30.0), np.radians(120.0)
+#: Size of the untimed warm-up run (smaller if every benchmark size is smaller).
+WARMUP_POINTS = 2000
+
+
+# ----------------------------------------------------------------------------------------------
+# Report
+
+
+@dataclass(frozen=True)
+class Machine:
+    """Where the benchmark ran; ``load`` is the 1-minute load average before and after."""
+
+    cores: int
+    cpu: str
+    python: str
+    numpy: str
+    scipy: str
+    system: str
+    load: tuple[float, float]
+
+
+@dataclass(frozen=True)
+class BenchRow:
+    """One cloud size: median totals (s), stage medians (s), sphere errors, region sizes, RSS."""
+
+    points: int
+    ours_s: float
+    reference_s: float
+    ours_stages: dict[str, float]
+    surface_stages: dict[str, float]
+    reference_stages: dict[str, float]
+    sphere_max_ours: float
+    sphere_max_ref: float
+    sphere_rms_ours: float
+    sphere_rms_ref: float
+    region_sizes: tuple[int, int]
+    rss_peak_mib: float
+    rss_growth_mib: float
+
+    @property
+    def speedup(self) -> float:
+        """Reference time / our time."""
+        return self.reference_s / self.ours_s
+
+
+@dataclass(frozen=True)
+class BenchReport:
+    """Rows per size, the settings and the machine."""
+
+    rows: tuple[BenchRow, ...]
+    repeats: int
+    seed: int
+    machine: Machine
+    command: str
+    warmup_points: int
+
+    def to_dict(self) -> dict:
+        """Plain data (JSON-ready)."""
+        rows = [asdict(row) | {"speedup": row.speedup} for row in self.rows]
+        return {
+            "command": self.command,
+            "repeats": self.repeats,
+            "seed": self.seed,
+            "warmup_points": self.warmup_points,
+            "machine": asdict(self.machine),
+            "rows": rows,
+        }
+
+    def to_markdown(self) -> str:
+        """The report as Markdown: machine, command, main table, per-stage tables."""
+        return "\n".join(
+            [
+                *_machine_lines(self),
+                "",
+                *_main_table(self.rows),
+                "",
+                "Our stages, median seconds (fields include their gradients):",
+                "",
+                *_stage_table(self.rows, _ours_stage_rows),
+                "",
+                "Reference stages, median seconds:",
+                "",
+                *_stage_table(self.rows, lambda row: list(row.reference_stages.items())),
+                "",
+            ]
+        )
+
+
+def _machine_lines(report: BenchReport) -> list[str]:
+    m = report.machine
+    return [
+        "## Benchmark: ours vs the reference stack (robust_laplacian, Open3D, pcdiff, scipy)",
+        "",
+        f"- command: `{report.command}`",
+        f"- machine: {m.cores} cores, {m.cpu}; {m.system}",
+        f"- Python {m.python}, numpy {m.numpy}, scipy {m.scipy}",
+        f"- load average (1 min) before / after: {m.load[0]:.2f} / {m.load[1]:.2f}",
+        f"- median of {report.repeats} interleaved runs per size (ours, reference, …), "
+        f"`time.perf_counter`, bunny resampled with seed {report.seed}; one untimed warm-up run "
+        f"of both stacks on {report.warmup_points:,} points first (numba JIT / cache load and the imports "
+        "of Open3D, robust_laplacian, pcdiff are not counted)",
+        "- speed-up = reference / ours; sphere errors: steady Dirichlet problem on the unit "
+        "sphere (u = 1 for θ ≤ 30°, 0 for θ ≥ 120°, exact a + b·ln tan(θ/2)), over free points",
+    ]
+
+
+def _main_table(rows: Sequence[BenchRow]) -> list[str]:
+    lines = [
+        "| points | ours (s) | reference (s) | speed-up | sphere max err ours | sphere max err ref "
+        "| sphere RMS ours | sphere RMS ref | regions (obstacle / target) | peak RSS (MiB) "
+        "| RSS growth (MiB) |",
+        "|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+    for r in rows:
+        lines.append(
+            f"| {r.points:,} | {r.ours_s:.3f} | {r.reference_s:.3f} | {r.speedup:.1f}× "
+            f"| {r.sphere_max_ours:.4f} | {r.sphere_max_ref:.4f} | {r.sphere_rms_ours:.4f} "
+            f"| {r.sphere_rms_ref:.4f} | {r.region_sizes[0]:,} / {r.region_sizes[1]:,} "
+            f"| {r.rss_peak_mib:.0f} | {r.rss_growth_mib:.0f} |"
+        )
+    return lines
+
+
+def _ours_stage_rows(row: BenchRow) -> list[tuple[str, float]]:
+    items = list(row.ours_stages.items())
+    at = next(i for i, (name, _) in enumerate(items) if name == "surface") + 1
+    parts = [(f"  surface: {name}", t) for name, t in row.surface_stages.items()]
+    return items[:at] + parts + items[at:]
+
+
+def _stage_table(
+    rows: Sequence[BenchRow], stages: Callable[[BenchRow], list[tuple[str, float]]]
+) -> list[str]:
+    names = [name for name, _ in stages(rows[0])]
+    lines = [
+        "| stage | " + " | ".join(f"{r.points:,}" for r in rows) + " |",
+        "|---|" + "---:|" * len(rows),
+    ]
+    values = [dict(stages(r)) for r in rows]
+    for name in names:
+        cells = " | ".join(f"{v[name]:.3f}" for v in values)
+        lines.append(f"| {name.replace('  ', '&nbsp;&nbsp;')} | {cells} |")
+    return lines
+
+
+# ----------------------------------------------------------------------------------------------
+# Machine and memory
+
+
+def _cpu_model() -> str:
+    try:
+        with open("/proc/cpuinfo", encoding="utf-8") as stream:
+            for line in stream:
+                if line.startswith("model name"):
+                    return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or "unknown CPU"
+
+
+def _cores() -> int:
+    try:
+        return len(os.sched_getaffinity(0))
+    except AttributeError:  # not on Linux
+        return os.cpu_count() or 1
+
+
+def _load() -> float:
+    try:
+        return os.getloadavg()[0]
+    except OSError:
+        return float("nan")
+
+
+def _machine(load_before: float) -> Machine:
+    return Machine(
+        cores=_cores(),
+        cpu=_cpu_model(),
+        python=platform.python_version(),
+        numpy=np.__version__,
+        scipy=scipy.__version__,
+        system=f"{platform.system()} {platform.release()}",
+        load=(load_before, _load()),
+    )
+
+
+def _peak_rss_mib() -> float:
+    """The process's peak resident set so far (Linux reports KiB, macOS bytes)."""
+    peak = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss
+    return peak / (2**20 if sys.platform == "darwin" else 2**10)
+
+
+# ----------------------------------------------------------------------------------------------
+# The two pipelines
+
+
+def bench_regions() -> list[tuple[str, SphereSelector]]:
+    """Obstacle around the bunny's foremost point (face, min x), target around its hindmost
+    (tail, max x), radius 12 % of the bounding-box diagonal: disjoint, the same at every size."""
+    vertices, _ = load_bunny_mesh()
+    radius = REGION_RADIUS * float(np.linalg.norm(np.ptp(vertices, axis=0)))
+    face = vertices[np.argmin(vertices[:, 0])]
+    tail = vertices[np.argmax(vertices[:, 0])]
+    if np.linalg.norm(face - tail) <= 2.0 * radius:
+        raise RuntimeError("benchmark regions overlap: choose other centres")
+    return [
+        ("obstacle", SphereSelector(tuple(face), radius)),
+        ("target", SphereSelector(tuple(tail), radius)),
+    ]
+
+
+class _Stopwatch:
+    """Seconds between consecutive ``lap`` calls, by stage name."""
+
+    def __init__(self) -> None:
+        self.stages: dict[str, float] = {}
+        self._last = time.perf_counter()
+
+    def lap(self, name: str) -> None:
+        now = time.perf_counter()
+        self.stages[name] = now - self._last
+        self._last = now
+
+
+def _run_ours(cloud: PointCloud, regions: Sequence[tuple[str, SphereSelector]]) -> dict:
+    """Our whole pipeline; seconds per stage."""
+    watch = _Stopwatch()
+    cleaned, _ = clean(cloud)
+    watch.lap("clean")
+    surface = build_surface(cleaned.points)
+    watch.lap("surface")
+    seg = segment(cleaned, regions)
+    cache = SolverCache()
+    watch.lap("segment")
+    behaviour_field(surface, seg, VALUES, method="laplace", cache=cache)
+    watch.lap("laplace field")
+    behaviour_field(surface, seg, VALUES, method="heat", cache=cache)
+    watch.lap("heat field")
+    guidance_field(surface, seg, ["obstacle", "target"], cache=cache)
+    watch.lap("guidance field")
+    return watch.stages
+
+
+def _surface_breakdown(points: np.ndarray) -> dict[str, float]:
+    """The steps of :func:`teleop_vf.surface.build_surface`, called the same way, timed apart."""
+    from scipy.spatial import cKDTree
+
+    watch = _Stopwatch()
+    surface_rank_check(points)
+    watch.lap("rank check")
+    tree = cKDTree(points)
+    nb = knn(points, NEIGHBORS, tree=tree)
+    watch.lap("kd-tree + kNN")
+    normals = estimate_normals(points, nb.first(min(NORMAL_NEIGHBORS, nb.k)))
+    watch.lap("normals")
+    laplace_beltrami(points, normals, nb, tree=tree, first=OPERATOR_NEIGHBORS)
+    watch.lap("Laplace–Beltrami")
+    tangent_gradient(points, normals, nb, k=GRADIENT_NEIGHBORS)
+    watch.lap("gradient operator")
+    open_boundary(points, normals, nb)
+    watch.lap("open boundary")
+    connected_components(nb.first(min(OPERATOR_NEIGHBORS, nb.k)), len(points))
+    watch.lap("components")
+    return watch.stages
+
+
+def _spheres(regions: Sequence[tuple[str, SphereSelector]]) -> list[tuple[np.ndarray, float]]:
+    return [(np.asarray(s.center), s.radius) for _, s in regions]
+
+
+def _run_reference(cloud: PointCloud, regions: Sequence[tuple[str, SphereSelector]]) -> dict:
+    """The reference pipeline; seconds per stage."""
+    return anchor.anchor_pipeline(cloud.points, _spheres(regions), VALUES).stages
+
+
+# ----------------------------------------------------------------------------------------------
+# Sphere accuracy
+
+
+def sphere_points(n: int, seed: int = 0) -> np.ndarray:
+    """``n`` uniform random points on the unit sphere."""
+    p = np.random.default_rng(seed).normal(size=(n, 3))
+    return p / np.linalg.norm(p, axis=1, keepdims=True)
+
+
+def sphere_errors(points: np.ndarray, L: sp.spmatrix) -> tuple[float, float]:
+    """Max and RMS error over the free points of the cap problem solved with stiffness ``L``."""
+    theta = np.arccos(np.clip(points[:, 2], -1.0, 1.0))
+    fixed = (theta <= CAP_HOT) | (theta >= CAP_COLD)
+    g = np.where(theta <= CAP_HOT, 1.0, 0.0)
+    ends = np.log(np.tan(0.5 * np.array([CAP_HOT, CAP_COLD])))
+    b = 1.0 / (ends[0] - ends[1])
+    exact = b * (np.log(np.tan(0.5 * theta)) - ends[1])
+    error = (anchor.dirichlet_solve(L, fixed, g) - exact)[~fixed]
+    return float(np.abs(error).max()), float(np.sqrt(np.mean(error**2)))
+
+
+def _sphere_test(n: int, seed: int) -> tuple[float, float, float, float]:
+    """(max ours, max ref, RMS ours, RMS ref) on an n-point sphere."""
+    points = sphere_points(n, seed)
+    ours = sphere_errors(points, build_surface(points, normals=points).operator.L)
+    ref = sphere_errors(points, anchor.anchor_laplacian(points)[0])
+    return ours[0], ref[0], ours[1], ref[1]
+
+
+# ----------------------------------------------------------------------------------------------
+# Driver
+
+
+def _median_stages(runs: Sequence[dict[str, float]]) -> dict[str, float]:
+    return {name: statistics.median(run[name] for run in runs) for name in runs[0]}
+
+
+def _say(progress: Progress, message: str) -> None:
+    if progress is not None:
+        progress(message)
+
+
+def _bench_size(
+    n: int,
+    repeats: int,
+    seed: int,
+    regions: Sequence[tuple[str, SphereSelector]],
+    progress: Progress,
+) -> BenchRow:
+    rss_before = _peak_rss_mib()
+    cloud = bunny_cloud(n, seed=seed)
+    seg = segment(cloud, regions)  # raises if a region is empty at this size
+    sizes = (int(seg.mask(1).sum()), int(seg.mask(2).sum()))
+    ours, ref, parts = [], [], []
+    for r in range(repeats):
+        ours.append(_run_ours(cloud, regions))
+        ref.append(_run_reference(cloud, regions))
+        _say(
+            progress,
+            f"n={n:,} run {r + 1}/{repeats}: ours {sum(ours[-1].values()):.3f} s, "
+            f"reference {sum(ref[-1].values()):.3f} s",
+        )
+    for _ in range(repeats):
+        parts.append(_surface_breakdown(clean(cloud)[0].points))
+    _say(progress, f"n={n:,}: surface breakdown done; sphere test")
+    sphere = _sphere_test(n, seed)
+    _say(progress, f"n={n:,}: sphere max error ours {sphere[0]:.4f}, reference {sphere[1]:.4f}")
+    rss_after = _peak_rss_mib()
+    return BenchRow(
+        points=n,
+        ours_s=statistics.median(sum(run.values()) for run in ours),
+        reference_s=statistics.median(sum(run.values()) for run in ref),
+        ours_stages=_median_stages(ours),
+        surface_stages=_median_stages(parts),
+        reference_stages=_median_stages(ref),
+        sphere_max_ours=sphere[0],
+        sphere_max_ref=sphere[1],
+        sphere_rms_ours=sphere[2],
+        sphere_rms_ref=sphere[3],
+        region_sizes=sizes,
+        rss_peak_mib=rss_after,
+        rss_growth_mib=rss_after - rss_before,
+    )
+
+
+def _warm_up(n: int, regions: Sequence[tuple[str, SphereSelector]], seed: int) -> None:
+    """One untimed run of everything, so JIT compilation and imports are not measured."""
+    cloud = bunny_cloud(n, seed=seed)
+    _run_ours(cloud, regions)
+    _run_reference(cloud, regions)
+    _surface_breakdown(clean(cloud)[0].points)
+    _sphere_test(n, seed)
+
+
+def _default_command(sizes: Sequence[int], repeats: int, seed: int) -> str:
+    return (
+        f"teleop-vf bench --sizes {' '.join(str(n) for n in sizes)} "
+        f"--repeats {repeats} --seed {seed}"
+    )
+
+
+def run_bench(
+    sizes: Sequence[int] = (10_000, 30_000, 100_000),
+    repeats: int = 3,
+    seed: int = 0,
+    *,
+    progress: Progress = None,
+    command: str | None = None,
+) -> BenchReport:
+    """Time both stacks on the resampled bunny at each size and run the sphere test.
+
+    ``progress`` receives one line per run and stage group; ``command`` is the command line to
+    print in the report (default: the canonical ``teleop-vf bench`` call for these settings).
+    Raises :class:`teleop_vf.anchor.AnchorUnavailable` if the reference stack is not installed.
+    """
+    if repeats < 1:
+        raise ValueError(f"repeats must be at least 1, got {repeats}")
+    if not sizes or min(sizes) < 100:
+        raise ValueError(f"sizes must be at least 100 points, got {list(sizes)}")
+    load_before = _load()
+    regions = bench_regions()
+    warmup = min(WARMUP_POINTS, min(sizes))
+    _say(progress, f"warm-up on {warmup:,} points (not timed)")
+    _warm_up(warmup, regions, seed)
+    rows = tuple(_bench_size(int(n), repeats, seed, regions, progress) for n in sizes)
+    return BenchReport(
+        rows=rows,
+        repeats=repeats,
+        seed=seed,
+        machine=_machine(load_before),
+        command=command or _default_command(sizes, repeats, seed),
+        warmup_points=warmup,
+    )

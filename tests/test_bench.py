@@ -1,0 +1,100 @@
+"""The benchmark and the reference stack: results, accuracy and import hygiene (no timing)."""
+
+from __future__ import annotations
+
+import json
+import subprocess
+import sys
+
+import numpy as np
+import pytest
+
+from teleop_vf import anchor
+from teleop_vf.bench import BenchReport, bench_regions, run_bench, sphere_errors, sphere_points
+from teleop_vf.data import bunny_cloud
+from teleop_vf.surface import build_surface
+
+COLUMNS = (
+    "points",
+    "ours (s)",
+    "reference (s)",
+    "speed-up",
+    "sphere max err ours",
+    "sphere max err ref",
+    "sphere RMS ours",
+    "sphere RMS ref",
+)
+
+
+@pytest.fixture(scope="module")
+def report() -> BenchReport:
+    return run_bench(sizes=(2000,), repeats=1)
+
+
+def test_report_has_positive_times_and_finite_errors(report: BenchReport) -> None:
+    (row,) = report.rows
+    assert row.points == 2000
+    assert row.ours_s > 0 and row.reference_s > 0 and row.speedup > 0
+    assert all(t >= 0 for t in row.ours_stages.values())
+    assert all(t >= 0 for t in row.reference_stages.values())
+    assert all(t >= 0 for t in row.surface_stages.values())
+    assert np.isclose(sum(row.ours_stages.values()), row.ours_s)
+    errors = [row.sphere_max_ours, row.sphere_max_ref, row.sphere_rms_ours, row.sphere_rms_ref]
+    assert np.all(np.isfinite(errors)) and min(errors) > 0
+    assert min(row.region_sizes) > 0
+
+
+def test_markdown_has_the_columns_and_the_machine(report: BenchReport) -> None:
+    text = report.to_markdown()
+    header = next(line for line in text.splitlines() if line.startswith("| points"))
+    cells = [c.strip() for c in header.strip("|").split("|")]
+    assert cells[: len(COLUMNS)] == list(COLUMNS)
+    assert "teleop-vf bench" in text and "cores" in text and "numpy" in text
+    assert "| laplacian |" in text and "| surface |" in text
+    json.dumps(report.to_dict())  # plain data
+
+
+def test_sphere_errors_of_both_operators_are_small_and_ours_no_worse() -> None:
+    points = sphere_points(3000, seed=0)
+    ours_max, ours_rms = sphere_errors(points, build_surface(points, normals=points).operator.L)
+    ref_max, ref_rms = sphere_errors(points, anchor.anchor_laplacian(points)[0])
+    assert ours_max < 0.1 and ref_max < 0.1
+    assert ours_max <= 1.5 * ref_max
+    assert ours_rms <= 1.5 * ref_rms
+
+
+def test_reference_fields_respect_the_maximum_principle() -> None:
+    regions = bench_regions()
+    spheres = [(np.asarray(s.center), s.radius) for _, s in regions]
+    result = anchor.anchor_pipeline(bunny_cloud(2000).points, spheres, (5.0, 20.0))
+    f = result.fields
+    tol = 1e-9
+    assert f.laplace.min() >= 5 - tol and f.laplace.max() <= 20 + tol
+    assert f.heat.min() >= 5 - tol and f.heat.max() <= 20 + tol
+    for u in (f.obstacle, f.target):
+        assert u.min() >= -tol and u.max() <= 1 + tol
+    for g in f.gradients.values():
+        assert np.isfinite(g).all()
+    assert list(result.stages)[:4] == ["clean", "normals", "boundary", "laplacian"]
+
+
+def test_missing_reference_package_is_a_clear_error(monkeypatch: pytest.MonkeyPatch) -> None:
+    def absent(name: str) -> None:
+        raise ImportError(f"No module named '{name}'")
+
+    monkeypatch.setattr(anchor.importlib, "import_module", absent)
+    with pytest.raises(anchor.AnchorUnavailable, match=r"robust_laplacian.*anchor"):
+        anchor.anchor_laplacian(sphere_points(100))
+
+
+def test_bench_does_not_import_pydrake() -> None:
+    code = (
+        "import sys\n"
+        "from teleop_vf.bench import run_bench\n"
+        "run_bench(sizes=(500,), repeats=1).to_markdown()\n"
+        "print('pydrake' in sys.modules)\n"
+    )
+    out = subprocess.run(
+        [sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=True
+    )
+    assert out.stdout.strip().splitlines()[-1] == "False"
