@@ -619,6 +619,10 @@ def connected_components(
     return int(count), rank[labels]
 
 
+#: Neighbours whose edges the orientation's spanning tree may use.
+ORIENT_NEIGHBORS = 8
+
+
 def _pca_normals(points: np.ndarray, index: np.ndarray, chunk: int = 16384) -> np.ndarray:
     """Unit normals: smallest-eigenvalue eigenvector of each point's neighbourhood covariance."""
     n = len(points)
@@ -726,4 +730,7 @@ def estimate_normals(
         viewpoint = np.asarray(viewpoint, dtype=np.float64).reshape(3)
         facing = np.einsum("ij,ij->i", normals, viewpoint - points)
         return normals * np.where(facing < 0, -1.0, 1.0)[:, None]
-    return _orient_by_propagation(points, normals, neighbors)
+    # The tree needs only short edges; eight neighbours keep it connected at half the edges.
+    return _orient_by_propagation(
+        points, normals, neighbors.first(min(ORIENT_NEIGHBORS, neighbors.k))
+    )

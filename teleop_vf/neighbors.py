@@ -38,8 +38,12 @@ def knn(points: np.ndarray, k: int, tree: cKDTree | None = None) -> Neighbors:
     k_eff = min(k, n - 1)
     tree = cKDTree(points) if tree is None else tree
     dist, idx = tree.query(points, k=k_eff + 1, workers=-1)
-    # The query point is normally first; with exact duplicates removed it always is, but keep the
-    # guarantee by dropping the column where a row meets itself.
+    # The query point is normally first (always, once exact duplicates are removed).
+    if np.array_equal(idx[:, 0], np.arange(n)):
+        return Neighbors(
+            np.ascontiguousarray(idx[:, 1:], dtype=np.int64), np.ascontiguousarray(dist[:, 1:])
+        )
+    # Otherwise drop the column where a row meets itself (or its last one).
     self_col = idx == np.arange(n)[:, None]
     has_self = self_col.any(axis=1)
     drop = np.where(has_self, self_col.argmax(axis=1), k_eff)

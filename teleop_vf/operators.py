@@ -394,11 +394,11 @@ def tangent_gradient(
     # (AᵀWA)⁻¹ Aᵀ W per neighbour: coefficients in the tangent basis (e1, e2), then in 3-D.
     cx = w * (ayy[:, None] * x - axy[:, None] * y) / det[:, None]
     cy = w * (axx[:, None] * y - axy[:, None] * x) / det[:, None]
-    rows = np.repeat(np.arange(n), kk)
-    cols = nb.index.ravel()
-    blocks = []
-    for a in range(3):
-        c = cx * frames.e1[:, None, a] + cy * frames.e2[:, None, a]
-        blocks.append(sp.csr_matrix((c.ravel(), (rows, cols)), shape=(n, n)))
-    C = sp.vstack(blocks).tocsr()
-    return TangentGradient(C=C, row_sums=np.asarray(C.sum(axis=1)).ravel())
+    # Rows of the three blocks share the neighbour pattern: build the CSR arrays directly.
+    data = np.concatenate(
+        [(cx * frames.e1[:, None, a] + cy * frames.e2[:, None, a]).ravel() for a in range(3)]
+    )
+    indices = np.tile(nb.index.ravel(), 3)
+    indptr = np.arange(0, 3 * n * kk + 1, kk)
+    C = sp.csr_matrix((data, indices, indptr), shape=(3 * n, n))
+    return TangentGradient(C=C, row_sums=np.add.reduceat(data, indptr[:-1]))

@@ -12,6 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.sparse as sp
+from scipy.spatial import cKDTree
 
 from .cloud import PointCloud
 from .neighbors import Neighbors
@@ -173,24 +174,53 @@ def open_boundary(
     normals: np.ndarray,
     neighbors: Neighbors,
     max_gap: float = OPEN_GAP_ANGLE,
+    *,
+    tree: cKDTree | None = None,
+    confirm_neighbors: int = 32,
 ) -> OpenBoundary:
     """PCL's BoundaryEstimation criterion, vectorised: a point is on the boundary when the
     neighbours projected to its tangent plane leave an angular gap wider than ``max_gap``.
 
     The wrap-around gap counts, the point is never its own neighbour, and the tangent basis is
-    well defined on exactly planar clouds. Irregular (random) sampling needs ≥ 30 neighbours to
-    avoid false positives; grid-like depth-camera clouds need far fewer.
+    well defined on exactly planar clouds. On irregular (random) samples a few neighbours leave
+    such gaps by chance (one point in five with 16), so points flagged with the given neighbours
+    are checked again with ``confirm_neighbors`` from ``tree`` (when given); grid-like
+    depth-camera clouds rarely need it.
     """
+    points = np.asarray(points, dtype=np.float64)
+    mask, outward = _widest_gap(points, normals, neighbors, max_gap)
+    if tree is not None and confirm_neighbors > neighbors.k and mask.any():
+        rows = np.flatnonzero(mask)
+        k = min(confirm_neighbors, len(points) - 1)
+        dist, idx = tree.query(points[rows], k=k + 1, workers=-1)
+        keep = idx != rows[:, None]
+        keep[keep.all(axis=1), -1] = False
+        nb = Neighbors(idx[keep].reshape(len(rows), k), dist[keep].reshape(len(rows), k))
+        m2, o2 = _widest_gap(points, normals[rows], nb, max_gap, origin=points[rows])
+        mask[rows] = m2
+        outward[rows] = o2
+    return OpenBoundary(mask=mask, outward=outward)
+
+
+def _widest_gap(
+    points: np.ndarray,
+    normals: np.ndarray,
+    neighbors: Neighbors,
+    max_gap: float,
+    origin: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Whether each point's widest angular gap exceeds ``max_gap``, and its outward direction."""
     frames = tangent_frames(normals)
-    x, y = project_neighbors(np.asarray(points, dtype=np.float64), frames, neighbors)
+    x, y = project_neighbors(points, frames, neighbors, origin=origin)
     ang, gaps = angular_gaps(x, y)
+    rows = np.arange(len(gaps))
     j = np.argmax(gaps, axis=1)
-    widest = gaps[np.arange(len(gaps)), j]
+    widest = gaps[rows, j]
     mask = widest > max_gap
-    mid = ang[np.arange(len(ang)), j] + 0.5 * widest
+    mid = ang[rows, j] + 0.5 * widest
     out = np.cos(mid)[:, None] * frames.e1 + np.sin(mid)[:, None] * frames.e2
     out[~mask] = 0.0
-    return OpenBoundary(mask=mask, outward=out)
+    return mask, out
 
 
 def conormal_toward(

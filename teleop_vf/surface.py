@@ -14,9 +14,9 @@ from .neighbors import Neighbors, knn
 from .operators import LaplaceBeltrami, TangentGradient, laplace_beltrami, tangent_gradient
 from .regions import OpenBoundary, open_boundary
 
-#: Neighbours queried once per cloud: PCL's boundary criterion needs about 30 on irregular
-#: samples; normals and the gradient use the first 16 (more are steadier on noisy scans).
-NEIGHBORS = 30
+#: Neighbours queried once per cloud and shared by normals, operator, gradient and boundary;
+#: the operator and the boundary test ask the tree for more only where these do not suffice.
+NEIGHBORS = 16
 NORMAL_NEIGHBORS = 16
 OPERATOR_NEIGHBORS = 16
 GRADIENT_NEIGHBORS = 16
@@ -62,7 +62,7 @@ def build_surface(
     normals = np.ascontiguousarray(normals, dtype=np.float64)
     op = laplace_beltrami(points, normals, nb, tree=tree, first=OPERATOR_NEIGHBORS)
     grad = tangent_gradient(points, normals, nb, k=GRADIENT_NEIGHBORS)
-    edge = open_boundary(points, normals, nb)
+    edge = open_boundary(points, normals, nb, tree=tree)
     ncomp, comp = connected_components(nb.first(min(OPERATOR_NEIGHBORS, nb.k)), len(points))
     return Surface(
         points=points,
