@@ -143,7 +143,9 @@ class BenchReport:
                 "",
                 *_main_table(self.rows),
                 "",
-                "Our stages, median seconds (fields include their gradients):",
+                "Our stages, median seconds. Fields include their gradients; the `surface:` rows "
+                "re-run `build_surface`'s steps separately after the timed runs, so their sum "
+                "only approximates `surface`.",
                 "",
                 *_stage_table(self.rows, _ours_stage_rows),
                 "",
@@ -170,6 +172,10 @@ def _machine_lines(report: BenchReport) -> list[str]:
         "of Open3D, robust_laplacian, pcdiff are not counted)",
         "- speed-up = reference / ours; sphere errors: steady Dirichlet problem on the unit "
         "sphere (u = 1 for θ ≤ 30°, 0 for θ ≥ 120°, exact a + b·ln tan(θ/2)), over free points",
+        "- reference: Open3D cleaning (non-finite, duplicates; the authors' DBSCAN step left out), "
+        "normals and orientation (k = 20), PCL-style boundary (20 nearest), robust_laplacian "
+        "defaults, pcdiff (k = 20), `spsolve` / `splu` (COLAMD), heat t = h² with the authors' h "
+        "(mean distance to the 2 nearest)",
     ]
 
 
@@ -438,10 +444,9 @@ def _warm_up(n: int, regions: Sequence[tuple[str, SphereSelector]], seed: int) -
 
 
 def _default_command(sizes: Sequence[int], repeats: int, seed: int) -> str:
-    return (
-        f"teleop-vf bench --sizes {' '.join(str(n) for n in sizes)} "
-        f"--repeats {repeats} --seed {seed}"
-    )
+    """The CLI call for these settings (``--seed`` only when not the default 0)."""
+    command = f"teleop-vf bench --sizes {' '.join(str(n) for n in sizes)} --repeats {repeats}"
+    return command if seed == 0 else f"{command} --seed {seed}"
 
 
 def run_bench(
