@@ -332,7 +332,7 @@ def _surface_breakdown(points: np.ndarray) -> dict[str, float]:
     watch.lap("Laplace–Beltrami")
     tangent_gradient(points, normals, nb, k=GRADIENT_NEIGHBORS)
     watch.lap("gradient operator")
-    open_boundary(points, normals, nb)
+    open_boundary(points, normals, nb, tree=tree)
     watch.lap("open boundary")
     connected_components(nb.first(min(OPERATOR_NEIGHBORS, nb.k)), len(points))
     watch.lap("components")
