@@ -1,0 +1,277 @@
+"""Models of the station: the shipped iiwa 14 and probe tool, and the bunny as a table-top object.
+
+Pure helpers over a :class:`MultibodyPlant` that has not been finalised yet (the collision filter
+works before or after ``Finalize()``, but before any context exists):
+
+- :func:`bunny_obj_path` converts the Stanford bunny scan (PLY) into a cached OBJ, the format
+  Drake loads, scaled, z-up and standing on z = 0;
+- :func:`add_bunny` adds it welded to the world as a rigid-hydroelastic mesh;
+- :func:`add_iiwa_with_tool` parses ``models/`` (package ``teleop_vf_models``) and welds the arm
+  to the world and the tool to its flange;
+- :func:`filter_arm_bunny_collisions` lets only the tool touch the bunny;
+- :func:`set_iiwa_pd_gains` arms the plant's own joint PD controllers.
+
+The tool tip is compliant hydroelastic and the bunny rigid hydroelastic, so their contact is
+hydroelastic. The arm's links have no hydroelastic properties; against the bunny they would fall
+back to point contact with the mesh's convex hull (a phantom surface), hence the filter.
+"""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+from pydrake.geometry import (
+    AddContactMaterial,
+    AddRigidHydroelasticProperties,
+    CollisionFilterDeclaration,
+    GeometrySet,
+    Mesh,
+    ProximityProperties,
+    SceneGraph,
+)
+from pydrake.math import RigidTransform
+from pydrake.multibody.parsing import Parser
+from pydrake.multibody.plant import CoulombFriction, MultibodyPlant
+from pydrake.multibody.tree import (
+    BodyIndex,
+    ModelInstanceIndex,
+    PdControllerGains,
+    RigidBody,
+    SpatialInertia,
+)
+
+__all__ = [
+    "BUNNY_SCALE",
+    "IIWA_KD",
+    "IIWA_KP",
+    "IIWA_URL",
+    "MODELS_DIR",
+    "MODELS_PACKAGE",
+    "TOOL_TIP_RADIUS",
+    "TOOL_URL",
+    "X_7_TOOL",
+    "add_bunny",
+    "add_iiwa_with_tool",
+    "bunny_mesh",
+    "bunny_obj_path",
+    "default_cache_dir",
+    "filter_arm_bunny_collisions",
+    "iiwa_body_indices",
+    "models_package_map_path",
+    "set_iiwa_pd_gains",
+]
+
+MODELS_DIR = Path(__file__).resolve().parents[1] / "models"
+MODELS_PACKAGE = "teleop_vf_models"
+IIWA_URL = f"package://{MODELS_PACKAGE}/iiwa14/iiwa14.urdf"
+TOOL_URL = f"package://{MODELS_PACKAGE}/tool/tool.sdf"
+
+# The tool's mounting face sits on the flange, 45 mm along iiwa_link_7's z axis.
+X_7_TOOL = RigidTransform([0.0, 0.0, 0.045])
+# Radius of the tool's sphere tip; frame tool_tip is its far pole, tool_tip_center its centre.
+TOOL_TIP_RADIUS = 0.01
+
+# The scan is 0.153 m tall once z-up; 1.8 makes a 0.276 m table-top bunny.
+BUNNY_SCALE = 1.8
+# Bump when the conversion changes, so that stale cached OBJ files are not reused.
+_BUNNY_OBJ_VERSION = 2
+
+# In-plant joint PD gains measured to hold the arm in contact (GUIDE §3), N·m/rad and N·m·s/rad.
+IIWA_KP = np.array([4000.0, 4000.0, 3000.0, 3000.0, 1500.0, 1000.0, 500.0])
+IIWA_KD = 1.8 * np.sqrt(IIWA_KP * np.array([4.0, 4.0, 3.5, 3.5, 1.4, 1.2, 1.2]))
+
+
+def models_package_map_path() -> Path:
+    """The ``models/`` folder (package ``teleop_vf_models``) shipped in the repository."""
+    if not (MODELS_DIR / "package.xml").is_file():
+        raise FileNotFoundError(
+            f"{MODELS_DIR}: no package.xml; teleop_vf's models/ folder ships with the repository "
+            "(install it in editable mode)"
+        )
+    return MODELS_DIR
+
+
+def default_cache_dir() -> Path:
+    """Where converted assets go: ``$TELEOP_VF_CACHE``, else ``~/.cache/teleop_vf``."""
+    configured = os.environ.get("TELEOP_VF_CACHE")
+    return Path(configured).expanduser() if configured else Path.home() / ".cache" / "teleop_vf"
+
+
+def bunny_mesh(scale: float) -> tuple[np.ndarray, np.ndarray]:
+    """The bunny scan's mesh as written by :func:`bunny_obj_path`, in the bunny's frame B.
+
+    Turned z-up (y-up → z-up, a +90° turn about x), scaled, centred in x and y on its bounding
+    box and standing on z = 0; unused vertices and degenerate triangles removed. Vertices (V, 3)
+    in metres and triangles (F, 3), wound counter-clockwise seen from outside.
+    """
+    from teleop_vf.data import load_bunny_mesh
+
+    vertices, faces = load_bunny_mesh()
+    faces = faces[
+        (faces[:, 0] != faces[:, 1]) & (faces[:, 1] != faces[:, 2]) & (faces[:, 0] != faces[:, 2])
+    ]
+    used, faces = np.unique(faces, return_inverse=True)
+    faces = faces.reshape(-1, 3)
+    # (x, y, z) -> (x, -z, y): a proper rotation, so the triangles keep their outward winding.
+    points = scale * np.column_stack([vertices[used, 0], -vertices[used, 2], vertices[used, 1]])
+    low, high = points.min(axis=0), points.max(axis=0)
+    points -= [(low[0] + high[0]) / 2, (low[1] + high[1]) / 2, low[2]]
+    return points, faces
+
+
+def _vertex_normals(points: np.ndarray, faces: np.ndarray) -> np.ndarray:
+    """Area-weighted unit vertex normals (Drake's VTK renderer refuses an OBJ without normals)."""
+    a, b, c = (points[faces[:, i]] for i in range(3))
+    face_normal = np.cross(b - a, c - a)  # length: twice the area
+    normals = np.zeros_like(points)
+    for i in range(3):
+        np.add.at(normals, faces[:, i], face_normal)
+    length = np.linalg.norm(normals, axis=1, keepdims=True)
+    return np.divide(
+        normals, length, out=np.tile([0.0, 0.0, 1.0], (len(points), 1)), where=length > 0
+    )
+
+
+def bunny_obj_path(scale: float, cache_dir: Path | None = None) -> Path:
+    """The Stanford bunny as a z-up table-top OBJ, ``scale`` times the scan's size, written once.
+
+    The scan (0.153 m tall) is turned z-up, scaled, centred in x and y on its bounding box and
+    set on z = 0, so that a pose X_WB places its base on a table; it carries vertex normals, which
+    Drake's VTK renderer (the depth camera) requires. The file name holds the scale; an existing
+    file is reused. The folder defaults to :func:`default_cache_dir`.
+    """
+    if not (np.isfinite(scale) and scale > 0):
+        raise ValueError(f"the bunny's scale must be positive, got {scale}")
+    folder = Path(cache_dir) if cache_dir is not None else default_cache_dir()
+    path = folder / f"bunny_v{_BUNNY_OBJ_VERSION}_scale{scale:g}.obj"
+    if path.is_file():
+        return path
+    points, faces = bunny_mesh(float(scale))
+    normals = _vertex_normals(points, faces)
+    folder.mkdir(parents=True, exist_ok=True)
+    lines = [
+        "# Stanford bunny scan (bun_zipper_res2), z-up, base on z = 0, metres; by teleop_vf",
+        *(f"v {x:.7f} {y:.7f} {z:.7f}" for x, y, z in points),
+        *(f"vn {x:.6f} {y:.6f} {z:.6f}" for x, y, z in normals),
+        *(f"f {a}//{a} {b}//{b} {c}//{c}" for a, b, c in faces + 1),
+    ]
+    partial = path.with_name(f"{path.name}.{os.getpid()}.tmp")
+    partial.write_text("\n".join(lines) + "\n")
+    os.replace(partial, path)  # atomic: concurrent writers leave one complete file
+    return path
+
+
+def add_bunny(
+    plant: MultibodyPlant,
+    obj_path: Path | str,
+    X_WB: RigidTransform,
+    *,
+    name: str = "bunny",
+    friction: float = 0.4,
+    hunt_crossley_dissipation: float = 5.0,
+    resolution_hint: float = 0.01,
+    color: tuple[float, float, float, float] = (0.85, 0.78, 0.66, 1.0),
+) -> tuple[ModelInstanceIndex, BodyIndex]:
+    """Add the OBJ at ``obj_path`` welded to the world at ``X_WB`` as a rigid-hydroelastic mesh.
+
+    The visual is the same mesh. Returns the new model instance and the bunny's body. The
+    resolution hint is recorded but Drake uses a rigid mesh's own triangles as they are.
+    """
+    instance = plant.AddModelInstance(name)
+    body = plant.AddRigidBody(name, instance, SpatialInertia.SolidSphereWithMass(1.0, 0.1))
+    plant.WeldFrames(plant.world_frame(), body.body_frame(), X_WB)
+    mesh = Mesh(str(obj_path), 1.0)
+    properties = ProximityProperties()
+    AddRigidHydroelasticProperties(resolution_hint, properties)
+    AddContactMaterial(
+        dissipation=hunt_crossley_dissipation,
+        friction=CoulombFriction(friction, friction),
+        properties=properties,
+    )
+    plant.RegisterCollisionGeometry(body, RigidTransform(), mesh, f"{name}_collision", properties)
+    plant.RegisterVisualGeometry(body, RigidTransform(), mesh, f"{name}_visual", np.array(color))
+    return instance, body.index()
+
+
+def add_iiwa_with_tool(
+    plant: MultibodyPlant, X_WBase: RigidTransform | None = None
+) -> tuple[ModelInstanceIndex, ModelInstanceIndex]:
+    """Parse the shipped iiwa 14 and tool, weld the base at ``X_WBase`` (default: the world
+    origin) and the tool to ``iiwa_link_7`` at its flange. Returns (iiwa, tool) model instances."""
+    parser = Parser(plant)
+    parser.package_map().AddPackageXml(str(models_package_map_path() / "package.xml"))
+    (iiwa,) = parser.AddModels(url=IIWA_URL)
+    (tool,) = parser.AddModels(url=TOOL_URL)
+    plant.WeldFrames(
+        plant.world_frame(),
+        plant.GetFrameByName("iiwa_link_0", iiwa),
+        X_WBase if X_WBase is not None else RigidTransform(),
+    )
+    plant.WeldFrames(
+        plant.GetFrameByName("iiwa_link_7", iiwa),
+        plant.GetFrameByName("tool_body", tool),
+        X_7_TOOL,
+    )
+    return iiwa, tool
+
+
+def iiwa_body_indices(plant: MultibodyPlant, iiwa: ModelInstanceIndex) -> list[BodyIndex]:
+    """The arm's bodies, iiwa_link_0 … iiwa_link_7 (the tool is another model instance)."""
+    return list(plant.GetBodyIndices(iiwa))
+
+
+def filter_arm_bunny_collisions(
+    plant: MultibodyPlant,
+    scene_graph: SceneGraph,
+    iiwa_instance: ModelInstanceIndex,
+    bunny_body: BodyIndex | RigidBody,
+    *,
+    tool_instance: ModelInstanceIndex | None = None,
+) -> None:
+    """Exclude contact between every arm link and the bunny, so only the tool can touch it.
+
+    The links have no hydroelastic properties: against the bunny they would fall back to point
+    contact with its convex hull. With ``tool_instance``, the tool's geometries other than its tip
+    (the shaft) are excluded too, so that only the tip touches the bunny; that saves the shaft's
+    hydroelastic query (about 0.03 ms of a 0.23 ms step with the tip in contact, measured), at the
+    price of a shaft that passes through the bunny unnoticed. Call after the geometry is registered and
+    before any context is created.
+    """
+    body = plant.get_body(bunny_body) if isinstance(bunny_body, BodyIndex) else bunny_body
+    arm = plant.CollectRegisteredGeometries(
+        [plant.get_body(index) for index in plant.GetBodyIndices(iiwa_instance)]
+    )
+    if tool_instance is not None:
+        inspector = scene_graph.model_inspector()
+        arm.Add(
+            [
+                geometry
+                for index in plant.GetBodyIndices(tool_instance)
+                for geometry in plant.GetCollisionGeometriesForBody(plant.get_body(index))
+                if inspector.GetName(geometry)
+                != f"{plant.GetModelInstanceName(tool_instance)}::tip"
+            ]
+        )
+    bunny = GeometrySet(plant.GetCollisionGeometriesForBody(body))
+    scene_graph.collision_filter_manager().Apply(
+        CollisionFilterDeclaration().ExcludeBetween(arm, bunny)
+    )
+
+
+def set_iiwa_pd_gains(
+    plant: MultibodyPlant,
+    iiwa: ModelInstanceIndex,
+    kp: np.ndarray = IIWA_KP,
+    kd: np.ndarray = IIWA_KD,
+) -> None:
+    """Arm the plant's joint PD controllers on the iiwa's 7 actuators (before ``Finalize()``).
+
+    The plant then adds kp (q_d − q) + kd (v_d − v) to the actuation input; drive the iiwa's
+    desired-state input port with [q_d, v_d].
+    """
+    actuators = [plant.GetJointActuatorByName(f"iiwa_joint_{i}", iiwa) for i in range(1, 8)]
+    kp, kd = np.broadcast_to(kp, 7), np.broadcast_to(kd, 7)
+    for actuator, p, d in zip(actuators, kp, kd):
+        actuator.set_controller_gains(PdControllerGains(p=float(p), d=float(d)))
