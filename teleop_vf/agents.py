@@ -10,6 +10,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .arrays import freeze_fields
 from .query import FieldQuery
 
 
@@ -21,6 +22,9 @@ class AgentRun:
     reached: np.ndarray  # (m,) bool: ended inside a target region
     obstacle_entries: np.ndarray  # (m,) int: steps spent inside an obstacle region
     steps: np.ndarray  # (m,) steps taken until the target (or the limit)
+
+    def __post_init__(self) -> None:
+        freeze_fields(self)
 
     @property
     def success_rate(self) -> float:

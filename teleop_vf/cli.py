@@ -42,6 +42,8 @@ def _cmd_field(args: argparse.Namespace) -> int:
     out = Path(args.out)
     if out.suffix.lower() not in (".npz", ".ply"):
         raise UsageError(f"--out {out}: unsupported output format (use .npz or .ply)")
+    if not out.parent.is_dir():
+        raise UsageError(f"--out {out}: the folder {out.parent} does not exist")
     spec = load_spec(args.spec)
     cloud = read_cloud(args.cloud)
     t0 = time.perf_counter()

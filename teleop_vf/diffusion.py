@@ -204,39 +204,67 @@ def heat_log_response(
     heat reaches, however far. All m columns share one factorization.
 
     One step with t = h² decays like exp(−d/h) and underflows float64 beyond about 700 spacings.
-    Where every column falls below :data:`RELIABLE_FLOOR`, the same equations are solved again on
-    the remaining points with Dirichlet data from the reliable layer next to them, rescaled by a
-    common factor: by linearity and uniqueness that is the same field times a known factor.
-    Points the heat never reaches (no path to a Dirichlet point) get −inf.
+    Each column is scaled to a maximum of 1 first; where it then falls below
+    :data:`RELIABLE_FLOOR`, the same equations are solved again on the remaining points with
+    Dirichlet data from the reliable layer next to them, rescaled to 1: by linearity and
+    uniqueness that is the same field times a known factor. Points the heat never reaches (no
+    path to a positive Dirichlet value) get −inf.
     """
     cache = cache if cache is not None else SolverCache(capacity=4)
     values = np.asarray(values, dtype=np.float64)
     if values.ndim == 1:
         values = values[:, None]
-    if np.any(values[dirichlet] < 0):
-        raise DiffusionError("heat responses need non-negative Dirichlet data")
+    dirichlet = dirichlet & domain
+    data = values[dirichlet]
+    if np.any(data < 0) or not np.all(np.isfinite(data)):
+        raise DiffusionError("heat responses need finite, non-negative Dirichlet data")
     n, m = values.shape
+    scale = data.max(axis=0) if len(data) else np.zeros(m)
+    live = scale > 0
     log_u = np.full((n, m), -np.inf)
-    solver = cache.get(operator, DiffusionProblem(domain, dirichlet & domain, time))
+    if not live.any():
+        return log_u
+    solver = cache.get(operator, DiffusionProblem(domain, dirichlet, time))
+    scaled = values[:, live] / scale[live]
+    u = solver.solve(values=scaled)
+    if u.ndim == 1:
+        u = u[:, None]
     with np.errstate(divide="ignore"):
-        u = solver.solve(values=values)
-        shift = 0.0
-        active = domain.copy()
-        while True:
-            good = active & (np.max(u, axis=1) >= RELIABLE_FLOOR)
-            log_u[good] = np.log(u[good]) + shift
-            remaining = active & ~good
-            if not remaining.any() or not good.any():
-                break
-            # The reliable points next to the remaining ones become the next Dirichlet layer.
-            near = np.asarray(operator.weights[:, np.flatnonzero(remaining)].sum(axis=1)).ravel()
-            layer = (near > 0) & domain & ~remaining & np.isfinite(log_u).any(axis=1)
-            if not layer.any():
-                break
-            shift = float(np.max(log_u[layer]))
-            layer_values = np.zeros((n, m))
-            layer_values[layer] = np.exp(log_u[layer] - shift)
-            sub = build_solver(operator, DiffusionProblem(remaining | layer, layer, time))
-            u = sub.solve(values=layer_values)
-            active = remaining
+        for c, col in enumerate(np.flatnonzero(live)):
+            zero_data = dirichlet & (scaled[:, c] == 0)
+            log_u[:, col] = _continued_log(operator, domain, zero_data, u[:, c], time)
+            log_u[:, col] += np.log(scale[col])
+    return log_u
+
+
+def _continued_log(
+    operator: LaplaceBeltrami,
+    domain: np.ndarray,
+    zero_data: np.ndarray,
+    u: np.ndarray,
+    time: float,
+) -> np.ndarray:
+    """log u of one heat response, continued where u is below the reliable floor (see
+    :func:`heat_log_response`); ``zero_data`` are Dirichlet points held at 0."""
+    log_u = np.full(len(u), -np.inf)
+    good = domain & (u >= RELIABLE_FLOOR)
+    log_u[good] = np.log(u[good])
+    remaining = domain & ~good & ~zero_data
+    while remaining.any():
+        # The reliable points next to the remaining ones become the next Dirichlet layer.
+        near = operator.weights @ remaining.astype(np.float64) > 0
+        layer = near & domain & ~remaining & np.isfinite(log_u)
+        if not layer.any():
+            break
+        shift = float(np.max(log_u[layer]))
+        data = np.zeros(len(u))
+        data[layer] = np.exp(log_u[layer] - shift)
+        sub = remaining | layer | (zero_data & near)
+        solver = build_solver(operator, DiffusionProblem(sub, sub & ~remaining, time))
+        v = solver.solve(values=data)
+        good = remaining & (v >= RELIABLE_FLOOR)
+        if not good.any():
+            break
+        log_u[good] = np.log(v[good]) + shift
+        remaining &= ~good
     return log_u

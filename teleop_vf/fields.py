@@ -21,6 +21,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from .arrays import freeze_fields
 from .diffusion import DiffusionProblem, SolverCache, heat_log_response
 from .regions import Segmentation, boundary_of, conormal_toward, region_boundaries
 from .surface import Surface
@@ -56,6 +57,9 @@ class BehaviourField:
     time: float | None  # t_D of the heat step
     unconstrained: np.ndarray  # (N,) bool
     fallback: float
+
+    def __post_init__(self) -> None:
+        freeze_fields(self)
 
 
 def behaviour_field(
@@ -110,9 +114,13 @@ def behaviour_field(
         total = weights.sum(axis=1)
         value = np.divide(weights @ g, total, out=np.full(len(region), fallback), where=total > 0)
     value = np.where(inside, g_at, value)
+    with np.errstate(all="ignore"):  # overflow is reported below, as an error
+        gradient = surface.gradient.grad(value)
+    if not (np.all(np.isfinite(value)) and np.all(np.isfinite(gradient))):
+        raise FieldError("region values too large: the field or its gradient overflows float64")
     return BehaviourField(
         value=value,
-        gradient=surface.gradient.grad(value),
+        gradient=gradient,
         method=method,
         time=time,
         unconstrained=unconstrained & ~inside,
@@ -142,6 +150,9 @@ class GuidanceField:
     target: np.ndarray  # (N,) bool
     unreached: np.ndarray  # (N,) bool
     time: float
+
+    def __post_init__(self) -> None:
+        freeze_fields(self)
 
 
 def guidance_field(

@@ -7,6 +7,8 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
+from .arrays import freeze_fields
+
 
 @dataclass(frozen=True)
 class Neighbors:
@@ -17,6 +19,9 @@ class Neighbors:
 
     index: np.ndarray  # (N, k) int64
     distance: np.ndarray  # (N, k) float64
+
+    def __post_init__(self) -> None:
+        freeze_fields(self)
 
     @property
     def k(self) -> int:

@@ -32,14 +32,19 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.spatial import cKDTree
 
+from .arrays import freeze_fields
 from .neighbors import Neighbors
+
+# OpenMP first: thread-safe, and present wherever the numerical wheels run (libgomp); the TBB
+# layer is tried only after it, so an old system TBB does not warn on every start.
+numba.config.THREADING_LAYER_PRIORITY = ["omp", "tbb", "workqueue"]
 
 #: A gap between consecutive neighbours (by angle in the tangent plane) wider than this marks the
 #: scan's open boundary (PCL BoundaryEstimation's default criterion).
 OPEN_GAP_ANGLE = 0.5 * np.pi
 
 _SAFETY_DIRECTIONS = 6  # far half-planes that keep every cell bounded, whatever the neighbours
-_SAFETY_RADIUS = 3.0  # in local spacings: a cell reaching this far is open
+_OPEN_REACH = 2.0  # a cell reaching farther than this (local spacings) lies on the scan's edge
 _GAP_CLIP_OFFSET = 0.01  # the clip line across a gap, in local spacings from the point
 
 
@@ -49,6 +54,9 @@ class TangentFrames:
 
     e1: np.ndarray  # (N, 3)
     e2: np.ndarray  # (N, 3)
+
+    def __post_init__(self) -> None:
+        freeze_fields(self)
 
 
 def tangent_frames(normals: np.ndarray) -> TangentFrames:
@@ -100,14 +108,19 @@ class LaplaceBeltrami:
     """Stiffness and lumped mass of the Laplace–Beltrami operator, Δu ≈ −M⁻¹ L u.
 
     ``L`` is symmetric positive semi-definite with non-positive off-diagonals (``L = D − W``);
-    ``mass`` holds the diagonal of M (cell areas). ``open_boundary`` marks the points where the
-    cell had to be closed across an angular gap wider than π/2 (the scan's edge).
+    ``mass`` holds the diagonal of M (cell areas). ``open_boundary`` marks the points whose cell
+    was closed across the scan's open edge, and ``open_direction`` the unit tangent direction
+    toward that edge (zero elsewhere).
     """
 
     L: sp.csr_matrix
     mass: np.ndarray
     weights: sp.csr_matrix  # W, symmetric, non-negative, zero diagonal
     open_boundary: np.ndarray  # (N,) bool
+    open_direction: np.ndarray  # (N, 3)
+
+    def __post_init__(self) -> None:
+        freeze_fields(self)
 
     @property
     def M(self) -> sp.dia_matrix:
@@ -132,14 +145,19 @@ def laplace_beltrami(
     *,
     tree: cKDTree | None = None,
     first: int | None = None,
+    open_edge: np.ndarray | None = None,
 ) -> LaplaceBeltrami:
     """The point-cloud Laplace–Beltrami operator from local Voronoi cells (see module docstring).
 
     A cell is certain once every candidate that could still cut it has been seen: a neighbour
     farther than twice the cell's farthest vertex cannot. Uncertain cells (sparse or irregular
     sampling) are recomputed with more candidates: the ``first`` nearest, then all of
-    ``neighbors``, then twice as many again (queried from ``tree``). A cell that still reaches
-    three spacings away is on the scan's open edge and is closed across its wide gaps.
+    ``neighbors``, then twice as many again (queried from ``tree``).
+
+    The cells of points on the scan's open edge (``open_edge``, e.g. from
+    :func:`teleop_vf.regions.open_boundary`) are closed across their widest gap, as a mesh's
+    boundary closes the dual cell of a boundary vertex; a cell that no candidate bounds in some
+    direction is open too.
     """
     points = np.asarray(points, dtype=np.float64)
     n, k = neighbors.index.shape
@@ -147,39 +165,38 @@ def laplace_beltrami(
     spacing = np.mean(neighbors.distance[:, : min(6, k)], axis=1)
     spacing = np.where(spacing > 0, spacing, np.max(spacing))
     tree = cKDTree(points) if tree is None else tree
+    clip = np.zeros(n, dtype=bool) if open_edge is None else np.asarray(open_edge, dtype=bool)
 
     rows = np.arange(n)
     first = k if first is None else max(3, min(first, k))
     nb = neighbors.first(first)
     parts: list[tuple[np.ndarray, np.ndarray, np.ndarray]] = []
     area = np.zeros(n)
-    open_boundary = np.zeros(n, dtype=bool)
+    used = np.full(n, np.nan)
     for attempt in range(3):
         last = attempt == 2 or nb.k >= n - 1
-        w, a, reach, far = _voronoi_cells(
+        w, a, reach, far, clip_used = _voronoi_cells(
             points,
             frames.e1,
             frames.e2,
             rows,
             np.ascontiguousarray(nb.index),
             spacing,
+            clip[rows],
             last,
             _SAFETY_DIRECTIONS,
-            _SAFETY_RADIUS,
             OPEN_GAP_ANGLE,
             _GAP_CLIP_OFFSET,
+            _OPEN_REACH,
         )
-        done = (
-            np.ones(len(rows), dtype=bool) if last else ~(far | (2.0 * reach > nb.distance[:, -1]))
-        )
+        certain = ~far & (2.0 * reach <= nb.distance[:, -1])
+        done = np.ones(len(rows), dtype=bool) if last else certain
         wd = w[done]
         nz = wd > 0
         r_local = np.broadcast_to(rows[done][:, None], wd.shape)
         parts.append((r_local[nz], nb.index[done][nz], wd[nz]))
         area[rows[done]] = a[done]
-        if last:
-            open_boundary[rows] = far
-            break
+        used[rows[done]] = clip_used[done]
         rows = rows[~done]
         if len(rows) == 0:
             break
@@ -197,7 +214,13 @@ def laplace_beltrami(
     W = ((W + W.T) * 0.5).tocsr()
     W.eliminate_zeros()
     L = (sp.diags(np.asarray(W.sum(axis=1)).ravel()) - W).tocsr()
-    return LaplaceBeltrami(L=L, mass=area, weights=W, open_boundary=open_boundary)
+    is_open = ~np.isnan(used)
+    direction = np.zeros((n, 3))
+    u = np.where(is_open, used, 0.0)
+    direction[is_open] = (np.cos(u)[:, None] * frames.e1 + np.sin(u)[:, None] * frames.e2)[is_open]
+    return LaplaceBeltrami(
+        L=L, mass=area, weights=W, open_boundary=is_open, open_direction=direction
+    )
 
 
 def _query(tree: cKDTree, points: np.ndarray, rows: np.ndarray, k: int) -> Neighbors:
@@ -222,9 +245,35 @@ def _cell(qx, qy, tag, m, r, w_out):  # pragma: no cover - compiled
     for j in range(m):
         ang[j] = np.arctan2(qy[j], qx[j])
     order = np.argsort(ang)
-    px = qx[order]
-    py = qy[order]
-    pt = tag[order]
+    # Of several constraints in the same direction only the nearest line (largest |q|) counts.
+    keep = np.ones(m, np.bool_)
+    best = 0
+    for t in range(1, m):
+        j = order[t]
+        b = order[best]
+        if ang[j] - ang[b] < 1e-12:
+            if qx[j] * qx[j] + qy[j] * qy[j] > qx[b] * qx[b] + qy[b] * qy[b]:
+                keep[best] = False
+                best = t
+            else:
+                keep[t] = False
+        else:
+            best = t
+    mm = 0
+    for t in range(m):
+        if keep[t]:
+            mm += 1
+    px = np.empty(mm)
+    py = np.empty(mm)
+    pt = np.empty(mm, np.int64)
+    c = 0
+    for t in range(m):
+        if keep[t]:
+            px[c] = qx[order[t]]
+            py[c] = qy[order[t]]
+            pt[c] = tag[order[t]]
+            c += 1
+    m = mm
     prv = np.empty(m, np.int64)
     nxt = np.empty(m, np.int64)
     for j in range(m):
@@ -276,22 +325,28 @@ def _cell(qx, qy, tag, m, r, w_out):  # pragma: no cover - compiled
 
 @numba.njit(cache=True, parallel=True)
 def _voronoi_cells(
-    points, e1, e2, rows, index, spacing, clip, n_far, far_radius, gap_angle, clip_offset
+    points, e1, e2, rows, index, spacing, clip, last, n_far, gap_angle, clip_offset, open_reach
 ):  # pragma: no cover - compiled
     """Local Voronoi cells of points[rows] among their neighbours points[index], projected to
     the tangent planes spanned by e1, e2.
 
+    Far safety lines at twice the farthest candidate keep every cell bounded; a cell they bound
+    is not determined by its candidates. Rows marked in ``clip`` are on the scan's open edge, and
+    so is, on the ``last`` attempt, a cell still bounded by the far lines: such a cell is closed
+    across its widest gap, if wider than ``gap_angle`` — by the lines to the two neighbours that
+    bound the gap when it exceeds π (a convex edge), else by the line across the gap.
+
     Returns the cotangent weights (n, k) (zero for neighbours that are not Delaunay neighbours),
-    the cell areas (n,), the farthest vertex distance (n,), and whether the cell reaches the far
-    safety lines (n,). With ``clip``, such a cell is closed across its gaps wider than
-    ``gap_angle`` by a line through the point.
+    the cell areas (n,), the farthest vertex distance (n,), whether the far lines bound the cell
+    (n,), and the tangent angle toward the open edge (n,) (NaN: not on it).
     """
     n, k = index.shape
     weights = np.zeros((n, k))
     area = np.zeros(n)
     reach = np.zeros(n)
-    open_ = np.zeros(n, np.bool_)
-    cap = k + 3 + n_far
+    far_out = np.zeros(n, np.bool_)
+    used = np.full(n, np.nan)
+    cap = k + 2 + n_far
     for i in numba.prange(n):
         p = rows[i]
         qx = np.empty(cap)
@@ -300,6 +355,7 @@ def _voronoi_cells(
         r = np.empty(k)
         m = 0
         s = spacing[p]
+        rmax = 0.0
         for j in range(k):
             q = index[i, j]
             dx = points[q, 0] - points[p, 0]
@@ -314,33 +370,60 @@ def _voronoi_cells(
                 qy[m] = 2.0 * y / r2
                 tag[m] = j
                 m += 1
+                rmax = max(rmax, r[j])
         n_real = m
+        far_radius = max(2.0 * rmax, 3.0 * s)
         for f in range(n_far):
             phi = 2.0 * np.pi * f / n_far
-            qx[m] = np.cos(phi) / (far_radius * s)
-            qy[m] = np.sin(phi) / (far_radius * s)
+            qx[m] = np.cos(phi) / far_radius
+            qy[m] = np.sin(phi) / far_radius
             tag[m] = -2
             m += 1
-        a, rho, far = _cell(qx, qy, tag, m, r, weights[i])
-        open_[i] = far
-        if clip and far and n_real > 0:
-            ang = np.sort(np.arctan2(qy[:n_real], qx[:n_real]))
-            extra = 0
+        open_cell = clip[i]
+        if not open_cell and last and n_real > 0:
+            _, rho, far = _cell(qx, qy, tag, m, r, weights[i])
+            # Unbounded by real points, or reaching far beyond them: the scan's edge.
+            open_cell = far or rho > open_reach * s
+        if open_cell and n_real > 1:
+            ang = np.empty(n_real)
             for j in range(n_real):
-                gap = (ang[j + 1] - ang[j]) if j + 1 < n_real else (2 * np.pi - ang[j] + ang[0])
-                if gap > gap_angle and extra < 3:
-                    mid = ang[j] + 0.5 * gap
-                    qx[m] = np.cos(mid) / (clip_offset * s)
-                    qy[m] = np.sin(mid) / (clip_offset * s)
+                ang[j] = np.arctan2(qy[j], qx[j])
+            order = np.argsort(ang)
+            widest = 0.0
+            start = 0.0
+            stop = 0.0
+            for t in range(n_real):
+                a0 = ang[order[t]]
+                a1 = ang[order[t + 1]] if t + 1 < n_real else ang[order[0]] + 2 * np.pi
+                if a1 - a0 > widest:
+                    widest = a1 - a0
+                    start = a0
+                    stop = a1
+            if widest > gap_angle:
+                weights[i, :] = 0.0
+                inv = 1.0 / (clip_offset * s)
+                if widest >= np.pi:
+                    # A convex edge: the cell stays inside the wedge of the two edge neighbours
+                    # that bound the gap, as a mesh's boundary edges bound a dual cell.
+                    qx[m] = -np.sin(start) * inv
+                    qy[m] = np.cos(start) * inv
+                    qx[m + 1] = np.sin(stop) * inv
+                    qy[m + 1] = -np.cos(stop) * inv
+                    tag[m] = -1
+                    tag[m + 1] = -1
+                    m += 2
+                else:
+                    mid = 0.5 * (start + stop)
+                    qx[m] = np.cos(mid) * inv
+                    qy[m] = np.sin(mid) * inv
                     tag[m] = -1
                     m += 1
-                    extra += 1
-            if extra > 0:
-                weights[i, :] = 0.0
-                a, rho, _ = _cell(qx, qy, tag, m, r, weights[i])
+                used[i] = 0.5 * (start + stop)
+        a, rho, far = _cell(qx, qy, tag, m, r, weights[i])
         area[i] = a
         reach[i] = rho
-    return weights, area, reach, open_
+        far_out[i] = far
+    return weights, area, reach, far_out, used
 
 
 @dataclass(frozen=True)

@@ -11,6 +11,7 @@ from pathlib import Path
 
 import numpy as np
 
+from .arrays import freeze_fields
 from .cloud import CloudError, PointCloud, clean, write_cloud_ply
 from .diffusion import SolverCache
 from .fields import BehaviourField, GuidanceField, behaviour_field, guidance_field
@@ -35,6 +36,9 @@ class FieldResult:
     boundary: np.ndarray  # (N,) bool: points next to another region (∂Ωi, Ω0 included)
     behaviour: BehaviourField | None
     guidance: GuidanceField | None
+
+    def __post_init__(self) -> None:
+        freeze_fields(self)
 
     @property
     def value(self) -> np.ndarray:
@@ -116,9 +120,6 @@ def result_arrays(result: FieldResult) -> dict[str, np.ndarray]:
         g = result.guidance
         out["flow"] = g.flow
         out["flow_strength"] = g.strength
-        out["target_log_potential"] = np.where(
-            np.isfinite(g.target_log_potential), g.target_log_potential, np.nan
-        )
         out["obstacle_potential"] = g.obstacle_potential
         out["unreached"] = g.unreached
     if result.behaviour is not None:
@@ -156,9 +157,5 @@ def write_result(result: FieldResult, path: str | Path) -> Path:
         props = {k: v for k, v in arrays.items() if k not in ("points", "colors")}
         props["region"] = props["region"].astype(np.int32)
         props["source_index"] = props["source_index"].astype(np.int32)
-        if "target_log_potential" in props:
-            props["target_log_potential"] = np.nan_to_num(
-                props["target_log_potential"], nan=-3.0e38
-            )
         write_cloud_ply(p, arrays["points"], colors=value_colors(arrays["value"]), **props)
     return p

@@ -14,6 +14,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.spatial import cKDTree
 
+from .arrays import freeze_fields
 from .cloud import PointCloud
 from .neighbors import Neighbors
 from .operators import OPEN_GAP_ANGLE, angular_gaps, project_neighbors, tangent_frames
@@ -103,6 +104,9 @@ class Segmentation:
     region: np.ndarray  # (N,) int64
     names: tuple[str, ...]
 
+    def __post_init__(self) -> None:
+        freeze_fields(self)
+
     @property
     def count(self) -> int:
         return len(self.names)
@@ -168,6 +172,9 @@ class OpenBoundary:
     mask: np.ndarray  # (N,) bool
     outward: np.ndarray  # (N, 3), zero where not on the boundary
 
+    def __post_init__(self) -> None:
+        freeze_fields(self)
+
 
 def open_boundary(
     points: np.ndarray,
@@ -176,7 +183,7 @@ def open_boundary(
     max_gap: float = OPEN_GAP_ANGLE,
     *,
     tree: cKDTree | None = None,
-    confirm_neighbors: int = 32,
+    confirm_neighbors: int = 48,
 ) -> OpenBoundary:
     """PCL's BoundaryEstimation criterion, vectorised: a point is on the boundary when the
     neighbours projected to its tangent plane leave an angular gap wider than ``max_gap``.

@@ -7,6 +7,7 @@ naming the offending entry.
 from __future__ import annotations
 
 import math
+import re
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
@@ -76,6 +77,12 @@ def _number(x: Any, where: str, *, positive: bool = False) -> float:
     if positive and v <= 0:
         raise SpecError(f"{where} must be positive, got {x!r}")
     return v
+
+
+def _count(x: Any, where: str) -> int:
+    if isinstance(x, bool) or not isinstance(x, int) or x < 1:
+        raise SpecError(f"{where} must be a positive integer, got {x!r}")
+    return int(x)
 
 
 def _vector(x: Any, n: int, where: str) -> tuple[float, ...]:
@@ -187,7 +194,7 @@ def parse_spec(data: Any) -> FieldSpec:
         else _number(c["voxel_size"], "cleaning.voxel_size", positive=True),
         outlier_neighbors=None
         if c.get("outlier_neighbors") is None
-        else int(_number(c["outlier_neighbors"], "cleaning.outlier_neighbors", positive=True)),
+        else _count(c["outlier_neighbors"], "cleaning.outlier_neighbors"),
         outlier_std_ratio=_number(
             c.get("outlier_std_ratio", 2.0), "cleaning.outlier_std_ratio", positive=True
         ),
@@ -206,6 +213,24 @@ def parse_spec(data: Any) -> FieldSpec:
     )
 
 
+class _Loader(yaml.SafeLoader):
+    """YAML 1.1 reads ``1e3`` as a string; numbers in a spec are numbers."""
+
+
+_Loader.add_implicit_resolver(
+    "tag:yaml.org,2002:float",
+    re.compile(
+        r"""^(?:[-+]?(?:[0-9][0-9_]*)\.[0-9_]*(?:[eE][-+]?[0-9]+)?
+        |[-+]?(?:[0-9][0-9_]*)(?:[eE][-+]?[0-9]+)
+        |\.[0-9_]+(?:[eE][-+]?[0-9]+)?
+        |[-+]?\.(?:inf|Inf|INF)
+        |\.(?:nan|NaN|NAN))$""",
+        re.X,
+    ),
+    list("-+0123456789."),
+)
+
+
 def load_spec(path: str | Path) -> FieldSpec:
     """Read and validate a YAML field specification."""
     p = Path(path)
@@ -215,8 +240,10 @@ def load_spec(path: str | Path) -> FieldSpec:
         raise SpecError(f"{p}: no such spec file") from None
     except OSError as e:
         raise SpecError(f"{p}: cannot read spec ({e.strerror or e})") from None
+    except UnicodeDecodeError:
+        raise SpecError(f"{p}: not a text file (the spec must be UTF-8 YAML)") from None
     try:
-        data = yaml.safe_load(text)
+        data = yaml.load(text, Loader=_Loader)
     except yaml.YAMLError as e:
         mark = getattr(e, "problem_mark", None)
         at = f" at line {mark.line + 1}, column {mark.column + 1}" if mark else ""

@@ -9,6 +9,7 @@ from dataclasses import dataclass
 import numpy as np
 from scipy.spatial import cKDTree
 
+from .arrays import freeze_fields
 from .cloud import connected_components, estimate_normals, mean_spacing, surface_rank_check
 from .neighbors import Neighbors, knn
 from .operators import LaplaceBeltrami, TangentGradient, laplace_beltrami, tangent_gradient
@@ -38,6 +39,9 @@ class Surface:
     components: np.ndarray  # (N,) component label
     n_components: int
 
+    def __post_init__(self) -> None:
+        freeze_fields(self)
+
     def __len__(self) -> int:
         return len(self.points)
 
@@ -61,8 +65,12 @@ def build_surface(
         )
     normals = np.ascontiguousarray(normals, dtype=np.float64)
     op = laplace_beltrami(points, normals, nb, tree=tree, first=OPERATOR_NEIGHBORS)
+    # The scan's open edge by PCL's criterion, and the cells the operator found open.
+    detected = open_boundary(points, normals, nb, tree=tree)
+    on_edge = detected.mask | op.open_boundary
+    outward = np.where(detected.mask[:, None], detected.outward, op.open_direction)
+    edge = OpenBoundary(mask=on_edge, outward=outward)
     grad = tangent_gradient(points, normals, nb, k=GRADIENT_NEIGHBORS)
-    edge = open_boundary(points, normals, nb, tree=tree)
     ncomp, comp = connected_components(nb.first(min(OPERATOR_NEIGHBORS, nb.k)), len(points))
     return Surface(
         points=points,

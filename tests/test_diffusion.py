@@ -431,8 +431,9 @@ def test_heat_log_response_continues_beyond_the_float64_underflow():
 
 def test_heat_log_response_columns_are_the_single_column_responses():
     """Two sources at the two ends of the 1600-spacing strip, one column each: each column is
-    finite everywhere (the heat of each source reaches every point) and equals the response
-    computed alone, to 1e-9 relative in log u."""
+    finite everywhere except at the other end's Dirichlet points, which hold exactly 0 (the heat
+    of each source reaches every other point), and equals the response computed alone, to 1e-9
+    relative in log u."""
     cloud, surface = cached("strip_1600x3", lambda: strip(1600, 3))
     n = len(cloud)
     x = cloud.points[:, 0]
@@ -441,15 +442,16 @@ def test_heat_log_response_columns_are_the_single_column_responses():
     t = surface.spacing**2
     op = surface.operator
     both = heat_log_response(op, everywhere(n), left | right, data, t)
-    for j in range(2):
+    for j, held_at_zero in enumerate((right, left)):
         single = heat_log_response(op, everywhere(n), left | right, data[:, j], t)[:, 0]
-        assert np.all(np.isfinite(single))
+        assert np.all(np.isfinite(single[~held_at_zero]))
+        assert np.all(single[held_at_zero] == -np.inf)
         finite = np.isfinite(both[:, j])
-        assert finite.all(), (
-            f"column {j}: {int((~finite).sum())} of {n} points −inf (x from "
+        assert np.array_equal(finite, ~held_at_zero), (
+            f"column {j}: {int((~finite & ~held_at_zero).sum())} of {n} points −inf (x from "
             f"{x[~finite].min():.0f} to {x[~finite].max():.0f}) although the heat reaches them"
         )
-        err = np.abs(both[:, j] - single) / np.maximum(1.0, np.abs(single))
+        err = np.abs(both[finite, j] - single[finite]) / np.maximum(1.0, np.abs(single[finite]))
         assert err.max() <= 1e-9
 
 

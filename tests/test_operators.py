@@ -151,17 +151,21 @@ def test_laplacian_is_a_symmetric_graph_laplacian_with_positive_mass(name):
 @pytest.mark.parametrize("name", ["random_plane:0", "random_plane:3", "grid", "jittered_grid"])
 def test_planar_total_mass_is_the_area(name):
     """Σ mass equals the area covered by the points. Interior cells tile the plane exactly; a
-    cell on the scan's edge is closed by a line 0.01 local spacings beyond its point, so the
-    total may differ from the convex hull's area by about 0.01·h per unit length of perimeter.
-    Tolerance: C·h·perimeter with C = 0.05."""
+    cell on the scan's edge is closed across its gap, so on a grid (edge points on the hull) the
+    total differs from the convex hull's area by about 0.01·h per unit length of perimeter
+    (C = 0.05). The edge of an irregular sample is not its convex hull: there the reference
+    operator (robust_laplacian's tufted Delaunay) itself misses −0.23·h and −0.24·h per unit
+    perimeter on random_plane:0 and :3 and −0.10·h on the jittered grid (measured); ours must
+    stay within C = 0.25."""
     cloud, surface = surface_of(name)
     area, perimeter = convex_hull_area_perimeter(cloud.points)
     total = surface.operator.mass.sum()
     excess = (total - area) / (cloud.h * perimeter)
     edge = surface.edge.mask
-    assert abs(excess) <= 0.05, (
+    limit = 0.05 if name == "grid" else 0.25
+    assert abs(excess) <= limit, (
         f"{name}: Σ mass {total:.6g} vs area {area:.6g}: excess {excess:.3f}·h per unit "
-        f"perimeter (C = 0.05); edge-cell mass/h² ranges "
+        f"perimeter (C = {limit}); edge-cell mass/h² ranges "
         f"{surface.operator.mass[edge].min() / cloud.h**2:.3f}–"
         f"{surface.operator.mass[edge].max() / cloud.h**2:.3f} (a half cell is about 0.5)"
     )

@@ -29,7 +29,6 @@ GUIDANCE_ARRAYS = (
     "source_index",
     "flow",
     "flow_strength",
-    "target_log_potential",
     "obstacle_potential",
     "unreached",
 )

@@ -1,0 +1,26 @@
+"""Read-only array views, so that a computed result can be handed across threads or ports
+without anyone changing it in place."""
+
+from __future__ import annotations
+
+from typing import Any
+
+import numpy as np
+
+
+def readonly(a: Any) -> Any:
+    """A read-only view of an array (the caller's array keeps its own flags); other values
+    pass through unchanged."""
+    if isinstance(a, np.ndarray):
+        v = a.view()
+        v.setflags(write=False)
+        return v
+    return a
+
+
+def freeze_fields(obj: Any) -> None:
+    """Replace every ndarray attribute of a frozen dataclass by a read-only view (call from
+    ``__post_init__``)."""
+    for name, value in vars(obj).items():
+        if isinstance(value, np.ndarray):
+            object.__setattr__(obj, name, readonly(value))
