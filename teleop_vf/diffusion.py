@@ -89,17 +89,18 @@ class DiffusionSolver:
         values: np.ndarray | None = None,
         initial: np.ndarray | None = None,
         fallback: float | np.ndarray = 0.0,
+        source: np.ndarray | None = None,
     ) -> np.ndarray:
         """u on the whole cloud (N,) or (N, m) for m right-hand sides.
 
         ``values`` (N[, m]) are read at the Dirichlet points, ``initial`` (N[, m]) is u(·, 0) for
-        a heat step. Points outside the domain are 0; unconstrained points get ``fallback``.
+        a heat step, ``source`` (N[, m]) an integrated right-hand side f (L u = f, a Poisson
+        problem). Points outside the domain are 0; unconstrained points get ``fallback``.
         """
         n = len(self.problem.domain)
-        vector = all(a is None or np.ndim(a) == 1 for a in (values, initial))
-        cols = max(
-            [np.shape(a)[1] for a in (values, initial) if a is not None and np.ndim(a) == 2] or [1]
-        )
+        given = (values, initial, source)
+        vector = all(a is None or np.ndim(a) == 1 for a in given)
+        cols = max([np.shape(a)[1] for a in given if a is not None and np.ndim(a) == 2] or [1])
 
         def columns(a: np.ndarray, rows: np.ndarray) -> np.ndarray:
             a = np.asarray(a, dtype=np.float64)
@@ -110,6 +111,8 @@ class DiffusionSolver:
         rhs = -(self.coupling @ g)
         if initial is not None:
             rhs = rhs + self.mass[:, None] * columns(initial, self.unknown)
+        if source is not None:
+            rhs = rhs + columns(source, self.unknown)
         out = np.zeros((n, cols))
         if len(self.unknown):
             out[self.unknown] = self._lu.solve(np.ascontiguousarray(rhs))

@@ -233,3 +233,56 @@ def _remove_outward(v: np.ndarray, outward: np.ndarray, where: np.ndarray) -> np
     out = v.copy()
     out[cut] -= along[cut, None] * outward[cut]
     return out
+
+
+@dataclass(frozen=True)
+class GeodesicDistance:
+    """Distance along the surface to a source set, by the heat method (Crane, Weischedel and
+    Wardetzky 2013, "Geodesics in Heat"). ``unreached`` marks domain points with no path to the
+    source (their distance is +inf); points outside the domain are +inf too."""
+
+    distance: np.ndarray  # (N,)
+    gradient: np.ndarray  # (N, 3), unit where defined
+    unreached: np.ndarray  # (N,) bool
+    time: float
+
+    def __post_init__(self) -> None:
+        freeze_fields(self)
+
+
+def geodesic_distance(
+    surface: Surface,
+    source: np.ndarray,
+    *,
+    domain: np.ndarray | None = None,
+    heat_time_factor: float = 1.0,
+    cache: SolverCache | None = None,
+) -> GeodesicDistance:
+    """The heat method on the cloud: (i) one heat step from the source, u; (ii) the unit field
+    X = −∇u/|∇u| (from ∇ log u, so it survives the underflow far away); (iii) the Poisson problem
+    L φ = ∇·X with φ = 0 on the source. The divergence is the one of the operator's own edges,
+    (∇·X)_i = −Σ_j w_ij (p_j − p_i)·(X_i + X_j)/2, so that ∇·∇φ = −Lφ for linear φ."""
+    source = np.asarray(source, dtype=bool)
+    if not source.any():
+        raise FieldError("geodesic distance needs a non-empty source set")
+    domain = np.ones(len(source), dtype=bool) if domain is None else np.asarray(domain, bool)
+    cache = cache if cache is not None else SolverCache()
+    op = surface.operator
+    source = source & domain
+    time = heat_time_factor * surface.spacing**2
+    log_u = heat_log_response(op, domain, source, source[:, None] * 1.0, time, cache=cache)[:, 0]
+    reach = np.isfinite(log_u)
+    x, _ = unit_vectors(-surface.gradient.grad(np.where(reach, log_u, 0.0), domain=reach))
+    w = op.weights.tocoo()
+    inside = reach[w.row] & reach[w.col]
+    r, c, wt = w.row[inside], w.col[inside], w.data[inside]
+    e = surface.points[c] - surface.points[r]
+    flux = wt * 0.5 * np.einsum("nc,nc->n", e, x[r] + x[c])
+    b = np.bincount(r, weights=flux, minlength=len(source))
+    solver = cache.get(op, DiffusionProblem(reach, source & reach, None))
+    phi = solver.solve(values=np.zeros(len(source)), source=-b, fallback=np.inf)
+    phi = np.where(reach & ~solver.unconstrained, phi, np.inf)
+    grad, _ = unit_vectors(
+        surface.gradient.grad(np.where(np.isfinite(phi), phi, 0.0), domain=np.isfinite(phi))
+    )
+    return GeodesicDistance(distance=phi, gradient=grad, unreached=domain & ~reach, time=time)

@@ -14,7 +14,14 @@ import numpy as np
 from .arrays import freeze_fields
 from .cloud import CloudError, PointCloud, clean, write_cloud_ply
 from .diffusion import SolverCache
-from .fields import BehaviourField, GuidanceField, behaviour_field, guidance_field
+from .fields import (
+    BehaviourField,
+    GeodesicDistance,
+    GuidanceField,
+    behaviour_field,
+    geodesic_distance,
+    guidance_field,
+)
 from .regions import Segmentation, region_boundaries, segment
 from .spec import FieldSpec
 from .surface import Surface, build_surface
@@ -24,8 +31,8 @@ from .surface import Surface, build_surface
 class FieldResult:
     """A computed field on a cleaned cloud: everything a controller or a file needs.
 
-    ``source_index`` maps each point back to the input cloud. Exactly one of ``behaviour`` and
-    ``guidance`` is set, by the spec's field kind.
+    ``source_index`` maps each point back to the input cloud. Exactly one of ``behaviour``,
+    ``guidance`` and ``distance`` is set, by the spec's field kind.
     """
 
     spec: FieldSpec
@@ -36,15 +43,18 @@ class FieldResult:
     boundary: np.ndarray  # (N,) bool: points next to another region (∂Ωi, Ω0 included)
     behaviour: BehaviourField | None
     guidance: GuidanceField | None
+    distance: GeodesicDistance | None = None
 
     def __post_init__(self) -> None:
         freeze_fields(self)
 
     @property
     def value(self) -> np.ndarray:
-        """The behaviour field, or the target potential for guidance."""
+        """The behaviour field, the target potential for guidance, or the distance."""
         if self.behaviour is not None:
             return self.behaviour.value
+        if self.distance is not None:
+            return self.distance.distance
         assert self.guidance is not None
         return self.guidance.target_potential
 
@@ -52,6 +62,8 @@ class FieldResult:
     def gradient(self) -> np.ndarray:
         if self.behaviour is not None:
             return self.behaviour.gradient
+        if self.distance is not None:
+            return self.distance.gradient
         assert self.guidance is not None
         return self.guidance.gradient
 
@@ -74,8 +86,12 @@ def compute_field(
     surface = build_surface(cleaned.points, viewpoint=viewpoint, name=name)
     seg = segment(cleaned, [(r.name, r.select) for r in spec.regions])
     cache = cache if cache is not None else SolverCache()
-    behaviour = guidance = None
-    if spec.field == "guidance":
+    behaviour = guidance = distance = None
+    if spec.field == "distance":
+        distance = geodesic_distance(
+            surface, seg.region > 0, heat_time_factor=spec.heat_time_factor, cache=cache
+        )
+    elif spec.field == "guidance":
         guidance = guidance_field(
             surface, seg, spec.roles, heat_time_factor=spec.heat_time_factor, cache=cache
         )
@@ -98,6 +114,7 @@ def compute_field(
         boundary=region_boundaries(seg.region, surface.operator.weights),
         behaviour=behaviour,
         guidance=guidance,
+        distance=distance,
     )
 
 
@@ -124,6 +141,11 @@ def result_arrays(result: FieldResult) -> dict[str, np.ndarray]:
         out["unreached"] = g.unreached
     if result.behaviour is not None:
         out["unconstrained"] = result.behaviour.unconstrained
+    if result.distance is not None:
+        out["unreached"] = result.distance.unreached | ~np.isfinite(result.distance.distance)
+        # Unreachable points: the largest finite distance marks them in files (no inf there).
+        d = result.distance.distance
+        out["value"] = np.where(np.isfinite(d), d, np.max(d[np.isfinite(d)], initial=0.0))
     return out
 
 

@@ -24,7 +24,7 @@ from .regions import (
     SphereSelector,
 )
 
-FIELD_KINDS = ("laplace", "heat", "guidance")
+FIELD_KINDS = ("laplace", "heat", "guidance", "distance")
 ROLES = ("obstacle", "target")
 
 
@@ -150,7 +150,7 @@ def parse_spec(data: Any) -> FieldSpec:
         raise SpecError(f"unknown spec key(s): {', '.join(sorted(map(str, unknown)))}")
     kind = data.get("field", "laplace")
     if kind not in FIELD_KINDS:
-        raise SpecError(f"unknown field kind {kind!r} (use laplace, heat or guidance)")
+        raise SpecError(f"unknown field kind {kind!r} (use laplace, heat, guidance or distance)")
     raw_regions = data.get("regions")
     if not isinstance(raw_regions, list) or not raw_regions:
         raise SpecError("the spec needs a non-empty list 'regions' (no Dirichlet region)")
@@ -167,7 +167,9 @@ def parse_spec(data: Any) -> FieldSpec:
         if extra:
             raise SpecError(f"{where}: unknown key(s) {', '.join(sorted(map(str, extra)))}")
         sel = _selector(r.get("select"), where)
-        if kind == "guidance":
+        if kind == "distance":
+            regions.append(RegionSpec(name, sel))
+        elif kind == "guidance":
             role = r.get("role")
             if role not in ROLES:
                 raise SpecError(f"{where}: guidance needs role obstacle or target, got {role!r}")

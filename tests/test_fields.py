@@ -376,3 +376,49 @@ def test_guidance_field_rejects_bad_roles():
         guidance_field(surface, seg, ["goal"])
     with pytest.raises(FieldError, match="target"):
         guidance_field(surface, seg, ["obstacle"])
+
+
+def _fibonacci_sphere(n: int) -> np.ndarray:
+    i = np.arange(n) + 0.5
+    phi = np.arccos(1 - 2 * i / n)
+    theta = np.pi * (1 + 5**0.5) * i
+    return np.column_stack([np.cos(theta) * np.sin(phi), np.sin(theta) * np.sin(phi), np.cos(phi)])
+
+
+@pytest.mark.parametrize("n", [3000, 12000])
+def test_geodesic_distance_on_the_sphere_is_the_polar_angle(n):
+    """Heat-method distance from a polar cap θ ≤ 0.05 on the unit sphere: exact θ − 0.05. The
+    heat method with t = h² is accurate to about a percent of the distances involved (Crane et
+    al. 2013 report mean errors near 1 % on meshes); measured here: max 0.026 / 0.017 and RMS
+    0.012 / 0.010 at 3k / 12k points, for distances up to π. Bounds: max ≤ 1 %, RMS ≤ 0.5 % of π."""
+    from teleop_vf.fields import geodesic_distance
+    from teleop_vf.surface import build_surface
+
+    p = _fibonacci_sphere(n)
+    surface = build_surface(p, normals=p)
+    source = p[:, 2] > np.cos(0.05)
+    d = geodesic_distance(surface, source)
+    exact = np.maximum(np.arccos(np.clip(p[:, 2], -1, 1)) - 0.05, 0.0)
+    err = np.abs(d.distance - exact)
+    h = surface.spacing
+    assert np.all(np.isfinite(d.distance)) and not d.unreached.any()
+    assert np.all(d.distance[source] == 0.0)
+    assert err.max() <= 0.01 * np.pi, f"max error {err.max():.4f} (h = {h:.4f})"
+    assert np.sqrt(np.mean(err**2)) <= 0.005 * np.pi
+    # its gradient is a unit tangent field pointing away from the source
+    away = d.gradient[~source] @ np.array([0.0, 0.0, -1.0])
+    assert np.mean(away > 0) > 0.99
+
+
+def test_geodesic_distance_is_infinite_where_unreachable():
+    from teleop_vf.fields import geodesic_distance
+    from teleop_vf.surface import build_surface
+
+    a = _fibonacci_sphere(800)
+    p = np.vstack([a, a + np.array([5.0, 0.0, 0.0])])
+    surface = build_surface(p, normals=np.vstack([a, a]))
+    source = np.zeros(len(p), dtype=bool)
+    source[:5] = True
+    d = geodesic_distance(surface, source)
+    assert np.all(np.isfinite(d.distance[:800]))
+    assert np.all(np.isinf(d.distance[800:])) and d.unreached[800:].all()

@@ -1,0 +1,367 @@
+"""The hybrid force/motion control law of the station, in pure numpy (no pydrake).
+
+Admittance around a joint-position controller (GUIDE §3, the design measured best): the tool-tip
+setpoint p_d slides along the surface with the commanded tangential velocity and moves along the
+surface normal n by the normal-force error,
+
+    ṗ_d = v_t − k_f (f_d − f_n) n          (in contact)
+    ṗ_d = v_t − v_approach n               (approaching, until f_n exceeds a threshold)
+
+with f_n = f·n the measured force pushing the tool out of the surface. The tool axis is turned
+towards −n. A damped pseudo-inverse of the tip's spatial-velocity Jacobian turns the task velocity
+into joint velocities, a posture term acts in its null space, and the integrated joint setpoint
+q_d (clipped to the joint position and velocity limits) goes to the plant's own joint PD, with
+gravity feed-forward added on the actuation input by the caller.
+
+:class:`HybridForceMotionLaw` holds the gains and limits and advances a flat state vector
+(:class:`StateLayout`) by one control period given the kinematics at q_d; it allocates nothing it
+can precompute, since one step runs at 1 kHz in Python (GUIDE §3: aim for ≲ 250 µs).
+
+:class:`SurfaceNormalLookup` answers the outward normal of the nearest vertex of a triangle mesh
+(smoothed over a radius) and :class:`CommandSchedule` plays a timed script; together they drive
+the controller before a fixture filter exists.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+_EYE6 = np.eye(6)
+
+__all__ = [
+    "APPROACH",
+    "CONTACT",
+    "AdmittanceGains",
+    "CommandSchedule",
+    "HybridForceMotionLaw",
+    "StateLayout",
+    "SurfaceNormalLookup",
+    "smoothed_vertex_normals",
+]
+
+#: Values of the mode entry of the state.
+APPROACH = 0.0
+CONTACT = 1.0
+
+
+@dataclass
+class AdmittanceGains:
+    """Gains and limits of :class:`HybridForceMotionLaw` (units: m, s, N, rad).
+
+    Read from YAML with pydrake's ``yaml_load_typed`` as part of a scenario. ``posture`` is the
+    joint configuration the null-space term pulls towards (empty: the initial configuration).
+    """
+
+    #: Admittance k_f: normal setpoint speed per newton of force error, m/(N·s) (GUIDE: 0.03–0.1).
+    force_gain: float = 0.05
+    #: Fixed approach speed along −n until the force exceeds ``contact_threshold``, m/s.
+    approach_speed: float = 0.03
+    #: Measured normal force that ends the approach, N.
+    contact_threshold: float = 1.0
+    #: Below this force for ``release_time`` the controller goes back to approaching, N and s.
+    release_threshold: float = 0.2
+    release_time: float = 0.2
+    #: Bound on the admittance's normal setpoint speed, m/s.
+    max_normal_speed: float = 0.1
+    #: Bound on the tangential speed taken from the command, m/s.
+    max_tangential_speed: float = 0.15
+    #: Task-space feedback of the setpoint error of the integrated joint setpoint, 1/s.
+    position_gain: float = 50.0
+    #: Turns the tool axis towards −n, rad/s per rad.
+    orientation_gain: float = 10.0
+    #: Damping λ of the pseudo-inverse Jᵀ (J Jᵀ + λ² I)⁻¹ (m/s and rad/s scale).
+    damping: float = 0.01
+    #: Null-space pull towards ``posture``, 1/s.
+    posture_gain: float = 1.0
+    posture: list[float] = field(default_factory=list)
+    #: Time constant of the first-order filter on the surface-normal input (0: none), s.
+    normal_filter_time: float = 0.02
+    #: p_d stays within this distance of the tip at q_d (anti-windup), m.
+    max_setpoint_offset: float = 0.02
+    #: q_d stays this far inside the joint position limits, rad.
+    joint_position_margin: float = 0.05
+    #: q̇_d is scaled to stay within this fraction of the joint velocity limits.
+    joint_velocity_fraction: float = 0.9
+
+
+class StateLayout:
+    """Slices of the controller's flat discrete state (n = number of joints)."""
+
+    def __init__(self, n: int = 7) -> None:
+        self.n = n
+        self.q_d = slice(0, n)  # joint position setpoint
+        self.v_d = slice(n, 2 * n)  # joint velocity setpoint
+        self.tau_ff = slice(2 * n, 3 * n)  # gravity feed-forward, at the previous q_d
+        self.p_d = slice(3 * n, 3 * n + 3)  # tool-tip setpoint, world
+        self.normal = slice(3 * n + 3, 3 * n + 6)  # filtered unit surface normal, world
+        self.mode = 3 * n + 6  # APPROACH or CONTACT
+        self.timer = 3 * n + 7  # time spent below the release threshold in contact
+        self.size = 3 * n + 8
+
+
+class HybridForceMotionLaw:
+    """One control period of the admittance force/motion law; see the module docstring.
+
+    ``lower``/``upper`` joint position limits and ``velocity_limit`` (n,) come from the robot
+    model; ``time_step`` is the control period. The null-space posture is ``gains.posture``,
+    else ``posture`` (e.g. the robot's initial configuration).
+    """
+
+    def __init__(
+        self,
+        gains: AdmittanceGains,
+        lower: np.ndarray,
+        upper: np.ndarray,
+        velocity_limit: np.ndarray,
+        time_step: float,
+        posture: np.ndarray | None = None,
+    ) -> None:
+        lower, upper = np.asarray(lower, float), np.asarray(upper, float)
+        velocity_limit = np.asarray(velocity_limit, float)
+        n = len(lower)
+        if upper.shape != (n,) or velocity_limit.shape != (n,):
+            raise ValueError("joint limits must all have the same length")
+        if not (time_step > 0 and np.isfinite(time_step)):
+            raise ValueError(f"time_step must be positive, got {time_step}")
+        if not (
+            np.all(upper - lower > 2 * gains.joint_position_margin) and np.all(velocity_limit > 0)
+        ):
+            raise ValueError("joint limits leave no room inside the margin")
+        posture = np.asarray(gains.posture if gains.posture else posture, float)
+        if posture.shape != (n,):
+            raise ValueError(f"the posture has shape {posture.shape}, expected ({n},)")
+        for name in ("force_gain", "approach_speed", "max_normal_speed", "position_gain"):
+            if not getattr(gains, name) > 0:
+                raise ValueError(f"{name} must be positive, got {getattr(gains, name)}")
+        self.gains = gains
+        self.layout = StateLayout(n)
+        self.dt = float(time_step)
+        self.lower = lower + gains.joint_position_margin
+        self.upper = upper - gains.joint_position_margin
+        self.inverse_speed_limit = 1.0 / (gains.joint_velocity_fraction * velocity_limit)
+        self.posture = np.clip(posture, self.lower, self.upper)
+        self._eye_n = np.eye(n)
+        self._damping_6 = gains.damping**2 * np.eye(6)
+        tau = gains.normal_filter_time
+        self._normal_blend = 1.0 if tau <= 0 else self.dt / (tau + self.dt)
+        self._v6 = np.zeros(6)
+
+    def initial_state(
+        self, q: np.ndarray, p_tip: np.ndarray, tool_axis: np.ndarray, tau_ff: np.ndarray
+    ) -> np.ndarray:
+        """Hold the measured configuration q, approaching along the current tool axis."""
+        s = self.layout
+        x = np.zeros(s.size)
+        x[s.q_d] = np.clip(q, self.lower, self.upper)
+        x[s.tau_ff] = tau_ff
+        x[s.p_d] = p_tip
+        axis = np.asarray(tool_axis, float)
+        x[s.normal] = -axis / np.linalg.norm(axis)
+        x[s.mode] = APPROACH
+        return x
+
+    def normal_force(self, x: np.ndarray, contact_force: np.ndarray) -> float:
+        """The measured force along the (filtered) outward normal: positive pushes the tool out."""
+        n = x[self.layout.normal]
+        return float(contact_force[0] * n[0] + contact_force[1] * n[1] + contact_force[2] * n[2])
+
+    def step(
+        self,
+        x: np.ndarray,
+        velocity_command: np.ndarray,
+        force_setpoint: float,
+        surface_normal: np.ndarray,
+        contact_force: np.ndarray,
+        p_tip: np.ndarray,
+        tool_axis: np.ndarray,
+        J: np.ndarray,
+        tau_ff: np.ndarray,
+    ) -> np.ndarray:
+        """The next state from the state ``x``, the inputs and the kinematics at x's q_d.
+
+        ``p_tip`` and ``tool_axis`` (unit, pointing from the flange out of the tip) and the
+        6 × n spatial-velocity Jacobian ``J`` (rows: angular, then translational, world) are
+        evaluated at q_d; ``tau_ff`` (the gravity compensation at q_d) is stored for output.
+        Non-finite or zero inputs keep the previous normal and command nothing.
+        """
+        g, s, dt = self.gains, self.layout, self.dt
+        x_next = x.copy()
+
+        # Surface normal: unit, filtered, and kept if the input is unusable.
+        n = x[s.normal]
+        nx, ny, nz = surface_normal[0], surface_normal[1], surface_normal[2]
+        norm = (nx * nx + ny * ny + nz * nz) ** 0.5
+        if norm > 1e-9 and norm < np.inf:
+            a = self._normal_blend / norm
+            n = (1.0 - self._normal_blend) * n + a * np.asarray(surface_normal, float)
+            n = n / (n[0] * n[0] + n[1] * n[1] + n[2] * n[2]) ** 0.5
+        x_next[s.normal] = n
+
+        # Contact mode: approach → contact above the threshold; back after a spell without force.
+        f_n = float(contact_force[0] * n[0] + contact_force[1] * n[1] + contact_force[2] * n[2])
+        if not np.isfinite(f_n):
+            f_n = 0.0
+        mode = x[s.mode]
+        timer = x[s.timer]
+        if mode == APPROACH:
+            if f_n > g.contact_threshold:
+                mode, timer = CONTACT, 0.0
+        elif f_n < g.release_threshold:
+            timer += dt
+            if timer > g.release_time:
+                mode, timer = APPROACH, 0.0
+        else:
+            timer = 0.0
+        x_next[s.mode] = mode
+        x_next[s.timer] = timer
+
+        # Setpoint velocity: the tangential part of the command, and the normal admittance.
+        v = np.asarray(velocity_command, float)
+        if not np.isfinite(v).all():
+            v = np.zeros(3)
+        v_t = v - (v[0] * n[0] + v[1] * n[1] + v[2] * n[2]) * n
+        speed = (v_t[0] * v_t[0] + v_t[1] * v_t[1] + v_t[2] * v_t[2]) ** 0.5
+        if speed > g.max_tangential_speed:
+            v_t *= g.max_tangential_speed / speed
+        if mode == CONTACT:
+            f_d = force_setpoint if np.isfinite(force_setpoint) else 0.0
+            inward = min(max(g.force_gain * (f_d - f_n), -g.max_normal_speed), g.max_normal_speed)
+        else:
+            inward = g.approach_speed
+        p_dot = v_t - inward * n
+        p_d = x[s.p_d] + dt * p_dot
+        # Anti-windup: the setpoint may lead the tip at q_d by at most max_setpoint_offset.
+        offset = p_d - p_tip
+        distance = (offset[0] * offset[0] + offset[1] * offset[1] + offset[2] * offset[2]) ** 0.5
+        if distance > g.max_setpoint_offset:
+            offset *= g.max_setpoint_offset / distance
+            p_d = p_tip + offset
+        x_next[s.p_d] = p_d
+
+        # Task velocity [ω; v]: the tool axis turns towards −n; the tip follows p_d.
+        z = tool_axis
+        V = self._v6
+        k = g.orientation_gain
+        # ω = k (z × (−n))
+        V[0] = k * (z[2] * n[1] - z[1] * n[2])
+        V[1] = k * (z[0] * n[2] - z[2] * n[0])
+        V[2] = k * (z[1] * n[0] - z[0] * n[1])
+        V[3:] = p_dot + g.position_gain * offset
+
+        # Damped pseudo-inverse, posture in the null space, velocity and position limits.
+        q_d = x[s.q_d]
+        J_pinv = J.T @ np.linalg.solve(J @ J.T + self._damping_6, _EYE6)
+        q_dot = J_pinv @ V
+        if g.posture_gain > 0:
+            q_dot += (self._eye_n - J_pinv @ J) @ (g.posture_gain * (self.posture - q_d))
+        excess = np.max(np.abs(q_dot) * self.inverse_speed_limit)
+        if excess > 1.0:
+            q_dot /= excess
+        q_next = np.minimum(np.maximum(q_d + dt * q_dot, self.lower), self.upper)
+        x_next[s.q_d] = q_next
+        x_next[s.v_d] = (q_next - q_d) / dt
+        x_next[s.tau_ff] = tau_ff
+        return x_next
+
+
+# ----------------------------------------------------------------------------------------------
+# Driving the controller without a fixture: mesh normals and a timed script
+
+
+def smoothed_vertex_normals(vertices: np.ndarray, faces: np.ndarray, radius: float) -> np.ndarray:
+    """Outward unit normals at the vertices of a mesh (counter-clockwise seen from outside),
+    the area-weighted mean of the face normals whose centroid lies within ``radius``."""
+    vertices = np.asarray(vertices, float)
+    faces = np.asarray(faces)
+    a, b, c = (vertices[faces[:, i]] for i in range(3))
+    area_normal = np.cross(b - a, c - a)  # length: twice the area
+    centroids = (a + b + c) / 3.0
+    pairs = cKDTree(vertices).query_ball_tree(cKDTree(centroids), radius)
+    counts = np.fromiter((len(p) for p in pairs), dtype=np.int64, count=len(pairs))
+    if counts.sum() == 0:
+        raise ValueError("no face lies within the smoothing radius of any vertex")
+    rows = np.repeat(np.arange(len(vertices)), counts)
+    cols = np.fromiter((j for p in pairs for j in p), dtype=np.int64, count=int(counts.sum()))
+    normals = np.zeros_like(vertices)
+    for axis in range(3):
+        normals[:, axis] = np.bincount(
+            rows, weights=area_normal[cols, axis], minlength=len(vertices)
+        )
+    # Vertices with no face centroid within the radius take their own faces' normals.
+    lonely = counts == 0
+    if lonely.any():
+        own = np.zeros_like(vertices)
+        for i in range(3):
+            np.add.at(own, faces[:, i], area_normal)
+        normals[lonely] = own[lonely]
+    length = np.linalg.norm(normals, axis=1, keepdims=True)
+    return np.divide(
+        normals, length, out=np.tile([0.0, 0.0, 1.0], (len(vertices), 1)), where=length > 0
+    )
+
+
+class SurfaceNormalLookup:
+    """The outward normal of the mesh vertex nearest to a query point (kd-tree built once)."""
+
+    def __init__(self, vertices: np.ndarray, normals: np.ndarray) -> None:
+        vertices = np.asarray(vertices, float)
+        normals = np.asarray(normals, float)
+        if vertices.ndim != 2 or vertices.shape[1] != 3 or normals.shape != vertices.shape:
+            raise ValueError("vertices and normals must both be (V, 3)")
+        if len(vertices) == 0:
+            raise ValueError("no vertices")
+        self.vertices = vertices
+        self.normals = normals
+        self._tree = cKDTree(vertices)
+
+    def __call__(self, point: np.ndarray) -> np.ndarray:
+        _, index = self._tree.query(point)
+        return self.normals[index]
+
+
+@dataclass(frozen=True)
+class CommandSchedule:
+    """A timed operator script: a piecewise-constant tangential velocity and a piecewise-linear
+    force setpoint (held constant before the first and after the last knot).
+
+    ``twist_times`` (K,) increasing, ``twists`` (K, 3): velocity ``twists[i]`` from
+    ``twist_times[i]`` until the next time (zero before the first); ``force_times`` (M,)
+    increasing with ``forces`` (M,).
+    """
+
+    twist_times: np.ndarray
+    twists: np.ndarray
+    force_times: np.ndarray
+    forces: np.ndarray
+
+    def __post_init__(self) -> None:
+        tt = np.asarray(self.twist_times, float).reshape(-1)
+        tw = np.asarray(self.twists, float).reshape(-1, 3)
+        ft = np.asarray(self.force_times, float).reshape(-1)
+        fv = np.asarray(self.forces, float).reshape(-1)
+        if len(tt) != len(tw) or len(ft) != len(fv) or len(fv) == 0:
+            raise ValueError("times and values must pair up, with at least one force knot")
+        for times in (tt, ft):
+            if np.any(np.diff(times) <= 0) or not np.isfinite(times).all():
+                raise ValueError("script times must be finite and strictly increasing")
+        if not (np.isfinite(tw).all() and np.isfinite(fv).all()):
+            raise ValueError("script values must be finite")
+        for name, value in zip(
+            ("twist_times", "twists", "force_times", "forces"), (tt, tw, ft, fv)
+        ):
+            value.setflags(write=False)
+            object.__setattr__(self, name, value)
+
+    def velocity(self, t: float) -> np.ndarray:
+        i = int(np.searchsorted(self.twist_times, t, side="right")) - 1
+        return self.twists[i] if i >= 0 else _ZERO3
+
+    def force(self, t: float) -> float:
+        return float(np.interp(t, self.force_times, self.forces))
+
+
+_ZERO3 = np.zeros(3)
+_ZERO3.setflags(write=False)
