@@ -40,6 +40,7 @@ from .diffusion import SolverCache
 from .fields import behaviour_field, guidance_field
 from .neighbors import knn
 from .operators import laplace_beltrami, tangent_gradient
+from .query import FieldQuery
 from .regions import SphereSelector, open_boundary, segment
 from .surface import (
     GRADIENT_NEIGHBORS,
@@ -105,6 +106,8 @@ class BenchRow:
     region_sizes: tuple[int, int]
     rss_peak_mib: float
     rss_growth_mib: float
+    query_single_us: float = float("nan")
+    query_batch_us: float = float("nan")
 
     @property
     def speedup(self) -> float:
@@ -183,15 +186,16 @@ def _main_table(rows: Sequence[BenchRow]) -> list[str]:
     lines = [
         "| points | ours (s) | reference (s) | speed-up | sphere max err ours | sphere max err ref "
         "| sphere RMS ours | sphere RMS ref | regions (obstacle / target) | peak RSS (MiB) "
-        "| RSS growth (MiB) |",
-        "|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
+        "| RSS growth (MiB) | query, one (µs) | query, batch (µs/point) |",
+        "|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|---:|",
     ]
     for r in rows:
         lines.append(
             f"| {r.points:,} | {r.ours_s:.3f} | {r.reference_s:.3f} | {r.speedup:.1f}× "
             f"| {r.sphere_max_ours:.4f} | {r.sphere_max_ref:.4f} | {r.sphere_rms_ours:.4f} "
             f"| {r.sphere_rms_ref:.4f} | {r.region_sizes[0]:,} / {r.region_sizes[1]:,} "
-            f"| {r.rss_peak_mib:.0f} | {r.rss_growth_mib:.0f} |"
+            f"| {r.rss_peak_mib:.0f} | {r.rss_growth_mib:.0f} | {r.query_single_us:.1f} "
+            f"| {r.query_batch_us:.2f} |"
         )
     return lines
 
@@ -413,6 +417,8 @@ def _bench_size(
         )
     for _ in range(repeats):
         parts.append(_surface_breakdown(clean(cloud)[0].points))
+    single_us, batch_us = _query_timing(cloud, regions, seed)
+    _say(progress, f"n={n:,}: query {single_us:.1f} µs one, {batch_us:.2f} µs/point in a batch")
     _say(progress, f"n={n:,}: surface breakdown done; sphere test")
     sphere = _sphere_test(n, seed)
     _say(progress, f"n={n:,}: sphere max error ours {sphere[0]:.4f}, reference {sphere[1]:.4f}")
@@ -431,7 +437,43 @@ def _bench_size(
         region_sizes=sizes,
         rss_peak_mib=rss_after,
         rss_growth_mib=rss_after - rss_before,
+        query_single_us=single_us,
+        query_batch_us=batch_us,
     )
+
+
+def _query_timing(
+    cloud: PointCloud, regions: Sequence[tuple[str, SphereSelector]], seed: int
+) -> tuple[float, float]:
+    """Median µs of one :meth:`FieldQuery.at` call (a controller's per-step lookup) and µs per
+    point of one :meth:`FieldQuery.many` call, at points up to half a spacing off the surface."""
+    cleaned, _ = clean(cloud)
+    surface = build_surface(cleaned.points)
+    seg = segment(cleaned, regions)
+    g = guidance_field(surface, seg, ["obstacle", "target"])
+    q = FieldQuery(
+        surface.points,
+        surface.normals,
+        seg.region,
+        g.target_potential,
+        g.gradient,
+        surface.spacing,
+        g.flow,
+    )
+    rng = np.random.default_rng(seed)
+    xs = surface.points[rng.integers(0, len(surface.points), 20_000)]
+    xs = xs + rng.normal(scale=0.5 * surface.spacing, size=xs.shape)
+    q.at(xs[0])  # compile / warm the grid path
+    times = []
+    for chunk in np.array_split(xs, 20):
+        t0 = time.perf_counter()
+        for x in chunk:
+            q.at(x)
+        times.append((time.perf_counter() - t0) / len(chunk))
+    t0 = time.perf_counter()
+    q.many(np.repeat(xs, 5, axis=0))
+    batch = (time.perf_counter() - t0) / (5 * len(xs))
+    return statistics.median(times) * 1e6, batch * 1e6
 
 
 def _warm_up(n: int, regions: Sequence[tuple[str, SphereSelector]], seed: int) -> None:

@@ -96,6 +96,41 @@ def _grid_knn(x, points, origin, cell, dims, order, start, k, idx, d2):  # pragm
     return idx[k - 1] >= 0 and d2[k - 1] <= cell * cell
 
 
+@numba.njit(cache=True)
+def _interpolate(
+    x, idx, d2, points, normals, value, gradient, flow, spacing, out
+):  # pragma: no cover
+    """Inverse-square-distance interpolation (regularised at 0.1·h) of the neighbours ``idx``
+    into ``out``: projected point (3), normal (3), value, gradient (3), unit flow (3), distance."""
+    k = len(idx)
+    eps = (0.1 * spacing) ** 2
+    wsum = 0.0
+    for j in range(k):
+        wsum += 1.0 / (d2[j] + eps)
+    for a in range(16):
+        out[a] = 0.0
+    for j in range(k):
+        w = 1.0 / (d2[j] + eps) / wsum
+        p = idx[j]
+        for a in range(3):
+            out[3 + a] += w * normals[p, a]
+            out[7 + a] += w * gradient[p, a]
+            out[10 + a] += w * flow[p, a]
+        out[6] += w * value[p]
+    nn = np.sqrt(out[3] ** 2 + out[4] ** 2 + out[5] ** 2)
+    fn = np.sqrt(out[10] ** 2 + out[11] ** 2 + out[12] ** 2)
+    for a in range(3):
+        out[3 + a] /= nn
+        out[10 + a] = out[10 + a] / fn if fn > 1e-12 else 0.0
+    p0 = idx[0]
+    rn = 0.0
+    for a in range(3):
+        rn += (x[a] - points[p0, a]) * out[3 + a]
+    for a in range(3):
+        out[a] = x[a] - rn * out[3 + a]
+    out[13] = np.sqrt(d2[0])
+
+
 def _weights(d2: np.ndarray, spacing: float) -> np.ndarray:
     """Inverse-square-distance weights, regularised at 0.1·h so a query on a point is finite."""
     w = 1.0 / (d2 + (0.1 * spacing) ** 2)
@@ -159,25 +194,31 @@ class FieldQuery:
     def at(self, x: np.ndarray) -> SurfaceSample:
         """The field at one point (a controller's per-step query)."""
         x = np.asarray(x, dtype=np.float64).reshape(3)
-        if not np.all(np.isfinite(x)):
+        if not np.isfinite(x).all():
             raise ValueError("query point must be finite")
         idx, d2 = self._nearest(x)
-        w = _weights(d2, self.spacing)
-        n = w @ self.normals[idx]
-        n /= np.linalg.norm(n)
-        f = w @ self.flow[idx]
-        fn = np.linalg.norm(f)
-        p0 = self.points[idx[0]]
-        r = x - p0
+        out = np.empty(16)
+        _interpolate(
+            x,
+            idx,
+            d2,
+            self.points,
+            self.normals,
+            self.value,
+            self.gradient,
+            self.flow,
+            self.spacing,
+            out,
+        )
         return SurfaceSample(
             index=int(idx[0]),
-            point=x - (r @ n) * n,
-            normal=n,
+            point=out[0:3],
+            normal=out[3:6],
             region=int(self.region[idx[0]]),
-            value=float(w @ self.value[idx]),
-            gradient=w @ self.gradient[idx],
-            flow=f / fn if fn > 1e-12 else np.zeros(3),
-            distance=float(np.sqrt(d2[0])),
+            value=float(out[6]),
+            gradient=out[7:10],
+            flow=out[10:13],
+            distance=float(out[13]),
         )
 
     def many(self, xs: np.ndarray) -> dict[str, np.ndarray]:
