@@ -22,8 +22,6 @@ can precompute, since one step runs at 1 kHz in Python (GUIDE §3: aim for ≲ 2
 the controller before a fixture filter exists.
 """
 
-from __future__ import annotations
-
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -68,6 +66,9 @@ class AdmittanceGains:
     max_normal_speed: float = 0.1
     #: Bound on the tangential speed taken from the command, m/s.
     max_tangential_speed: float = 0.15
+    #: Bound on the change of the tangential setpoint velocity, m/s² (a stepped command would
+    #: jolt the arm and the force with it).
+    max_tangential_acceleration: float = 0.5
     #: Task-space feedback of the setpoint error of the integrated joint setpoint, 1/s.
     position_gain: float = 50.0
     #: Turns the tool axis towards −n, rad/s per rad.
@@ -97,9 +98,10 @@ class StateLayout:
         self.tau_ff = slice(2 * n, 3 * n)  # gravity feed-forward, at the previous q_d
         self.p_d = slice(3 * n, 3 * n + 3)  # tool-tip setpoint, world
         self.normal = slice(3 * n + 3, 3 * n + 6)  # filtered unit surface normal, world
-        self.mode = 3 * n + 6  # APPROACH or CONTACT
-        self.timer = 3 * n + 7  # time spent below the release threshold in contact
-        self.size = 3 * n + 8
+        self.v_t = slice(3 * n + 6, 3 * n + 9)  # tangential setpoint velocity, world
+        self.mode = 3 * n + 9  # APPROACH or CONTACT
+        self.timer = 3 * n + 10  # time spent below the release threshold in contact
+        self.size = 3 * n + 11
 
 
 class HybridForceMotionLaw:
@@ -133,7 +135,13 @@ class HybridForceMotionLaw:
         posture = np.asarray(gains.posture if gains.posture else posture, float)
         if posture.shape != (n,):
             raise ValueError(f"the posture has shape {posture.shape}, expected ({n},)")
-        for name in ("force_gain", "approach_speed", "max_normal_speed", "position_gain"):
+        for name in (
+            "force_gain",
+            "approach_speed",
+            "max_normal_speed",
+            "position_gain",
+            "max_tangential_acceleration",
+        ):
             if not getattr(gains, name) > 0:
                 raise ValueError(f"{name} must be positive, got {getattr(gains, name)}")
         self.gains = gains
@@ -148,6 +156,7 @@ class HybridForceMotionLaw:
         tau = gains.normal_filter_time
         self._normal_blend = 1.0 if tau <= 0 else self.dt / (tau + self.dt)
         self._v6 = np.zeros(6)
+        self._max_velocity_change = gains.max_tangential_acceleration * self.dt
 
     def initial_state(
         self, q: np.ndarray, p_tip: np.ndarray, tool_axis: np.ndarray, tau_ff: np.ndarray
@@ -226,6 +235,11 @@ class HybridForceMotionLaw:
         speed = (v_t[0] * v_t[0] + v_t[1] * v_t[1] + v_t[2] * v_t[2]) ** 0.5
         if speed > g.max_tangential_speed:
             v_t *= g.max_tangential_speed / speed
+        change = v_t - x[s.v_t]
+        size = (change[0] * change[0] + change[1] * change[1] + change[2] * change[2]) ** 0.5
+        if size > self._max_velocity_change:
+            v_t = x[s.v_t] + (self._max_velocity_change / size) * change
+        x_next[s.v_t] = v_t
         if mode == CONTACT:
             f_d = force_setpoint if np.isfinite(force_setpoint) else 0.0
             inward = min(max(g.force_gain * (f_d - f_n), -g.max_normal_speed), g.max_normal_speed)
@@ -262,7 +276,18 @@ class HybridForceMotionLaw:
             q_dot /= excess
         q_next = np.minimum(np.maximum(q_d + dt * q_dot, self.lower), self.upper)
         x_next[s.q_d] = q_next
-        x_next[s.v_d] = (q_next - q_d) / dt
+        # The velocity setpoint carries only the feed-forward of the commanded motion (tangential
+        # velocity and turning), not the admittance's normal motion: the PD's damping kd·v_d would
+        # otherwise turn each admittance correction into an immediate force step (a Cartesian
+        # damping of thousands of N·s/m times k_f is far above one), and the loop chatters.
+        V[3:] = v_t
+        v_ff = J_pinv @ V
+        excess = np.max(np.abs(v_ff) * self.inverse_speed_limit)
+        if excess > 1.0:
+            v_ff /= excess
+        at_limit = (q_next <= self.lower) | (q_next >= self.upper)
+        v_ff[at_limit] = 0.0
+        x_next[s.v_d] = v_ff
         x_next[s.tau_ff] = tau_ff
         return x_next
 
@@ -304,22 +329,36 @@ def smoothed_vertex_normals(vertices: np.ndarray, faces: np.ndarray, radius: flo
 
 
 class SurfaceNormalLookup:
-    """The outward normal of the mesh vertex nearest to a query point (kd-tree built once)."""
+    """The outward surface normal near a query point, blended from the mesh's vertex normals.
 
-    def __init__(self, vertices: np.ndarray, normals: np.ndarray) -> None:
+    The ``neighbors`` nearest vertices are weighted by (1 − d/r)², r the distance of the next
+    nearest, so the result changes continuously as the query moves (a plain nearest-vertex
+    normal jumps from vertex to vertex, and every jump jolts the tool). The kd-tree is built once.
+    """
+
+    def __init__(self, vertices: np.ndarray, normals: np.ndarray, neighbors: int = 8) -> None:
         vertices = np.asarray(vertices, float)
         normals = np.asarray(normals, float)
         if vertices.ndim != 2 or vertices.shape[1] != 3 or normals.shape != vertices.shape:
             raise ValueError("vertices and normals must both be (V, 3)")
-        if len(vertices) == 0:
-            raise ValueError("no vertices")
+        if len(vertices) <= neighbors or neighbors < 1:
+            raise ValueError(f"need more than neighbors = {neighbors} vertices")
         self.vertices = vertices
         self.normals = normals
+        self._k = int(neighbors)
         self._tree = cKDTree(vertices)
 
     def __call__(self, point: np.ndarray) -> np.ndarray:
-        _, index = self._tree.query(point)
-        return self.normals[index]
+        k = self._k
+        distance, index = self._tree.query(point, k + 1)
+        radius = distance[k]
+        if not radius > 0:
+            return self.normals[index[0]]
+        w = 1.0 - distance[:k] / radius
+        w *= w
+        n = w @ self.normals[index[:k]]
+        length = (n[0] * n[0] + n[1] * n[1] + n[2] * n[2]) ** 0.5
+        return n / length if length > 0 else self.normals[index[0]]
 
 
 @dataclass(frozen=True)

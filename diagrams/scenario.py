@@ -1,0 +1,267 @@
+"""The station's scenario: what is simulated, where, with which gains, fields and operator script.
+
+A :class:`Scenario` is a dataclass read from YAML with pydrake's ``yaml_load_typed`` (see
+:func:`load_scenario` and ``configs/station_test.yaml``); it embeds Drake's own config structs
+(``MultibodyPlantConfig``, ``CameraConfig``, ``DrakeLcmParams``) and ours
+(:class:`teleop_vf.control.AdmittanceGains`,
+:class:`teleop_vf.systems.camera.CloudAcquisitionConfig`).
+
+Coordinates. Everything in a scenario is in the world frame W (z up, metres; the iiwa's base at
+the origin), except field specifications: the field YAML files (``configs/field_*.yaml``) use the
+raw scan's coordinates (manipulation's ``bun_zipper_res2.ply``: y up, metres, unscaled), so that
+one spec serves every placement. :func:`scan_to_world` gives the similarity transform from scan
+coordinates to W for a :class:`BunnyPlacement`, and :func:`field_spec_in_world` maps a spec's
+geometric selectors through it. A :class:`FieldSource` says which frame its file uses.
+"""
+
+import dataclasses as dc
+import typing
+from pathlib import Path
+
+import numpy as np
+from pydrake.common.schema import Rotation, Transform
+from pydrake.common.yaml import yaml_load_typed
+from pydrake.lcm import DrakeLcmParams
+from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
+from pydrake.multibody.plant import MultibodyPlantConfig
+from pydrake.systems.sensors import CameraConfig
+
+from teleop_vf.control import AdmittanceGains, CommandSchedule
+from teleop_vf.regions import BoxSelector, SphereSelector
+from teleop_vf.spec import CleaningSpec, FieldSpec, RegionSpec, load_spec
+from teleop_vf.systems.camera import CloudAcquisitionConfig
+
+from .models import BUNNY_SCALE
+
+__all__ = [
+    "BunnyPlacement",
+    "FieldSource",
+    "ForceKnot",
+    "OperatorScript",
+    "ScanToWorld",
+    "Scenario",
+    "TimedTwist",
+    "field_spec_in_world",
+    "load_scenario",
+    "scan_to_world",
+]
+
+#: Elbow up, tool pointing down, over the bunny's back (joint positions, rad).
+DEFAULT_IIWA_POSITIONS = [0.0, 0.1, 0.0, -1.2, 0.0, 1.6, 0.0]
+
+
+@dc.dataclass
+class BunnyPlacement:
+    """The bunny's base on the table: position (m), yaw about world z (degrees), scale of the scan.
+
+    GUIDE §3: at x = 0.6 m with a 90° yaw every joint stays well inside its limits on the back.
+    """
+
+    x: float = 0.6
+    y: float = 0.0
+    yaw_deg: float = 90.0
+    scale: float = BUNNY_SCALE
+
+    def X_WB(self) -> RigidTransform:
+        return RigidTransform(
+            RotationMatrix.MakeZRotation(np.radians(self.yaw_deg)), [self.x, self.y, 0.0]
+        )
+
+
+@dc.dataclass
+class TimedTwist:
+    """From time ``t`` (s) on, the operator commands tool velocity ``v`` (m/s, world)."""
+
+    t: float = 0.0
+    v: list[float] = dc.field(default_factory=lambda: [0.0, 0.0, 0.0])
+
+
+@dc.dataclass
+class ForceKnot:
+    """The force setpoint is ``f`` (N) at time ``t`` (s), linear in between knots."""
+
+    t: float = 0.0
+    f: float = 10.0
+
+
+@dc.dataclass
+class OperatorScript:
+    """A scripted operator: timed twists and a force-setpoint profile."""
+
+    twists: list[TimedTwist] = dc.field(default_factory=list)
+    force: list[ForceKnot] = dc.field(default_factory=lambda: [ForceKnot()])
+
+    def schedule(self) -> CommandSchedule:
+        return CommandSchedule(
+            twist_times=[w.t for w in self.twists],
+            twists=np.asarray([w.v for w in self.twists], float).reshape(-1, 3),
+            force_times=[k.t for k in self.force],
+            forces=[k.f for k in self.force],
+        )
+
+
+@dc.dataclass
+class FieldSource:
+    """A field specification file and the frame of its coordinates: ``scan`` (the raw bunny
+    scan's, mapped with :func:`field_spec_in_world`) or ``world``. A relative path is relative
+    to the scenario file."""
+
+    spec: str = ""
+    frame: str = "scan"
+
+    def load(self, bunny: BunnyPlacement) -> FieldSpec:
+        spec = load_spec(self.spec)
+        if self.frame == "scan":
+            return field_spec_in_world(spec, scan_to_world(bunny))
+        if self.frame == "world":
+            return spec
+        raise ValueError(f"field {self.spec}: frame must be 'scan' or 'world', got {self.frame!r}")
+
+
+def _default_camera() -> CameraConfig:
+    # Across the bunny from the robot, looking down at it.
+    return CameraConfig(
+        name="scene",
+        width=640,
+        height=480,
+        renderer_name="vtk",
+        renderer_class="RenderEngineVtk",
+        rgb=True,
+        depth=True,
+        label=True,
+        X_PB=Transform(
+            translation=[1.25, 0.0, 0.7],
+            rotation=Rotation(RollPitchYaw(np.radians([-131.743, 0.0, 90.0]))),
+        ),
+    )
+
+
+@dc.dataclass
+class Scenario:
+    """Everything the station needs; see ``configs/station_test.yaml``.
+
+    ``iiwa_positions`` is the arm's initial configuration; if ``tool_start`` (world, m) is set,
+    the station replaces it with an inverse-kinematics solution near it that puts the tool tip
+    there with the tool axis along the bunny's inward normal. ``camera_enabled`` false leaves the
+    camera and cloud out (the fastest simulation).
+    """
+
+    simulation_duration: float = 5.0
+    plant_config: MultibodyPlantConfig = dc.field(
+        default_factory=lambda: MultibodyPlantConfig(
+            time_step=0.001,
+            discrete_contact_approximation="sap",
+            contact_model="hydroelastic_with_fallback",
+        )
+    )
+    iiwa_positions: list[float] = dc.field(default_factory=lambda: list(DEFAULT_IIWA_POSITIONS))
+    tool_start: list[float] = dc.field(default_factory=list)
+    bunny: BunnyPlacement = dc.field(default_factory=BunnyPlacement)
+    #: A visual table top under the bunny (z = 0), seen by the camera; it has no collision.
+    table: bool = True
+    controller: AdmittanceGains = dc.field(default_factory=AdmittanceGains)
+    control_period: float = 0.001
+    #: Radius over which the mesh normals of the scripted operator are smoothed, m.
+    normal_smoothing_radius: float = 0.015
+    camera_enabled: bool = True
+    camera: CameraConfig = dc.field(default_factory=_default_camera)
+    cloud: CloudAcquisitionConfig = dc.field(default_factory=CloudAcquisitionConfig)
+    fields: list[FieldSource] = dc.field(default_factory=list)
+    operator: OperatorScript = dc.field(default_factory=OperatorScript)
+    lcm_buses: typing.Mapping[str, DrakeLcmParams] = dc.field(
+        default_factory=lambda: dict(default=DrakeLcmParams(lcm_url="memq://null"))
+    )
+
+
+def load_scenario(
+    filename: str | Path | None = None, *, data: str | None = None, defaults: Scenario | None = None
+) -> Scenario:
+    """A :class:`Scenario` from a YAML file and/or a YAML string (applied after the file), over
+    ``defaults``. Relative field paths of a file are resolved against the file's folder."""
+    result = defaults if defaults is not None else Scenario()
+    if filename is not None:
+        result = yaml_load_typed(
+            schema=Scenario, filename=str(filename), defaults=result, retain_map_defaults=True
+        )
+        base = Path(filename).resolve().parent
+        for source in result.fields:
+            if source.spec and not Path(source.spec).is_absolute():
+                source.spec = str(base / source.spec)
+    if data is not None:
+        result = yaml_load_typed(
+            schema=Scenario, data=data, defaults=result, retain_map_defaults=True
+        )
+    return result
+
+
+# ----------------------------------------------------------------------------------------------
+# Scan coordinates → world
+
+
+@dc.dataclass(frozen=True)
+class ScanToWorld:
+    """p_W = scale · R p_scan + t: the raw scan's coordinates to the world, for one placement."""
+
+    scale: float
+    R: np.ndarray
+    t: np.ndarray
+
+    def __call__(self, points: np.ndarray) -> np.ndarray:
+        points = np.asarray(points, float)
+        return self.scale * points @ self.R.T + self.t
+
+
+# The bunny's OBJ turns the scan z-up: (x, y, z) -> (x, -z, y) (diagrams.models.bunny_mesh).
+_R_B_SCAN = np.array([[1.0, 0.0, 0.0], [0.0, 0.0, -1.0], [0.0, 1.0, 0.0]])
+
+
+def scan_to_world(bunny: BunnyPlacement) -> ScanToWorld:
+    """The transform from the raw scan's coordinates to the world for the bunny's placement,
+    matching :func:`teleop_vf.diagrams.models.bunny_mesh` (turned z-up, scaled, centred in x
+    and y on its bounding box, base on z = 0) placed at ``bunny.X_WB()``."""
+    from teleop_vf.data import load_bunny_mesh
+
+    vertices, faces = load_bunny_mesh()
+    faces = faces[
+        (faces[:, 0] != faces[:, 1]) & (faces[:, 1] != faces[:, 2]) & (faces[:, 0] != faces[:, 2])
+    ]
+    used = vertices[np.unique(faces)]
+    p_B = bunny.scale * used @ _R_B_SCAN.T
+    low, high = p_B.min(axis=0), p_B.max(axis=0)
+    offset = np.array([(low[0] + high[0]) / 2, (low[1] + high[1]) / 2, low[2]])
+    X_WB = bunny.X_WB()
+    R_WB = X_WB.rotation().matrix()
+    return ScanToWorld(
+        scale=float(bunny.scale), R=R_WB @ _R_B_SCAN, t=X_WB.translation() - R_WB @ offset
+    )
+
+
+def field_spec_in_world(spec: FieldSpec, transform: ScanToWorld) -> FieldSpec:
+    """``spec`` with its geometry mapped through ``transform``: sphere centres and radii, boxes
+    (the rotation must map axes to axes, as for yaws in multiples of 90°), the viewpoint and the
+    voxel size. Label, colour and index selectors are unchanged."""
+    regions = []
+    for region in spec.regions:
+        select = region.select
+        if isinstance(select, SphereSelector):
+            select = SphereSelector(
+                tuple(transform(select.center)), transform.scale * select.radius
+            )
+        elif isinstance(select, BoxSelector):
+            R = transform.R
+            if not np.allclose(np.abs(R).max(axis=1), 1.0, atol=1e-9):
+                raise ValueError(
+                    f"region '{region.name}': a box stays a box only for yaws in multiples of 90°"
+                )
+            corners = transform(np.array([select.min, select.max]))
+            select = BoxSelector(tuple(corners.min(axis=0)), tuple(corners.max(axis=0)))
+        regions.append(RegionSpec(region.name, select, value=region.value, role=region.role))
+    cleaning = spec.cleaning
+    if cleaning.voxel_size is not None:
+        cleaning = CleaningSpec(
+            transform.scale * cleaning.voxel_size,
+            cleaning.outlier_neighbors,
+            cleaning.outlier_std_ratio,
+        )
+    viewpoint = None if spec.viewpoint is None else tuple(transform(spec.viewpoint))
+    return dc.replace(spec, regions=tuple(regions), cleaning=cleaning, viewpoint=viewpoint)

@@ -1,0 +1,193 @@
+"""Point clouds from the simulated RGB-D camera.
+
+:class:`CloudAcquisition` turns an ``RgbdSensor``'s colour, depth (and optionally label) images
+into a coloured world-frame :class:`teleop_vf.cloud.PointCloud`: it back-projects every pixel with
+the camera intrinsics (vectorised numpy), drops the background (non-finite depth), keeps only the
+pixels of the wanted bodies (label image) and inside an optional crop box, adds seeded Gaussian
+depth noise and optionally averages voxels. A 640 × 480 render costs about 40 ms, so it captures
+once at initialisation and then at a low rate (1 Hz by default), and only then asks for images.
+"""
+
+from dataclasses import dataclass, field
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.math import RigidTransform
+from pydrake.systems.framework import BasicVector, LeafSystem
+from pydrake.systems.sensors import (
+    CameraInfo,
+    ImageDepth32F,
+    ImageLabel16I,
+    ImageRgba8U,
+)
+
+from teleop_vf.cloud import PointCloud, clean
+
+__all__ = ["Capture", "CloudAcquisition", "CloudAcquisitionConfig", "back_project"]
+
+
+@dataclass
+class CloudAcquisitionConfig:
+    """How clouds are made from the camera's images (read with ``yaml_load_typed``)."""
+
+    #: Seconds between captures after the first one (at initialisation).
+    period: float = 1.0
+    #: Standard deviation of the Gaussian noise added to each depth value, m (0: none).
+    depth_noise_std: float = 0.0
+    #: Seed of the depth noise; capture k uses the generator seeded with (seed, k).
+    seed: int = 0
+    #: Side of the voxels averaged into one point, m (0: keep every pixel).
+    voxel_size: float = 0.0
+    #: Keep only pixels of the scene's object (the bunny), by the camera's label image.
+    segment_by_label: bool = True
+    #: Optional world-frame crop box (both empty: no crop), m.
+    crop_min: list[float] = field(default_factory=list)
+    crop_max: list[float] = field(default_factory=list)
+
+
+@dataclass(frozen=True)
+class Capture:
+    """One capture: the cloud and its number (0 before the first capture)."""
+
+    cloud: PointCloud
+    stamp: int
+
+
+def pixel_rays(info: CameraInfo) -> np.ndarray:
+    """(H·W, 2) per-pixel (x/z, y/z) in the camera frame (x right, y down, z forward)."""
+    u, v = np.meshgrid(np.arange(info.width()), np.arange(info.height()))
+    return np.column_stack(
+        [
+            ((u - info.center_x()) / info.focal_x()).ravel(),
+            ((v - info.center_y()) / info.focal_y()).ravel(),
+        ]
+    )
+
+
+def back_project(
+    depth: np.ndarray, rays: np.ndarray, X_WC: RigidTransform
+) -> tuple[np.ndarray, np.ndarray]:
+    """World points of the pixels with finite, positive depth, and their flat pixel indices.
+
+    ``depth`` (H·W,) along the optical axis, ``rays`` from :func:`pixel_rays`.
+    """
+    valid = np.flatnonzero(np.isfinite(depth) & (depth > 0))
+    d = depth[valid]
+    p_C = np.column_stack([rays[valid, 0] * d, rays[valid, 1] * d, d])
+    R = X_WC.rotation().matrix()
+    return p_C @ R.T + X_WC.translation(), valid
+
+
+class CloudAcquisition(LeafSystem):
+    """Coloured world-frame clouds from an RGB-D camera, captured at a low rate.
+
+    Input ports: ``color_image`` (ImageRgba8U), ``depth_image`` (ImageDepth32F), ``camera_pose``
+    (RigidTransform X_WB of the sensor body, e.g. the RgbdSensor's ``body_pose_in_world``) and,
+    when ``keep_labels`` is given, ``label_image`` (ImageLabel16I).
+
+    Output ports: ``point_cloud`` (abstract :class:`teleop_vf.cloud.PointCloud`, with the
+    camera's position as viewpoint) and ``cloud_stamp`` (1: the number of the capture, 0 before
+    the first).
+
+    ``info`` are the depth camera's intrinsics and ``X_BD`` its pose in the sensor body; the
+    colour image must be pixel-aligned with the depth image (same intrinsics and pose).
+    """
+
+    def __init__(
+        self,
+        info: CameraInfo,
+        X_BD: RigidTransform,
+        config: CloudAcquisitionConfig | None = None,
+        keep_labels: list[int] | None = None,
+    ) -> None:
+        super().__init__()
+        config = config or CloudAcquisitionConfig()
+        if not config.period > 0:
+            raise ValueError(f"the capture period must be positive, got {config.period}")
+        if config.depth_noise_std < 0 or config.voxel_size < 0:
+            raise ValueError("depth_noise_std and voxel_size must not be negative")
+        if bool(config.crop_min) != bool(config.crop_max) or (
+            config.crop_min and (len(config.crop_min) != 3 or len(config.crop_max) != 3)
+        ):
+            raise ValueError("crop_min and crop_max must both be 3 numbers, or both empty")
+        self._config = config
+        self._width, self._height = info.width(), info.height()
+        self._rays = pixel_rays(info)
+        self._X_BD = X_BD
+        self._crop = (
+            (np.asarray(config.crop_min, float), np.asarray(config.crop_max, float))
+            if config.crop_min
+            else None
+        )
+        self._keep_labels = None if keep_labels is None else np.asarray(keep_labels, np.int64)
+
+        self._color = self.DeclareAbstractInputPort(
+            "color_image", AbstractValue.Make(ImageRgba8U())
+        )
+        self._depth = self.DeclareAbstractInputPort(
+            "depth_image", AbstractValue.Make(ImageDepth32F())
+        )
+        self._pose = self.DeclareAbstractInputPort(
+            "camera_pose", AbstractValue.Make(RigidTransform())
+        )
+        self._label = (
+            None
+            if self._keep_labels is None
+            else self.DeclareAbstractInputPort("label_image", AbstractValue.Make(ImageLabel16I()))
+        )
+
+        empty = Capture(PointCloud(np.zeros((0, 3))), 0)
+        self._capture = self.DeclareAbstractState(AbstractValue.Make(empty))
+        self.DeclareInitializationUnrestrictedUpdateEvent(self._take)
+        self.DeclarePeriodicUnrestrictedUpdateEvent(config.period, config.period, self._take)
+
+        stored = {self.abstract_state_ticket(self._capture)}
+        self.DeclareAbstractOutputPort(
+            "point_cloud",
+            lambda: AbstractValue.Make(empty.cloud),
+            self.CalcPointCloud,
+            prerequisites_of_calc=stored,
+        )
+        self.DeclareVectorOutputPort(
+            "cloud_stamp", 1, self.CalcCloudStamp, prerequisites_of_calc=stored
+        )
+
+    def _take(self, context, state) -> None:
+        stamp = context.get_abstract_state(self._capture).get_value().stamp + 1
+        cloud = self.capture(context, stamp)
+        state.get_mutable_abstract_state(self._capture).set_value(Capture(cloud, stamp))
+
+    def capture(self, context, stamp: int = 1) -> PointCloud:
+        """Render now and build the cloud (the noise of capture number ``stamp``)."""
+        config = self._config
+        depth = np.array(self._depth.Eval(context).data, dtype=np.float64).reshape(-1)
+        color = self._color.Eval(context).data
+        if depth.size != self._width * self._height or color.shape[:2] != (
+            self._height,
+            self._width,
+        ):
+            raise ValueError("the colour and depth images do not match the camera intrinsics")
+        keep = np.isfinite(depth) & (depth > 0)
+        if self._label is not None:
+            labels = self._label.Eval(context).data.reshape(-1)
+            keep &= np.isin(labels, self._keep_labels)
+        depth = np.where(keep, depth, np.nan)
+        if config.depth_noise_std > 0:
+            rng = np.random.default_rng((config.seed, stamp))
+            depth += rng.normal(0.0, config.depth_noise_std, depth.shape)
+        X_WC = self._pose.Eval(context) @ self._X_BD
+        points, pixels = back_project(depth, self._rays, X_WC)
+        colors = color.reshape(-1, color.shape[2])[pixels, :3]
+        if self._crop is not None:
+            inside = np.all((points >= self._crop[0]) & (points <= self._crop[1]), axis=1)
+            points, colors = points[inside], colors[inside]
+        cloud = PointCloud(points, colors, viewpoint=X_WC.translation())
+        if config.voxel_size > 0 and len(cloud.points):
+            cloud, _ = clean(cloud, voxel_size=config.voxel_size)
+        return cloud
+
+    def CalcPointCloud(self, context, output: AbstractValue) -> None:
+        output.set_value(context.get_abstract_state(self._capture).get_value().cloud)
+
+    def CalcCloudStamp(self, context, output: BasicVector) -> None:
+        output.SetAtIndex(0, context.get_abstract_state(self._capture).get_value().stamp)

@@ -1,0 +1,278 @@
+"""The iiwa's hybrid force/motion controller and the tool's contact-force sensor.
+
+:class:`HybridForceMotionController` runs :class:`teleop_vf.control.HybridForceMotionLaw` in a
+periodic discrete update (1 kHz by default) and drives the plant's in-plant joint PD
+(``iiwa_desired_state``) with gravity feed-forward on the actuation input
+(``iiwa_feedforward_torque``). :class:`ContactForceSensor` sums the contact forces on the tool from
+the plant's ``contact_results``.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.math import RigidTransform
+from pydrake.multibody.plant import ContactResults, MultibodyPlant
+from pydrake.multibody.tree import (
+    BodyIndex,
+    Frame,
+    JacobianWrtVariable,
+    ModelInstanceIndex,
+)
+from pydrake.systems.framework import BasicVector, LeafSystem
+
+from teleop_vf.control import AdmittanceGains, HybridForceMotionLaw
+
+__all__ = ["ContactForceSensor", "HybridForceMotionController"]
+
+
+class HybridForceMotionController(LeafSystem):
+    """Motion along the surface with force regulation along its normal (admittance, diff-IK).
+
+    Input ports:
+      - ``iiwa_state`` (2n): measured [q, v] of the arm.
+      - ``tool_velocity_command`` (3): tangential tool-tip velocity, world, m/s.
+      - ``force_setpoint`` (1): normal force to hold, N.
+      - ``surface_normal`` (3): outward surface normal at the contact point, world.
+      - ``contact_force`` (3): measured force on the tool from the surface, world, N.
+
+    Output ports:
+      - ``iiwa_desired_state`` (2n): [q_d, v_d] for the plant's joint PD.
+      - ``iiwa_feedforward_torque`` (n): gravity compensation for the actuation input.
+      - ``tool_pose`` (RigidTransform X_WT), ``tool_position`` (3), ``tool_velocity`` (3): the
+        measured pose and tip velocity of ``tool_frame``.
+      - ``normal_force`` (1): measured force along the (filtered) normal, N; positive presses.
+      - ``in_contact`` (1): 1 while regulating force, 0 while approaching.
+
+    ``plant`` is the simulated plant (only its kinematics and gravity are used, in a context of
+    its own); ``tool_frame`` is the tip frame whose z axis is the tool axis. The null-space
+    posture defaults to the plant's default positions of ``iiwa``.
+    """
+
+    def __init__(
+        self,
+        plant: MultibodyPlant,
+        iiwa: ModelInstanceIndex,
+        tool_frame: Frame,
+        gains: AdmittanceGains | None = None,
+        time_step: float = 1e-3,
+    ) -> None:
+        super().__init__()
+        self._plant = plant
+        self._iiwa = iiwa
+        self._frame = tool_frame
+        self._world = plant.world_frame()
+        n = plant.num_positions(iiwa)
+        if plant.num_velocities(iiwa) != n:
+            raise ValueError("the arm must have as many velocities as positions")
+        self._n = n
+        self._context = plant.CreateDefaultContext()  # kinematics at q_d
+        self._measured = plant.CreateDefaultContext()  # kinematics at the measured q
+        # Columns of the arm's velocities in the plant's Jacobian (all of them if only the arm moves).
+        v_start = [
+            plant.get_joint(j).velocity_start()
+            for j in plant.GetJointIndices(iiwa)
+            if plant.get_joint(j).num_velocities() > 0
+        ]
+        self._columns = None if plant.num_velocities() == n else np.asarray(v_start)
+        q_lower = plant.GetPositionLowerLimits()
+        q_upper = plant.GetPositionUpperLimits()
+        v_upper = plant.GetVelocityUpperLimits()
+        q_index = np.asarray(
+            [
+                plant.get_joint(j).position_start()
+                for j in plant.GetJointIndices(iiwa)
+                if plant.get_joint(j).num_positions() > 0
+            ]
+        )
+        posture = plant.GetDefaultPositions(iiwa)
+        self.law = HybridForceMotionLaw(
+            gains or AdmittanceGains(),
+            q_lower[q_index],
+            q_upper[q_index],
+            v_upper[np.asarray(v_start)],
+            time_step,
+            posture=posture,
+        )
+        s = self.law.layout
+        self._layout = s
+        self._zero3 = np.zeros(3)
+
+        self._iiwa_state = self.DeclareVectorInputPort("iiwa_state", 2 * n)
+        self._velocity_command = self.DeclareVectorInputPort("tool_velocity_command", 3)
+        self._force_setpoint = self.DeclareVectorInputPort("force_setpoint", 1)
+        self._surface_normal = self.DeclareVectorInputPort("surface_normal", 3)
+        self._contact_force = self.DeclareVectorInputPort("contact_force", 3)
+
+        self._state = self.DeclareDiscreteState(s.size)
+        self.DeclareInitializationDiscreteUpdateEvent(self._initialize)
+        self.DeclarePeriodicDiscreteUpdateEvent(time_step, 0.0, self._update)
+
+        state_only = {self.discrete_state_ticket(self._state)}
+        self.DeclareVectorOutputPort(
+            "iiwa_desired_state", 2 * n, self.CalcIiwaDesiredState, prerequisites_of_calc=state_only
+        )
+        self.DeclareVectorOutputPort(
+            "iiwa_feedforward_torque",
+            n,
+            self.CalcIiwaFeedforwardTorque,
+            prerequisites_of_calc=state_only,
+        )
+        measured = {self._iiwa_state.ticket()}
+        self.DeclareAbstractOutputPort(
+            "tool_pose",
+            lambda: AbstractValue.Make(RigidTransform()),
+            self.CalcToolPose,
+            prerequisites_of_calc=measured,
+        )
+        self.DeclareVectorOutputPort(
+            "tool_position", 3, self.CalcToolPosition, prerequisites_of_calc=measured
+        )
+        self.DeclareVectorOutputPort(
+            "tool_velocity", 3, self.CalcToolVelocity, prerequisites_of_calc=measured
+        )
+        self.DeclareVectorOutputPort(
+            "normal_force",
+            1,
+            self.CalcNormalForce,
+            prerequisites_of_calc={
+                self.discrete_state_ticket(self._state),
+                self._contact_force.ticket(),
+            },
+        )
+        self.DeclareVectorOutputPort(
+            "in_contact", 1, self.CalcInContact, prerequisites_of_calc=state_only
+        )
+
+    # -- kinematics ---------------------------------------------------------------------------
+
+    def _kinematics(self, q: np.ndarray):
+        """Tip position, tool axis, arm Jacobian (6 × n) and gravity compensation at q."""
+        plant, context = self._plant, self._context
+        plant.SetPositions(context, self._iiwa, q)
+        X_WT = self._frame.CalcPoseInWorld(context)
+        J = plant.CalcJacobianSpatialVelocity(
+            context, JacobianWrtVariable.kV, self._frame, self._zero3, self._world, self._world
+        )
+        tau_g = plant.CalcGravityGeneralizedForces(context)
+        if self._columns is not None:
+            J = J[:, self._columns]
+            tau_g = tau_g[self._columns]
+        R = X_WT.rotation().matrix()
+        return X_WT.translation(), R[:, 2], J, -tau_g
+
+    def _set_measured(self, context) -> None:
+        x = self._iiwa_state.Eval(context)
+        self._plant.SetPositionsAndVelocities(self._measured, self._iiwa, x)
+
+    # -- events -------------------------------------------------------------------------------
+
+    def _initialize(self, context, discrete_state) -> None:
+        q = self._iiwa_state.Eval(context)[: self._n]
+        x = self.law.initial_state(q, *self._initial_kinematics(q))
+        discrete_state.set_value(self._state, x)
+
+    def _initial_kinematics(self, q):
+        p, z, _, tau = self._kinematics(np.clip(q, self.law.lower, self.law.upper))
+        return p, z, tau
+
+    def _update(self, context, discrete_state) -> None:
+        x = context.get_discrete_state(self._state).get_value()
+        p, z, J, tau = self._kinematics(x[self._layout.q_d])
+        x_next = self.law.step(
+            x,
+            self._velocity_command.Eval(context),
+            self._force_setpoint.Eval(context)[0],
+            self._surface_normal.Eval(context),
+            self._contact_force.Eval(context),
+            p,
+            z,
+            J,
+            tau,
+        )
+        discrete_state.set_value(self._state, x_next)
+
+    # -- outputs ------------------------------------------------------------------------------
+
+    def CalcIiwaDesiredState(self, context, output: BasicVector) -> None:
+        x = context.get_discrete_state(self._state).get_value()
+        output.SetFromVector(x[: 2 * self._n])
+
+    def CalcIiwaFeedforwardTorque(self, context, output: BasicVector) -> None:
+        x = context.get_discrete_state(self._state).get_value()
+        output.SetFromVector(x[self._layout.tau_ff])
+
+    def CalcToolPose(self, context, output: AbstractValue) -> None:
+        self._set_measured(context)
+        output.set_value(self._frame.CalcPoseInWorld(self._measured))
+
+    def CalcToolPosition(self, context, output: BasicVector) -> None:
+        self._set_measured(context)
+        output.SetFromVector(self._frame.CalcPoseInWorld(self._measured).translation())
+
+    def CalcToolVelocity(self, context, output: BasicVector) -> None:
+        self._set_measured(context)
+        V = self._frame.CalcSpatialVelocityInWorld(self._measured)
+        output.SetFromVector(V.translational())
+
+    def CalcNormalForce(self, context, output: BasicVector) -> None:
+        x = context.get_discrete_state(self._state).get_value()
+        output.SetAtIndex(0, self.law.normal_force(x, self._contact_force.Eval(context)))
+
+    def CalcInContact(self, context, output: BasicVector) -> None:
+        x = context.get_discrete_state(self._state).get_value()
+        output.SetAtIndex(0, x[self._layout.mode])
+
+
+class ContactForceSensor(LeafSystem):
+    """The total contact force on the tool from the surface, in the world frame.
+
+    Input ``contact_results`` (the plant's ContactResults); output ``contact_force`` (3, N): the
+    sum of the hydroelastic and point-contact forces that bodies ``surface_bodies`` apply on
+    bodies ``tool_bodies``.
+    """
+
+    def __init__(
+        self,
+        plant: MultibodyPlant,
+        tool_bodies: list[BodyIndex],
+        surface_bodies: list[BodyIndex],
+    ) -> None:
+        super().__init__()
+        self._tool_bodies = {int(b) for b in tool_bodies}
+        self._surface_bodies = {int(b) for b in surface_bodies}
+        if self._tool_bodies & self._surface_bodies:
+            raise ValueError("a body cannot be both tool and surface")
+        self._tool_geometries = {
+            g for b in tool_bodies for g in plant.GetCollisionGeometriesForBody(plant.get_body(b))
+        }
+        self._surface_geometries = {
+            g
+            for b in surface_bodies
+            for g in plant.GetCollisionGeometriesForBody(plant.get_body(b))
+        }
+        self.DeclareAbstractInputPort("contact_results", AbstractValue.Make(ContactResults()))
+        self.DeclareVectorOutputPort("contact_force", 3, self.CalcContactForce)
+
+    def CalcContactForce(self, context, output: BasicVector) -> None:
+        results = self.get_input_port(0).Eval(context)
+        total = np.zeros(3)
+        tool, surface = self._tool_geometries, self._surface_geometries
+        for i in range(results.num_hydroelastic_contacts()):
+            info = results.hydroelastic_contact_info(i)
+            patch = info.contact_surface()
+            m, n = patch.id_M(), patch.id_N()
+            # F_Ac_W acts on the body of geometry M.
+            if m in tool and n in surface:
+                total += info.F_Ac_W().translational()
+            elif n in tool and m in surface:
+                total -= info.F_Ac_W().translational()
+        for i in range(results.num_point_pair_contacts()):
+            info = results.point_pair_contact_info(i)
+            a, b = int(info.bodyA_index()), int(info.bodyB_index())
+            # contact_force() acts on body B.
+            if b in self._tool_bodies and a in self._surface_bodies:
+                total += info.contact_force()
+            elif a in self._tool_bodies and b in self._surface_bodies:
+                total -= info.contact_force()
+        output.SetFromVector(total)

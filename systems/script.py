@@ -1,0 +1,52 @@
+"""A scripted operator: timed tangential twists, a force-setpoint profile and mesh normals.
+
+:class:`ScriptedCommandSource` drives the controller's command inputs before (or instead of) the
+fixture filter: the velocity and force come from a :class:`teleop_vf.control.CommandSchedule`, the
+surface normal from the nearest vertex of the known object mesh
+(:class:`teleop_vf.control.SurfaceNormalLookup`).
+"""
+
+from __future__ import annotations
+
+from pydrake.systems.framework import BasicVector, LeafSystem
+
+from teleop_vf.control import CommandSchedule, SurfaceNormalLookup
+
+__all__ = ["ScriptedCommandSource"]
+
+
+class ScriptedCommandSource(LeafSystem):
+    """Input ``tool_position`` (3, world); outputs ``tool_velocity_command`` (3, m/s, world),
+    ``force_setpoint`` (1, N) and ``surface_normal`` (3, unit, world: the mesh normal nearest to
+    the tool)."""
+
+    def __init__(self, schedule: CommandSchedule, normals: SurfaceNormalLookup) -> None:
+        super().__init__()
+        self._schedule = schedule
+        self._normals = normals
+        self._tool_position = self.DeclareVectorInputPort("tool_position", 3)
+        time_only = {self.time_ticket()}
+        self.DeclareVectorOutputPort(
+            "tool_velocity_command",
+            3,
+            self.CalcToolVelocityCommand,
+            prerequisites_of_calc=time_only,
+        )
+        self.DeclareVectorOutputPort(
+            "force_setpoint", 1, self.CalcForceSetpoint, prerequisites_of_calc=time_only
+        )
+        self.DeclareVectorOutputPort(
+            "surface_normal",
+            3,
+            self.CalcSurfaceNormal,
+            prerequisites_of_calc={self._tool_position.ticket()},
+        )
+
+    def CalcToolVelocityCommand(self, context, output: BasicVector) -> None:
+        output.SetFromVector(self._schedule.velocity(context.get_time()))
+
+    def CalcForceSetpoint(self, context, output: BasicVector) -> None:
+        output.SetAtIndex(0, self._schedule.force(context.get_time()))
+
+    def CalcSurfaceNormal(self, context, output: BasicVector) -> None:
+        output.SetFromVector(self._normals(self._tool_position.Eval(context)))
