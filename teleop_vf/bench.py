@@ -31,22 +31,13 @@ from . import anchor
 from .cloud import (
     PointCloud,
     clean,
-    connected_components,
-    estimate_normals,
-    surface_rank_check,
 )
 from .data import bunny_cloud, load_bunny_mesh
 from .diffusion import SolverCache
 from .fields import behaviour_field, guidance_field
-from .neighbors import knn
-from .operators import laplace_beltrami, tangent_gradient
 from .query import FieldQuery
-from .regions import SphereSelector, open_boundary, segment
+from .regions import SphereSelector, segment
 from .surface import (
-    GRADIENT_NEIGHBORS,
-    NEIGHBORS,
-    NORMAL_NEIGHBORS,
-    OPERATOR_NEIGHBORS,
     build_surface,
 )
 
@@ -321,26 +312,10 @@ def _run_ours(cloud: PointCloud, regions: Sequence[tuple[str, SphereSelector]]) 
 
 
 def _surface_breakdown(points: np.ndarray) -> dict[str, float]:
-    """The steps of :func:`teleop_vf.surface.build_surface`, called the same way, timed apart."""
-    from scipy.spatial import cKDTree
-
-    watch = _Stopwatch()
-    surface_rank_check(points)
-    watch.lap("rank check")
-    tree = cKDTree(points)
-    nb = knn(points, NEIGHBORS, tree=tree)
-    watch.lap("kd-tree + kNN")
-    normals = estimate_normals(points, nb.first(min(NORMAL_NEIGHBORS, nb.k)))
-    watch.lap("normals")
-    laplace_beltrami(points, normals, nb, tree=tree, first=OPERATOR_NEIGHBORS)
-    watch.lap("Laplace–Beltrami")
-    tangent_gradient(points, normals, nb, k=GRADIENT_NEIGHBORS)
-    watch.lap("gradient operator")
-    open_boundary(points, normals, nb, tree=tree)
-    watch.lap("open boundary")
-    connected_components(nb.first(min(OPERATOR_NEIGHBORS, nb.k)), len(points))
-    watch.lap("components")
-    return watch.stages
+    """The steps of :func:`teleop_vf.surface.build_surface`, timed by the function itself."""
+    timings: dict[str, float] = {}
+    build_surface(points, timings=timings)
+    return timings
 
 
 def _spheres(regions: Sequence[tuple[str, SphereSelector]]) -> list[tuple[np.ndarray, float]]:

@@ -4,6 +4,7 @@ Laplace–Beltrami operator, the tangent gradient, the scan's open boundary, com
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass
 
 import numpy as np
@@ -52,26 +53,45 @@ def build_surface(
     viewpoint: np.ndarray | None = None,
     normals: np.ndarray | None = None,
     name: str = "cloud",
+    timings: dict[str, float] | None = None,
 ) -> Surface:
     """Neighbours, normals (toward ``viewpoint`` when known, else by propagation), spacing,
-    operators, open boundary and connected components of a cleaned cloud."""
+    operators, open boundary and connected components of a cleaned cloud.
+
+    ``timings``, when given, receives the seconds each step took (for benchmarks).
+    """
+    clock = [time.perf_counter()]
+
+    def lap(step: str) -> None:
+        now = time.perf_counter()
+        if timings is not None:
+            timings[step] = timings.get(step, 0.0) + now - clock[0]
+        clock[0] = now
+
     points = np.ascontiguousarray(points, dtype=np.float64)
     surface_rank_check(points, name=name)
+    lap("rank check")
     tree = cKDTree(points)
     nb = knn(points, NEIGHBORS, tree=tree)
+    lap("kd-tree + kNN")
     if normals is None:
         normals = estimate_normals(
             points, nb.first(min(NORMAL_NEIGHBORS, nb.k)), viewpoint=viewpoint
         )
     normals = np.ascontiguousarray(normals, dtype=np.float64)
+    lap("normals")
     op = laplace_beltrami(points, normals, nb, tree=tree, first=OPERATOR_NEIGHBORS)
+    lap("Laplace–Beltrami")
     # The scan's open edge by PCL's criterion, and the cells the operator found open.
     detected = open_boundary(points, normals, nb, tree=tree)
     on_edge = detected.mask | op.open_boundary
     outward = np.where(detected.mask[:, None], detected.outward, op.open_direction)
     edge = OpenBoundary(mask=on_edge, outward=outward)
+    lap("open boundary")
     grad = tangent_gradient(points, normals, nb, k=GRADIENT_NEIGHBORS)
+    lap("gradient operator")
     ncomp, comp = connected_components(nb.first(min(OPERATOR_NEIGHBORS, nb.k)), len(points))
+    lap("components")
     return Surface(
         points=points,
         normals=normals,
