@@ -17,14 +17,27 @@ __all__ = ["ScriptedCommandSource"]
 
 class ScriptedCommandSource(LeafSystem):
     """Input ``tool_position`` (3, world); outputs ``tool_velocity_command`` (3, m/s, world),
-    ``force_setpoint`` (1, N) and ``surface_normal`` (3, unit, world: the mesh normal nearest to
-    the tool)."""
+    ``force_setpoint`` (1, N) and ``surface_normal`` (3, unit, world: the mesh normal at the
+    tool).
 
-    def __init__(self, schedule: CommandSchedule, normals: SurfaceNormalLookup) -> None:
+    The normal is looked up at initialisation and then every ``normal_period`` seconds (a
+    lookup costs ~20 µs; the tool moves a fraction of a millimetre in 10 ms and the controller
+    filters the normal anyway).
+    """
+
+    def __init__(
+        self,
+        schedule: CommandSchedule,
+        normals: SurfaceNormalLookup,
+        normal_period: float = 0.01,
+    ) -> None:
         super().__init__()
         self._schedule = schedule
         self._normals = normals
         self._tool_position = self.DeclareVectorInputPort("tool_position", 3)
+        self._normal = self.DeclareDiscreteState(3)
+        self.DeclareInitializationDiscreteUpdateEvent(self._look_up)
+        self.DeclarePeriodicDiscreteUpdateEvent(normal_period, 0.0, self._look_up)
         time_only = {self.time_ticket()}
         self.DeclareVectorOutputPort(
             "tool_velocity_command",
@@ -39,8 +52,11 @@ class ScriptedCommandSource(LeafSystem):
             "surface_normal",
             3,
             self.CalcSurfaceNormal,
-            prerequisites_of_calc={self._tool_position.ticket()},
+            prerequisites_of_calc={self.discrete_state_ticket(self._normal)},
         )
+
+    def _look_up(self, context, discrete_state) -> None:
+        discrete_state.set_value(self._normal, self._normals(self._tool_position.Eval(context)))
 
     def CalcToolVelocityCommand(self, context, output: BasicVector) -> None:
         output.SetFromVector(self._schedule.velocity(context.get_time()))
@@ -49,4 +65,4 @@ class ScriptedCommandSource(LeafSystem):
         output.SetAtIndex(0, self._schedule.force(context.get_time()))
 
     def CalcSurfaceNormal(self, context, output: BasicVector) -> None:
-        output.SetFromVector(self._normals(self._tool_position.Eval(context)))
+        output.SetFromVector(context.get_discrete_state(self._normal).get_value())

@@ -22,9 +22,11 @@ can precompute, since one step runs at 1 kHz in Python (GUIDE §3: aim for ≲ 2
 the controller before a fixture filter exists.
 """
 
+import math
 from dataclasses import dataclass, field
 
 import numpy as np
+from scipy.linalg.lapack import dposv as _dposv
 from scipy.spatial import cKDTree
 
 _EYE6 = np.eye(6)
@@ -155,7 +157,7 @@ class HybridForceMotionLaw:
         self._damping_6 = gains.damping**2 * np.eye(6)
         tau = gains.normal_filter_time
         self._normal_blend = 1.0 if tau <= 0 else self.dt / (tau + self.dt)
-        self._v6 = np.zeros(6)
+        self._rhs = np.zeros((6, 3))  # work array of step(); a law steps one context at a time
         self._max_velocity_change = gains.max_tangential_acceleration * self.dt
 
     def initial_state(
@@ -194,27 +196,29 @@ class HybridForceMotionLaw:
         ``p_tip`` and ``tool_axis`` (unit, pointing from the flange out of the tip) and the
         6 × n spatial-velocity Jacobian ``J`` (rows: angular, then translational, world) are
         evaluated at q_d; ``tau_ff`` (the gravity compensation at q_d) is stored for output.
-        Non-finite or zero inputs keep the previous normal and command nothing.
+        A zero or non-finite normal keeps the previous one; a non-finite velocity command or
+        force setpoint commands zero.
         """
+        # Scalar work is done on Python floats: a small numpy call costs ~1 µs (GUIDE §3).
         g, s, dt = self.gains, self.layout, self.dt
-        x_next = x.copy()
+        i = s.normal.start
+        mx, my, mz = float(x[i]), float(x[i + 1]), float(x[i + 2])
 
         # Surface normal: unit, filtered, and kept if the input is unusable.
-        n = x[s.normal]
-        nx, ny, nz = surface_normal[0], surface_normal[1], surface_normal[2]
-        norm = (nx * nx + ny * ny + nz * nz) ** 0.5
-        if norm > 1e-9 and norm < np.inf:
-            a = self._normal_blend / norm
-            n = (1.0 - self._normal_blend) * n + a * np.asarray(surface_normal, float)
-            n = n / (n[0] * n[0] + n[1] * n[1] + n[2] * n[2]) ** 0.5
-        x_next[s.normal] = n
+        nx, ny, nz = float(surface_normal[0]), float(surface_normal[1]), float(surface_normal[2])
+        norm = math.sqrt(nx * nx + ny * ny + nz * nz)
+        if 1e-9 < norm < math.inf:
+            b = self._normal_blend
+            a = b / norm
+            mx, my, mz = (1.0 - b) * mx + a * nx, (1.0 - b) * my + a * ny, (1.0 - b) * mz + a * nz
+            norm = math.sqrt(mx * mx + my * my + mz * mz)
+            mx, my, mz = mx / norm, my / norm, mz / norm
 
         # Contact mode: approach → contact above the threshold; back after a spell without force.
-        f_n = float(contact_force[0] * n[0] + contact_force[1] * n[1] + contact_force[2] * n[2])
-        if not np.isfinite(f_n):
+        f_n = float(contact_force[0] * mx + contact_force[1] * my + contact_force[2] * mz)
+        if not math.isfinite(f_n):
             f_n = 0.0
-        mode = x[s.mode]
-        timer = x[s.timer]
+        mode, timer = float(x[s.mode]), float(x[s.timer])
         if mode == APPROACH:
             if f_n > g.contact_threshold:
                 mode, timer = CONTACT, 0.0
@@ -224,71 +228,96 @@ class HybridForceMotionLaw:
                 mode, timer = APPROACH, 0.0
         else:
             timer = 0.0
-        x_next[s.mode] = mode
-        x_next[s.timer] = timer
 
-        # Setpoint velocity: the tangential part of the command, and the normal admittance.
-        v = np.asarray(velocity_command, float)
-        if not np.isfinite(v).all():
-            v = np.zeros(3)
-        v_t = v - (v[0] * n[0] + v[1] * n[1] + v[2] * n[2]) * n
-        speed = (v_t[0] * v_t[0] + v_t[1] * v_t[1] + v_t[2] * v_t[2]) ** 0.5
+        # Tangential setpoint velocity: the command's tangential part, bounded in speed and
+        # rate of change.
+        vx, vy, vz = (
+            float(velocity_command[0]),
+            float(velocity_command[1]),
+            float(velocity_command[2]),
+        )
+        if not math.isfinite(vx + vy + vz):
+            vx = vy = vz = 0.0
+        dot = vx * mx + vy * my + vz * mz
+        tx, ty, tz = vx - dot * mx, vy - dot * my, vz - dot * mz
+        speed = math.sqrt(tx * tx + ty * ty + tz * tz)
         if speed > g.max_tangential_speed:
-            v_t *= g.max_tangential_speed / speed
-        change = v_t - x[s.v_t]
-        size = (change[0] * change[0] + change[1] * change[1] + change[2] * change[2]) ** 0.5
-        if size > self._max_velocity_change:
-            v_t = x[s.v_t] + (self._max_velocity_change / size) * change
-        x_next[s.v_t] = v_t
+            c = g.max_tangential_speed / speed
+            tx, ty, tz = c * tx, c * ty, c * tz
+        j = s.v_t.start
+        ox, oy, oz = float(x[j]), float(x[j + 1]), float(x[j + 2])
+        dx, dy, dz = tx - ox, ty - oy, tz - oz
+        change = math.sqrt(dx * dx + dy * dy + dz * dz)
+        if change > self._max_velocity_change:
+            c = self._max_velocity_change / change
+            tx, ty, tz = ox + c * dx, oy + c * dy, oz + c * dz
+
+        # Normal setpoint velocity: admittance in contact, a fixed speed while approaching.
         if mode == CONTACT:
-            f_d = force_setpoint if np.isfinite(force_setpoint) else 0.0
+            f_d = float(force_setpoint)
+            if not math.isfinite(f_d):
+                f_d = 0.0
             inward = min(max(g.force_gain * (f_d - f_n), -g.max_normal_speed), g.max_normal_speed)
         else:
             inward = g.approach_speed
-        p_dot = v_t - inward * n
-        p_d = x[s.p_d] + dt * p_dot
+        px, py, pz = tx - inward * mx, ty - inward * my, tz - inward * mz
+        k = s.p_d.start
+        ex = float(x[k]) + dt * px - float(p_tip[0])
+        ey = float(x[k + 1]) + dt * py - float(p_tip[1])
+        ez = float(x[k + 2]) + dt * pz - float(p_tip[2])
         # Anti-windup: the setpoint may lead the tip at q_d by at most max_setpoint_offset.
-        offset = p_d - p_tip
-        distance = (offset[0] * offset[0] + offset[1] * offset[1] + offset[2] * offset[2]) ** 0.5
-        if distance > g.max_setpoint_offset:
-            offset *= g.max_setpoint_offset / distance
-            p_d = p_tip + offset
-        x_next[s.p_d] = p_d
+        lead = math.sqrt(ex * ex + ey * ey + ez * ez)
+        if lead > g.max_setpoint_offset:
+            c = g.max_setpoint_offset / lead
+            ex, ey, ez = c * ex, c * ey, c * ez
 
-        # Task velocity [ω; v]: the tool axis turns towards −n; the tip follows p_d.
-        z = tool_axis
-        V = self._v6
-        k = g.orientation_gain
-        # ω = k (z × (−n))
-        V[0] = k * (z[2] * n[1] - z[1] * n[2])
-        V[1] = k * (z[0] * n[2] - z[2] * n[0])
-        V[2] = k * (z[1] * n[0] - z[0] * n[1])
-        V[3:] = p_dot + g.position_gain * offset
+        # Task velocities [ω; v]: the tool axis turns towards −n, ω = k (z × (−n)); the tip
+        # follows p_d (column 0); column 2 is the feed-forward of the commanded motion alone.
+        zx, zy, zz = float(tool_axis[0]), float(tool_axis[1]), float(tool_axis[2])
+        kr, kp = g.orientation_gain, g.position_gain
+        wx, wy, wz = kr * (zz * my - zy * mz), kr * (zx * mz - zz * mx), kr * (zy * mx - zx * my)
+        B = self._rhs
+        B[0, 0] = B[0, 2] = wx
+        B[1, 0] = B[1, 2] = wy
+        B[2, 0] = B[2, 2] = wz
+        B[3, 0], B[4, 0], B[5, 0] = px + kp * ex, py + kp * ey, pz + kp * ez
+        B[3, 2], B[4, 2], B[5, 2] = tx, ty, tz
 
-        # Damped pseudo-inverse, posture in the null space, velocity and position limits.
+        # Damped pseudo-inverse J⁺ = Jᵀ (J Jᵀ + λ² I)⁻¹ with the posture in the null space,
+        # q̇ = J⁺ V + (I − J⁺ J) z, from one Cholesky solve with three right-hand sides.
         q_d = x[s.q_d]
-        J_pinv = J.T @ np.linalg.solve(J @ J.T + self._damping_6, _EYE6)
-        q_dot = J_pinv @ V
-        if g.posture_gain > 0:
-            q_dot += (self._eye_n - J_pinv @ J) @ (g.posture_gain * (self.posture - q_d))
-        excess = np.max(np.abs(q_dot) * self.inverse_speed_limit)
+        posture_pull = g.posture_gain * (self.posture - q_d)
+        B[:, 1] = J @ posture_pull
+        _, Y, info = _dposv(J @ J.T + self._damping_6, B)
+        if info != 0:
+            raise FloatingPointError(
+                f"the damped Jacobian system is not positive definite ({info})"
+            )
+        JtY = J.T @ Y
+        q_dot = JtY[:, 0] - JtY[:, 1] + posture_pull
+        v_ff = JtY[:, 2]
+        excess = (np.abs(q_dot) * self.inverse_speed_limit).max()
         if excess > 1.0:
             q_dot /= excess
         q_next = np.minimum(np.maximum(q_d + dt * q_dot, self.lower), self.upper)
-        x_next[s.q_d] = q_next
-        # The velocity setpoint carries only the feed-forward of the commanded motion (tangential
-        # velocity and turning), not the admittance's normal motion: the PD's damping kd·v_d would
+        # The velocity setpoint carries only the feed-forward of the commanded motion, not the
+        # admittance's normal motion nor the error feedback: the PD's damping kd·v_d would
         # otherwise turn each admittance correction into an immediate force step (a Cartesian
-        # damping of thousands of N·s/m times k_f is far above one), and the loop chatters.
-        V[3:] = v_t
-        v_ff = J_pinv @ V
-        excess = np.max(np.abs(v_ff) * self.inverse_speed_limit)
+        # damping of thousands of N·s/m times k_f is far above one) and the loop chatters.
+        excess = (np.abs(v_ff) * self.inverse_speed_limit).max()
         if excess > 1.0:
             v_ff /= excess
-        at_limit = (q_next <= self.lower) | (q_next >= self.upper)
-        v_ff[at_limit] = 0.0
+        v_ff[(q_next <= self.lower) | (q_next >= self.upper)] = 0.0
+
+        x_next = np.empty(s.size)
+        x_next[s.q_d] = q_next
         x_next[s.v_d] = v_ff
         x_next[s.tau_ff] = tau_ff
+        x_next[k : k + 3] = (float(p_tip[0]) + ex, float(p_tip[1]) + ey, float(p_tip[2]) + ez)
+        x_next[i : i + 3] = (mx, my, mz)
+        x_next[j : j + 3] = (tx, ty, tz)
+        x_next[s.mode] = mode
+        x_next[s.timer] = timer
         return x_next
 
 
@@ -393,6 +422,10 @@ class CommandSchedule:
         ):
             value.setflags(write=False)
             object.__setattr__(self, name, value)
+        # Plain tuples for bisect: a lookup per control step costs ~1 µs instead of ~10.
+        object.__setattr__(self, "_twist_times", tuple(tt.tolist()))
+        object.__setattr__(self, "_force_times", tuple(ft.tolist()))
+        object.__setattr__(self, "_forces", tuple(fv.tolist()))
 
     def velocity(self, t: float) -> np.ndarray:
         i = int(np.searchsorted(self.twist_times, t, side="right")) - 1
