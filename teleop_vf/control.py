@@ -75,6 +75,9 @@ class AdmittanceGains:
     position_gain: float = 50.0
     #: Turns the tool axis towards −n, rad/s per rad.
     orientation_gain: float = 10.0
+    #: Weight of the orientation task against the tip's position (1: equal; smaller lets the
+    #: tool tilt off the normal where the arm cannot follow both, e.g. at a joint limit).
+    orientation_weight: float = 0.3
     #: Damping λ of the pseudo-inverse Jᵀ (J Jᵀ + λ² I)⁻¹ (m/s and rad/s scale).
     damping: float = 0.01
     #: Null-space pull towards ``posture``, 1/s.
@@ -88,6 +91,9 @@ class AdmittanceGains:
     joint_position_margin: float = 0.05
     #: q̇_d is scaled to stay within this fraction of the joint velocity limits.
     joint_velocity_fraction: float = 0.9
+    #: Within this distance of a position limit (beyond the margin) a joint takes a smaller
+    #: share of the motion, in proportion to its distance, rad.
+    joint_limit_distance: float = 0.3
 
 
 class StateLayout:
@@ -143,6 +149,7 @@ class HybridForceMotionLaw:
             "max_normal_speed",
             "position_gain",
             "max_tangential_acceleration",
+            "joint_limit_distance",
         ):
             if not getattr(gains, name) > 0:
                 raise ValueError(f"{name} must be positive, got {getattr(gains, name)}")
@@ -152,11 +159,13 @@ class HybridForceMotionLaw:
         self.lower = lower + gains.joint_position_margin
         self.upper = upper - gains.joint_position_margin
         self.inverse_speed_limit = 1.0 / (gains.joint_velocity_fraction * velocity_limit)
+        self._inverse_limit_distance = 1.0 / gains.joint_limit_distance
         self.posture = np.clip(posture, self.lower, self.upper)
         self._eye_n = np.eye(n)
         self._damping_6 = gains.damping**2 * np.eye(6)
         tau = gains.normal_filter_time
         self._normal_blend = 1.0 if tau <= 0 else self.dt / (tau + self.dt)
+        self._row_weights = np.array([[gains.orientation_weight]] * 3 + [[1.0]] * 3)
         self._rhs = np.zeros((6, 3))  # work array of step(); a law steps one context at a time
         self._max_velocity_change = gains.max_tangential_acceleration * self.dt
 
@@ -173,6 +182,22 @@ class HybridForceMotionLaw:
         x[s.normal] = -axis / np.linalg.norm(axis)
         x[s.mode] = APPROACH
         return x
+
+    def _solve(
+        self, J: np.ndarray, B: np.ndarray, posture_pull: np.ndarray, h: np.ndarray
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """Weighted damped least squares, J⁺ = H Jᵀ (J H Jᵀ + λ² I)⁻¹ with H = diag(h):
+        q̇ = J⁺ B₀ + (I − J⁺ J) z and the feed-forward J⁺ B₂, from one Cholesky solve with three
+        right-hand sides (B₁ = J z is filled in here)."""
+        B[:, 1] = J @ posture_pull
+        JH = J * h
+        _, Y, info = _dposv(JH @ J.T + self._damping_6, B)
+        if info != 0:
+            raise FloatingPointError(
+                f"the damped Jacobian system is not positive definite ({info})"
+            )
+        JtY = JH.T @ Y
+        return JtY[:, 0] - JtY[:, 1] + posture_pull, JtY[:, 2]
 
     def normal_force(self, x: np.ndarray, contact_force: np.ndarray) -> float:
         """The measured force along the (filtered) outward normal: positive pushes the tool out."""
@@ -283,19 +308,18 @@ class HybridForceMotionLaw:
         B[3, 0], B[4, 0], B[5, 0] = px + kp * ex, py + kp * ey, pz + kp * ez
         B[3, 2], B[4, 2], B[5, 2] = tx, ty, tz
 
-        # Damped pseudo-inverse J⁺ = Jᵀ (J Jᵀ + λ² I)⁻¹ with the posture in the null space,
-        # q̇ = J⁺ V + (I − J⁺ J) z, from one Cholesky solve with three right-hand sides.
+        # Damped least squares with the orientation rows weighted by w (the tip's position has
+        # priority where both cannot be met) and the posture in the null space. Joints near a
+        # position limit are used less: the joint-space metric weighs joint i by h_i = its
+        # distance to the nearer limit over joint_limit_distance (at most 1), which hands its
+        # share of the task smoothly to the others (weighted least norm); a plain clip at the
+        # limit would stop it dead and jolt the tool.
         q_d = x[s.q_d]
         posture_pull = g.posture_gain * (self.posture - q_d)
-        B[:, 1] = J @ posture_pull
-        _, Y, info = _dposv(J @ J.T + self._damping_6, B)
-        if info != 0:
-            raise FloatingPointError(
-                f"the damped Jacobian system is not positive definite ({info})"
-            )
-        JtY = J.T @ Y
-        q_dot = JtY[:, 0] - JtY[:, 1] + posture_pull
-        v_ff = JtY[:, 2]
+        B[:3] *= g.orientation_weight
+        room = np.minimum(q_d - self.lower, self.upper - q_d)
+        h = np.minimum(np.maximum(room * self._inverse_limit_distance, 0.02), 1.0)
+        q_dot, v_ff = self._solve(J * self._row_weights, B, posture_pull, h)
         excess = (np.abs(q_dot) * self.inverse_speed_limit).max()
         if excess > 1.0:
             q_dot /= excess
