@@ -164,6 +164,11 @@ class Scenario:
     #: Radius over which the mesh normals of the scripted operator are smoothed, m.
     normal_smoothing_radius: float = 0.015
     camera_enabled: bool = True
+    #: Whether the camera renders the arm and the tool (they occlude the bunny, and the cloud
+    #: drops their pixels). A rendered moving body costs every plant step a render-engine pose
+    #: update (~100 µs for the arm, measured), rendering or not; false makes the camera free
+    #: between captures and its cloud free of occlusion shadows.
+    camera_sees_robot: bool = True
     camera: CameraConfig = dc.field(default_factory=_default_camera)
     cloud: CloudAcquisitionConfig = dc.field(default_factory=CloudAcquisitionConfig)
     fields: list[FieldSource] = dc.field(default_factory=list)

@@ -135,6 +135,10 @@ def build_station(
     set_iiwa_pd_gains(plant, iiwa)
     plant.Finalize()
     filter_arm_bunny_collisions(plant, scene_graph, iiwa, bunny_body, tool_instance=tool)
+    if not scenario.camera_sees_robot:
+        for body in (*plant.GetBodyIndices(iiwa), *plant.GetBodyIndices(tool)):
+            for geometry in plant.GetVisualGeometriesForBody(plant.get_body(body)):
+                scene_graph.RemoveRole(plant.get_source_id(), geometry, Role.kPerception)
 
     normals = bunny_normal_lookup(scenario)
     q0 = np.asarray(scenario.iiwa_positions, float)

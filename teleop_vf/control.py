@@ -240,7 +240,8 @@ class HybridForceMotionLaw:
             mx, my, mz = mx / norm, my / norm, mz / norm
 
         # Contact mode: approach → contact above the threshold; back after a spell without force.
-        f_n = float(contact_force[0] * mx + contact_force[1] * my + contact_force[2] * mz)
+        f_n = float(contact_force[0]) * mx + float(contact_force[1]) * my
+        f_n += float(contact_force[2]) * mz
         if not math.isfinite(f_n):
             f_n = 0.0
         mode, timer = float(x[s.mode]), float(x[s.timer])

@@ -1,0 +1,374 @@
+"""The hybrid force/motion law (pure, against a toy Cartesian robot and a spring wall), its
+invariants (hypothesis), the scripted-operator helpers, and the LeafSystems' ports and step cost.
+
+The toy robot has joints q = [x, y, z, rx, ry, rz, s]: the tip is at (x + s, y, z) and the small
+rotation r turns the tool axis, so its Jacobian is exact and constant; joint 7 is redundant with
+joint 1, which leaves a one-dimensional null space for the posture.
+"""
+
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from teleop_vf.control import (
+    APPROACH,
+    CONTACT,
+    AdmittanceGains,
+    CommandSchedule,
+    HybridForceMotionLaw,
+    SurfaceNormalLookup,
+    smoothed_vertex_normals,
+)
+
+DT = 1e-3
+LOWER = np.array([-1.0, -1.0, -1.0, -0.5, -0.5, -0.5, -0.2])
+UPPER = -LOWER
+SPEED = np.array([0.5, 0.5, 0.5, 2.0, 2.0, 2.0, 0.5])
+J_TOY = np.zeros((6, 7))
+J_TOY[:3, 3:6] = np.eye(3)  # ω from the rotation joints
+J_TOY[3:, :3] = np.eye(3)  # v from the translation joints
+J_TOY[3, 6] = 1.0  # s slides along x too
+UP = np.array([0.0, 0.0, 1.0])
+STATION_TEST = Path(__file__).resolve().parents[1] / "configs" / "station_test.yaml"
+
+
+def toy_kinematics(q):
+    """Tip position and tool axis of the toy robot (axis −z turned by the rotation vector)."""
+    p = np.array([q[0] + q[6], q[1], q[2]])
+    r = q[3:6]
+    angle = np.linalg.norm(r)
+    z = np.array([0.0, 0.0, -1.0])
+    if angle > 0:
+        k = r / angle
+        z = z * np.cos(angle) + np.cross(k, z) * np.sin(angle) + k * (k @ z) * (1 - np.cos(angle))
+    return p, z
+
+
+def make_law(**overrides) -> HybridForceMotionLaw:
+    gains = AdmittanceGains(**overrides)
+    return HybridForceMotionLaw(gains, LOWER, UPPER, SPEED, DT, posture=np.zeros(7))
+
+
+def wall_force(p, height=0.0, stiffness=3000.0):
+    """A frictionless floor at z = height, pushing up in proportion to the penetration."""
+    return np.array([0.0, 0.0, stiffness * max(0.0, height - p[2])])
+
+
+def run(law, x, steps, *, command=(0, 0, 0), force=10.0, normal=UP, height=0.0, log=None):
+    """Close the loop on the toy robot, assuming the arm tracks q_d exactly; the force
+    reaches the controller one step late, as the plant's sampled contact results do."""
+    s = law.layout
+    f = wall_force(toy_kinematics(x[s.q_d])[0], height)
+    for _ in range(steps):
+        p, z = toy_kinematics(x[s.q_d])
+        x = law.step(x, np.asarray(command, float), force, normal, f, p, z, J_TOY, np.zeros(7))
+        f = wall_force(p, height)
+        if log is not None:
+            log.append((x.copy(), f[2]))
+    return x
+
+
+def start(law, z0=0.01):
+    q = np.array([0.0, 0.0, z0, 0.0, 0.0, 0.0, 0.0])
+    p, z = toy_kinematics(q)
+    return law.initial_state(q, p, z, np.zeros(7))
+
+
+# ---------------------------------------------------------------------------------------------
+# The law
+
+
+def test_approach_at_the_fixed_speed_then_regulate_the_force_to_the_setpoint():
+    law = make_law(approach_speed=0.02)
+    s = law.layout
+    log = []
+    x = run(law, start(law, z0=0.01), 1500, force=8.0, log=log)
+    modes = np.array([entry[0][s.mode] for entry in log])
+    forces = np.array([entry[1] for entry in log])
+    touchdown = int(np.argmax(modes == CONTACT))
+    # 1 cm at 2 cm/s: about 0.5 s, plus the few steps to build 1 N.
+    assert 0.45 < touchdown * DT < 0.56
+    assert np.all(modes[:touchdown] == APPROACH)
+    # During the approach the setpoint descends at the fixed speed.
+    z_setpoint = np.array([entry[0][s.p_d][2] for entry in log[:touchdown]])
+    np.testing.assert_allclose(np.diff(z_setpoint[5:]), -0.02 * DT, rtol=1e-6)
+    assert np.all(modes[touchdown:] == CONTACT)
+    assert abs(forces[-1] - 8.0) < 0.01
+    assert forces.max() < 8.0 * 1.1  # no overshoot worth the name
+    assert x[s.mode] == CONTACT
+
+
+def test_tangential_command_slides_without_changing_the_force():
+    law = make_law()
+    s = law.layout
+    x = run(law, start(law), 1000, force=5.0)
+    p0 = x[s.p_d].copy()
+    # A command with a normal component: only its tangential part is followed.
+    x = run(law, x, 1000, command=(0.03, -0.01, 0.5), force=5.0)
+    moved = x[s.p_d] - p0
+    # 1 s at v = (0.03, −0.01) m/s, less what the acceleration limit a = 0.5 m/s² costs at the
+    # start, |v|²/(2a) − |v|·dt/2 along v in discrete steps.
+    v = np.array([0.03, -0.01])
+    expected = v - v * np.linalg.norm(v) / (2 * 0.5) + v * DT / 2
+    np.testing.assert_allclose(moved[:2], expected, atol=1e-6)
+    assert abs(moved[2]) < 1e-5
+    p, _ = toy_kinematics(x[s.q_d])
+    assert abs(wall_force(p)[2] - 5.0) < 0.01
+    np.testing.assert_allclose(x[s.v_t], [0.03, -0.01, 0.0], atol=1e-12)
+
+
+def test_the_velocity_setpoint_is_the_commanded_motion_only():
+    """kd·v_d of the admittance's normal motion would chatter (see control.py)."""
+    law = make_law()
+    s = law.layout
+    x = run(law, start(law), 1000, force=5.0)
+    x = run(law, x, 200, command=(0.02, 0.0, 0.0), force=12.0)  # force still rising
+    J_v = J_TOY[3:]
+    np.testing.assert_allclose(J_v @ x[s.v_d], [0.02, 0.0, 0.0], atol=1e-4)
+
+
+def test_the_tool_axis_turns_towards_the_inward_normal():
+    law = make_law(normal_filter_time=0.0)
+    s = law.layout
+    tilted = np.array([np.sin(0.3), 0.0, np.cos(0.3)])
+    log = []
+    run(law, start(law, z0=0.05), 600, normal=tilted, log=log)
+    angles = [np.arccos(-toy_kinematics(x[s.q_d])[1] @ tilted) for x, _ in log]
+    assert angles[0] > 0.29 and angles[-1] < 0.01
+    assert np.all(np.diff(angles) <= 1e-12)  # monotone
+
+
+def test_contact_is_released_only_after_a_spell_without_force():
+    law = make_law(release_time=0.0505)
+    s = law.layout
+    x = run(law, start(law), 1000, force=5.0)
+    assert x[s.mode] == CONTACT
+    # The floor drops away by 5 cm: no force.
+    for k in range(60):
+        p, z = toy_kinematics(x[s.q_d])
+        x = law.step(x, np.zeros(3), 5.0, UP, np.zeros(3), p, z, J_TOY, np.zeros(7))
+        assert x[s.mode] == (CONTACT if k < 50 else APPROACH)
+
+
+def test_the_setpoint_leads_the_tip_by_at_most_the_offset_bound():
+    law = make_law(max_setpoint_offset=0.004)
+    s = law.layout
+    x = start(law)
+    frozen_tip, z = toy_kinematics(x[s.q_d])  # the arm is stuck: p(q_d) never changes
+    for _ in range(500):
+        x = law.step(
+            x, np.array([0.1, 0, 0]), 5.0, UP, np.zeros(3), frozen_tip, z, J_TOY, 0 * SPEED
+        )
+        assert np.linalg.norm(x[s.p_d] - frozen_tip) <= 0.004 + 1e-12
+
+
+def test_damped_least_squares_meets_the_task_on_a_well_conditioned_arm():
+    law = make_law(damping=1e-4, posture_gain=0.0, orientation_weight=1.0)
+    s = law.layout
+    x = start(law, z0=0.3)
+    x[s.mode] = CONTACT
+    p, z = toy_kinematics(x[s.q_d])
+    force = np.array([0.0, 0.0, 5.0])  # at the setpoint: no normal motion
+    x1 = law.step(x, np.array([0.01, 0.02, 0.0]), 5.0, -z, force, p, z, J_TOY, np.zeros(7))
+    q_dot = (x1[s.q_d] - x[s.q_d]) / DT
+    # The first step's velocity is what the acceleration limit allows, along the command; the
+    # tip is asked for it plus the position feedback on the step's own lead.
+    v_t = 0.5 * DT * np.array([1.0, 2.0, 0.0]) / 5**0.5
+    task = np.r_[np.zeros(3), v_t * (1 + law.gains.position_gain * DT)]
+    np.testing.assert_allclose(J_TOY @ q_dot, task, atol=1e-8)
+
+
+def test_the_posture_acts_only_in_the_null_space():
+    law = HybridForceMotionLaw(
+        AdmittanceGains(posture_gain=5.0), LOWER, UPPER, SPEED, DT, posture=np.r_[np.zeros(6), 0.1]
+    )
+    s = law.layout
+    x = start(law, z0=0.3)
+    x[s.mode] = CONTACT
+    p, z = toy_kinematics(x[s.q_d])
+    for _ in range(600):
+        x = law.step(x, np.zeros(3), 5.0, UP, np.array([0, 0, 5.0]), p, z, J_TOY, np.zeros(7))
+        p, z = toy_kinematics(x[s.q_d])
+    # The redundant joint moved towards its posture while the tip stayed put.
+    assert x[s.q_d][6] > 0.05
+    np.testing.assert_allclose(p, [0.0, 0.0, 0.3], atol=1e-4)
+
+
+def test_bad_gains_and_limits_are_refused():
+    with pytest.raises(ValueError, match="force_gain"):
+        make_law(force_gain=0.0)
+    with pytest.raises(ValueError, match="posture"):
+        HybridForceMotionLaw(AdmittanceGains(), LOWER, UPPER, SPEED, DT, posture=np.zeros(3))
+    with pytest.raises(ValueError, match="margin"):
+        HybridForceMotionLaw(AdmittanceGains(), LOWER, LOWER + 0.01, SPEED, DT, np.zeros(7))
+    with pytest.raises(ValueError, match="time_step"):
+        HybridForceMotionLaw(AdmittanceGains(), LOWER, UPPER, SPEED, 0.0, np.zeros(7))
+
+
+finite = st.floats(-1e3, 1e3, allow_nan=False)
+anything = st.one_of(finite, st.just(np.nan), st.just(np.inf), st.just(-np.inf))
+vector = st.lists(anything, min_size=3, max_size=3).map(np.array)
+
+
+@given(
+    q=st.lists(st.floats(-1.5, 1.5), min_size=7, max_size=7).map(np.array),
+    command=vector,
+    normal=vector,
+    force=vector,
+    setpoint=anything,
+    mode=st.sampled_from([APPROACH, CONTACT]),
+    seed=st.integers(0, 2**16),
+)
+def test_any_input_keeps_the_joint_setpoints_finite_and_within_the_limits(
+    q, command, normal, force, setpoint, mode, seed
+):
+    law = make_law()
+    s = law.layout
+    rng = np.random.default_rng(seed)
+    J = J_TOY + 0.3 * rng.standard_normal((6, 7))
+    x = law.initial_state(q, rng.standard_normal(3), rng.standard_normal(3) + 0.1, np.zeros(7))
+    x[s.mode] = mode
+    p, z = rng.standard_normal(3), rng.standard_normal(3)
+    z /= np.linalg.norm(z)
+    x1 = law.step(x, command, setpoint, normal, force, p, z, J, np.zeros(7))
+    assert np.isfinite(x1).all()
+    q_d = x1[s.q_d]
+    assert np.all(q_d >= LOWER + 0.05 - 1e-12) and np.all(q_d <= UPPER - 0.05 + 1e-12)
+    step = np.abs(q_d - x[s.q_d]) / DT
+    assert np.all(step <= 0.9 * SPEED * (1 + 1e-9))
+    assert np.all(np.abs(x1[s.v_d]) <= 0.9 * SPEED * (1 + 1e-9))
+    np.testing.assert_allclose(np.linalg.norm(x1[s.normal]), 1.0)
+    assert np.linalg.norm(x1[s.v_t]) <= 0.15 + 1e-12
+    assert np.linalg.norm(x1[s.v_t] - x[s.v_t]) <= 0.5 * DT + 1e-12
+
+
+# ---------------------------------------------------------------------------------------------
+# Scripted operator helpers
+
+
+def test_schedule_is_piecewise_constant_in_velocity_and_linear_in_force():
+    schedule = CommandSchedule([1.0, 2.0], [[0.01, 0, 0], [0, 0, 0]], [0.0, 1.0, 3.0], [5, 5, 20])
+    np.testing.assert_array_equal(schedule.velocity(0.5), 0)
+    np.testing.assert_array_equal(schedule.velocity(1.0), [0.01, 0, 0])
+    np.testing.assert_array_equal(schedule.velocity(1.99), [0.01, 0, 0])
+    np.testing.assert_array_equal(schedule.velocity(7.0), 0)
+    for t in (-1.0, 0.0, 0.5, 1.0, 2.2, 3.0, 9.0):
+        assert schedule.force(t) == pytest.approx(np.interp(t, [0, 1, 3], [5, 5, 20]))
+    with pytest.raises(ValueError, match="increasing"):
+        CommandSchedule([1.0, 1.0], [[0, 0, 0]] * 2, [0.0], [5.0])
+    with pytest.raises(ValueError, match="pair up"):
+        CommandSchedule([1.0], [[0, 0, 0]], [0.0, 1.0], [5.0])
+    with pytest.raises(ValueError, match="finite"):
+        CommandSchedule([1.0], [[np.nan, 0, 0]], [0.0], [5.0])
+
+
+def icosphere_like(n=2000, radius=0.1):
+    """A closed triangulated sphere with outward (counter-clockwise) faces."""
+    from scipy.spatial import ConvexHull
+
+    i = np.arange(n) + 0.5
+    phi, theta = np.arccos(1 - 2 * i / n), np.pi * (1 + 5**0.5) * i
+    points = radius * np.column_stack(
+        [np.cos(theta) * np.sin(phi), np.sin(theta) * np.sin(phi), np.cos(phi)]
+    )
+    faces = ConvexHull(points).simplices.copy()
+    a, b, c = (points[faces[:, k]] for k in range(3))
+    inward = np.einsum("ij,ij->i", np.cross(b - a, c - a), a) < 0
+    faces[inward] = faces[inward][:, ::-1]
+    return points, faces
+
+
+def test_smoothed_normals_and_their_lookup_are_outward_and_continuous_on_a_sphere():
+    points, faces = icosphere_like()
+    normals = smoothed_vertex_normals(points, faces, radius=0.02)
+    radial = points / np.linalg.norm(points, axis=1, keepdims=True)
+    assert np.einsum("ij,ij->i", normals, radial).min() > 0.999
+    lookup = SurfaceNormalLookup(points, normals)
+    # Along a path just outside the surface, the normal stays radial and never jumps.
+    angle = np.linspace(0, 1.0, 2001)
+    path = 0.101 * np.column_stack([np.sin(angle), np.zeros_like(angle), np.cos(angle)])
+    looked_up = np.array([lookup(p) for p in path])
+    expected = path / np.linalg.norm(path, axis=1, keepdims=True)
+    assert np.einsum("ij,ij->i", looked_up, expected).min() > 0.999
+    steps = np.degrees(
+        np.arccos(np.clip(np.einsum("ij,ij->i", looked_up[1:], looked_up[:-1]), -1, 1))
+    )
+    assert steps.max() < 0.1  # 0.05 mm apart: a nearest-vertex normal would jump by degrees
+
+
+# ---------------------------------------------------------------------------------------------
+# The LeafSystems
+
+
+@pytest.fixture(scope="module")
+def station(tmp_path_factory):
+    pytest.importorskip("pydrake")
+    import os
+
+    os.environ.setdefault("TELEOP_VF_CACHE", str(tmp_path_factory.mktemp("cache")))
+    from teleop_vf.diagrams.scenario import load_scenario
+    from teleop_vf.diagrams.station import build_scripted_station
+
+    scenario = load_scenario(STATION_TEST, data="camera_enabled: false")
+    return build_scripted_station(scenario)
+
+
+@pytest.mark.drake
+def test_controller_and_sensor_ports_are_named_for_what_flows(station):
+    _, handles = station
+    controller, sensor = handles.controller, handles.contact_sensor
+    inputs = {
+        controller.get_input_port(i).get_name(): controller.get_input_port(i).size()
+        for i in range(controller.num_input_ports())
+    }
+    assert inputs == {
+        "iiwa_state": 14,
+        "tool_velocity_command": 3,
+        "force_setpoint": 1,
+        "surface_normal": 3,
+        "contact_force": 3,
+    }
+    outputs = [
+        controller.get_output_port(i).get_name() for i in range(controller.num_output_ports())
+    ]
+    assert outputs == [
+        "iiwa_desired_state",
+        "iiwa_feedforward_torque",
+        "tool_pose",
+        "tool_position",
+        "tool_velocity",
+        "normal_force",
+        "in_contact",
+    ]
+    assert sensor.get_input_port(0).get_name() == "contact_results"
+    assert sensor.get_output_port(0).get_name() == "contact_force"
+    assert controller.GetUniquePeriodicDiscreteUpdateAttribute().period_sec() == 1e-3
+
+
+@pytest.mark.drake
+def test_one_controller_step_in_contact_costs_well_under_250_microseconds(station):
+    from pydrake.systems.analysis import Simulator
+
+    diagram, handles = station
+    simulator = Simulator(diagram)
+    simulator.Initialize()
+    simulator.AdvanceTo(1.0)  # pressing on the bunny
+    context = handles.controller.GetMyContextFromRoot(simulator.get_context())
+    assert handles.controller.GetOutputPort("in_contact").Eval(context)[0] == CONTACT
+    root = simulator.get_context()
+    controller = handles.controller
+    costs = []
+    for _ in range(7):
+        start = time.perf_counter()
+        for k in range(200):
+            # A new time invalidates the cached update (and the script's time-dependent
+            # commands, as a new step would).
+            root.SetTime(1.0 + 1e-6 * k)
+            controller.EvalUniquePeriodicDiscreteUpdate(context)
+        costs.append((time.perf_counter() - start) / 200)
+    # Median of 7 (the machine is shared): GUIDE §3 budget 250 µs; measured ≈ 50 µs here.
+    assert np.median(costs) < 250e-6, f"{1e6 * np.median(costs):.0f} µs per step"

@@ -1,0 +1,312 @@
+"""The station: scenario files, scan-to-world coordinates, the diagram and its ports, and the
+scripted sweep over the bunny's back — force tracking, contact, joint limits, the camera's cloud —
+simulated for real (SAP at 1 ms, hydroelastic contact, the RGB-D camera rendered by VTK).
+
+Each sweep test records its real-time factor (wall time over simulated time); run with
+``-rP`` to see the measured numbers.
+"""
+
+import dataclasses
+import os
+import time
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("pydrake")
+
+from pydrake.geometry import Meshcat, MeshcatParams
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.primitives import LogVectorOutput
+
+from teleop_vf.data import load_bunny_mesh, sample_surface
+from teleop_vf.diagrams.models import bunny_mesh
+from teleop_vf.diagrams.scenario import (
+    BunnyPlacement,
+    Scenario,
+    field_spec_in_world,
+    load_scenario,
+    scan_to_world,
+)
+from teleop_vf.diagrams.station import build_scripted_station, build_station
+from teleop_vf.regions import BoxSelector, SphereSelector
+from teleop_vf.spec import FieldSpec, RegionSpec, load_spec
+
+pytestmark = pytest.mark.drake
+
+ROOT = Path(__file__).resolve().parents[1]
+STATION_TEST = ROOT / "configs" / "station_test.yaml"
+LOGGED = ("normal_force", "force_setpoint", "contact_force", "iiwa_state", "tool_position")
+
+
+@pytest.fixture(scope="module", autouse=True)
+def cache(tmp_path_factory):
+    """Convert the bunny once for the module, into a temporary cache."""
+    previous = os.environ.get("TELEOP_VF_CACHE")
+    os.environ["TELEOP_VF_CACHE"] = str(tmp_path_factory.mktemp("teleop_vf_cache"))
+    yield
+    if previous is None:
+        del os.environ["TELEOP_VF_CACHE"]
+    else:
+        os.environ["TELEOP_VF_CACHE"] = previous
+
+
+@dataclasses.dataclass
+class Sweep:
+    t: np.ndarray
+    logs: dict[str, np.ndarray]  # name -> (n, samples)
+    wall: float
+    duration: float
+    diagram: object
+    handles: object
+    context: object
+
+    @property
+    def real_time_factor(self) -> float:
+        return self.duration / self.wall
+
+
+def run_sweep(scenario: Scenario, meshcat=None) -> Sweep:
+    """Simulate the scripted station for the scenario's duration, logging every 2 ms."""
+    builder = DiagramBuilder()
+    diagram, handles = build_scripted_station(scenario, meshcat)
+    system = builder.AddSystem(diagram)
+    loggers = {name: LogVectorOutput(system.GetOutputPort(name), builder, 0.002) for name in LOGGED}
+    root = builder.Build()
+    simulator = Simulator(root)
+    start = time.perf_counter()
+    simulator.Initialize()
+    simulator.AdvanceTo(scenario.simulation_duration)
+    wall = time.perf_counter() - start
+    context = simulator.get_context()
+    logs = {name: logger.FindLog(context).data() for name, logger in loggers.items()}
+    t = loggers["normal_force"].FindLog(context).sample_times()
+    return Sweep(
+        t,
+        logs,
+        wall,
+        scenario.simulation_duration,
+        diagram,
+        handles,
+        diagram.GetMyContextFromRoot(context),
+    )
+
+
+def check_sweep(sweep: Sweep) -> dict[str, float]:
+    """The sweep's requirements; returns the measured numbers."""
+    t, logs = sweep.t, sweep.logs
+    plant = sweep.handles.plant
+    touching = np.linalg.norm(logs["contact_force"], axis=0) > 0
+    assert touching.any(), "the tool never touched the bunny"
+    touchdown = t[np.argmax(touching)]
+    assert 0.2 < touchdown < 1.0  # 1.5 cm at 3 cm/s
+    after = t >= touchdown
+    contact_fraction = touching[after].mean()
+    assert contact_fraction >= 0.99
+    # Force tracking from the sweep's start (t = 1 s, 5 N) through the ramp to 20 N and the hold.
+    tracking = t >= 1.0
+    error = logs["normal_force"][0] - logs["force_setpoint"][0]
+    rms = float(np.sqrt(np.mean(error[tracking] ** 2)))
+    worst = float(np.abs(error[tracking]).max())
+    peak = float(logs["normal_force"][0].max())
+    assert rms <= 1.5
+    assert peak <= 30.0
+    # The sweep covers 5–8 cm of the bunny's back.
+    position = logs["tool_position"]
+    path = np.linalg.norm(position[:, t >= 3.9][:, -1] - position[:, np.argmax(t >= 1.0)])
+    assert 0.05 <= path <= 0.08
+    # Joint limits were never exceeded.
+    q, v = logs["iiwa_state"][:7], logs["iiwa_state"][7:]
+    q_upper, v_upper = plant.GetPositionUpperLimits(), plant.GetVelocityUpperLimits()
+    assert np.all(np.abs(q) <= q_upper[:, None])
+    assert np.all(np.abs(v) <= v_upper[:, None])
+    return {
+        "touchdown_s": float(touchdown),
+        "contact_fraction": float(contact_fraction),
+        "force_rms_error_N": rms,
+        "force_max_error_N": worst,
+        "force_peak_N": peak,
+        "path_m": float(path),
+        "joint_fraction_of_limit": float((np.abs(q) / q_upper[:, None]).max()),
+        "real_time_factor": sweep.real_time_factor,
+    }
+
+
+def report(record_property, numbers: dict[str, float], label: str) -> None:
+    for key, value in numbers.items():
+        record_property(f"{label}.{key}", value)
+    print(label, ", ".join(f"{k} = {v:.4g}" for k, v in numbers.items()))
+
+
+# ---------------------------------------------------------------------------------------------
+# Scenario
+
+
+def test_the_test_scenario_loads_with_drake_config_structs():
+    scenario = load_scenario(STATION_TEST)
+    assert scenario.plant_config.time_step == 0.001
+    assert scenario.plant_config.discrete_contact_approximation == "sap"
+    assert scenario.plant_config.contact_model == "hydroelastic_with_fallback"
+    assert scenario.bunny == BunnyPlacement(x=0.6, y=0.0, yaw_deg=90.0, scale=1.8)
+    assert scenario.camera.renderer_class == "RenderEngineVtk" and scenario.camera.label
+    assert list(scenario.lcm_buses) == ["default"]
+    assert scenario.lcm_buses["default"].lcm_url == "memq://null"
+    assert scenario.controller.force_gain == 0.05
+    # Field paths are relative to the scenario file.
+    (source,) = scenario.fields
+    assert Path(source.spec) == ROOT / "configs" / "field_force.yaml" and source.frame == "scan"
+    schedule = scenario.operator.schedule()
+    assert schedule.force(1.0) == 5.0 and schedule.force(3.8) == 20.0
+    np.testing.assert_array_equal(schedule.velocity(2.0), [0.0, 0.025, 0.0])
+    # A YAML string overrides the file.
+    assert not load_scenario(STATION_TEST, data="camera_enabled: false").camera_enabled
+    # The defaults are the GUIDE's plant and placement.
+    default = Scenario()
+    assert default.plant_config.discrete_contact_approximation == "sap"
+    assert default.bunny.x == 0.6 and default.bunny.yaw_deg == 90.0
+
+
+def test_scan_coordinates_map_onto_the_placed_bunny_mesh():
+    for placement in (BunnyPlacement(), BunnyPlacement(x=0.55, y=0.1, yaw_deg=30.0, scale=1.5)):
+        transform = scan_to_world(placement)
+        vertices, faces = load_bunny_mesh()
+        used = np.unique(
+            faces[
+                (faces[:, 0] != faces[:, 1])
+                & (faces[:, 1] != faces[:, 2])
+                & (faces[:, 0] != faces[:, 2])
+            ]
+        )
+        P_B, _ = bunny_mesh(placement.scale)
+        X_WB = placement.X_WB()
+        expected = P_B @ X_WB.rotation().matrix().T + X_WB.translation()
+        np.testing.assert_allclose(transform(vertices[used]), expected, atol=1e-9)
+
+
+def test_field_specs_in_scan_coordinates_select_the_same_points_in_the_world():
+    placement = BunnyPlacement()
+    transform = scan_to_world(placement)
+    points, _ = sample_surface(*load_bunny_mesh(), 20000, seed=1)
+    spec = load_spec(ROOT / "configs" / "field_force.yaml")
+    box = RegionSpec("box", BoxSelector((-0.02, 0.08, -0.05), (0.03, 0.12, 0.0)), value=1.0)
+    spec = dataclasses.replace(spec, regions=(*spec.regions, box), viewpoint=(0.0, 0.3, 0.4))
+    world = field_spec_in_world(spec, transform)
+    from teleop_vf.cloud import PointCloud
+
+    scan_cloud, world_cloud = PointCloud(points), PointCloud(transform(points))
+    for scan_region, world_region in zip(spec.regions, world.regions):
+        selected = scan_region.select.mask(scan_cloud)
+        assert selected.sum() > 50
+        np.testing.assert_array_equal(world_region.select.mask(world_cloud), selected)
+    assert isinstance(world.regions[0].select, SphereSelector)
+    assert world.regions[0].select.radius == pytest.approx(1.8 * spec.regions[0].select.radius)
+    np.testing.assert_allclose(world.viewpoint, transform(np.array([0.0, 0.3, 0.4])))
+    # A box turned by 30° is no longer a box.
+    turned = scan_to_world(BunnyPlacement(yaw_deg=30.0))
+    with pytest.raises(ValueError, match="box"):
+        field_spec_in_world(FieldSpec(regions=(box,)), turned)
+
+
+# ---------------------------------------------------------------------------------------------
+# The diagram
+
+
+def test_the_station_builds_with_its_command_inputs_exported():
+    scenario = load_scenario(STATION_TEST, data="camera_enabled: false")
+    diagram, handles = build_station(scenario)
+    inputs = {
+        diagram.get_input_port(i).get_name(): diagram.get_input_port(i).size()
+        for i in range(diagram.num_input_ports())
+    }
+    assert inputs == {"tool_velocity_command": 3, "force_setpoint": 1, "surface_normal": 3}
+    outputs = {diagram.get_output_port(i).get_name() for i in range(diagram.num_output_ports())}
+    assert {
+        "iiwa_state",
+        "iiwa_desired_state",
+        "tool_pose",
+        "tool_position",
+        "tool_velocity",
+        "normal_force",
+        "contact_force",
+        "in_contact",
+        "query_object",
+    } <= outputs
+    assert "point_cloud" not in outputs and handles.camera is None
+    # tool_start: the arm starts with the tip there, the tool along the inward normal.
+    context = diagram.CreateDefaultContext()
+    X_WT = diagram.GetOutputPort("tool_pose").Eval(context)
+    np.testing.assert_allclose(X_WT.translation(), scenario.tool_start, atol=2e-4)
+    normal = handles.normals(np.asarray(scenario.tool_start))
+    assert X_WT.rotation().matrix()[:, 2] @ normal < -0.999
+
+
+@pytest.mark.parametrize("sees_robot", [True, False])
+def test_the_camera_renders_the_robot_unless_told_not_to(sees_robot):
+    scenario = load_scenario(STATION_TEST, data=f"camera_sees_robot: {str(sees_robot).lower()}")
+    _, handles = build_station(scenario)
+    assert handles.camera is not None and handles.cloud is not None
+    plant, inspector = handles.plant, handles.scene_graph.model_inspector()
+
+    def rendered(instance):
+        return [
+            inspector.GetPerceptionProperties(g) is not None
+            for body in plant.GetBodyIndices(instance)
+            for g in plant.GetVisualGeometriesForBody(plant.get_body(body))
+        ]
+
+    assert all(rendered(handles.iiwa)) == sees_robot and any(rendered(handles.iiwa)) == sees_robot
+    assert all(rendered(handles.tool)) == sees_robot
+    (bunny,) = plant.GetVisualGeometriesForBody(plant.get_body(handles.bunny_body))
+    assert inspector.GetPerceptionProperties(bunny) is not None
+
+
+def test_scripted_sweep_holds_contact_and_tracks_the_force_ramp(record_property):
+    scenario = load_scenario(STATION_TEST, data="camera_enabled: false")
+    numbers = check_sweep(run_sweep(scenario))
+    report(record_property, numbers, "sweep without camera")
+
+
+def test_sweep_with_the_camera_at_1hz_sees_the_bunny_and_not_the_robot(record_property):
+    scenario = load_scenario(STATION_TEST)
+    assert scenario.camera_enabled and scenario.cloud.period == 1.0
+    sweep = run_sweep(scenario)
+    numbers = check_sweep(sweep)
+    context = sweep.context
+    # Captured at initialisation and then every second: t = 0, 1, 2, 3, 4.
+    assert sweep.diagram.GetOutputPort("cloud_stamp").Eval(context)[0] == 5
+    cloud = sweep.diagram.GetOutputPort("point_cloud").Eval(context)
+    assert len(cloud) > 5000
+    np.testing.assert_allclose(cloud.viewpoint, [1.25, 0.0, 0.7])
+    assert cloud.colors is not None and cloud.colors.shape == (len(cloud), 3)
+    # Every point lies on the bunny's surface, to within the depth noise (σ = 1 mm) and the
+    # sampling of the reference surface; the arm, the tool and the table would lie far off.
+    P_B, faces = bunny_mesh(scenario.bunny.scale)
+    X_WB = scenario.bunny.X_WB()
+    surface, _ = sample_surface(
+        P_B @ X_WB.rotation().matrix().T + X_WB.translation(), faces, 400000
+    )
+    from scipy.spatial import cKDTree
+
+    distance, _ = cKDTree(surface).query(cloud.points)
+    sigma = scenario.cloud.depth_noise_std
+    assert distance.max() < 6 * sigma + 0.002
+    low, high = surface.min(axis=0), surface.max(axis=0)
+    margin = 6 * sigma
+    assert np.all((cloud.points >= low - margin) & (cloud.points <= high + margin))
+    numbers["cloud_points"] = len(cloud)
+    numbers["cloud_distance_max_mm"] = 1000 * float(distance.max())
+    report(record_property, numbers, "sweep with camera at 1 Hz")
+
+
+def test_meshcat_shows_the_station():
+    meshcat = Meshcat(MeshcatParams(port=0))
+    scenario = load_scenario(STATION_TEST, data="{camera_enabled: false, simulation_duration: 0.1}")
+    diagram, _ = build_scripted_station(scenario, meshcat)
+    simulator = Simulator(diagram)
+    simulator.Initialize()
+    simulator.AdvanceTo(scenario.simulation_duration)
+    assert meshcat.port() > 0
+    for path in ("iiwa14/iiwa_link_7", "tool/tool_body", "bunny/bunny"):
+        assert meshcat.HasPath(f"/drake/visualizer/{path}"), path
