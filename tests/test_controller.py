@@ -371,4 +371,5 @@ def test_one_controller_step_in_contact_costs_well_under_250_microseconds(statio
             controller.EvalUniquePeriodicDiscreteUpdate(context)
         costs.append((time.perf_counter() - start) / 200)
     # Median of 7 (the machine is shared): GUIDE §3 budget 250 µs; measured ≈ 50 µs here.
+    print(f"controller step in contact: {1e6 * np.median(costs):.0f} µs (median of 7 × 200)")
     assert np.median(costs) < 250e-6, f"{1e6 * np.median(costs):.0f} µs per step"

@@ -38,7 +38,14 @@ pytestmark = pytest.mark.drake
 
 ROOT = Path(__file__).resolve().parents[1]
 STATION_TEST = ROOT / "configs" / "station_test.yaml"
-LOGGED = ("normal_force", "force_setpoint", "contact_force", "iiwa_state", "tool_position")
+LOGGED = (
+    "normal_force",
+    "force_setpoint",
+    "contact_force",
+    "iiwa_state",
+    "tool_position",
+    "tool_velocity",
+)
 
 
 @pytest.fixture(scope="module", autouse=True)
@@ -117,6 +124,9 @@ def check_sweep(sweep: Sweep) -> dict[str, float]:
     position = logs["tool_position"]
     path = np.linalg.norm(position[:, t >= 3.9][:, -1] - position[:, np.argmax(t >= 1.0)])
     assert 0.05 <= path <= 0.08
+    sliding = (t > 1.2) & (t < 3.7)
+    speed = np.linalg.norm(logs["tool_velocity"][:, sliding], axis=0)
+    assert abs(np.median(speed) - 0.025) < 0.002  # the scripted 2.5 cm/s
     # Joint limits were never exceeded.
     q, v = logs["iiwa_state"][:7], logs["iiwa_state"][7:]
     q_upper, v_upper = plant.GetPositionUpperLimits(), plant.GetVelocityUpperLimits()
@@ -160,6 +170,12 @@ def test_the_test_scenario_loads_with_drake_config_structs():
     schedule = scenario.operator.schedule()
     assert schedule.force(1.0) == 5.0 and schedule.force(3.8) == 20.0
     np.testing.assert_array_equal(schedule.velocity(2.0), [0.0, 0.025, 0.0])
+    spec = source.load(scenario.bunny)  # the scan's spheres, mapped into the world
+    transform = scan_to_world(scenario.bunny)
+    scan_spec = load_spec(source.spec)
+    np.testing.assert_allclose(
+        spec.regions[0].select.center, transform(np.array(scan_spec.regions[0].select.center))
+    )
     # A YAML string overrides the file.
     assert not load_scenario(STATION_TEST, data="camera_enabled: false").camera_enabled
     # The defaults are the GUIDE's plant and placement.
@@ -207,6 +223,87 @@ def test_field_specs_in_scan_coordinates_select_the_same_points_in_the_world():
     turned = scan_to_world(BunnyPlacement(yaw_deg=30.0))
     with pytest.raises(ValueError, match="box"):
         field_spec_in_world(FieldSpec(regions=(box,)), turned)
+
+
+# ---------------------------------------------------------------------------------------------
+# Cloud acquisition, on synthetic images
+
+
+def fixed_cloud_acquisition(config, keep_labels=None):
+    """A CloudAcquisition on an 8 × 6 camera 1 m above a floor, looking straight down; the
+    left column is background, the top row carries label 3, the rest label 7."""
+    from pydrake.math import RigidTransform, RollPitchYaw
+    from pydrake.systems.sensors import CameraInfo, ImageDepth32F, ImageLabel16I, ImageRgba8U
+
+    from teleop_vf.systems.camera import CloudAcquisition
+
+    info = CameraInfo(8, 6, 1.0)
+    X_WB = RigidTransform(RollPitchYaw(np.pi, 0, 0), [0.1, 0.2, 1.0])
+    system = CloudAcquisition(info, RigidTransform(), config, keep_labels)
+    context = system.CreateDefaultContext()
+    depth, color, label = ImageDepth32F(8, 6), ImageRgba8U(8, 6), ImageLabel16I(8, 6)
+    depth.mutable_data[:] = 1.0
+    depth.mutable_data[:, 0] = np.inf
+    color.mutable_data[:] = [10, 20, 30, 255]
+    label.mutable_data[:] = 7
+    label.mutable_data[0] = 3
+    system.GetInputPort("depth_image").FixValue(context, depth)
+    system.GetInputPort("color_image").FixValue(context, color)
+    system.GetInputPort("camera_pose").FixValue(context, X_WB)
+    if keep_labels is not None:
+        system.GetInputPort("label_image").FixValue(context, label)
+    return system, context, info, X_WB
+
+
+def test_cloud_acquisition_back_projects_crops_segments_and_adds_seeded_noise():
+    from teleop_vf.systems.camera import CloudAcquisitionConfig
+
+    system, context, info, X_WB = fixed_cloud_acquisition(CloudAcquisitionConfig())
+    cloud = system.capture(context)
+    assert len(cloud) == 6 * 7  # the background column is dropped
+    np.testing.assert_allclose(cloud.points[:, 2], 0.0, atol=1e-6)  # the floor, 1 m below
+    np.testing.assert_array_equal(cloud.colors, [[10, 20, 30]] * 42)
+    np.testing.assert_allclose(cloud.viewpoint, [0.1, 0.2, 1.0])
+    # Pixel (u, v) lands (u − cx, v − cy)/f metres off the optical axis, x right, y down.
+    u, v = 7, 5
+    expected = X_WB @ np.array(
+        [(u - info.center_x()) / info.focal_x(), (v - info.center_y()) / info.focal_y(), 1.0]
+    )
+    assert np.min(np.linalg.norm(cloud.points - expected, axis=1)) < 1e-6
+    # Labels and a crop box.
+    segmented, context, *_ = fixed_cloud_acquisition(CloudAcquisitionConfig(), keep_labels=[7])
+    assert len(segmented.capture(context)) == 5 * 7
+    crop = CloudAcquisitionConfig(crop_min=[-1, -1, -1], crop_max=[0.1, 1, 1])
+    cropped, context, *_ = fixed_cloud_acquisition(crop)
+    assert 0 < len(cropped.capture(context)) < 42
+    assert cropped.capture(context).points[:, 0].max() <= 0.1
+    # Seeded depth noise: the same capture number repeats, another one differs.
+    noisy, context, *_ = fixed_cloud_acquisition(
+        CloudAcquisitionConfig(depth_noise_std=0.01, seed=4)
+    )
+    first, again, other = (noisy.capture(context, k).points for k in (1, 1, 2))
+    np.testing.assert_array_equal(first, again)
+    assert not np.array_equal(first, other)
+    assert 0.003 < np.std(first[:, 2]) < 0.02
+    # Voxels average neighbouring pixels.
+    voxel, context, *_ = fixed_cloud_acquisition(CloudAcquisitionConfig(voxel_size=0.5))
+    assert len(voxel.capture(context)) < 42
+    with pytest.raises(ValueError, match="crop"):
+        fixed_cloud_acquisition(CloudAcquisitionConfig(crop_min=[0, 0, 0]))
+
+
+def test_cloud_acquisition_captures_at_initialisation_and_then_at_its_period():
+    from teleop_vf.systems.camera import CloudAcquisitionConfig
+
+    system, context, *_ = fixed_cloud_acquisition(CloudAcquisitionConfig(period=0.5))
+    simulator = Simulator(system, context)
+    assert system.GetOutputPort("cloud_stamp").Eval(context)[0] == 0
+    assert len(system.GetOutputPort("point_cloud").Eval(context)) == 0
+    simulator.Initialize()
+    assert system.GetOutputPort("cloud_stamp").Eval(context)[0] == 1
+    assert len(system.GetOutputPort("point_cloud").Eval(context)) == 42
+    simulator.AdvanceTo(1.2)  # captures at 0.5 and 1.0
+    assert system.GetOutputPort("cloud_stamp").Eval(context)[0] == 3
 
 
 # ---------------------------------------------------------------------------------------------
