@@ -12,6 +12,18 @@ or any other source to drive:
 
 :func:`build_scripted_station` wraps it with a :class:`ScriptedCommandSource` that plays the
 scenario's operator script with the bunny mesh's normals.
+
+Contact: only the tool's tip touches the bunny (the arm's links and the tool's shaft are filtered
+from it: the links would fall back to point contact with the mesh's convex hull, and the
+controller holds the tool along the normal, so the shaft never reaches the surface). The plant
+runs the iiwa's in-plant joint PD on ``iiwa_desired_state`` with the controller's gravity
+feed-forward on its actuation input.
+
+Speed (pydrake 1.51.1, 2 shared cores, the scripted sweep of ``configs/station_test.yaml``):
+about 1.7× real time without the camera and 1.3× with it capturing at 1 Hz
+(``camera_sees_robot: false`` removes the arm's per-step render-engine pose updates: 1.45×);
+a 2 ms plant with a 500 Hz controller (``plant_config: {time_step: 0.002}``,
+``control_period: 0.002``) gives about 3.5× with the same force tracking.
 """
 
 from __future__ import annotations
@@ -19,7 +31,14 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from pydrake.geometry import Box, Meshcat, MeshcatVisualizer, MeshcatVisualizerParams, Role
+from pydrake.geometry import (
+    Box,
+    Meshcat,
+    MeshcatVisualizer,
+    MeshcatVisualizerParams,
+    Role,
+    SceneGraph,
+)
 from pydrake.math import RigidTransform
 from pydrake.multibody.inverse_kinematics import InverseKinematics
 from pydrake.multibody.plant import AddMultibodyPlant, MultibodyPlant
@@ -60,7 +79,7 @@ class StationHandles:
     """What a caller of :func:`build_station` needs to reach inside the diagram."""
 
     plant: MultibodyPlant
-    scene_graph: object
+    scene_graph: SceneGraph
     iiwa: ModelInstanceIndex
     tool: ModelInstanceIndex
     bunny_body: BodyIndex

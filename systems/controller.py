@@ -44,9 +44,10 @@ class HybridForceMotionController(LeafSystem):
       - ``normal_force`` (1): measured force along the (filtered) normal, N; positive presses.
       - ``in_contact`` (1): 1 while regulating force, 0 while approaching.
 
-    ``plant`` is the simulated plant (only its kinematics and gravity are used, in a context of
-    its own); ``tool_frame`` is the tip frame whose z axis is the tool axis. The null-space
-    posture defaults to the plant's default positions of ``iiwa``.
+    ``plant`` is the simulated plant; only its kinematics and gravity are used, in two scratch
+    contexts of the controller's own (so one simulation at a time may use a controller).
+    ``tool_frame`` is the tip frame whose z axis is the tool axis. The null-space posture
+    defaults to the plant's default positions of ``iiwa``; the joint limits are the plant's.
     """
 
     def __init__(
@@ -168,13 +169,10 @@ class HybridForceMotionController(LeafSystem):
     # -- events -------------------------------------------------------------------------------
 
     def _initialize(self, context, discrete_state) -> None:
-        q = self._iiwa_state.Eval(context)[: self._n]
-        x = self.law.initial_state(q, *self._initial_kinematics(q))
-        discrete_state.set_value(self._state, x)
-
-    def _initial_kinematics(self, q):
-        p, z, _, tau = self._kinematics(np.clip(q, self.law.lower, self.law.upper))
-        return p, z, tau
+        # Hold the measured configuration (inside the limits' margins).
+        q = np.clip(self._iiwa_state.Eval(context)[: self._n], self.law.lower, self.law.upper)
+        p, z, _, tau = self._kinematics(q)
+        discrete_state.set_value(self._state, self.law.initial_state(q, p, z, tau))
 
     def _update(self, context, discrete_state) -> None:
         x = context.get_discrete_state(self._state).get_value()
