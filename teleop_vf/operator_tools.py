@@ -26,8 +26,10 @@ ends the script so the station holds at once instead of waiting for its watchdog
 Keyboard (curses, works in tmux): arrows or WASD step the tangential velocity along world x
 (up/w +x, down/s -x) and y (left/a +y, right/d -y) — pressing the opposite direction stops that
 axis, x stops both; ``+``/``-`` speed up/down; ``[``/``]`` assistance down/up; space toggles the
-deadman; q quits. Commands go out at 50 Hz while the deadman is on, and one disabled command when
-it is switched off.
+deadman; q quits. Commands go out at 50 Hz while the deadman is on; when it is switched off, one
+disabled command at once and then one every 0.1 s, so the station holds with reason ``deadman``
+(released) rather than ``timeout`` (a silent link). A keyboard that was never enabled sends
+nothing and so never takes charge.
 """
 
 from __future__ import annotations
@@ -333,6 +335,7 @@ class KeyboardState:
         return (self.speed * self.x / norm, self.speed * self.y / norm, 0.0)
 
 
+IDLE_PERIOD = 0.1  # s between disabled commands once the deadman is off (below the gate timeout)
 SPEED_STEP = 1.25
 SPEED_RANGE = (0.002, 0.2)
 ASSIST_STEP = 0.1
@@ -441,7 +444,8 @@ def keyboard_loop(
     period = 1.0 / rate_hz
     sent = 0
     next_tick = time.monotonic()
-    next_draw = next_tick
+    next_draw = next_idle = next_tick
+    engaged = False  # enabled at least once: this operator has taken charge
     while not kb.quit:
         while (code := screen.getch()) != -1:
             name = key_name(code)
@@ -452,17 +456,25 @@ def keyboard_loop(
             if before.enabled and (not kb.enabled or kb.quit):
                 link.send((0.0, 0.0, 0.0), enable=False, assist=kb.assist)
                 sent += 1
+                next_idle = time.monotonic() + IDLE_PERIOD
             if kb.quit:
                 break
         now = time.monotonic()
         if kb.enabled and not kb.quit and now >= next_tick:
             link.send(kb.linear, enable=True, assist=kb.assist)
             sent += 1
+            engaged = True
             next_tick = max(next_tick + period, now)
+        elif engaged and not kb.enabled and not kb.quit and now >= next_idle:
+            # Off after having driven: a disabled command now and then, so the station reports
+            # "deadman" (released) rather than "timeout" (silent link).
+            link.send((0.0, 0.0, 0.0), enable=False, assist=kb.assist)
+            sent += 1
+            next_idle = now + IDLE_PERIOD
         if now >= next_draw:
             _draw(screen, status_lines(kb, link.latest_state(), link.latest_diag(), sent, title))
             next_draw = now + 0.1
-        time.sleep(max(0.0, min(next_tick, next_draw) - time.monotonic()) if kb.enabled else 0.02)
+        time.sleep(max(0.0, min(next_tick, next_draw) - time.monotonic()) if kb.enabled else 0.01)
     return kb
 
 

@@ -262,10 +262,23 @@ def test_keyboard_loop_sends_only_while_enabled() -> None:
     assert kb.quit and kb.x == 1
     enabled = [s for s in link.sent if s["enable"]]
     disabled = [s for s in link.sent if not s["enable"]]
-    assert len(disabled) == 2  # one when toggled off, one on quit while on
+    assert len(disabled) >= 2  # one when toggled off (then 10 Hz while off), one on quit
+    assert not link.sent[-1]["enable"] and link.sent[0]["enable"]  # nothing before enabling
     assert len(enabled) >= 5 and enabled[-1]["linear"] == pytest.approx((0.02, 0.0, 0.0))
     assert all(s["assist"] == 0.5 for s in link.sent)
     assert screen.drawn and screen.drawn[0].startswith("teleop-vf keyboard")
+
+
+def test_keyboard_keeps_sending_disabled_commands_once_off() -> None:
+    link = FakeLink()
+    link.clock = time.monotonic
+    screen = FakeScreen([ord(" "), ord(" "), ord("x"), ord("q")], gap=0.15)
+    keyboard_loop(link, screen, key_name=lambda c: chr(c))  # type: ignore[arg-type]
+    first_off = next(i for i, s in enumerate(link.sent) if not s["enable"])
+    off = link.sent[first_off:]
+    assert off and not any(s["enable"] for s in off)
+    gaps = [b - a for a, b in zip(link.times[first_off:], link.times[first_off + 1 :])]
+    assert len(off) >= 3 and min(gaps) >= 0.09  # ~10 Hz, below the station's 0.2 s timeout
 
 
 # ------------------------------------------------------------- against a StationLink (zenoh)
