@@ -1,0 +1,704 @@
+"""The virtual-fixture control law: from the operator's commanded tool velocity, the tool's contact
+point and the fixture fields to a tangential velocity and a normal-force setpoint for the hybrid
+force/motion controller (Bilaloglu, Löw, Calinon, "Diffusion-based Virtual Fixtures": a diffused
+contact force or tangential speed per surface point, a guidance flow to the targets, obstacles the
+tool must never enter).
+
+:class:`FixtureField` is built once per camera cloud from the computed fields and answers one
+contact point per control step (:meth:`FixtureField.sample`); :func:`filter_command` is a pure
+function of the operator command, that sample and a :class:`FixtureConfig`.
+
+"Inside an obstacle" means what it means everywhere in the package (``FieldQuery.at(x).region``,
+the agents' obstacle entries): the nearest cloud point is an obstacle point, so the obstacle
+territory is the union of the obstacle points' Voronoi cells. Two layers keep the tool out:
+
+- the fixture proper keeps a smooth distance d to the obstacle's border points at least the
+  margin, by the paper's kind of constraint on the velocity along its gradient; being smooth, it
+  lets the tool slide along the border without catching on the corners of the cells;
+- a hard backstop that cannot be crossed. The cell of obstacle point o lies in every half-space
+  H(o, q) = {z : |z − o| ≤ |z − q|} of a non-obstacle point q, and from the contact point y,
+  H(o, q) = {y + δ : δ·u ≥ b} with u = (o − q)/|o − q| and b = (|y − o|² − |y − q|²)/(2|o − q|).
+  A sample carries the few nearest such half-spaces ("facets") and a radius within which no other
+  obstacle cell lies: a step δ with δ·u < b for every facet and |δ| below that radius cannot end
+  inside an obstacle, whatever the shape of its boundary.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numba
+import numpy as np
+from scipy.spatial import cKDTree
+
+from .arrays import freeze_fields
+from .pipeline import FieldResult
+from .query import FieldQuery
+
+#: Non-obstacle points per obstacle point that the clearance compares it with.
+CLEARANCE_FREE = 4
+#: Facets (nearest obstacle half-spaces) per sample.
+OBSTACLE_FACETS = 6
+
+#: Why a command was limited or held (``FilteredCommand.reason``).
+REASONS = ("free", "obstacle", "escape", "non_finite", "disabled")
+
+#: Commands beyond this (m/s, per component) are scaled down to it before any arithmetic, so
+#: that huge finite inputs cannot overflow; every later cap is far below.
+_COMMAND_CEILING = 1.0e3
+
+
+@dataclass(frozen=True)
+class FixtureConfig:
+    """Constants and switches of the control law.
+
+    ``default_force`` (N) and ``default_speed`` (m/s) stand in where no force or speed field
+    exists; ``default_speed`` is also the operator's full-scale speed (a command of that speed or
+    more means "as fast as the fixture allows"). ``max_force`` and ``max_speed`` are hard caps.
+    ``assist`` is the default guidance weight α ∈ [0, 1]. ``obstacle_margin`` (m, e.g. the tool
+    tip's radius) is kept between the contact point and every obstacle; it must exceed one
+    period's travel at ``max_speed``. ``escape_speed`` (m/s) is the outward speed inside an
+    obstacle. Each switch acts only where its field exists.
+    """
+
+    default_force: float = 10.0
+    max_force: float = 30.0
+    default_speed: float = 0.05
+    max_speed: float = 0.1
+    assist: float = 0.5
+    obstacle_margin: float = 0.005
+    escape_speed: float = 0.02
+    control_period: float = 0.001
+    force_regulation: bool = True
+    speed_regulation: bool = True
+    guidance: bool = True
+    forbidden: bool = True
+
+    def __post_init__(self) -> None:
+        for name in (
+            "default_force",
+            "max_force",
+            "default_speed",
+            "max_speed",
+            "assist",
+            "obstacle_margin",
+            "escape_speed",
+            "control_period",
+        ):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+                raise ValueError(f"FixtureConfig.{name} must be a finite number, got {v!r}")
+        for name in ("max_force", "default_speed", "max_speed", "escape_speed", "control_period"):
+            if getattr(self, name) <= 0:
+                raise ValueError(f"FixtureConfig.{name} must be positive")
+        if not 0.0 <= self.default_force <= self.max_force:
+            raise ValueError("FixtureConfig.default_force must be in [0, max_force]")
+        if not 0.0 <= self.assist <= 1.0:
+            raise ValueError("FixtureConfig.assist must be in [0, 1]")
+        if self.escape_speed > self.max_speed:
+            raise ValueError("FixtureConfig.escape_speed must not exceed max_speed")
+        if self.obstacle_margin <= self.max_speed * self.control_period:
+            raise ValueError(
+                "FixtureConfig.obstacle_margin must exceed one control period at max_speed "
+                f"({self.max_speed * self.control_period:.3g} m)"
+            )
+
+
+@dataclass(frozen=True)
+class FixtureSample:
+    """The fixture at one contact point.
+
+    ``point`` is the contact point projected onto the local surface, ``normal`` its unit normal,
+    ``index`` its nearest cloud point and ``region`` that point's region name ("free" for Ω0).
+    ``force`` (N) and ``speed`` (m/s) are the diffused setpoints, None without that field.
+    ``flow`` is the unit tangent guidance direction (zero inside targets, where no target is
+    reachable and without a guidance field; ``guided`` tells the last case apart).
+
+    Obstacles: ``obstacle_distance`` is the smooth distance to the nearest obstacle's border
+    (m; 0 inside, inf without obstacles; see :meth:`FixtureField.sample`) and
+    ``obstacle_direction`` the unit tangent along which it shrinks fastest (toward the obstacle;
+    outward inside one; zero without obstacles). The hard backstop: ``obstacle_facets`` holds
+    rows (b, u) of the nearest obstacle half-spaces {y + δ : δ·u ≥ b} (see the module
+    docstring), nearest first, and no other obstacle cell lies within ``obstacle_free_radius``
+    of the point (0 inside an obstacle, inf without obstacles).
+    """
+
+    index: int
+    point: np.ndarray
+    normal: np.ndarray
+    region: str
+    force: float | None
+    speed: float | None
+    flow: np.ndarray
+    guided: bool
+    in_obstacle: bool
+    obstacle_distance: float
+    obstacle_direction: np.ndarray
+    obstacle_facets: np.ndarray  # (k, 4): b, u
+    obstacle_free_radius: float
+
+    def __post_init__(self) -> None:
+        freeze_fields(self)
+
+
+@dataclass(frozen=True)
+class FilteredCommand:
+    """The command for the hybrid force/motion controller at the contact point.
+
+    ``velocity`` (m/s, world frame) is tangent to the surface, ``force_setpoint`` (N) acts along
+    the normal, ``speed_setpoint`` (m/s) is the speed the fixture allowed, ``assist`` the guidance
+    weight applied, ``guidance`` the unit guidance direction used (zero if none). ``hold`` means
+    stand still; ``reason`` is one of :data:`REASONS`.
+    """
+
+    velocity: np.ndarray
+    force_setpoint: float
+    speed_setpoint: float
+    assist: float
+    region: str
+    hold: bool
+    reason: str
+    guidance: np.ndarray
+
+    def __post_init__(self) -> None:
+        freeze_fields(self)
+
+
+@numba.njit(cache=True)
+def _dot(a, b):  # pragma: no cover
+    return a[0] * b[0] + a[1] * b[1] + a[2] * b[2]
+
+
+@numba.njit(cache=True)
+def _tangent_unit(v, n):  # pragma: no cover
+    """The unit direction of v's component tangent to the unit normal n (zero if there is none,
+    relative to |v|)."""
+    vn = _dot(v, n)
+    t = np.empty(3)
+    for a in range(3):
+        t[a] = v[a] - vn * n[a]
+    tt = np.sqrt(_dot(t, t))
+    if not tt > 1e-9 * max(1.0, np.sqrt(_dot(v, v))):
+        return np.zeros(3)
+    return t / tt
+
+
+def _on_points(result: FieldResult, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """A result's values and regions at given points: its own arrays when they are its cloud,
+    else interpolated by its query (a field computed on another cleaning of the same view)."""
+    own = result.surface.points
+    if own.shape == points.shape and np.array_equal(own, points):
+        return np.asarray(result.value), np.asarray(result.segmentation.region)
+    q = FieldQuery.from_result(result).many(points)
+    return q["value"], q["region"]
+
+
+_NO_FACETS = np.zeros((0, 4))
+_NO_FACETS.setflags(write=False)
+
+
+@dataclass(frozen=True)
+class FixtureField:
+    """The fixture fields of one cloud, ready for per-step lookups.
+
+    Every field is carried on one *base* cloud (the guidance field's, else the force field's, else
+    the speed field's; a field computed on another cloud is interpolated onto it): ``query``
+    answers the geometry, the force (its ``value``) and the guidance flow; ``speed_query`` the
+    speed. The queries' region codes index ``region_names`` (0 "free", then the regions of the
+    guidance, force and speed specs; a point takes the first that holds it). For the obstacles
+    (see :meth:`sample`): their border points ∂Ω_obstacle; for the backstop, the obstacle points, each one's nearest non-obstacle points and,
+    per cloud point, the distance to the nearest obstacle point and the unit tangent toward it
+    (inside obstacles: toward the nearest non-obstacle point).
+    """
+
+    query: FieldQuery
+    speed_query: FieldQuery | None
+    region_names: tuple[str, ...]
+    has_force: bool
+    has_guidance: bool
+    obstacle: np.ndarray  # (N,) bool
+    obstacle_points: np.ndarray  # (No, 3)
+    obstacle_border: np.ndarray  # (Nb, 3)
+    obstacle_free_points: np.ndarray  # (No, CLEARANCE_FREE, 3)
+    obstacle_gap: np.ndarray  # (N,)
+    obstacle_toward: np.ndarray  # (N, 3)
+    reach: float
+
+    def __post_init__(self) -> None:
+        freeze_fields(self)
+
+    @classmethod
+    def from_results(
+        cls,
+        *,
+        force: FieldResult | None = None,
+        speed: FieldResult | None = None,
+        guidance: FieldResult | None = None,
+        reach: float = 0.02,
+    ) -> FixtureField:
+        """Bundle computed fields (each optional, at least one): ``force`` and ``speed`` with a
+        behaviour field (N, m/s), ``guidance`` with a guidance field. Facets are computed for
+        contact points whose clearance may be below ``reach`` (m); farther away a sample
+        carries one looser facet."""
+        for name, r, kind in (
+            ("force", force, "behaviour"),
+            ("speed", speed, "behaviour"),
+            ("guidance", guidance, "guidance"),
+        ):
+            if r is not None and getattr(r, kind) is None:
+                raise ValueError(f"the {name} result has no {kind} field")
+        if not (math.isfinite(reach) and reach > 0):
+            raise ValueError("reach must be positive")
+        base = next((r for r in (guidance, force, speed) if r is not None), None)
+        if base is None:
+            raise ValueError("a fixture needs at least one field")
+        points, normals, h = base.surface.points, base.surface.normals, base.surface.spacing
+        n = len(points)
+
+        names: list[str] = ["free"]
+        code = np.zeros(n, dtype=np.int64)
+        values: dict[str, np.ndarray] = {}
+        for key, r in (("guidance", guidance), ("force", force), ("speed", speed)):
+            if r is not None:
+                values[key], region = _on_points(r, points)
+                take = (code == 0) & (region > 0)
+                code[take] = region[take] + len(names) - 1
+                names.extend(r.segmentation.names)
+        zeros3 = np.zeros((n, 3))
+        flow = None if guidance is None else guidance.flow
+        query = FieldQuery(points, normals, code, values.get("force", np.zeros(n)), zeros3, h, flow)
+        speed_query = None
+        if speed is not None:
+            speed_query = FieldQuery(points, normals, code, values["speed"], zeros3, h)
+
+        obstacle = np.zeros(n, dtype=bool)
+        if guidance is not None:
+            obstacle = np.asarray(guidance.guidance.obstacle, dtype=bool)
+        inside, outside = np.flatnonzero(obstacle), np.flatnonzero(~obstacle)
+        border = inside
+        if guidance is not None and (obstacle & guidance.boundary).any():
+            border = np.flatnonzero(obstacle & guidance.boundary)
+        gap, toward = np.full(n, np.inf), np.zeros((n, 3))
+        free_of = np.zeros((0, CLEARANCE_FREE), dtype=np.int64)
+        if len(inside):  # a guidance field has a target: some points are not obstacles
+            k = min(CLEARANCE_FREE, len(outside))
+            _, j = cKDTree(points[outside]).query(points[inside], k=k, workers=-1)
+            free_of = outside[np.asarray(j).reshape(len(inside), k)]
+            free_of = np.concatenate([free_of, free_of[:, -1:].repeat(CLEARANCE_FREE - k, 1)], 1)
+            gap, j = cKDTree(points[inside]).query(points, workers=-1)
+            gap[inside] = 0.0
+            ahead = points[inside[j]]
+            ahead[inside] = points[free_of[:, 0]]
+            d = ahead - points
+            d -= np.einsum("nc,nc->n", d, normals)[:, None] * normals
+            norm = np.linalg.norm(d, axis=1, keepdims=True)
+            toward = np.divide(d, norm, out=np.zeros_like(d), where=norm > 0)
+        return cls(
+            query=query,
+            speed_query=speed_query,
+            region_names=tuple(names),
+            has_force=force is not None,
+            has_guidance=guidance is not None,
+            obstacle=obstacle,
+            obstacle_points=points[inside],
+            obstacle_border=points[border],
+            obstacle_free_points=points[free_of],
+            obstacle_gap=gap,
+            obstacle_toward=toward,
+            reach=float(reach),
+        )
+
+    @property
+    def points(self) -> np.ndarray:
+        return self.query.points
+
+    def sample(self, x: np.ndarray) -> FixtureSample:
+        """The fixture at contact point x (one per control step; x finite).
+
+        Smooth distance: d = −τ log Σ_b exp(−|y − b|/τ) − h/2 over the obstacle border points b,
+        with τ = h/4: a soft minimum of the distances (smooth, and within τ·log of the number
+        of nearest points below the minimum), less half a spacing, as the cells' border lies
+        about halfway between neighbours. Its direction is the softmax-weighted mean of the unit
+        vectors toward the border points.
+
+        Facets: for each obstacle point o, the tightest half-space H(o, q) over q among o's
+        nearest non-obstacle points and p, the contact point's nearest cloud point; the
+        :data:`OBSTACLE_FACETS` nearest of them, and the next one's distance as the free
+        radius. An o with (|y − o| − |y − p|)/2 beyond that cannot be nearer (take q = p). Far
+        from every obstacle, when (g − 2|y − p|)/2 ≥ ``reach`` with g the distance from p to the
+        nearest obstacle point, that value is the only facet and the free radius (every obstacle
+        cell is at least that far).
+        """
+        s = self.query.at(x)
+        y, n, i = s.point, s.normal, s.index
+        flow = _tangent_unit(s.flow, n)
+        speed = None if self.speed_query is None else self.speed_query.at(x).value
+        inside = bool(self.obstacle[i])
+        facets = _NO_FACETS
+        if len(self.obstacle_points) == 0:
+            distance, direction, radius = math.inf, np.zeros(3), math.inf
+        elif inside:
+            distance, radius = 0.0, 0.0
+            direction = flow if flow.any() else _tangent_unit(self.obstacle_toward[i], n)
+        else:
+            facets, radius = self._facets(y, i)
+            smooth = np.empty(4)
+            h = self.query.spacing
+            _smooth_kernel(y, self.obstacle_border, 0.25 * h, 0.5 * h, smooth)
+            distance = max(float(smooth[0]), 0.0)
+            direction = _tangent_unit(smooth[1:], n)
+        return FixtureSample(
+            index=i,
+            point=y,
+            normal=n,
+            region=self.region_names[s.region],
+            force=s.value if self.has_force else None,
+            speed=speed,
+            flow=flow,
+            guided=self.has_guidance,
+            in_obstacle=inside,
+            obstacle_distance=distance,
+            obstacle_direction=direction,
+            obstacle_facets=facets,
+            obstacle_free_radius=radius,
+        )
+
+    def _facets(self, y: np.ndarray, i: int) -> tuple[np.ndarray, float]:
+        """The facets of :meth:`sample` at y (outside obstacles, nearest cloud point i)."""
+        p = self.query.points[i]
+        coarse = 0.5 * float(self.obstacle_gap[i]) - math.dist(y, p)
+        if coarse >= self.reach:
+            return np.concatenate([[coarse], self.obstacle_toward[i]])[None], coarse
+        k = min(OBSTACLE_FACETS, len(self.obstacle_points))
+        out = np.empty((k + 1, 4))
+        _facet_kernel(y, p, self.obstacle_points, self.obstacle_free_points, out)
+        np.maximum(out[:, 0], 0.0, out=out[:, 0])
+        return out[:k], float(out[k, 0])
+
+
+@numba.njit(cache=True)
+def _smooth_kernel(y, border, tau, offset, out):  # pragma: no cover
+    """The smooth distance of :meth:`FixtureField.sample` into out[0] and its direction (toward
+    the border, not normalised) into out[1:4]. Terms beyond 40τ past the nearest are negligible
+    (e^-40 relative) and skipped."""
+    r_min = np.inf
+    for i in range(len(border)):
+        r2 = (y[0] - border[i, 0]) ** 2 + (y[1] - border[i, 1]) ** 2 + (y[2] - border[i, 2]) ** 2
+        r_min = min(r_min, r2)
+    r_min = np.sqrt(r_min)
+    total = 0.0
+    out[1:] = 0.0
+    for i in range(len(border)):
+        r = np.sqrt(
+            (y[0] - border[i, 0]) ** 2 + (y[1] - border[i, 1]) ** 2 + (y[2] - border[i, 2]) ** 2
+        )
+        if r > r_min + 40.0 * tau:
+            continue
+        w = np.exp(-(r - r_min) / tau)
+        total += w
+        if r > 0.0:
+            for a in range(3):
+                out[1 + a] += w * (border[i, a] - y[a]) / r
+    out[0] = r_min - tau * np.log(total) - offset
+
+
+@numba.njit(cache=True)
+def _facet_kernel(y, p, obstacle_points, free_points, out):  # pragma: no cover
+    """The len(out) nearest facets (b, u) over obstacle points, nearest first, into out (rows
+    beyond the obstacle count get b = inf); see :meth:`FixtureField.sample`."""
+    r_p = np.sqrt((y[0] - p[0]) ** 2 + (y[1] - p[1]) ** 2 + (y[2] - p[2]) ** 2)
+    k = out.shape[0]
+    m = free_points.shape[1]
+    out[:, 0] = np.inf
+    out[:, 1:] = 0.0
+    prune2 = np.inf
+    q = np.empty(3)
+    u = np.empty(3)
+    for i in range(len(obstacle_points)):
+        o = obstacle_points[i]
+        r2 = (y[0] - o[0]) ** 2 + (y[1] - o[1]) ** 2 + (y[2] - o[2]) ** 2
+        if r2 >= prune2:
+            continue
+        top = -np.inf
+        for j in range(m + 1):
+            for a in range(3):
+                q[a] = free_points[i, j, a] if j < m else p[a]
+            yq2 = (y[0] - q[0]) ** 2 + (y[1] - q[1]) ** 2 + (y[2] - q[2]) ** 2
+            oq = np.sqrt((o[0] - q[0]) ** 2 + (o[1] - q[1]) ** 2 + (o[2] - q[2]) ** 2)
+            b = (r2 - yq2) / (2.0 * oq)
+            if b > top:
+                top = b
+                for a in range(3):
+                    u[a] = (o[a] - q[a]) / oq
+        if top >= out[k - 1, 0]:
+            continue
+        r = k - 1  # insertion into the sorted rows
+        while r > 0 and out[r - 1, 0] > top:
+            out[r] = out[r - 1]
+            r -= 1
+        out[r, 0] = top
+        out[r, 1:] = u
+        lim = max(2.0 * out[k - 1, 0] + r_p, 0.0)
+        prune2 = lim * lim
+
+
+# Reason codes of the compiled law, in the order of REASONS.
+_FREE, _OBSTACLE, _ESCAPE, _NON_FINITE = 0, 1, 2, 3
+
+
+@numba.njit(cache=True)
+def _feasible(w, U, c):  # pragma: no cover
+    for j in range(len(c)):
+        if _dot(w, U[j]) > c[j] + 1e-12:
+            return False
+    return True
+
+
+@numba.njit(cache=True)
+def _closest_feasible(v, U, c):  # pragma: no cover
+    """The velocity closest to v with w·U[j] ≤ c[j] ≥ 0 for all j (U tangent, in one plane). The
+    optimum has at most two active constraints, so it is among v, its projections on each
+    constraint line, the lines' pairwise intersections and 0 (always feasible)."""
+    if _feasible(v, U, c):
+        return v.copy()
+    best = np.zeros(3)
+    best_d = _dot(v, v)
+    k = len(c)
+    for i in range(k):
+        gii = _dot(U[i], U[i])
+        if gii < 1e-12:
+            continue
+        w = v - ((_dot(v, U[i]) - c[i]) / gii) * U[i]
+        d = _dot(w - v, w - v)
+        if d < best_d and _feasible(w, U, c):
+            best, best_d = w, d
+        for j in range(i + 1, k):
+            gjj = _dot(U[j], U[j])
+            gij = _dot(U[i], U[j])
+            det = gii * gjj - gij * gij
+            if gjj < 1e-12 or det < 1e-9 * gii * gjj:
+                continue
+            w = ((c[i] * gjj - c[j] * gij) / det) * U[i] + ((c[j] * gii - c[i] * gij) / det) * U[j]
+            d = _dot(w - v, w - v)
+            if d < best_d and _feasible(w, U, c):
+                best, best_d = w, d
+    return best
+
+
+@numba.njit(cache=True)
+def _law(
+    cmd,
+    normal,
+    flow,
+    nu,
+    point,
+    distance,
+    facets,
+    radius,
+    speed_field,
+    alpha,
+    in_obstacle,
+    params,
+    out,
+):  # pragma: no cover
+    """Steps 1–5 of :func:`filter_command` into out = [v (3), speed setpoint, α, flow (3)];
+    returns a reason code. params = [default_speed, max_speed, obstacle_margin, escape_speed,
+    control_period, regulate speed (0/1; the field's speed unless NaN), guide (0/1),
+    forbid (0/1)]."""
+    for a in range(3):
+        if not (
+            np.isfinite(cmd[a])
+            and np.isfinite(normal[a])
+            and np.isfinite(flow[a])
+            and np.isfinite(nu[a])
+            and np.isfinite(point[a])
+        ):
+            return _NON_FINITE
+    for j in range(facets.shape[0]):
+        for a in range(4):
+            if not np.isfinite(facets[j, a]):
+                return _NON_FINITE
+    if np.isnan(radius) or radius < 0.0 or np.isnan(distance) or distance < 0.0:
+        return _NON_FINITE
+    if np.isinf(speed_field) or not np.isfinite(alpha):
+        return _NON_FINITE
+    nn = np.sqrt(_dot(normal, normal))
+    if not nn > 1e-6:
+        return _NON_FINITE
+    n = normal / nn
+    v_ref, v_max, margin, escape, period = params[0], params[1], params[2], params[3], params[4]
+    regulate, guide, forbid = params[5] > 0, params[6] > 0, params[7] > 0
+    c = cmd.copy()
+    top = max(abs(c[0]), abs(c[1]), abs(c[2]))
+    if top > _COMMAND_CEILING:
+        c *= _COMMAND_CEILING / top
+
+    # 1–2. The operator's tangential command, speed-regulated.
+    v_op = c - _dot(c, n) * n
+    speed = min(v_ref, v_max)
+    if regulate:
+        if not np.isnan(speed_field):
+            speed = min(max(speed_field, 0.0), v_max)
+        mag = np.sqrt(_dot(v_op, v_op))
+        v_op *= speed * min(1.0, mag / v_ref) / mag if mag > 0.0 else 0.0
+
+    # 3. Guidance.
+    f = _tangent_unit(flow, n)
+    a_eff = min(max(alpha, 0.0), 1.0)
+    if not (guide and _dot(f, f) > 0.0):
+        a_eff = 0.0
+        f[:] = 0.0
+    v = (1.0 - a_eff) * v_op + (a_eff * speed) * f
+    v -= _dot(v, n) * n
+
+    # 4. Speed cap.
+    norm = np.sqrt(_dot(v, v))
+    if norm > v_max:
+        v *= v_max / norm
+
+    # 5. Forbidden regions.
+    reason = _FREE
+    if forbid and in_obstacle:
+        u = _tangent_unit(nu, n)
+        v = max(escape, _dot(v_op, u)) * u
+        reason = _ESCAPE
+    elif forbid and np.isfinite(distance):
+        # The smooth distance's row, then the facets' with the backstop's margin: one period.
+        k = facets.shape[0]
+        U = np.empty((k + 1, 3))
+        lim = np.empty(k + 1)
+        U[0] = _tangent_unit(nu, n)
+        lim[0] = max(0.0, distance - margin) / period
+        for j in range(k):
+            U[j + 1] = facets[j, 1:] - _dot(facets[j, 1:], n) * n
+            lim[j + 1] = max(0.0, facets[j, 0] - v_max * period) / period
+        w = _closest_feasible(v, U, lim)
+        if _dot(w - v, w - v) > 1e-24:
+            reason = _OBSTACLE
+        v = w
+        norm = np.sqrt(_dot(v, v))
+        if norm * period > 0.5 * radius:  # no step comes near the cells beyond the facets
+            v *= 0.5 * radius / (norm * period)
+            reason = _OBSTACLE
+
+    norm = np.sqrt(_dot(v, v))
+    if norm > v_max:  # the escape may ask for more
+        v *= v_max / norm
+    out[0:3] = v
+    out[3] = speed
+    out[4] = a_eff
+    out[5:8] = f
+    return reason
+
+
+def _hold(reason: str, region: str, config: FixtureConfig, last_force: float | None):
+    """Stand still; keep the last safe force setpoint (or the default)."""
+    force = config.default_force
+    if last_force is not None and math.isfinite(last_force):
+        force = min(max(float(last_force), 0.0), config.max_force)
+    return FilteredCommand(
+        velocity=np.zeros(3),
+        force_setpoint=force,
+        speed_setpoint=0.0,
+        assist=0.0,
+        region=region,
+        hold=True,
+        reason=reason,
+        guidance=np.zeros(3),
+    )
+
+
+def filter_command(
+    cmd_linear: np.ndarray,
+    sample: FixtureSample,
+    config: FixtureConfig,
+    *,
+    assist: float | None = None,
+    enabled: bool = True,
+    last_force: float | None = None,
+) -> FilteredCommand:
+    """The fixture's command for one control step (a pure function of its arguments).
+
+    With n the unit normal, P = I − n nᵀ the tangent projection, v_ref = ``default_speed``:
+
+    1. operator: v_t = P v_cmd (the force loop owns the normal direction);
+    2. speed: s = clip(speed field, 0, max_speed) if regulated, else
+       min(``default_speed``, max_speed);
+       v_op = s · min(1, |v_t| / v_ref) · v_t / |v_t| (the operator's direction, the field's
+       magnitude scaled by how far the stick is pushed; a released stick stops). Without speed
+       regulation v_op = v_t;
+    3. guidance: v = (1 − α) v_op + α s f, with f the unit tangent flow; α = 0 where the flow is
+       zero (inside targets, unreached points: the operator alone, as the paper's targets do
+       not act inside);
+    4. |v| ≤ max_speed (clipped by norm, direction kept);
+    5. forbidden regions, with m the margin and T the period. Outside an obstacle, with d and
+       ν the sample's smooth distance and direction: v·ν ≤ max(0, d − m)/T — one period cannot
+       cross the remaining distance, and within the margin nothing goes toward the obstacle.
+       The backstop: for each facet (b, u) (a half-space b away along u, see the module
+       docstring) v·u ≤ max(0, b − m_h)/T with m_h = max_speed·T, and |v|·T ≤ r/2 with r the
+       free radius. v becomes the closest velocity that meets them all (it slides along the
+       border; one constraint alone would let it slip, at a corner, through the next), so it is
+       never longer than before (the feasible set is convex and holds 0). Inside an obstacle
+       v = max(escape_speed, v_op·ν) ν along the outward ν (the obstacle flow), whatever the
+       operator pushes inward, capped at max_speed;
+    6. force: clip(force field if regulated, else ``default_force``, 0, max_force).
+
+    Non-finite input (command, assist or sample; also a zero normal) → hold with reason
+    "non_finite"; ``enabled=False`` → hold with reason "disabled". A hold has zero velocity and
+    keeps ``last_force`` (clipped; the default if None or non-finite) as the force setpoint.
+    """
+    if not enabled:
+        return _hold("disabled", sample.region, config, last_force)
+    force, speed = sample.force, sample.speed
+    try:
+        cmd = np.asarray(cmd_linear, dtype=np.float64).reshape(3)
+        alpha = float(config.assist if assist is None else assist)
+        finite = (force is None or math.isfinite(force)) and (speed is None or math.isfinite(speed))
+    except (TypeError, ValueError):
+        finite = False
+    if not finite:
+        return _hold("non_finite", sample.region, config, last_force)
+    params = np.array(
+        [
+            config.default_speed,
+            config.max_speed,
+            config.obstacle_margin,
+            config.escape_speed,
+            config.control_period,
+            float(config.speed_regulation),
+            float(config.guidance and sample.guided),
+            float(config.forbidden),
+        ]
+    )
+    out = np.empty(8)
+    code = _law(
+        cmd,
+        np.asarray(sample.normal, dtype=np.float64),
+        np.asarray(sample.flow, dtype=np.float64),
+        np.asarray(sample.obstacle_direction, dtype=np.float64),
+        np.asarray(sample.point, dtype=np.float64),
+        float(sample.obstacle_distance),
+        np.asarray(sample.obstacle_facets, dtype=np.float64).reshape(-1, 4),
+        float(sample.obstacle_free_radius),
+        math.nan if speed is None else float(speed),
+        alpha,
+        bool(sample.in_obstacle),
+        params,
+        out,
+    )
+    if code == _NON_FINITE:
+        return _hold("non_finite", sample.region, config, last_force)
+    setpoint = config.default_force
+    if config.force_regulation and force is not None:
+        setpoint = float(force)
+    return FilteredCommand(
+        velocity=out[0:3],
+        force_setpoint=min(max(setpoint, 0.0), config.max_force),
+        speed_setpoint=float(out[3]),
+        assist=float(out[4]),
+        region=sample.region,
+        hold=False,
+        reason=REASONS[code],
+        guidance=out[5:8],
+    )

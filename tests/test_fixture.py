@@ -1,0 +1,582 @@
+"""The virtual-fixture control law on real fields: a plane and a hemisphere made with numpy, with
+sphere-selected regions (an obstacle disc, a target disc and two force/speed regions), computed by
+the pipeline. No mocks: every sample comes from FixtureField.sample and every step is re-projected
+with the guidance field's own FieldQuery, whose region is what "inside the obstacle" means.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+from helpers import hemisphere, jittered_grid
+from hypothesis import given, settings
+from hypothesis import strategies as st
+
+from teleop_vf.cloud import PointCloud
+from teleop_vf.fixture import (
+    REASONS,
+    FilteredCommand,
+    FixtureConfig,
+    FixtureField,
+    FixtureSample,
+    filter_command,
+)
+from teleop_vf.pipeline import FieldResult, compute_field
+from teleop_vf.query import FieldQuery
+from teleop_vf.regions import SphereSelector
+from teleop_vf.spec import CleaningSpec, FieldSpec, RegionSpec
+
+FORCES = {"soft": 5.0, "firm": 20.0}
+SPEEDS = {"soft": 0.02, "firm": 0.08}
+
+
+@dataclasses.dataclass(frozen=True)
+class Scene:
+    """A surface with its fields, the fixture built from them and the guidance query."""
+
+    name: str
+    cloud: PointCloud
+    h: float
+    obstacle_centre: np.ndarray
+    obstacle_radius: float
+    target_centre: np.ndarray
+    force: FieldResult
+    speed: FieldResult
+    guidance: FieldResult
+    fixture: FixtureField
+    query: FieldQuery  # of the guidance result: region 1 is the obstacle, 2 the target
+
+    def region(self, x: np.ndarray) -> int:
+        return self.query.at(x).region
+
+
+def _disc(centre, radius) -> SphereSelector:
+    return SphereSelector(tuple(float(c) for c in centre), float(radius))
+
+
+def _scene(name, points, h, obstacle, obstacle_r, target, target_r, soft, firm, r) -> Scene:
+    cloud = PointCloud(points)
+    guidance = compute_field(
+        cloud,
+        FieldSpec(
+            regions=(
+                RegionSpec("hole", _disc(obstacle, obstacle_r), role="obstacle"),
+                RegionSpec("goal", _disc(target, target_r), role="target"),
+            ),
+            field="guidance",
+        ),
+    )
+
+    def behaviour(values):
+        regions = tuple(
+            RegionSpec(k, _disc(c, r), value=values[k]) for k, c in (("soft", soft), ("firm", firm))
+        )
+        return compute_field(cloud, FieldSpec(regions=regions))
+
+    force, speed = behaviour(FORCES), behaviour(SPEEDS)
+    return Scene(
+        name=name,
+        cloud=cloud,
+        h=h,
+        obstacle_centre=np.asarray(obstacle, float),
+        obstacle_radius=obstacle_r,
+        target_centre=np.asarray(target, float),
+        force=force,
+        speed=speed,
+        guidance=guidance,
+        fixture=FixtureField.from_results(force=force, speed=speed, guidance=guidance),
+        query=FieldQuery.from_result(guidance),
+    )
+
+
+def _on_sphere(theta_deg: float, phi_deg: float, radius: float = 0.1) -> np.ndarray:
+    t, p = np.radians(theta_deg), np.radians(phi_deg)
+    return radius * np.array([np.sin(t) * np.cos(p), np.sin(t) * np.sin(p), np.cos(t)])
+
+
+@pytest.fixture(scope="module")
+def plane() -> Scene:
+    """20 cm × 20 cm, h = 4 mm, jittered: obstacle r = 3 cm in the middle, target to its right."""
+    g = jittered_grid(50, 50, spacing=0.004, jitter=0.25, seed=3)
+    return _scene(
+        "plane",
+        g.points,
+        g.h,
+        (0.1, 0.1, 0.0),
+        0.03,
+        (0.17, 0.1, 0.0),
+        0.015,
+        (0.04, 0.04, 0.0),
+        (0.04, 0.16, 0.0),
+        0.02,
+    )
+
+
+@pytest.fixture(scope="module")
+def dome() -> Scene:
+    """A hemisphere of radius 10 cm (h ≈ 4.6 mm), partial: its rim is the scan's edge. The
+    obstacle caps the pole (θ ≤ 17°), across every great circle from θ = 60°, φ = 180° to the
+    target at θ = 60°, φ = 0."""
+    c = hemisphere(6000, radius=0.1)
+    return _scene(
+        "dome",
+        c.points,
+        c.h,
+        _on_sphere(0, 0),
+        0.03,
+        _on_sphere(60, 0),
+        0.018,
+        _on_sphere(50, 90),
+        _on_sphere(50, 270),
+        0.02,
+    )
+
+
+@pytest.fixture(scope="module", params=["plane", "dome"])
+def scene(request) -> Scene:
+    return request.getfixturevalue(request.param)
+
+
+CONFIG = FixtureConfig()
+
+
+def _step(scene: Scene, x: np.ndarray, cmd: np.ndarray, config: FixtureConfig, **kw):
+    """One control step: sample at x, filter, move along the velocity for one period."""
+    s = scene.fixture.sample(x)
+    out = filter_command(cmd, s, config, **kw)
+    return s, out, s.point + out.velocity * config.control_period
+
+
+def _starts(scene: Scene, count: int, seed: int, near: float) -> np.ndarray:
+    """Cloud points outside the obstacle within ``near`` of its border (along the cloud)."""
+    p = scene.fixture.points
+    d = np.linalg.norm(p - scene.obstacle_centre, axis=1)
+    ok = (d > scene.obstacle_radius + scene.h) & (d < scene.obstacle_radius + near)
+    idx = np.random.default_rng(seed).choice(np.flatnonzero(ok), count, replace=False)
+    return p[idx]
+
+
+def _toward(scene: Scene, x: np.ndarray, centre: np.ndarray, speed: float) -> np.ndarray:
+    d = centre - x
+    return speed * d / np.linalg.norm(d)
+
+
+# ------------------------------------------------------------------------------------------------
+# Invariants for any command at any surface point
+
+
+_component = st.one_of(
+    st.floats(-0.2, 0.2),
+    st.floats(-1e300, 1e300),
+    st.sampled_from([0.0, math.nan, math.inf, -math.inf, 1e-300, 5e-324]),
+)
+
+
+_CONFIGS = (
+    CONFIG,
+    FixtureConfig(obstacle_margin=0.0002),  # two periods of travel at full speed
+    FixtureConfig(speed_regulation=False, max_speed=0.3, obstacle_margin=0.001),
+    FixtureConfig(guidance=False, force_regulation=False, control_period=0.005),
+)
+
+
+@st.composite
+def _situations(draw):
+    scene = draw(st.sampled_from(["plane", "dome"]))
+    near = draw(st.booleans())  # half of the points close to the obstacle's border
+    index = draw(st.integers(0, 10**9))
+    offset = draw(st.tuples(*[st.floats(-1.0, 1.0)] * 3))
+    cmd = draw(st.tuples(_component, _component, _component))
+    assist = draw(st.one_of(st.none(), st.floats(0.0, 1.0)))
+    config = draw(st.sampled_from(_CONFIGS))
+    return scene, near, index, np.array(offset), np.array(cmd), assist, config
+
+
+@settings(max_examples=400, deadline=None)
+@given(_situations())
+def test_invariants_for_any_command_and_point(plane, dome, situation):
+    """Finite, tangent, within the speed and force caps; never toward an obstacle within the
+    margin; one period's displacement never ends inside the obstacle; non-finite → hold."""
+    name, near, index, offset, cmd, assist, config = situation
+    scene = plane if name == "plane" else dome
+    points = scene.fixture.points
+    if near:
+        r = np.linalg.norm(points - scene.obstacle_centre, axis=1) - scene.obstacle_radius
+        points = points[np.abs(r) < 3 * scene.h]
+    x = points[index % len(points)] + offset * scene.h
+    s = scene.fixture.sample(x)
+    out = filter_command(cmd, s, config, assist=assist)
+    v = out.velocity
+    assert v.shape == (3,) and np.all(np.isfinite(v)) and np.all(np.isfinite(out.guidance))
+    assert math.isfinite(out.force_setpoint) and 0.0 <= out.force_setpoint <= config.max_force
+    assert np.linalg.norm(v) <= config.max_speed * (1 + 1e-12)
+    assert abs(v @ s.normal) <= 1e-12 * config.max_speed
+    assert out.reason in REASONS
+    if not np.all(np.isfinite(cmd)):
+        assert out.hold and out.reason == "non_finite" and not v.any()
+        return
+    assert not out.hold
+    if s.in_obstacle:
+        assert out.reason == "escape" and v @ s.obstacle_direction > 0
+        return
+    d, nu = s.obstacle_distance, s.obstacle_direction
+    period, margin = config.control_period, config.obstacle_margin
+    assert v @ nu <= max(0.0, d - margin) / period + 1e-12
+    if d <= margin:
+        assert v @ nu <= 1e-12
+    after = s.point + v * period
+    assert scene.region(after) != 1
+    assert scene.region(scene.query.at(after).point) != 1
+
+
+def test_many_random_starts_and_commands_never_enter_the_obstacle(scene):
+    """60 starts within 2 cm of the obstacle, 250 steps each of a random operator: a stick
+    that wanders, pushes at the obstacle and jumps, at random guidance weights. Tight margin
+    (three periods of travel at full speed), so the fixture works close to the border."""
+    config = FixtureConfig(obstacle_margin=3 * 0.1 * 0.001)
+    rng = np.random.default_rng(11)
+    entered, limited, closest = 0, 0, np.inf
+    for x in _starts(scene, 60, seed=12, near=0.02):
+        cmd = rng.normal(scale=0.05, size=3)
+        alpha = float(rng.uniform(0, 1))
+        for _ in range(250):
+            if rng.uniform() < 0.05:
+                cmd = _toward(scene, x, scene.obstacle_centre, float(rng.uniform(0.02, 0.5)))
+            cmd = cmd + rng.normal(scale=0.01, size=3)
+            s, out, x = _step(scene, x, cmd, config, assist=alpha)
+            assert not s.in_obstacle
+            closest = min(closest, s.obstacle_distance)
+            limited += out.reason == "obstacle"
+            entered += scene.region(x) == 1
+    assert entered == 0
+    assert limited > 200  # the constraint did act, and often
+    assert closest < 2 * config.obstacle_margin  # and the tool came right to the margin
+
+
+@pytest.mark.parametrize("assist", [0.0, 0.5])
+def test_pushing_straight_at_the_obstacle_never_enters(scene, assist):
+    """The operator pushes at the obstacle's centre at full stick for 0.6 s from 16 starts; with
+    α = 0.5 the flow pulls toward the target meanwhile. The tool stops at the margin (or where
+    it started, if that was already within it)."""
+    config = FixtureConfig(obstacle_margin=0.002)
+    for x in _starts(scene, 16, seed=21, near=0.015):
+        start = scene.fixture.sample(x).obstacle_distance
+        for _ in range(600):
+            cmd = _toward(scene, x, scene.obstacle_centre, 0.2)
+            s, _, x = _step(scene, x, cmd, config, assist=assist)
+            assert not s.in_obstacle
+            assert scene.region(x) != 1
+        assert s.obstacle_distance >= 0.95 * min(start, config.obstacle_margin)
+
+
+# ------------------------------------------------------------------------------------------------
+# Clearance: the facets hold every obstacle point's cell
+
+
+def test_facets_and_free_radius_hold_the_whole_obstacle_territory(plane):
+    """Dense probes classified by the guidance query: every probe inside the obstacle lies in one
+    of the sample's facet half-spaces or beyond its free radius (the backstop's guarantee), and
+    the smooth obstacle_distance is within a spacing of the distance to the nearest such probe."""
+    scene = plane
+    g = np.arange(0.04, 0.16, 0.0005)
+    probes = np.stack(np.meshgrid(g, g, [0.0], indexing="ij"), -1).reshape(-1, 3)
+    inside = probes[scene.query.many(probes)["region"] == 1]
+    rng = np.random.default_rng(5)
+    for x in _starts(scene, 80, seed=6, near=0.02) + rng.uniform(-1, 1, (80, 3)) * [1, 1, 0] * 1e-3:
+        s = scene.fixture.sample(x)
+        if s.in_obstacle:
+            continue
+        delta = inside - s.point
+        held = np.linalg.norm(delta, axis=1) >= s.obstacle_free_radius
+        for b, *u in s.obstacle_facets:
+            held |= delta @ np.asarray(u) >= b
+        assert held.all()
+        true = np.min(np.linalg.norm(delta, axis=1))
+        assert abs(s.obstacle_distance - true) <= scene.h
+        assert s.obstacle_facets[0, 0] <= true  # the nearest facet is a lower bound
+
+
+def test_far_from_the_obstacle_the_backstop_is_coarse_but_a_lower_bound(plane):
+    scene = plane
+    x = np.array([0.02, 0.02, 0.0])
+    s = scene.fixture.sample(x)
+    true = np.linalg.norm(x - scene.obstacle_centre) - scene.obstacle_radius
+    assert s.obstacle_facets.shape == (1, 4)
+    assert scene.fixture.reach <= s.obstacle_free_radius == s.obstacle_facets[0, 0] <= true
+    assert abs(s.obstacle_distance - true) <= scene.h
+    assert s.obstacle_direction @ (scene.obstacle_centre - x) > 0
+
+
+# ------------------------------------------------------------------------------------------------
+# Guidance
+
+
+def _autonomous(scene: Scene, x: np.ndarray, config: FixtureConfig, steps: int):
+    """α = 1 and zero operator input: (reached the target, steps, steps inside the obstacle)."""
+    entries = 0
+    for k in range(steps):
+        x = _step(scene, x, np.zeros(3), config, assist=1.0)[2]
+        x = scene.query.at(x).point
+        region = scene.region(x)
+        entries += region == 1
+        if region == 2:
+            return True, k, entries
+    return False, steps, entries
+
+
+def _crosses(a: np.ndarray, b: np.ndarray, centre: np.ndarray, radius: float) -> bool:
+    t = np.linspace(0, 1, 200)[:, None]
+    return bool(np.any(np.linalg.norm(a + t * (b - a) - centre, axis=1) < radius))
+
+
+def test_autonomous_guidance_reaches_the_target_around_the_obstacle_on_the_plane(plane):
+    """From six starts, two of them behind the obstacle (the straight line to the target
+    crosses it), at 5 ms per step."""
+    scene = plane
+    config = FixtureConfig(control_period=0.005)
+    starts = [(0.02, 0.1), (0.03, 0.095), (0.02, 0.02), (0.1, 0.18), (0.18, 0.18), (0.06, 0.04)]
+    behind = 0
+    for sx, sy in starts:
+        x = np.array([sx, sy, 0.0])
+        behind += _crosses(x, scene.target_centre, scene.obstacle_centre, scene.obstacle_radius)
+        reached, k, entries = _autonomous(scene, x, config, 3000)
+        assert reached and entries == 0, (sx, sy, k, entries)
+    assert behind >= 2
+
+
+def test_autonomous_guidance_reaches_the_target_around_the_pole_on_the_dome(dome):
+    scene = dome
+    config = FixtureConfig(control_period=0.005)
+    for phi in (180.0, 175.0, 150.0, 220.0, 100.0):
+        x = _on_sphere(60, phi)
+        reached, k, entries = _autonomous(scene, x, config, 4000)
+        assert reached and entries == 0, (phi, k, entries)
+
+
+def test_full_assist_without_input_moves_along_the_flow_at_the_speed_setpoint(plane):
+    s = plane.fixture.sample(np.array([0.05, 0.1, 0.0]))
+    assert s.obstacle_distance > 2 * CONFIG.obstacle_margin and np.linalg.norm(s.flow) > 0.99
+    out = filter_command(np.zeros(3), s, CONFIG, assist=1.0)
+    np.testing.assert_allclose(out.velocity, s.speed * s.flow, atol=1e-15)
+    assert out.assist == 1.0 and out.reason == "free"
+    half = filter_command(np.zeros(3), s, CONFIG, assist=0.5)
+    np.testing.assert_allclose(half.velocity, 0.5 * s.speed * s.flow, atol=1e-15)
+    none = filter_command(np.zeros(3), s, CONFIG, assist=0.0)
+    assert not none.velocity.any()
+
+
+def test_no_guidance_inside_the_target(plane):
+    """The target does not act inside: the operator alone, even at α = 1."""
+    s = plane.fixture.sample(plane.target_centre)
+    assert s.region == "goal" and not s.flow.any()
+    assert not filter_command(np.zeros(3), s, CONFIG, assist=1.0).velocity.any()
+    cmd = np.array([0.0, 0.05, 0.0])
+    out = filter_command(cmd, s, CONFIG, assist=1.0)
+    assert out.assist == 0.0 and out.velocity[1] > 0
+
+
+def test_inside_the_obstacle_the_tool_is_pushed_out(scene):
+    """Started deep inside, the operator pushing at the centre the whole time: out within the
+    time the escape speed needs, and never back in."""
+    config = FixtureConfig(control_period=0.005)
+    inner = scene.fixture.points[
+        np.linalg.norm(scene.fixture.points - scene.obstacle_centre, axis=1)
+        < 0.5 * scene.obstacle_radius
+    ]
+    for x in inner[:: max(1, len(inner) // 6)]:
+        out_at = None
+        for k in range(400):
+            s, out, x = _step(scene, x, _toward(scene, x, scene.obstacle_centre, 0.2), config)
+            if s.in_obstacle:
+                assert out.reason == "escape"
+                assert out.velocity @ s.obstacle_direction >= config.escape_speed * (1 - 1e-9)
+                assert out_at is None  # never back in
+            elif out_at is None:
+                out_at = k
+        assert out_at is not None and out_at * 0.005 * config.escape_speed < 0.03
+
+
+# ------------------------------------------------------------------------------------------------
+# Force and speed regulation
+
+
+def test_force_setpoint_is_the_diffused_force_at_the_point(scene):
+    """The sample's force is the force field's own query at the point, and the setpoint is it
+    (the field stays between its region values, 5 and 20 N, below the cap)."""
+    force_query = FieldQuery.from_result(scene.force)
+    rng = np.random.default_rng(9)
+    points = scene.fixture.points
+    for x in points[rng.integers(0, len(points), 60)] + rng.normal(scale=scene.h, size=(60, 3)):
+        s = scene.fixture.sample(x)
+        expected = force_query.at(x).value
+        assert s.force == pytest.approx(expected, rel=1e-12)
+        out = filter_command(np.array([0.01, 0.0, 0.0]), s, CONFIG)
+        assert 5.0 - 1e-9 <= expected <= 20.0 + 1e-9
+        assert out.force_setpoint == pytest.approx(expected, rel=1e-12)
+
+
+def test_force_is_capped_and_defaults_without_regulation(plane):
+    s = plane.fixture.sample(np.array([0.04, 0.16, 0.0]))  # the 20 N region
+    assert s.region == "firm" and s.force == pytest.approx(20.0)
+    cmd = np.zeros(3)
+    assert filter_command(cmd, s, FixtureConfig(max_force=12.0)).force_setpoint == 12.0
+    off = FixtureConfig(force_regulation=False, default_force=7.0)
+    assert filter_command(cmd, s, off).force_setpoint == 7.0
+
+
+def test_speed_regulation_keeps_the_direction_and_scales_with_the_stick(plane):
+    """α = 0 away from obstacles: a full stick moves at the diffused speed in the operator's
+    (tangential) direction, half a stick at half of it, a released stick stops."""
+    for x, region, speed in (((0.04, 0.04, 0.0), "soft", 0.02), ((0.04, 0.16, 0.0), "firm", 0.08)):
+        s = plane.fixture.sample(np.array(x))
+        assert s.region == region and s.speed == pytest.approx(speed)
+        direction = np.array([0.6, -0.8, 0.0])
+        for stick, expected in ((1.0, speed), (3.0, speed), (0.5, 0.5 * speed), (0.0, 0.0)):
+            cmd = stick * CONFIG.default_speed * direction + np.array([0, 0, 0.3])  # + normal
+            out = filter_command(cmd, s, CONFIG, assist=0.0)
+            np.testing.assert_allclose(out.velocity, expected * direction, atol=1e-15)
+            assert out.speed_setpoint == pytest.approx(speed)
+    off = filter_command(
+        np.array([0.07, 0.0, 0.0]), s, FixtureConfig(speed_regulation=False), assist=0.0
+    )
+    np.testing.assert_allclose(off.velocity, [0.07, 0.0, 0.0], atol=1e-15)
+
+
+def test_speed_is_capped_by_norm_keeping_the_direction(plane):
+    s = plane.fixture.sample(np.array([0.04, 0.16, 0.0]))
+    config = FixtureConfig(speed_regulation=False, max_speed=0.05)
+    out = filter_command(np.array([3.0, 4.0, 0.0]), s, config, assist=0.0)
+    np.testing.assert_allclose(out.velocity, [0.03, 0.04, 0.0], atol=1e-15)
+    huge = filter_command(np.array([1e300, -1e300, 1e300]), s, config, assist=0.0)
+    np.testing.assert_allclose(huge.velocity, 0.05 * np.array([1, -1, 0]) / np.sqrt(2))
+
+
+# ------------------------------------------------------------------------------------------------
+# Holds and bad input
+
+
+def test_disabled_holds_with_the_last_safe_force(plane):
+    s = plane.fixture.sample(np.array([0.05, 0.1, 0.0]))
+    out = filter_command(np.array([0.05, 0.0, 0.0]), s, CONFIG, assist=1.0, enabled=False)
+    assert isinstance(out, FilteredCommand)
+    assert out.hold and out.reason == "disabled" and not out.velocity.any()
+    assert out.force_setpoint == CONFIG.default_force
+    kept = filter_command(np.zeros(3), s, CONFIG, enabled=False, last_force=13.5)
+    assert kept.force_setpoint == 13.5
+    assert filter_command(np.zeros(3), s, CONFIG, enabled=False, last_force=99).force_setpoint == 30
+    nan = filter_command(np.zeros(3), s, CONFIG, enabled=False, last_force=math.nan)
+    assert nan.force_setpoint == CONFIG.default_force
+
+
+@pytest.mark.parametrize(
+    "change",
+    [
+        {"point": np.array([np.nan, 0.0, 0.0])},
+        {"normal": np.array([0.0, np.inf, 1.0])},
+        {"normal": np.zeros(3)},
+        {"flow": np.array([np.nan, 0.0, 0.0])},
+        {"force": math.nan},
+        {"speed": -math.inf},
+        {"obstacle_distance": math.nan},
+        {"obstacle_direction": np.array([0.0, np.nan, 0.0])},
+        {"obstacle_facets": np.array([[np.nan, 1.0, 0.0, 0.0]])},
+        {"obstacle_free_radius": math.nan},
+    ],
+)
+def test_a_corrupt_sample_holds(plane, change):
+    s = dataclasses.replace(plane.fixture.sample(np.array([0.06, 0.1, 0.0])), **change)
+    out = filter_command(np.array([0.01, 0.0, 0.0]), s, CONFIG, last_force=8.0)
+    assert out.hold and out.reason == "non_finite" and not out.velocity.any()
+    assert out.force_setpoint == 8.0
+
+
+@pytest.mark.parametrize("assist", [math.nan, math.inf])
+def test_a_non_finite_assist_holds(plane, assist):
+    s = plane.fixture.sample(np.array([0.05, 0.1, 0.0]))
+    out = filter_command(np.zeros(3), s, CONFIG, assist=assist)
+    assert out.hold and out.reason == "non_finite"
+
+
+def test_the_filter_is_a_pure_function(plane):
+    s = plane.fixture.sample(np.array([0.06, 0.1, 0.0]))
+    cmd = np.array([0.1, 0.0, 0.0])
+    first = filter_command(cmd, s, CONFIG, assist=0.3)
+    for _ in range(3):
+        filter_command(np.array([np.nan, 0, 0]), s, CONFIG)
+        filter_command(-cmd, s, CONFIG, enabled=False)
+    again = filter_command(cmd, s, CONFIG, assist=0.3)
+    for name in ("velocity", "guidance"):
+        np.testing.assert_array_equal(getattr(first, name), getattr(again, name))
+    for name in ("force_setpoint", "speed_setpoint", "assist", "region", "hold", "reason"):
+        assert getattr(first, name) == getattr(again, name)
+    np.testing.assert_array_equal(cmd, [0.1, 0.0, 0.0])  # the input is untouched
+    with pytest.raises(ValueError):
+        first.velocity[0] = 1.0
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        first.hold = True  # type: ignore[misc]
+
+
+# ------------------------------------------------------------------------------------------------
+# Construction
+
+
+def test_fields_that_are_absent_fall_back_to_the_config(plane):
+    only_force = FixtureField.from_results(force=plane.force)
+    s = only_force.sample(np.array([0.1, 0.1, 0.0]))  # the guidance obstacle: not known here
+    assert s.speed is None and not s.guided and not s.in_obstacle
+    assert s.obstacle_distance == math.inf and s.region == "free"
+    out = filter_command(np.array([0.2, 0.0, 0.0]), s, CONFIG, assist=1.0)
+    np.testing.assert_allclose(out.velocity, [CONFIG.default_speed, 0.0, 0.0], atol=1e-15)
+    assert out.assist == 0.0 and out.speed_setpoint == CONFIG.default_speed
+
+    only_guidance = FixtureField.from_results(guidance=plane.guidance)
+    g = only_guidance.sample(np.array([0.1, 0.1, 0.0]))
+    assert g.force is None and g.in_obstacle and g.region == "hole"
+    assert filter_command(np.zeros(3), g, CONFIG).force_setpoint == CONFIG.default_force
+
+
+def test_a_field_on_another_cleaning_is_interpolated_onto_the_base_cloud(plane):
+    spec = dataclasses.replace(plane.force.spec, cleaning=CleaningSpec(voxel_size=0.006))
+    coarse = compute_field(plane.cloud, spec)
+    assert len(coarse.surface.points) < len(plane.guidance.surface.points)
+    fixture = FixtureField.from_results(force=coarse, guidance=plane.guidance)
+    q = FieldQuery.from_result(coarse)
+    slope = float(np.max(np.linalg.norm(coarse.gradient, axis=1)))
+    for x in _starts(plane, 20, seed=2, near=0.06):
+        assert fixture.sample(x).force == pytest.approx(q.at(x).value, abs=3 * slope * 0.006)
+
+
+def test_bad_bundles_and_configs_are_rejected(plane):
+    with pytest.raises(ValueError, match="at least one"):
+        FixtureField.from_results()
+    with pytest.raises(ValueError, match="no behaviour"):
+        FixtureField.from_results(force=plane.guidance)
+    with pytest.raises(ValueError, match="no guidance"):
+        FixtureField.from_results(guidance=plane.force)
+    for bad in (
+        {"max_speed": -1.0},
+        {"max_force": math.nan},
+        {"default_force": 50.0},
+        {"assist": 1.5},
+        {"obstacle_margin": 1e-5},
+        {"escape_speed": 1.0},
+        {"control_period": 0.0},
+        {"default_speed": True},
+    ):
+        with pytest.raises(ValueError):
+            FixtureConfig(**bad)
+
+
+def test_sample_layout(plane):
+    s = plane.fixture.sample(np.array([0.06, 0.1, 0.001]))
+    assert isinstance(s, FixtureSample)
+    assert abs(s.point[2]) < 1e-12  # projected onto the plane
+    assert abs(np.linalg.norm(s.normal) - 1) < 1e-12
+    assert abs(np.linalg.norm(s.flow) - 1) < 1e-9 and abs(s.flow @ s.normal) < 1e-9
+    assert abs(s.obstacle_direction @ s.normal) < 1e-9
+    assert s.obstacle_facets.shape[1] == 4 and s.obstacle_free_radius >= s.obstacle_distance
+    assert s.obstacle_direction @ (plane.obstacle_centre - s.point) > 0
+    assert not s.point.flags.writeable
