@@ -60,6 +60,7 @@ from .protocol import (
 
 __all__ = [
     "DEFAULT_CAPACITY",
+    "DEFAULT_ENDPOINT",
     "LinkError",
     "OperatorLink",
     "SessionOptions",
@@ -72,6 +73,7 @@ __all__ = [
 
 logger = logging.getLogger(__name__)
 
+DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"  # where a station listens and operators connect by default
 DEFAULT_CAPACITY = 64  # ring capacity of the station's command subscribers
 QUERY_CAPACITY = (
     16  # pending queries kept per queryable; older ones are dropped (querier times out)
@@ -234,7 +236,7 @@ class StationLink:
     publishes ``state``, ``feedback`` and ``diag``; answers ``config`` with the ``config`` document
     and ``field?x=..;y=..;z=..`` with ``field(x, y, z)`` (a JSON-ready mapping), both from
     :meth:`poll`. An operator that never declared a token counts as present while its commands
-    keep arriving within the gate's timeout.
+    keep arriving within the gate's timeout. Use it from one thread (the simulation's).
     """
 
     def __init__(
@@ -514,7 +516,7 @@ class _Latest:
 
 
 class StationClient:
-    """Watches one station: latest ``state``, ``feedback`` and ``diag``; ``config``/``field`` queries.
+    """Watches one station: the latest ``state``, ``feedback`` and ``diag``; its queries.
 
     Does not command (see :class:`OperatorLink`) and does not close ``session``.
     """
@@ -649,6 +651,8 @@ class OperatorLink(StationClient):
         """Publish one command; ValueError if a number is not finite. Returns what was sent."""
         if len(linear) != 3 or len(angular) != 3:
             raise ValueError("linear and angular must have 3 components each")
+        if assist is not None and not 0.0 <= assist <= 1.0:
+            raise ValueError(f"assist must be in [0, 1], got {assist!r}")
         cmd = Command(
             seq=self.seq,
             stamp=time.time(),
@@ -662,6 +666,22 @@ class OperatorLink(StationClient):
         self._cmd_pub.put(encode_command(cmd))
         self.seq += 1
         return cmd
+
+    def station_listening(self) -> bool:
+        """Whether a subscriber (a station) matches this operator's command key right now."""
+        return bool(self._cmd_pub.matching_status.matching)
+
+    def wait_for_station(self, timeout: float) -> bool:
+        """Wait up to ``timeout`` s for the station's token and for its command subscriber to be
+        known here (the token can be seen first; commands sent before that are lost)."""
+        deadline = time.monotonic() + timeout
+        if not super().wait_for_station(timeout):
+            return False
+        while not self.station_listening():
+            if time.monotonic() >= deadline:
+                return False
+            time.sleep(0.005)
+        return True
 
     def close(self) -> None:
         """Undeclare the token, the publisher and the subscribers (the session stays open)."""

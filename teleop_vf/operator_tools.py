@@ -47,7 +47,14 @@ from typing import Any, TextIO
 
 import yaml
 
-from .link import LinkError, OperatorLink, SessionOptions, StationClient, open_session
+from .link import (
+    DEFAULT_ENDPOINT,
+    LinkError,
+    OperatorLink,
+    SessionOptions,
+    StationClient,
+    open_session,
+)
 from .protocol import FRAMES, Frame, Keys, Vec3, check_name
 
 __all__ = [
@@ -66,7 +73,7 @@ __all__ = [
     "play_script",
 ]
 
-DEFAULT_CONNECT = "tcp/127.0.0.1:7447"
+DEFAULT_CONNECT = DEFAULT_ENDPOINT
 MAX_RATE_HZ = 1000.0
 SCRIPT_KEYS = ("rate_hz", "steps")
 STEP_KEYS = ("duration", "linear", "angular", "enable", "assist", "frame")

@@ -129,6 +129,7 @@ def operator(endpoint: str, station: StationLink, name: str = "alice") -> Iterat
     """An operator session and link, connected: the station has seen its token."""
     with operator_session(endpoint) as session, OperatorLink(session, station.keys, name) as op:
         assert poll_until(station, lambda _: name in station.stats()["operators_alive"])
+        assert wait_until(op.station_listening)  # else its first commands have nowhere to go
         yield op
 
 
@@ -163,8 +164,12 @@ def station(station_session: Any) -> Iterator[StationLink]:
 
 
 def put_raw(session: Any, key: str, payloads: list[bytes]) -> None:
-    for p in payloads:
-        session.put(key, p)
+    """Publish raw payloads once a subscriber (the station's) matches ``key``: a station token
+    seen does not mean its subscriber declarations have reached this session yet."""
+    with session.declare_publisher(key, congestion_control=zenoh.CongestionControl.BLOCK) as pub:
+        assert wait_until(lambda: pub.matching_status.matching, 2.0)
+        for p in payloads:
+            pub.put(p)
 
 
 # ------------------------------------------------------------------------- session options
@@ -243,6 +248,10 @@ def test_json_command_round_trip_and_state(endpoint: str, station: StationLink) 
         op.send((0.3, 0.4, 0.0))
         cmd, _ = poll_until(station, lambda r: r[0] is not None and r[0].seq == 1)
         assert cmd.linear == pytest.approx((0.06, 0.08, 0.0))
+        for bad in ({"assist": 1.5}, {"linear": (float("nan"), 0.0, 0.0)}, {"linear": (0, 0)}):
+            with pytest.raises(ValueError):
+                op.send(**{"linear": (0.0, 0.0, 0.0), **bad})  # type: ignore[arg-type]
+        assert op.seq == 2  # nothing was sent
         # Station → operator: state, feedback, diag.
         station.publish_state(STATE)
         station.publish_feedback({"t": 1.5, "force": [0.0, 0.0, -5.0], "torque": [0, 0, 0]})
@@ -262,13 +271,13 @@ def test_json_command_round_trip_and_state(endpoint: str, station: StationLink) 
 def test_ros_twist_on_cmd_vel(endpoint: str, station: StationLink) -> None:
     with operator_session(endpoint) as session:
         assert station_seen(session)
-        session.put("cmd_vel", encode_twist_cdr((0.02, -0.01, 0.0), (0.0, 0.0, 0.1)))
+        put_raw(session, "cmd_vel", [encode_twist_cdr((0.02, -0.01, 0.0), (0.0, 0.0, 0.1))])
         cmd, hold = poll_until(station, lambda r: r[0] is not None)
         assert hold is None
         assert cmd.source == "ros" and cmd.operator is None and cmd.frame == "world"
         assert cmd.linear == (0.02, -0.01, 0.0) and cmd.angular == (0.0, 0.0, 0.1)
         assert station.gate.in_charge == "ros"
-        session.put("cmd_vel", encode_twist_cdr((0.0, 0.01, 0.0), (0.0, 0.0, 0.0), big_endian=True))
+        put_raw(session, "cmd_vel", [encode_twist_cdr((0, 0.01, 0), (0, 0, 0), big_endian=True)])
         cmd, _ = poll_until(station, lambda r: r[0] is not None and r[0].seq == 1)
         assert cmd.linear == (0.0, 0.01, 0.0)  # receiver-assigned seq, in arrival order
     assert station.stats()["received"]["ros"] == 2
@@ -304,9 +313,11 @@ def test_malformed_payloads_are_counted_by_reason_and_polling_goes_on(
             "version": 1,
             "too_large": 1,
         }
-        assert wait_until(lambda: station.poll(time.monotonic()) and _rejected(station) == 9)
+        assert wait_until(lambda: station.poll(time.monotonic()) and _rejected(station) == 9), (
+            station.stats()
+        )
         assert station.stats()["rejected_by_reason"] == expected
-        session.put(keys.cmd, good)  # still polling, still accepting
+        put_raw(session, keys.cmd, [good])  # still polling, still accepting
         cmd, hold = poll_until(station, lambda r: r[0] is not None)
         assert cmd.operator == "bob" and hold is None
     stats = station.stats()
@@ -355,14 +366,16 @@ def test_flood_costs_each_poll_at_most_one_ring(endpoint: str, station: StationL
             received = now_received
             time.sleep(0.01)  # a slow station: the ring fills between polls
         sender.join(timeout=5.0)
-        # After the flood, the newest command arrives and is the one applied.
-        result = poll_until(station, lambda r: r[0] is not None and r[0].seq == n - 1)
-        assert result is not None and result[1] is None
+        # Once the flood is over (the publisher may have dropped some of it under congestion),
+        # the next command is the one applied: the rings hold no backlog.
+        last = op.send((0.0, 0.01, 0.0))
+        result = poll_until(station, lambda r: r[0] is not None and r[0].seq == last.seq)
+        assert result is not None and result[1] is None and last.seq == n
     stats = station.stats()
     assert max(drained_per_poll) <= station.capacity
     assert stats["max_drained"] <= station.capacity
     # Consistent gate: every drained command was valid and newer than the last, so accepted.
-    assert stats["accepted"] == stats["received"]["cmd"] <= n
+    assert stats["accepted"] == stats["received"]["cmd"] <= n + 1
     assert stats["rejected"] == 0
     print(f"\nflood: {n} sent, {stats['received']['cmd']} decoded in {stats['polls']} polls")
 

@@ -196,7 +196,8 @@ def test_operator_with_a_valid_certificate_commands_the_station(
 ) -> None:
     with mtls_station(certs, tmp_path) as (station, port):
         with mtls_operator(certs, tmp_path, port, "operator") as op:
-            assert _wait(lambda: station.poll(time.monotonic()) and op.station_alive(0.2), 3.0)
+            with polling(station):
+                assert op.wait_for_station(3.0)  # its token, and its cmd subscriber known here
             sent = op.send((0.02, 0.0, 0.0), assist=0.5)
             cmd = _wait(lambda: station.poll(time.monotonic())[0], 2.0)
             assert cmd == sent and cmd.operator == "operator"
