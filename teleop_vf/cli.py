@@ -97,6 +97,68 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     return run_field_demo(Path(args.out), quick=args.quick)
 
 
+def _cmd_sim(args: argparse.Namespace) -> int:
+    import math
+
+    if args.duration is not None and not args.duration > 0:
+        raise UsageError("--duration must be positive")
+    if not args.realtime >= 0:
+        raise UsageError("--realtime must be 0 (as fast as possible) or positive")
+    operator = args.operator
+    if operator not in ("script", "zenoh") and not operator.startswith("script:"):
+        raise UsageError(f"--operator {operator}: use script, script:FILE or zenoh")
+    if not Path(args.config).is_file():
+        raise UsageError(f"--config {args.config}: no such file")
+    from .diagrams.teleop import build_teleop, load_teleop_scenario, run
+
+    try:
+        scenario = load_teleop_scenario(args.config)
+        scenario.fixture_specs()
+    except (RuntimeError, ValueError, TypeError, OSError) as e:
+        raise UsageError(f"--config {args.config}: {_first_line(e)}") from None
+    meshcat = None
+    if not args.no_meshcat:
+        from pydrake.geometry import Meshcat, MeshcatParams
+
+        meshcat = Meshcat(MeshcatParams(port=args.meshcat_port or 0))
+        print(f"Meshcat: {meshcat.web_url()}", flush=True)
+    source = None
+    if operator.startswith("script:"):
+        raise UsageError("--operator script:FILE is not supported yet: use script or zenoh")
+    if operator == "zenoh":
+        source = _zenoh_source(args, scenario)
+    try:
+        diagram, handles = build_teleop(
+            scenario, "zenoh" if source else "script", meshcat, operator_source=source
+        )
+    except (RuntimeError, ValueError, OSError) as e:
+        if source is not None:
+            source.close()
+        raise UsageError(f"--config {args.config}: {_first_line(e)}") from None
+    duration = args.duration
+    if duration is None:
+        duration = math.inf if operator == "zenoh" else scenario.simulation_duration
+    metrics = run(diagram, handles, duration, args.realtime, args.report, meshcat=meshcat)
+    print(
+        "real-time factor {realtime_factor:.2f}, contact {contact_fraction:.2f}, force RMS "
+        "error {force_rms_error_n:.2f} N (max force {force_max_n:.1f} N), speed RMS error "
+        "{speed_rms_error_mps:.4f} m/s, obstacle entries {obstacle_entries}, path "
+        "{path_length_m:.3f} m".format(**metrics)
+    )
+    if args.report:
+        print(f"report: {args.report}")
+    return 0
+
+
+def _zenoh_source(args: argparse.Namespace, scenario):
+    raise UsageError("--operator zenoh is not available yet")
+
+
+def _first_line(e: BaseException) -> str:
+    text = str(e).strip() or type(e).__name__
+    return text.splitlines()[0]
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog="teleop-vf", description="Diffusion-based virtual fixtures on surfaces.")
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
@@ -118,6 +180,37 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--quick", action="store_true", help="fewer starts, shorter runs")
     d.add_argument("--no-meshcat", action="store_true", help="no Meshcat server or recording")
     d.set_defaults(run=_cmd_demo)
+
+    s = sub.add_parser("sim", help="simulate the teleoperation station with its fixtures")
+    s.add_argument("--config", required=True, help="teleoperation scenario (YAML)")
+    s.add_argument(
+        "--duration",
+        type=float,
+        help="simulated seconds (default: the scenario's; zenoh: until Ctrl-C)",
+    )
+    s.add_argument(
+        "--realtime",
+        type=float,
+        default=1.0,
+        help="target real-time rate (default 1; 0: as fast as possible)",
+    )
+    view = s.add_mutually_exclusive_group()
+    view.add_argument("--meshcat-port", type=int, help="Meshcat port (default: a free one)")
+    view.add_argument("--no-meshcat", action="store_true", help="no Meshcat server")
+    s.add_argument("--operator", default="script", help="script | script:FILE | zenoh")
+    s.add_argument("--station", help="station name on zenoh")
+    s.add_argument("--listen", action="append", metavar="EP", help="zenoh endpoint to listen on")
+    s.add_argument("--connect", action="append", metavar="EP", help="zenoh endpoint to connect to")
+    s.add_argument("--zenoh-config", metavar="FILE", help="json5 zenoh configuration")
+    s.add_argument("--report", metavar="DIR", help="write metrics.json, the log and plots here")
+    s.set_defaults(run=_cmd_sim)
+
+    try:
+        from .operator_tools import add_operator_commands
+    except ImportError:
+        pass
+    else:
+        add_operator_commands(sub)
     return p
 
 

@@ -1,0 +1,49 @@
+# Experiment 1 in closed loop (`teleop-vf sim --config configs/bunny_force.yaml`): the camera's
+# cloud of the bunny gets a force field diffused from a soft region (5 N, near the rump) and a
+# firm one (20 N, towards the neck); the scripted operator settles in the soft region, then
+# sweeps along the back (world −y) across Ω1, Ω0 and Ω2 while the fixture sets the force.
+# World coordinates (z up, metres); field specs in the raw scan's (see diagrams/scenario.py).
+simulation_duration: 6.0
+plant_config:
+  time_step: 0.001
+  discrete_contact_approximation: sap
+  contact_model: hydroelastic_with_fallback
+iiwa_positions: [0.0, 0.1, 0.0, -1.2, 0.0, 1.6, 0.0]
+tool_start: [0.63, 0.062, 0.19]
+bunny: {x: 0.6, y: 0.0, yaw_deg: 90.0, scale: 1.8}
+controller:
+  force_gain: 0.05
+  approach_speed: 0.03
+  contact_threshold: 1.0
+camera_enabled: true
+camera_sees_robot: false
+camera:
+  name: scene
+  width: 640
+  height: 480
+  renderer_name: vtk
+  renderer_class: RenderEngineVtk
+  rgb: true
+  depth: true
+  label: true
+  X_PB:
+    translation: [1.25, 0.0, 0.7]
+    rotation: !Rpy {deg: [-131.743, 0.0, 90.0]}
+cloud:
+  period: 2.0
+  depth_noise_std: 0.001
+  seed: 0
+  segment_by_label: true
+fixture_fields:
+  force: {spec: field_force_back.yaml, frame: scan}
+fixture:
+  default_force: 5.0
+  default_speed: 0.05
+  max_speed: 0.1
+operator:
+  twists:
+    - {t: 0.0, v: [0.0, 0.0, 0.0]}
+    - {t: 1.2, v: [0.0, -0.025, 0.0]}
+    - {t: 4.8, v: [0.0, 0.0, 0.0]}
+assist:
+  - {t: 0.0, assist: 0.0}

@@ -1,0 +1,51 @@
+# Experiment 2 in closed loop (`teleop-vf sim --config configs/bunny_guidance.yaml`): a guidance
+# field with an obstacle in the middle of the bunny's back and a target towards the neck. The
+# scripted operator starts near the rump and pushes straight at the obstacle (world −y), first
+# with half assistance (α = 0.5: half its own push into the obstacle, half the flow around it),
+# then with full assistance (α = 1), where the flow takes the tool around it to the target. The
+# tool must never enter the obstacle.
+simulation_duration: 6.5
+plant_config:
+  time_step: 0.001
+  discrete_contact_approximation: sap
+  contact_model: hydroelastic_with_fallback
+iiwa_positions: [0.0, 0.1, 0.0, -1.2, 0.0, 1.6, 0.0]
+tool_start: [0.63, 0.062, 0.19]
+bunny: {x: 0.6, y: 0.0, yaw_deg: 90.0, scale: 1.8}
+controller:
+  force_gain: 0.05
+  approach_speed: 0.03
+  contact_threshold: 1.0
+camera_enabled: true
+camera_sees_robot: false
+camera:
+  name: scene
+  width: 640
+  height: 480
+  renderer_name: vtk
+  renderer_class: RenderEngineVtk
+  rgb: true
+  depth: true
+  label: true
+  X_PB:
+    translation: [1.25, 0.0, 0.7]
+    rotation: !Rpy {deg: [-131.743, 0.0, 90.0]}
+cloud:
+  period: 2.0
+  depth_noise_std: 0.001
+  seed: 0
+  segment_by_label: true
+fixture_fields:
+  guidance: {spec: field_guidance_back.yaml, frame: scan}
+fixture:
+  default_force: 10.0
+  default_speed: 0.03
+  max_speed: 0.1
+operator:
+  twists:
+    - {t: 0.0, v: [0.0, 0.0, 0.0]}
+    - {t: 1.2, v: [0.0, -0.03, 0.0]}
+    - {t: 6.0, v: [0.0, 0.0, 0.0]}
+assist:
+  - {t: 0.0, assist: 0.5}
+  - {t: 3.5, assist: 1.0}

@@ -1,0 +1,48 @@
+# A speed fixture (`teleop-vf sim --config configs/bunny_speed.yaml`): the camera's cloud gets a
+# tangential-speed field diffused from a slow region (1 cm/s, near the rump) and a fast one
+# (3 cm/s, towards the neck) at a constant 10 N; the scripted operator pushes the stick fully
+# (5 cm/s, the fixture's full scale) along the back (world −y) and the fixture sets the speed.
+simulation_duration: 6.0
+plant_config:
+  time_step: 0.001
+  discrete_contact_approximation: sap
+  contact_model: hydroelastic_with_fallback
+iiwa_positions: [0.0, 0.1, 0.0, -1.2, 0.0, 1.6, 0.0]
+tool_start: [0.63, 0.062, 0.19]
+bunny: {x: 0.6, y: 0.0, yaw_deg: 90.0, scale: 1.8}
+controller:
+  force_gain: 0.05
+  approach_speed: 0.03
+  contact_threshold: 1.0
+camera_enabled: true
+camera_sees_robot: false
+camera:
+  name: scene
+  width: 640
+  height: 480
+  renderer_name: vtk
+  renderer_class: RenderEngineVtk
+  rgb: true
+  depth: true
+  label: true
+  X_PB:
+    translation: [1.25, 0.0, 0.7]
+    rotation: !Rpy {deg: [-131.743, 0.0, 90.0]}
+cloud:
+  period: 2.0
+  depth_noise_std: 0.001
+  seed: 0
+  segment_by_label: true
+fixture_fields:
+  speed: {spec: field_speed.yaml, frame: scan}
+fixture:
+  default_force: 10.0
+  default_speed: 0.05
+  max_speed: 0.1
+operator:
+  twists:
+    - {t: 0.0, v: [0.0, 0.0, 0.0]}
+    - {t: 1.2, v: [0.0, -0.05, 0.0]}
+    - {t: 4.6, v: [0.0, 0.0, 0.0]}
+assist:
+  - {t: 0.0, assist: 0.0}

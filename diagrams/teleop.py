@@ -1,0 +1,352 @@
+"""The full teleoperation diagram: station, cloud, fixture fields, fixture filter and an operator.
+
+:func:`build_teleop` wires the station (:func:`teleop_vf.diagrams.station.build_station`) with
+:class:`FieldComputation` on the camera's clouds, :class:`FixtureFilter` between the operator
+and the controller, and an operator source on the filter's ``operator_command`` port: the
+scenario's script (:class:`ScriptedOperator`) or a zenoh link (:class:`ZenohCommandSource`).
+:func:`run` simulates it, logs at 100 Hz and writes ``metrics.json`` and plots.
+
+A :class:`TeleopScenario` is a station :class:`Scenario` with the fixture's fields by role
+(``fixture_fields: {force: {spec: ..., frame: scan}, speed: ..., guidance: ...}``), the fixture's
+constants (``fixture``) and the script's assistance timeline (``assist``); see
+``configs/bunny_force.yaml``.
+"""
+
+import dataclasses as dc
+import json
+import math
+import sys
+import time
+import typing
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+from pydrake.common.yaml import yaml_load_typed
+from pydrake.geometry import Meshcat
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import Diagram, DiagramBuilder
+from pydrake.systems.primitives import Multiplexer, VectorLogSink
+
+from teleop_vf.fixture import FixtureConfig
+from teleop_vf.metrics import RunLog, teleop_metrics, write_plots
+from teleop_vf.systems.fields import FIXTURE_ROLES, FieldComputation
+from teleop_vf.systems.fixture import (
+    STATUS_FIELDS,
+    FixtureFilter,
+    ScriptedOperator,
+)
+
+from .scenario import FieldSource, Scenario
+from .station import StationHandles, build_station
+
+__all__ = [
+    "AssistKnot",
+    "FixtureParams",
+    "TeleopHandles",
+    "TeleopScenario",
+    "build_teleop",
+    "load_teleop_scenario",
+    "run",
+]
+
+
+@dc.dataclass
+class FixtureParams:
+    """The constants of :class:`teleop_vf.fixture.FixtureConfig` (its control period is the
+    scenario's ``control_period``)."""
+
+    default_force: float = 10.0
+    max_force: float = 30.0
+    default_speed: float = 0.05
+    max_speed: float = 0.1
+    assist: float = 0.5
+    obstacle_margin: float = 0.005
+    escape_speed: float = 0.02
+    force_regulation: bool = True
+    speed_regulation: bool = True
+    guidance: bool = True
+    forbidden: bool = True
+
+    def config(self, control_period: float) -> FixtureConfig:
+        return FixtureConfig(control_period=control_period, **dc.asdict(self))
+
+
+@dc.dataclass
+class AssistKnot:
+    """From time ``t`` (s) on, the scripted operator asks for guidance weight ``assist``
+    (negative: the fixture's default) with the deadman ``enable``d or not."""
+
+    t: float = 0.0
+    assist: float = -1.0
+    enable: bool = True
+
+
+@dc.dataclass
+class TeleopScenario(Scenario):
+    """A station scenario with a fixture (see the module docstring)."""
+
+    fixture_fields: typing.Mapping[str, FieldSource] = dc.field(default_factory=dict)
+    fixture: FixtureParams = dc.field(default_factory=FixtureParams)
+    assist: list[AssistKnot] = dc.field(default_factory=list)
+    #: How often the field computation looks for a finished field or a new cloud, s.
+    field_check_period: float = 0.05
+
+    def fixture_specs(self) -> dict:
+        unknown = set(self.fixture_fields) - set(FIXTURE_ROLES)
+        if unknown:
+            raise ValueError(
+                f"fixture_fields: unknown role(s) {sorted(unknown)} (use {', '.join(FIXTURE_ROLES)})"
+            )
+        if not self.fixture_fields:
+            raise ValueError("fixture_fields: the scenario names no field")
+        return {role: source.load(self.bunny) for role, source in self.fixture_fields.items()}
+
+
+def load_teleop_scenario(filename: str | Path | None = None, *, data: str | None = None):
+    """A :class:`TeleopScenario` from a YAML file and/or string (applied after the file);
+    relative field paths are resolved against the file's folder."""
+    result = TeleopScenario()
+    if filename is not None:
+        result = yaml_load_typed(
+            schema=TeleopScenario,
+            filename=str(filename),
+            defaults=result,
+            retain_map_defaults=True,
+        )
+        base = Path(filename).resolve().parent
+        for source in result.fixture_fields.values():
+            if source.spec and not Path(source.spec).is_absolute():
+                source.spec = str(base / source.spec)
+    if data is not None:
+        result = yaml_load_typed(
+            schema=TeleopScenario, data=data, defaults=result, retain_map_defaults=True
+        )
+    return result
+
+
+@dc.dataclass
+class TeleopHandles:
+    station: StationHandles
+    fields: FieldComputation
+    fixture: FixtureFilter
+    operator: object
+    logger: VectorLogSink
+    extra: list = dc.field(default_factory=list)  # systems with a close() (zenoh link, ...)
+
+    def close(self) -> None:
+        self.fields.close()
+        for system in self.extra:
+            system.close()
+
+
+# The logged columns, in order (name, size).
+_LOG_COLUMNS = (
+    ("normal_force", 1),
+    ("force_setpoint", 1),
+    ("tool_velocity", 3),
+    ("surface_normal", 3),
+    ("fixture_status", len(STATUS_FIELDS)),
+    ("in_contact", 1),
+    ("operator_command", 8),
+    ("tool_position", 3),
+    ("tool_velocity_command", 3),
+)
+
+
+def build_teleop(
+    scenario: TeleopScenario,
+    operator: str = "script",
+    meshcat: Meshcat | None = None,
+    *,
+    operator_source=None,
+    asynchronous: bool = True,
+    log_period: float = 0.01,
+) -> tuple[Diagram, TeleopHandles]:
+    """The teleoperation diagram. ``operator`` "script" plays the scenario's twists and assist
+    timeline; "zenoh" takes ``operator_source`` (a system with an ``operator_command`` output
+    and a ``close()``, e.g. :class:`teleop_vf.systems.zenoh_source.ZenohCommandSource`)."""
+    if not scenario.camera_enabled:
+        raise ValueError("the teleoperation diagram needs the camera (camera_enabled: true)")
+    specs = scenario.fixture_specs()
+    config = scenario.fixture.config(scenario.control_period)
+    builder = DiagramBuilder()
+    station_diagram, handles = build_station(scenario, meshcat)
+    station = builder.AddSystem(station_diagram)
+    handles.station = station
+    fields = builder.AddNamedSystem(
+        "field_computation",
+        FieldComputation(
+            specs, check_period=scenario.field_check_period, asynchronous=asynchronous
+        ),
+    )
+    try:
+        builder.Connect(station.GetOutputPort("point_cloud"), fields.GetInputPort("point_cloud"))
+        builder.Connect(station.GetOutputPort("cloud_stamp"), fields.GetInputPort("cloud_stamp"))
+        start = handles.plant.CalcRelativeTransform(
+            handles.plant.CreateDefaultContext(),
+            handles.plant.world_frame(),
+            handles.plant.GetFrameByName("tool_tip"),
+        ).translation()
+        fixture = builder.AddNamedSystem(
+            "fixture_filter", FixtureFilter(config, initial_normal=handles.normals(start))
+        )
+        builder.Connect(
+            fields.GetOutputPort("fixture_field"), fixture.GetInputPort("fixture_field")
+        )
+        builder.Connect(
+            station.GetOutputPort("tool_position"), fixture.GetInputPort("tool_position")
+        )
+        for name in ("tool_velocity_command", "force_setpoint", "surface_normal"):
+            builder.Connect(fixture.GetOutputPort(name), station.GetInputPort(name))
+
+        extra = []
+        if operator == "script":
+            source = builder.AddNamedSystem(
+                "scripted_operator",
+                ScriptedOperator(
+                    scenario.operator.schedule(),
+                    [(k.t, k.assist, k.enable) for k in scenario.assist],
+                ),
+            )
+        elif operator == "zenoh":
+            if operator_source is None:
+                raise ValueError("operator 'zenoh' needs an operator_source")
+            source = builder.AddNamedSystem("zenoh_operator", operator_source)
+            extra.append(source)
+        else:
+            raise ValueError(f"operator must be 'script' or 'zenoh', got {operator!r}")
+        builder.Connect(
+            source.GetOutputPort("operator_command"), fixture.GetInputPort("operator_command")
+        )
+
+        mux = builder.AddNamedSystem("log_mux", Multiplexer([size for _, size in _LOG_COLUMNS]))
+        outputs = {
+            "normal_force": station.GetOutputPort("normal_force"),
+            "force_setpoint": fixture.GetOutputPort("force_setpoint"),
+            "tool_velocity": station.GetOutputPort("tool_velocity"),
+            "surface_normal": fixture.GetOutputPort("surface_normal"),
+            "fixture_status": fixture.GetOutputPort("fixture_status"),
+            "in_contact": station.GetOutputPort("in_contact"),
+            "operator_command": source.GetOutputPort("operator_command"),
+            "tool_position": station.GetOutputPort("tool_position"),
+            "tool_velocity_command": fixture.GetOutputPort("tool_velocity_command"),
+        }
+        for i, (name, _) in enumerate(_LOG_COLUMNS):
+            builder.Connect(outputs[name], mux.get_input_port(i))
+        logger = builder.AddNamedSystem(
+            "logger", VectorLogSink(mux.get_output_port().size(), log_period)
+        )
+        builder.Connect(mux.get_output_port(), logger.get_input_port())
+        for name in ("tool_position", "tool_velocity", "normal_force", "in_contact"):
+            builder.ExportOutput(station.GetOutputPort(name), name)
+        builder.ExportOutput(fixture.GetOutputPort("fixture_status"), "fixture_status")
+        builder.ExportOutput(fixture.GetOutputPort("force_setpoint"), "force_setpoint")
+        builder.ExportOutput(fields.GetOutputPort("fixture_field"), "fixture_field")
+    except BaseException:
+        fields.close()
+        raise
+    diagram = builder.Build()
+    diagram.set_name("teleop")
+    return diagram, TeleopHandles(handles, fields, fixture, source, logger, extra)
+
+
+def _run_log(data: np.ndarray, times: np.ndarray) -> RunLog:
+    columns, at = {}, 0
+    for name, size in _LOG_COLUMNS:
+        columns[name] = data[at : at + size].T
+        at += size
+    status = columns["fixture_status"]
+    s = {name: status[:, i] for i, name in enumerate(STATUS_FIELDS)}
+    command = columns["operator_command"]
+    commanding = (np.linalg.norm(command[:, 0:3], axis=1) > 1e-9) & (command[:, 6] > 0.5)
+    return RunLog(
+        time=times,
+        normal_force=columns["normal_force"][:, 0],
+        force_setpoint=columns["force_setpoint"][:, 0],
+        tool_velocity=columns["tool_velocity"],
+        surface_normal=columns["surface_normal"],
+        speed_setpoint=np.linalg.norm(columns["tool_velocity_command"], axis=1),
+        region=s["region"],
+        in_contact=columns["in_contact"][:, 0],
+        hold=s["hold"],
+        commanding=commanding.astype(float),
+        tool_position=columns["tool_position"],
+        obstacle_steps=s["obstacle_steps"],
+    )
+
+
+def run(
+    diagram: Diagram,
+    handles: TeleopHandles,
+    duration: float,
+    realtime_rate: float = 1.0,
+    report_dir: str | Path | None = None,
+    progress: Callable[[str], None] | None = None,
+    meshcat: Meshcat | None = None,
+) -> dict:
+    """Simulate for ``duration`` seconds (inf: until Ctrl-C) at ``realtime_rate`` × real time
+    (0: as fast as possible), report progress every simulated second, and return the metrics;
+    with ``report_dir`` also write ``metrics.json``, ``log.npz``, ``force.png`` and
+    ``speed.png`` there (and ``meshcat.html`` with ``meshcat``). Ctrl-C ends the run early,
+    with the metrics of what was simulated. The field computation is closed at the end."""
+    if progress is None:
+
+        def progress(line: str) -> None:
+            print(line, file=sys.stderr, flush=True)
+
+    simulator = Simulator(diagram)
+    simulator.set_target_realtime_rate(realtime_rate)
+    context = simulator.get_mutable_context()
+    wall0 = time.perf_counter()
+    interrupted = False
+    try:
+        if meshcat is not None:
+            meshcat.StartRecording(frames_per_second=32.0, set_visualizations_while_recording=True)
+        simulator.Initialize()
+        wall_start = time.perf_counter()
+        progress(f"initialised in {wall_start - wall0:.1f} s")
+        t = 0.0
+        while t < duration:
+            t = min(duration, math.floor(t + 1.0))
+            try:
+                simulator.AdvanceTo(t)
+            except KeyboardInterrupt:
+                interrupted = True
+                break
+            sub = handles.fixture.GetMyContextFromRoot(context)
+            status = handles.fixture.GetOutputPort("fixture_status").Eval(sub)
+            station_context = handles.station.station.GetMyContextFromRoot(context)
+            force = handles.station.station.GetOutputPort("normal_force").Eval(station_context)[0]
+            progress(
+                f"t = {context.get_time():5.1f} s  force {force:5.2f} N  "
+                f"speed setpoint {status[3]:.3f} m/s  region {int(status[0])}  "
+                f"hold {int(status[1])}  wall {time.perf_counter() - wall_start:.1f} s"
+            )
+        wall = time.perf_counter() - wall_start
+    finally:
+        handles.close()
+    if meshcat is not None:
+        meshcat.StopRecording()
+        meshcat.PublishRecording()
+    log = handles.logger.FindLog(context)
+    run_log = _run_log(log.data(), log.sample_times())
+    metrics = teleop_metrics(run_log, wall)
+    metrics["interrupted"] = interrupted
+    metrics["field_computations"] = handles.fields.computations
+    if report_dir is not None:
+        folder = Path(report_dir)
+        folder.mkdir(parents=True, exist_ok=True)
+        (folder / "metrics.json").write_text(json.dumps(_json_safe(metrics), indent=2) + "\n")
+        np.savez_compressed(folder / "log.npz", **dc.asdict(run_log))
+        write_plots(run_log, folder)
+        if meshcat is not None:
+            (folder / "meshcat.html").write_text(meshcat.StaticHtml())
+    return metrics
+
+
+def _json_safe(metrics: dict) -> dict:
+    return {
+        k: (None if isinstance(v, float) and not math.isfinite(v) else v)
+        for k, v in metrics.items()
+    }

@@ -1,0 +1,183 @@
+"""Fixture fields from the camera's clouds, computed off the control loop.
+
+:class:`FieldComputation` turns each new :class:`teleop_vf.cloud.PointCloud` into a
+:class:`teleop_vf.fixture.FixtureField` (the force, speed and guidance fields of the scenario,
+each by :func:`teleop_vf.pipeline.compute_field`) and holds the newest one on its
+``fixture_field`` output.
+"""
+
+from __future__ import annotations
+
+import concurrent.futures as cf
+import logging
+import multiprocessing
+from collections.abc import Mapping
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.systems.framework import LeafSystem
+
+from teleop_vf.cloud import PointCloud
+from teleop_vf.fixture import FixtureField
+from teleop_vf.pipeline import compute_field
+from teleop_vf.spec import FieldSpec
+
+__all__ = ["FIXTURE_ROLES", "FieldComputation", "fixture_field_from_cloud"]
+
+log = logging.getLogger(__name__)
+
+#: The roles a field plays in a fixture (the keyword arguments of FixtureField.from_results).
+FIXTURE_ROLES = ("force", "speed", "guidance")
+
+
+def fixture_field_from_cloud(
+    cloud: PointCloud, specs: Mapping[str, FieldSpec], reach: float = 0.02
+) -> FixtureField:
+    """Compute every spec of ``specs`` (role → world-frame spec) on ``cloud`` and bundle them.
+    Runs in the worker process too: it must stay picklable by reference (module level)."""
+    results = {role: compute_field(cloud, spec, name=role) for role, spec in specs.items()}
+    return FixtureField.from_results(reach=reach, **results)
+
+
+def _warm_up() -> None:  # imports the numerics (and compiles nothing) in the worker
+    return None
+
+
+class FieldComputation(LeafSystem):
+    """Input ports ``point_cloud`` (abstract PointCloud, world frame) and ``cloud_stamp`` (1: the
+    capture's number, 0 before the first); output ``fixture_field`` (abstract
+    :class:`FixtureField`, or None until the first field exists).
+
+    ``specs`` maps fixture roles (:data:`FIXTURE_ROLES`) to world-frame field specs.
+
+    The first field. An initialisation event computes it synchronously when the cloud on the
+    input already holds points. The station's camera captures in its own initialisation event,
+    and Drake computes all of a diagram's initialisation updates from the same, pre-update
+    state, so there the first cloud arrives only after initialisation: then the first periodic
+    check (at t = 0, before the first control step is taken) computes it synchronously. Until a
+    field exists the fixture filter holds the tool still.
+
+    Later clouds. With ``asynchronous`` (the default), a new stamp is sent to a one-worker
+    ``ProcessPoolExecutor`` (a separate process, so the numerics do not hold the simulation's
+    GIL; the cloud is pickled in and the FixtureField out), and the periodic check every
+    ``check_period`` seconds only asks ``future.done()``, which never blocks: the control loop
+    runs on with the previous field until the new one is ready, and the check swaps it into the
+    state. While one computation runs, newer clouds wait and only the newest is computed next.
+    Without ``asynchronous`` each new cloud is computed synchronously in the check (deterministic,
+    but the loop stalls for the computation). Which step a field arrives at depends on wall-clock
+    time; the executor lives outside the Context, so one simulation at a time may use this
+    system. Call :meth:`close` at the end.
+    """
+
+    def __init__(
+        self,
+        specs: Mapping[str, FieldSpec],
+        *,
+        check_period: float = 0.05,
+        asynchronous: bool = True,
+        reach: float = 0.02,
+    ) -> None:
+        super().__init__()
+        unknown = set(specs) - set(FIXTURE_ROLES)
+        if unknown or not specs:
+            raise ValueError(f"fixture fields need roles among {FIXTURE_ROLES}, got {list(specs)}")
+        if not check_period > 0:
+            raise ValueError("check_period must be positive")
+        self._specs = dict(specs)
+        self._reach = float(reach)
+        self._executor: cf.Executor | None = None
+        self._future: cf.Future | None = None
+        self._pending_stamp = 0
+        self.computations = 0
+        if asynchronous:
+            # spawn, not fork: the parent holds Drake's and numba's threads.
+            self._executor = cf.ProcessPoolExecutor(
+                max_workers=1, mp_context=multiprocessing.get_context("spawn")
+            )
+            self._executor.submit(_warm_up)
+
+        self._cloud = self.DeclareAbstractInputPort(
+            "point_cloud", AbstractValue.Make(PointCloud(np.zeros((0, 3))))
+        )
+        self._stamp = self.DeclareVectorInputPort("cloud_stamp", 1)
+        # (field or None, the stamp of its cloud)
+        self._field = self.DeclareAbstractState(AbstractValue.Make((None, 0)))
+        self.DeclareInitializationUnrestrictedUpdateEvent(self._initialize)
+        self.DeclarePeriodicUnrestrictedUpdateEvent(check_period, 0.0, self._check)
+        self.DeclareAbstractOutputPort(
+            "fixture_field",
+            lambda: AbstractValue.Make(None),
+            self.CalcFixtureField,
+            prerequisites_of_calc={self.abstract_state_ticket(self._field)},
+        )
+
+    def _compute_now(self, context, state) -> None:
+        stamp = int(self._stamp.Eval(context)[0])
+        field = fixture_field_from_cloud(self._cloud.Eval(context), self._specs, self._reach)
+        self.computations += 1
+        state.get_mutable_abstract_state(self._field).set_value((field, stamp))
+
+    def _initialize(self, context, state) -> None:
+        if len(self._cloud.Eval(context).points):
+            self._compute_now(context, state)
+
+    def _check(self, context, state) -> None:
+        field, have = context.get_abstract_state(self._field).get_value()
+        if field is None:
+            if len(self._cloud.Eval(context).points):
+                self._compute_now(context, state)
+            return
+        if self._future is not None and self._future.done():
+            future, self._future = self._future, None
+            try:
+                new = future.result()
+            except cf.process.BrokenProcessPool as e:
+                self._fall_back_to_thread(e)
+            except Exception as e:  # a bad cloud keeps the previous field
+                log.warning(
+                    "field of cloud %d failed, keeping the previous one: %s", self._pending_stamp, e
+                )
+            else:
+                self.computations += 1
+                state.get_mutable_abstract_state(self._field).set_value((new, self._pending_stamp))
+                have = self._pending_stamp
+        stamp = int(self._stamp.Eval(context)[0])
+        if stamp <= max(have, self._pending_stamp) or self._future is not None:
+            return
+        cloud = self._cloud.Eval(context)
+        if self._executor is None:
+            self._pending_stamp = stamp
+            self._compute_now(context, state)
+            return
+        self._pending_stamp = stamp
+        try:
+            self._future = self._executor.submit(
+                fixture_field_from_cloud, cloud, self._specs, self._reach
+            )
+        except cf.process.BrokenProcessPool as e:
+            self._fall_back_to_thread(e)
+            self._future = self._executor.submit(
+                fixture_field_from_cloud, cloud, self._specs, self._reach
+            )
+
+    def _fall_back_to_thread(self, error: BaseException) -> None:
+        # A worker process that cannot start (e.g. a main script without the
+        # ``if __name__ == "__main__"`` guard that spawn needs) or died: a thread still keeps
+        # the loop running, at the cost of sharing the GIL with it.
+        log.warning("field worker process unusable (%s); computing in a thread", error)
+        if self._executor is not None:
+            self._executor.shutdown(wait=False, cancel_futures=True)
+        self._executor = cf.ThreadPoolExecutor(max_workers=1)
+        self._future = None
+
+    def CalcFixtureField(self, context, output: AbstractValue) -> None:
+        output.set_value(context.get_abstract_state(self._field).get_value()[0])
+
+    def close(self) -> None:
+        """Stop the worker process (a running computation is abandoned)."""
+        if self._executor is not None:
+            if self._future is not None:
+                self._future.cancel()
+            self._executor.shutdown(wait=False, cancel_futures=True)
+            self._executor = None
+            self._future = None

@@ -1,0 +1,166 @@
+"""The virtual fixture between the operator and the controller.
+
+:class:`FixtureFilter` samples the current :class:`teleop_vf.fixture.FixtureField` at the tool's
+position and passes the operator's command through :func:`teleop_vf.fixture.filter_command`
+once per control period.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.systems.framework import BasicVector, LeafSystem
+
+from teleop_vf.control import CommandSchedule
+from teleop_vf.fixture import REASONS, FixtureConfig, filter_command
+
+__all__ = ["OPERATOR_COMMAND_SIZE", "STATUS_FIELDS", "FixtureFilter", "ScriptedOperator"]
+
+#: operator_command: linear (3, m/s, world), angular (3, rad/s), enable (0/1), assist (α; NaN:
+#: the fixture's default).
+OPERATOR_COMMAND_SIZE = 8
+
+#: The entries of the ``fixture_status`` output, in order. ``region`` is the index of the region
+#: name in the field's ``region_names`` (0 free, −1 before the first field); ``reason`` the index
+#: in :data:`teleop_vf.fixture.REASONS` (−1: no field yet); ``obstacle_steps`` counts the control
+#: steps so far with the contact point inside an obstacle.
+STATUS_FIELDS = (
+    "region",
+    "hold",
+    "reason",
+    "speed_setpoint",
+    "assist",
+    "in_obstacle",
+    "obstacle_steps",
+)
+
+# Discrete state layout.
+_V, _F, _N, _STATUS = slice(0, 3), 3, slice(4, 7), slice(7, 7 + len(STATUS_FIELDS))
+_SIZE = 7 + len(STATUS_FIELDS)
+
+
+class FixtureFilter(LeafSystem):
+    """Input ports:
+      - ``operator_command`` (8): see :data:`OPERATOR_COMMAND_SIZE`;
+      - ``tool_position`` (3, world): the tool tip, taken as the contact point;
+      - ``fixture_field`` (abstract FixtureField or None).
+
+    Output ports (held between updates, so one period of delay and no algebraic loop):
+      - ``tool_velocity_command`` (3, m/s, world), ``force_setpoint`` (1, N),
+        ``surface_normal`` (3, the cloud's normal at the contact point) for the controller;
+      - ``fixture_status`` (:data:`STATUS_FIELDS`).
+
+    Without a field (before the first cloud is processed) it holds: zero velocity,
+    ``config.default_force`` and ``initial_normal``. The last force setpoint is state, so a hold
+    keeps it.
+    """
+
+    def __init__(
+        self,
+        config: FixtureConfig | None = None,
+        initial_normal=(0.0, 0.0, 1.0),
+    ) -> None:
+        super().__init__()
+        self._config = config or FixtureConfig()
+        self._command = self.DeclareVectorInputPort("operator_command", OPERATOR_COMMAND_SIZE)
+        self._tool_position = self.DeclareVectorInputPort("tool_position", 3)
+        self._field = self.DeclareAbstractInputPort("fixture_field", AbstractValue.Make(None))
+        initial = np.zeros(_SIZE)
+        initial[_F] = self._config.default_force
+        n = np.asarray(initial_normal, float)
+        initial[_N] = n / np.linalg.norm(n)
+        initial[7] = -1.0  # region: none
+        initial[8] = 1.0  # hold
+        initial[9] = -1.0  # reason: no field
+        self._state = self.DeclareDiscreteState(initial)
+        self.DeclarePeriodicDiscreteUpdateEvent(self._config.control_period, 0.0, self._update)
+        ticket = {self.discrete_state_ticket(self._state)}
+        for name, size, calc in (
+            ("tool_velocity_command", 3, self.CalcToolVelocityCommand),
+            ("force_setpoint", 1, self.CalcForceSetpoint),
+            ("surface_normal", 3, self.CalcSurfaceNormal),
+            ("fixture_status", len(STATUS_FIELDS), self.CalcFixtureStatus),
+        ):
+            self.DeclareVectorOutputPort(name, size, calc, prerequisites_of_calc=ticket)
+
+    @property
+    def config(self) -> FixtureConfig:
+        return self._config
+
+    def _update(self, context, discrete_state) -> None:
+        old = context.get_discrete_state(self._state).get_value()
+        new = old.copy()
+        field = self._field.Eval(context)
+        if field is None:
+            discrete_state.set_value(self._state, new)
+            return
+        command = self._command.Eval(context)
+        sample = field.sample(self._tool_position.Eval(context))
+        assist = None if np.isnan(command[7]) else float(command[7])
+        out = filter_command(
+            command[0:3],
+            sample,
+            self._config,
+            assist=assist,
+            enabled=bool(command[6] > 0.5),
+            last_force=float(old[_F]),
+        )
+        new[_V] = out.velocity
+        new[_F] = out.force_setpoint
+        new[_N] = sample.normal
+        new[7] = field.region_names.index(out.region)
+        new[8] = float(out.hold)
+        new[9] = REASONS.index(out.reason)
+        new[10] = out.speed_setpoint
+        new[11] = out.assist
+        new[12] = float(sample.in_obstacle)
+        new[13] = old[13] + float(sample.in_obstacle)
+        discrete_state.set_value(self._state, new)
+
+    def _get(self, context) -> np.ndarray:
+        return context.get_discrete_state(self._state).get_value()
+
+    def CalcToolVelocityCommand(self, context, output: BasicVector) -> None:
+        output.SetFromVector(self._get(context)[_V])
+
+    def CalcForceSetpoint(self, context, output: BasicVector) -> None:
+        output.SetAtIndex(0, self._get(context)[_F])
+
+    def CalcSurfaceNormal(self, context, output: BasicVector) -> None:
+        output.SetFromVector(self._get(context)[_N])
+
+    def CalcFixtureStatus(self, context, output: BasicVector) -> None:
+        output.SetFromVector(self._get(context)[_STATUS])
+
+
+class ScriptedOperator(LeafSystem):
+    """A scripted operator on the fixture's ``operator_command`` port (the port a zenoh link
+    feeds): the schedule's timed twists as the linear command, no angular command, and from a
+    timeline of (t, assist, enable) knots the guidance weight (negative: the fixture's default,
+    sent as NaN) and the deadman (piecewise constant; before the first knot: enabled, default
+    assist). Output ``operator_command`` (8) depends on time only.
+    """
+
+    def __init__(self, schedule: CommandSchedule, assist=()) -> None:
+        super().__init__()
+        self._schedule = schedule
+        knots = sorted(assist, key=lambda k: k[0])
+        self._assist_times = np.array([k[0] for k in knots], float)
+        self._assist = np.array([np.nan if k[1] < 0 else k[1] for k in knots], float)
+        self._enable = np.array([float(k[2]) for k in knots], float)
+        self.DeclareVectorOutputPort(
+            "operator_command",
+            OPERATOR_COMMAND_SIZE,
+            self.CalcOperatorCommand,
+            prerequisites_of_calc={self.time_ticket()},
+        )
+
+    def CalcOperatorCommand(self, context, output: BasicVector) -> None:
+        t = context.get_time()
+        value = np.zeros(OPERATOR_COMMAND_SIZE)
+        value[0:3] = self._schedule.velocity(t)
+        value[6], value[7] = 1.0, np.nan
+        i = int(np.searchsorted(self._assist_times, t, side="right")) - 1
+        if i >= 0:
+            value[6], value[7] = self._enable[i], self._assist[i]
+        output.SetFromVector(value)

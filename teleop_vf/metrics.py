@@ -1,0 +1,148 @@
+"""Metrics of a teleoperation run from its logged signals (pure numpy).
+
+The log is sampled at a fixed rate (100 Hz in ``teleop-vf sim``); :func:`teleop_metrics` reads
+the arrays of :class:`RunLog` and :func:`write_plots` draws them.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["METRIC_KEYS", "RunLog", "teleop_metrics", "write_plots"]
+
+#: The keys every :func:`teleop_metrics` result has.
+METRIC_KEYS = (
+    "sim_time_s",
+    "wall_time_s",
+    "realtime_factor",
+    "contact_fraction",
+    "force_rms_error_n",
+    "force_max_abs_error_n",
+    "force_max_n",
+    "speed_rms_error_mps",
+    "obstacle_entries",
+    "path_length_m",
+    "samples",
+)
+
+
+@dataclass(frozen=True)
+class RunLog:
+    """Logged signals, one row per sample (K samples).
+
+    ``time`` (K,), ``normal_force`` and ``force_setpoint`` (K,) N, ``tool_velocity`` and
+    ``surface_normal`` (K, 3), ``speed_setpoint`` (K,) m/s, ``region`` (K,) region ids,
+    ``in_contact`` and ``hold`` (K,) 0/1, ``commanding`` (K,) 0/1 (the operator commands motion
+    along the surface), ``tool_position`` (K, 3), ``obstacle_steps`` (K,) the cumulative count
+    of control steps inside an obstacle.
+    """
+
+    time: np.ndarray
+    normal_force: np.ndarray
+    force_setpoint: np.ndarray
+    tool_velocity: np.ndarray
+    surface_normal: np.ndarray
+    speed_setpoint: np.ndarray
+    region: np.ndarray
+    in_contact: np.ndarray
+    hold: np.ndarray
+    commanding: np.ndarray
+    tool_position: np.ndarray
+    obstacle_steps: np.ndarray
+
+    @property
+    def tangential_speed(self) -> np.ndarray:
+        v, n = self.tool_velocity, self.surface_normal
+        norm = np.linalg.norm(n, axis=1, keepdims=True)
+        n = np.divide(n, norm, out=np.zeros_like(n), where=norm > 0)
+        return np.linalg.norm(v - np.einsum("kc,kc->k", v, n)[:, None] * n, axis=1)
+
+
+def _rms(x: np.ndarray) -> float:
+    return float(np.sqrt(np.mean(x**2))) if len(x) else float("nan")
+
+
+def teleop_metrics(log: RunLog, wall_time: float, settle_time: float = 0.5) -> dict:
+    """The run's metrics (keys :data:`METRIC_KEYS`).
+
+    - ``realtime_factor``: simulated over wall-clock time;
+    - ``contact_fraction``: of the samples where the operator commands surface motion, the
+      share in contact;
+    - force errors (normal force − setpoint): over samples in contact at least ``settle_time``
+      after the first contact (the approach's impact is not tracking); ``force_max_n`` over all;
+    - ``speed_rms_error_mps``: tangential speed − speed setpoint while commanding, in contact
+      and not held;
+    - ``obstacle_entries``: control steps with the contact point inside an obstacle;
+    - ``path_length_m``: the tool's path while in contact.
+    NaN where a metric has no samples.
+    """
+    t = np.asarray(log.time, float)
+    contact = np.asarray(log.in_contact) > 0.5
+    commanding = np.asarray(log.commanding) > 0.5
+    sim_time = float(t[-1]) if len(t) else 0.0
+    settled = np.zeros_like(contact)
+    if contact.any():
+        settled = contact & (t >= t[np.argmax(contact)] + settle_time)
+    error = (np.asarray(log.normal_force) - np.asarray(log.force_setpoint))[settled]
+    moving = commanding & contact & ~(np.asarray(log.hold) > 0.5)
+    speed_error = (log.tangential_speed - np.asarray(log.speed_setpoint))[moving]
+    p = np.asarray(log.tool_position, float)
+    step = np.linalg.norm(np.diff(p, axis=0), axis=1) if len(p) > 1 else np.zeros(0)
+    both = contact[1:] & contact[:-1] if len(p) > 1 else np.zeros(0, bool)
+    return {
+        "sim_time_s": sim_time,
+        "wall_time_s": float(wall_time),
+        "realtime_factor": sim_time / wall_time if wall_time > 0 else float("nan"),
+        "contact_fraction": float(contact[commanding].mean()) if commanding.any() else float("nan"),
+        "force_rms_error_n": _rms(error),
+        "force_max_abs_error_n": float(np.abs(error).max()) if len(error) else float("nan"),
+        "force_max_n": float(np.max(log.normal_force)) if len(t) else float("nan"),
+        "speed_rms_error_mps": _rms(speed_error),
+        "obstacle_entries": int(log.obstacle_steps[-1]) if len(t) else 0,
+        "path_length_m": float(step[both].sum()),
+        "samples": len(t),
+    }
+
+
+def write_plots(log: RunLog, folder: Path) -> list[Path]:
+    """``force.png`` (normal force and setpoint) and ``speed.png`` (tangential speed and
+    setpoint) in ``folder``, drawn with matplotlib's Agg backend."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    folder = Path(folder)
+    paths = []
+    for name, series, ylabel in (
+        ("force.png", [(log.normal_force, "normal force"), (log.force_setpoint, "setpoint")], "N"),
+        (
+            "speed.png",
+            [(log.tangential_speed, "tangential speed"), (log.speed_setpoint, "setpoint")],
+            "m/s",
+        ),
+    ):
+        fig, ax = plt.subplots(figsize=(8, 3.5))
+        for values, label in series:
+            ax.plot(log.time, values, label=label)
+        ax.fill_between(
+            log.time,
+            0,
+            1,
+            where=np.asarray(log.in_contact) > 0.5,
+            alpha=0.08,
+            transform=ax.get_xaxis_transform(),
+            label="in contact",
+        )
+        ax.set_xlabel("time (s)")
+        ax.set_ylabel(ylabel)
+        ax.legend(loc="best")
+        fig.tight_layout()
+        path = folder / name
+        fig.savefig(path, dpi=100)
+        plt.close(fig)
+        paths.append(path)
+    return paths

@@ -1,0 +1,151 @@
+"""The teleoperation diagram end to end: station, camera cloud, fixture fields, fixture filter and
+a scripted operator, on the three shipped scenarios, and `teleop-vf sim`."""
+
+import json
+import pickle
+import subprocess
+import sys
+from pathlib import Path
+
+import numpy as np
+import pytest
+
+pytest.importorskip("pydrake")
+
+from teleop_vf.metrics import METRIC_KEYS
+
+pytestmark = pytest.mark.drake
+
+CONFIGS = Path(__file__).resolve().parents[1] / "configs"
+SCENARIOS = ("bunny_force.yaml", "bunny_speed.yaml", "bunny_guidance.yaml")
+
+
+def _teleop():
+    from teleop_vf.diagrams import teleop
+
+    return teleop
+
+
+@pytest.mark.parametrize("name", SCENARIOS)
+def test_diagram_builds_from_each_scenario(name):
+    teleop = _teleop()
+    scenario = teleop.load_teleop_scenario(CONFIGS / name)
+    diagram, handles = teleop.build_teleop(scenario, asynchronous=False)
+    try:
+        for port in ("fixture_status", "force_setpoint", "fixture_field", "tool_position"):
+            assert diagram.HasOutputPort(port)
+    finally:
+        handles.close()
+
+
+def test_fixture_field_pickles_for_the_worker_process():
+    from teleop_vf.cloud import PointCloud
+    from teleop_vf.spec import load_spec
+    from teleop_vf.systems.fields import fixture_field_from_cloud
+
+    teleop = _teleop()
+    scenario = teleop.load_teleop_scenario(CONFIGS / "bunny_force.yaml")
+    spec = scenario.fixture_specs()["force"]
+    # A synthetic patch of the back: a gently curved sheet through both regions.
+    centres = np.array([r.select.center for r in spec.regions])
+    u, v = np.meshgrid(np.linspace(-0.04, 0.04, 40), np.linspace(-0.09, 0.09, 90))
+    points = np.column_stack(
+        [0.63 + u.ravel(), centres[:, 1].mean() + v.ravel(), 0.17 - 2.0 * u.ravel() ** 2]
+    )
+    field = fixture_field_from_cloud(PointCloud(points), {"force": spec})
+    again = pickle.loads(pickle.dumps(field))
+    x = np.array([0.63, centres[0, 1], 0.17])
+    assert again.sample(x).force == pytest.approx(field.sample(x).force)
+    assert field.sample(x).force == pytest.approx(5.0)
+    assert load_spec  # the spec module stays importable without pydrake
+
+
+def _run(name, duration, tmp_path, asynchronous=True):
+    teleop = _teleop()
+    scenario = teleop.load_teleop_scenario(CONFIGS / name)
+    diagram, handles = teleop.build_teleop(scenario, asynchronous=asynchronous)
+    metrics = teleop.run(diagram, handles, duration, 0.0, report_dir=tmp_path, progress=print)
+    return metrics, np.load(tmp_path / "log.npz")
+
+
+def test_scripted_force_run_tracks_the_diffused_setpoint(tmp_path):
+    metrics, log = _run("bunny_force.yaml", 5.5, tmp_path)
+    print(json.dumps(metrics, indent=1))
+    assert metrics["contact_fraction"] == 1.0
+    # the setpoint went from the soft region's 5 N to the firm region's 20 N ...
+    moving = log["time"] > 1.2
+    assert log["force_setpoint"][moving].min() < 6.0 and log["force_setpoint"].max() > 19.0
+    # ... and the force followed it within 10 % of |F2 − F1|
+    assert metrics["force_rms_error_n"] <= 0.1 * 15.0
+    assert metrics["force_max_n"] < 30.0
+    assert 0.05 < metrics["path_length_m"] < 0.12
+    for name in ("force.png", "speed.png", "metrics.json"):
+        assert (tmp_path / name).stat().st_size > 0
+
+
+def test_guidance_run_never_enters_the_obstacle(tmp_path):
+    metrics, _ = _run("bunny_guidance.yaml", 6.5, tmp_path)
+    print(json.dumps(metrics, indent=1))
+    assert metrics["obstacle_entries"] == 0
+    assert metrics["contact_fraction"] == 1.0
+    assert metrics["path_length_m"] > 0.05
+
+
+def test_sim_command_writes_the_metrics(tmp_path):
+    out = tmp_path / "report"
+    done = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "teleop_vf",
+            "sim",
+            "--config",
+            str(CONFIGS / "bunny_force.yaml"),
+            "--duration",
+            "2",
+            "--no-meshcat",
+            "--report",
+            str(out),
+            "--realtime",
+            "0",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=120,
+    )
+    assert done.returncode == 0, done.stderr
+    metrics = json.loads((out / "metrics.json").read_text())
+    assert set(METRIC_KEYS) <= set(metrics)
+    assert metrics["sim_time_s"] == pytest.approx(2.0)
+
+
+@pytest.mark.parametrize(
+    "text",
+    [
+        "fixture_fields: {force: {spec: missing.yaml}}\n",
+        "fixture: {max_speed: fast}\n",
+        "fixture_fields: {pressure: {spec: field_force_back.yaml}}\n",
+    ],
+)
+def test_sim_command_rejects_a_bad_config_with_one_line(tmp_path, text):
+    config = tmp_path / "bad.yaml"
+    config.write_text(text)
+    done = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "teleop_vf",
+            "sim",
+            "--config",
+            str(config),
+            "--duration",
+            "1",
+            "--no-meshcat",
+        ],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert done.returncode == 2
+    lines = done.stderr.strip().splitlines()
+    assert len(lines) == 1 and lines[0].startswith("error:"), done.stderr
