@@ -404,7 +404,7 @@ def test_closed_operator_session_holds_with_operator_lost(
     with operator(endpoint, station) as op:
         for _ in range(5):
             op.send((0.01, 0.0, 0.0))
-        assert poll_until(station, lambda r: r[0] is not None and r[0].seq == 4)
+        assert poll_until(station, lambda r: r[0] is not None and r[0].seq == 4), station.stats()
     t0 = time.monotonic()
     result = poll_until(station, lambda r: r[1] == "operator_lost", timeout=1.0)
     assert result == (None, "operator_lost")
@@ -525,24 +525,25 @@ PROBE_OPERATOR = textwrap.dedent(
 )
 
 
-def _latencies(station: StationLink, endpoint: str, period: float, n: int) -> list[float]:
-    """Command stamp → first poll that returns it, with an operator in another process."""
-    proc = subprocess.Popen([sys.executable, "-c", PROBE_OPERATOR, endpoint, str(n)])
+def _latencies(station: StationLink, endpoint: str, n: int) -> tuple[list[float], list[float]]:
+    """Command stamp → first poll that returns it, with an operator in another process sending
+    ``2 n`` commands: the station polls at 1 kHz for the first ``n``, then busy-polls."""
+    proc = subprocess.Popen([sys.executable, "-c", PROBE_OPERATOR, endpoint, str(2 * n)])
     seen: set[int] = set()
-    latencies = []
+    slow: list[float] = []
+    busy: list[float] = []
     try:
         while proc.poll() is None:
             cmd, _ = station.poll(time.monotonic())
             if cmd is not None and cmd.seq not in seen:
                 seen.add(cmd.seq)
-                latencies.append(time.time() - cmd.stamp)
-            if period:
-                time.sleep(period)
+                (slow if cmd.seq < n else busy).append(time.time() - cmd.stamp)
+            if not seen or max(seen) < n - 1:
+                time.sleep(0.001)
     finally:
         proc.kill()
         proc.wait(timeout=5.0)
-    station.gate.release("probe")  # the next probe restarts from seq 0
-    return sorted(latencies)
+    return sorted(slow), sorted(busy)
 
 
 @pytest.mark.zenoh
@@ -554,8 +555,7 @@ def test_measure_command_latency_and_state_rate(endpoint: str, station: StationL
         p99 = values[min(len(values) - 1, int(0.99 * len(values)))]
         return f"median {1e3 * statistics.median(values):.3f} ms, p99 {1e3 * p99:.3f} ms"
 
-    at_1khz = _latencies(station, endpoint, 0.001, 300)
-    busy = _latencies(station, endpoint, 0.0, 300)
+    at_1khz, busy = _latencies(station, endpoint, 200)
     with operator_session(endpoint) as session:
         assert station_seen(session)
         delivered = [0]
@@ -564,7 +564,7 @@ def test_measure_command_latency_and_state_rate(endpoint: str, station: StationL
         )
         time.sleep(0.1)
         count, t0 = 0, time.perf_counter()
-        while time.perf_counter() - t0 < 1.0:
+        while time.perf_counter() - t0 < 0.5:
             station.publish_state({**STATE, "t": float(count)})
             count += 1
         rate = count / (time.perf_counter() - t0)

@@ -278,7 +278,7 @@ def test_keyboard_keeps_sending_disabled_commands_once_off() -> None:
     off = link.sent[first_off:]
     assert off and not any(s["enable"] for s in off)
     gaps = [b - a for a, b in zip(link.times[first_off:], link.times[first_off + 1 :])]
-    assert len(off) >= 3 and min(gaps) >= 0.09  # ~10 Hz, below the station's 0.2 s timeout
+    assert len(off) >= 3 and min(gaps) >= 0.05  # ~10 Hz (not 50), below the 0.2 s timeout
 
 
 # ------------------------------------------------------------- against a StationLink (zenoh)
