@@ -159,13 +159,15 @@ def build_teleop(
     operator: str = "script",
     meshcat: Meshcat | None = None,
     *,
-    operator_source=None,
+    link=None,
     asynchronous: bool = True,
     log_period: float = 0.01,
 ) -> tuple[Diagram, TeleopHandles]:
     """The teleoperation diagram. ``operator`` "script" plays the scenario's twists and assist
-    timeline; "zenoh" takes ``operator_source`` (a system with an ``operator_command`` output
-    and a ``close()``, e.g. :class:`teleop_vf.systems.zenoh_source.ZenohCommandSource`)."""
+    timeline; "zenoh" takes commands from ``link`` (a :class:`teleop_vf.link.StationLink`,
+    polled by a :class:`ZenohCommandSource`) and publishes the station's state on it (a
+    :class:`StatePublisher`); the link is closed with the handles. ``asynchronous`` false
+    computes every field on the loop (deterministic; see :class:`FieldComputation`)."""
     if not scenario.camera_enabled:
         raise ValueError("the teleoperation diagram needs the camera (camera_enabled: true)")
     specs = scenario.fixture_specs()
@@ -210,10 +212,27 @@ def build_teleop(
                 ),
             )
         elif operator == "zenoh":
-            if operator_source is None:
-                raise ValueError("operator 'zenoh' needs an operator_source")
-            source = builder.AddNamedSystem("zenoh_operator", operator_source)
+            from teleop_vf.systems.zenoh_source import StatePublisher, ZenohCommandSource
+
+            if link is None:
+                raise ValueError("operator 'zenoh' needs a StationLink")
+            source = builder.AddNamedSystem("zenoh_operator", ZenohCommandSource(link))
             extra.append(source)
+            builder.Connect(station.GetOutputPort("tool_pose"), source.GetInputPort("tool_pose"))
+            publisher = builder.AddNamedSystem("state_publisher", StatePublisher(link, source))
+            for name in (
+                "tool_position",
+                "tool_velocity",
+                "contact_force",
+                "normal_force",
+                "in_contact",
+            ):
+                builder.Connect(station.GetOutputPort(name), publisher.GetInputPort(name))
+            for name in ("force_setpoint", "fixture_status"):
+                builder.Connect(fixture.GetOutputPort(name), publisher.GetInputPort(name))
+            builder.Connect(
+                fields.GetOutputPort("fixture_field"), publisher.GetInputPort("fixture_field")
+            )
         else:
             raise ValueError(f"operator must be 'script' or 'zenoh', got {operator!r}")
         builder.Connect(

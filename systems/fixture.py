@@ -32,6 +32,9 @@ STATUS_FIELDS = (
     "assist",
     "in_obstacle",
     "obstacle_steps",
+    "guidance_x",
+    "guidance_y",
+    "guidance_z",
 )
 
 # Discrete state layout.
@@ -115,6 +118,7 @@ class FixtureFilter(LeafSystem):
         new[11] = out.assist
         new[12] = float(sample.in_obstacle)
         new[13] = old[13] + float(sample.in_obstacle)
+        new[14:17] = out.guidance
         discrete_state.set_value(self._state, new)
 
     def _get(self, context) -> np.ndarray:

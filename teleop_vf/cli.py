@@ -122,23 +122,38 @@ def _cmd_sim(args: argparse.Namespace) -> int:
 
         meshcat = Meshcat(MeshcatParams(port=args.meshcat_port or 0))
         print(f"Meshcat: {meshcat.web_url()}", flush=True)
-    source = None
     if operator.startswith("script:"):
         raise UsageError("--operator script:FILE is not supported yet: use script or zenoh")
-    if operator == "zenoh":
-        source = _zenoh_source(args, scenario)
-    try:
-        diagram, handles = build_teleop(
-            scenario, "zenoh" if source else "script", meshcat, operator_source=source
-        )
-    except (RuntimeError, ValueError, OSError) as e:
-        if source is not None:
-            source.close()
-        raise UsageError(f"--config {args.config}: {_first_line(e)}") from None
     duration = args.duration
     if duration is None:
         duration = math.inf if operator == "zenoh" else scenario.simulation_duration
-    metrics = run(diagram, handles, duration, args.realtime, args.report, meshcat=meshcat)
+
+    def simulate(link=None):
+        try:
+            diagram, handles = build_teleop(scenario, operator, meshcat, link=link)
+        except (RuntimeError, ValueError, OSError) as e:
+            raise UsageError(f"--config {args.config}: {_first_line(e)}") from None
+        return run(diagram, handles, duration, args.realtime, args.report, meshcat=meshcat)
+
+    if operator == "zenoh":
+        from .link import SessionOptions, StationLink, open_session
+        from .protocol import Keys
+
+        try:
+            keys = Keys(args.station) if args.station else Keys()
+            options = SessionOptions(
+                listen=tuple(args.listen or ()),
+                connect=tuple(args.connect or ()),
+                config_file=args.zenoh_config,
+            )
+        except ValueError as e:
+            raise UsageError(_first_line(e)) from None
+        with open_session(options) as session:
+            link = StationLink(session, keys, config={"scenario": str(args.config)})
+            print(f"station {keys.station}: waiting for an operator on {keys.cmd}", flush=True)
+            metrics = simulate(link)
+    else:
+        metrics = simulate()
     print(
         "real-time factor {realtime_factor:.2f}, contact {contact_fraction:.2f}, force RMS "
         "error {force_rms_error_n:.2f} N (max force {force_max_n:.1f} N), speed RMS error "
@@ -148,10 +163,6 @@ def _cmd_sim(args: argparse.Namespace) -> int:
     if args.report:
         print(f"report: {args.report}")
     return 0
-
-
-def _zenoh_source(args: argparse.Namespace, scenario):
-    raise UsageError("--operator zenoh is not available yet")
 
 
 def _first_line(e: BaseException) -> str:

@@ -5,6 +5,7 @@ import json
 import pickle
 import subprocess
 import sys
+import time
 from pathlib import Path
 
 import numpy as np
@@ -149,3 +150,68 @@ def test_sim_command_rejects_a_bad_config_with_one_line(tmp_path, text):
     assert done.returncode == 2
     lines = done.stderr.strip().splitlines()
     assert len(lines) == 1 and lines[0].startswith("error:"), done.stderr
+
+
+def _free_port() -> int:
+    import socket
+
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return s.getsockname()[1]
+
+
+def test_sim_driven_over_zenoh(tmp_path):
+    from teleop_vf.link import OperatorLink, SessionOptions, open_session
+
+    endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    out = tmp_path / "report"
+    sim = subprocess.Popen(
+        [
+            sys.executable,
+            "-m",
+            "teleop_vf",
+            "sim",
+            "--config",
+            str(CONFIGS / "bunny_force.yaml"),
+            "--operator",
+            "zenoh",
+            "--listen",
+            endpoint,
+            "--duration",
+            "4",
+            "--no-meshcat",
+            "--report",
+            str(out),
+        ],
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+    )
+
+    stamps = set()
+    try:
+        with (
+            open_session(SessionOptions(connect=(endpoint,), lease_ms=1000)) as session,
+            OperatorLink(session, operator="tester") as link,
+        ):
+            assert link.wait_for_station(60.0)
+            deadline = time.monotonic() + 60.0
+            while sim.poll() is None and time.monotonic() < deadline:
+                state = link.latest_state()
+                if state is not None:
+                    stamps.add(state["t"])
+                    moving = state["t"] > 1.2
+                    link.send([0.0, -0.025 if moving else 0.0, 0.0], enable=True, assist=0.0)
+                time.sleep(0.01)
+        _, stderr = sim.communicate(timeout=60)
+    finally:
+        if sim.poll() is None:
+            sim.kill()
+    assert sim.returncode == 0, stderr
+    metrics = json.loads((out / "metrics.json").read_text())
+    print(json.dumps(metrics, indent=1))
+    assert metrics["path_length_m"] > 0.02  # the operator moved the tool
+    assert metrics["contact_fraction"] > 0.9
+    # state at 50 Hz of simulated time (the reader sees most of them)
+    t = np.sort(np.array(list(stamps)))
+    assert len(t) > 100 and np.median(np.diff(t)) == pytest.approx(0.02, abs=1e-6)

@@ -1,0 +1,157 @@
+"""The station's zenoh link inside the simulation.
+
+:class:`ZenohCommandSource` polls a :class:`teleop_vf.link.StationLink` in a periodic event and
+holds the admitted command on the fixture's ``operator_command`` port; :class:`StatePublisher`
+publishes the station's state, feedback and diagnostics. Both run on the simulation's thread:
+pydrake keeps the GIL inside ``AdvanceTo``, so the link reads ring channels with ``try_recv``
+(GUIDE §4), never callbacks. The link's clock is simulated time.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from pydrake.common.value import AbstractValue
+from pydrake.math import RigidTransform
+from pydrake.systems.framework import BasicVector, LeafSystem
+
+from teleop_vf.fixture import REASONS
+from teleop_vf.link import StationLink
+from teleop_vf.systems.fixture import OPERATOR_COMMAND_SIZE, STATUS_FIELDS
+
+__all__ = ["StatePublisher", "ZenohCommandSource"]
+
+
+def _held() -> np.ndarray:
+    value = np.zeros(OPERATOR_COMMAND_SIZE + 2)  # + seq applied, hold reason code
+    value[7] = np.nan
+    value[8] = -1.0
+    return value
+
+
+class ZenohCommandSource(LeafSystem):
+    """Input ``tool_pose`` (RigidTransform X_WT, to turn tool-frame commands into the world);
+    output ``operator_command`` (8, as :class:`teleop_vf.systems.fixture.FixtureFilter` takes
+    it): the link's admitted command, or zero velocity with the deadman released (enable 0)
+    while the link holds (no command, timeout, deadman, operator lost).
+
+    Every ``poll_period`` seconds (simulated) a periodic event calls ``link.poll(t)``, which
+    only drains ring channels (non-blocking). ``hold_reason`` and ``seq_applied`` give the
+    newest poll's outcome, for the state messages. :meth:`close` closes the link.
+    """
+
+    def __init__(self, link: StationLink, poll_period: float = 0.005) -> None:
+        super().__init__()
+        self._link = link
+        self.hold_reason: str | None = "no_command"
+        self.seq_applied = -1
+        self._pose = self.DeclareAbstractInputPort(
+            "tool_pose", AbstractValue.Make(RigidTransform())
+        )
+        self._command = self.DeclareDiscreteState(_held())
+        self.DeclarePeriodicDiscreteUpdateEvent(poll_period, 0.0, self._poll)
+        self.DeclareVectorOutputPort(
+            "operator_command",
+            OPERATOR_COMMAND_SIZE,
+            self.CalcOperatorCommand,
+            prerequisites_of_calc={self.discrete_state_ticket(self._command)},
+        )
+
+    @property
+    def link(self) -> StationLink:
+        return self._link
+
+    def _poll(self, context, discrete_state) -> None:
+        command, hold = self._link.poll(context.get_time())
+        value = _held()
+        self.hold_reason = hold
+        if command is not None:
+            linear = np.asarray(command.linear, float)
+            angular = np.asarray(command.angular, float)
+            if command.frame == "tool":
+                R = self._pose.Eval(context).rotation().matrix()
+                linear, angular = R @ linear, R @ angular
+            value[0:3], value[3:6] = linear, angular
+            value[6] = 1.0
+            value[7] = math.nan if command.assist is None else command.assist
+            value[8] = command.seq
+            self.seq_applied = int(command.seq)
+        discrete_state.set_value(self._command, value)
+
+    def CalcOperatorCommand(self, context, output: BasicVector) -> None:
+        output.SetFromVector(context.get_discrete_state(self._command).get_value()[0:8])
+
+    def close(self) -> None:
+        """Close the link (undeclares its subscribers and publishers; the session stays)."""
+        self._link.close()
+
+
+class StatePublisher(LeafSystem):
+    """Publishes the station's ``state`` every ``state_period`` (50 Hz by default) and
+    ``feedback`` with it, and ``diag`` every ``diag_period`` seconds, simulated time.
+
+    Input ports: ``tool_position``, ``tool_velocity``, ``contact_force`` (3 each),
+    ``normal_force``, ``in_contact``, ``force_setpoint`` (1 each), ``fixture_status``
+    (:data:`teleop_vf.systems.fixture.STATUS_FIELDS`) and ``fixture_field`` (for region names).
+    ``source`` gives the applied sequence number and the hold reason.
+    """
+
+    def __init__(
+        self,
+        link: StationLink,
+        source: ZenohCommandSource,
+        state_period: float = 0.02,
+        diag_period: float = 1.0,
+    ) -> None:
+        super().__init__()
+        self._link = link
+        self._source = source
+        self._ports = {}
+        for name, size in (
+            ("tool_position", 3),
+            ("tool_velocity", 3),
+            ("contact_force", 3),
+            ("normal_force", 1),
+            ("in_contact", 1),
+            ("force_setpoint", 1),
+            ("fixture_status", len(STATUS_FIELDS)),
+        ):
+            self._ports[name] = self.DeclareVectorInputPort(name, size)
+        self._field = self.DeclareAbstractInputPort("fixture_field", AbstractValue.Make(None))
+        self.DeclarePeriodicPublishEvent(state_period, 0.0, self._publish_state)
+        self.DeclarePeriodicPublishEvent(diag_period, 0.0, self._publish_diag)
+
+    def _publish_state(self, context) -> None:
+        get = {name: port.Eval(context) for name, port in self._ports.items()}
+        status = dict(zip(STATUS_FIELDS, get["fixture_status"], strict=True))
+        field = self._field.Eval(context)
+        region = int(status["region"])
+        name = field.region_names[region] if field is not None and region >= 0 else None
+        hold = self._source.hold_reason
+        reason = int(status["reason"])
+        if hold is None and status["hold"] > 0.5:
+            hold = REASONS[reason] if reason >= 0 else "no_field"
+        t = context.get_time()
+        self._link.publish_state(
+            {
+                "t": t,
+                "seq_applied": self._source.seq_applied,
+                "tool_position": get["tool_position"].tolist(),
+                "tool_velocity": get["tool_velocity"].tolist(),
+                "contact": bool(get["in_contact"][0] > 0.5),
+                "normal_force": float(get["normal_force"][0]),
+                "force_setpoint": float(get["force_setpoint"][0]),
+                "speed_setpoint": float(status["speed_setpoint"]),
+                "region": name,
+                "guidance": [status["guidance_x"], status["guidance_y"], status["guidance_z"]],
+                "hold": hold is not None,
+                "hold_reason": hold,
+            }
+        )
+        self._link.publish_feedback(
+            {"t": t, "force": get["contact_force"].tolist(), "torque": [0.0, 0.0, 0.0]}
+        )
+
+    def _publish_diag(self, context) -> None:
+        self._link.publish_diag(context.get_time())
