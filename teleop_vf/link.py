@@ -285,8 +285,11 @@ class StationLink:
         )
         self._config_q = session.declare_queryable(k.config, ring(QUERY_CAPACITY))
         self._field_q = session.declare_queryable(k.field, ring(QUERY_CAPACITY))
-        self._state_pub = session.declare_publisher(k.state, express=True)
-        self._feedback_pub = session.declare_publisher(k.feedback, express=True)
+        # Not express: zenoh queues 2 batches per priority and drops after 1 ms when they are
+        # full, so one-message express batches lose bursts on a loaded machine; batched
+        # messages measured just as fast on loopback.
+        self._state_pub = session.declare_publisher(k.state)
+        self._feedback_pub = session.declare_publisher(k.feedback)
         self._diag_pub = session.declare_publisher(k.diag)
         self._token = liveliness.declare_token(k.alive_station)
 
@@ -636,7 +639,8 @@ class OperatorLink(StationClient):
         super().__init__(session, keys)
         self.seq = 0
         self._cmd_pub = session.declare_publisher(
-            self.keys.cmd, express=True, priority=zenoh.Priority.INTERACTIVE_HIGH
+            self.keys.cmd,
+            priority=zenoh.Priority.INTERACTIVE_HIGH,  # not express: see StationLink
         )
         self._token = session.liveliness().declare_token(self.keys.alive_operator(operator))
 
