@@ -28,6 +28,7 @@ from teleop_vf.operator_tools import (
     keyboard_loop,
     load_script,
     main,
+    monitor_loop,
     parse_script,
     play_script,
     status_lines,
@@ -406,6 +407,28 @@ def test_monitor_once_against_a_station(capsys: pytest.CaptureFixture[str]) -> N
     text, as_json = capsys.readouterr().out.strip().splitlines()
     assert text.startswith("t=") and "region=target" in text and "hold no_command" in text
     assert json.loads(as_json)["state"]["region"] == "target"
+
+
+@pytest.mark.zenoh
+def test_monitor_loop_prints_lines_until_stopped() -> None:
+    import io
+
+    from teleop_vf.link import SessionOptions, StationClient, open_session
+
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    out = io.StringIO()
+    with serving_station(endpoint):
+        with open_session(SessionOptions(connect=(endpoint,))) as session:
+            with StationClient(session) as client:
+                assert client.wait_for_station(2.0)
+                deadline = time.monotonic() + 3.0
+                while client.latest_diag() is None and time.monotonic() < deadline:
+                    time.sleep(0.01)
+                ticks = iter(range(4))
+                lines = monitor_loop(client, out, rate_hz=20, stop=lambda: next(ticks) >= 3)
+    printed = out.getvalue().splitlines()
+    assert lines == len(printed) == 3
+    assert printed[-1].startswith("t=") and "accepted=0" in printed[-1]
 
 
 @pytest.mark.zenoh
