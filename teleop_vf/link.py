@@ -17,6 +17,11 @@ Flooding: a ring channel keeps only its newest ``capacity`` messages and drops o
 poll decodes at most ``capacity`` commands per key (JSON and ROS Twist) whatever the sender's
 rate; between polls the newest commands win. A flood of 10,000 messages per second costs each
 poll one ring's worth of decoding (64 by default), not 10,000.
+
+Queries are answered only while the station polls: a station that is not polling (not yet
+simulating) lets them time out. Publishers are not ``express``: zenoh queues two batches per
+priority and drops after 1 ms when they are full, so one-message batches lost bursts of commands
+on a loaded machine, while batched delivery measured just as fast on loopback.
 """
 
 from __future__ import annotations
