@@ -5,8 +5,9 @@
 ENDPOINT`` (repeatable; default ``tcp/127.0.0.1:7447`` when neither an endpoint nor
 ``--zenoh-config`` is given), ``--listen ENDPOINT`` (repeatable) and ``--zenoh-config FILE`` (a
 json5 zenoh configuration, e.g. ``configs/zenoh_mtls_operator.json5``). Bad input (a missing or
-malformed file, a bad endpoint or name) raises a one-line ValueError; a station that does not
-answer is reported on stderr with exit status 1.
+malformed file, a bad endpoint or name) is one line on stderr and exit status 2 (the tool
+functions raise it as a ValueError); a station that does not answer is reported on stderr with
+exit status 1.
 
 Scripted operator format (YAML), played by ``operator script FILE``::
 
@@ -591,6 +592,21 @@ def run_keyboard(args: argparse.Namespace) -> int:
     return 0
 
 
+def _exit_2_on_bad_input(tool: Callable[[argparse.Namespace], int]) -> Callable[..., int]:
+    """``tool`` for a CLI: a ValueError (bad input) becomes one line on stderr and status 2."""
+
+    def run(args: argparse.Namespace) -> int:
+        try:
+            return tool(args)
+        except ValueError as exc:
+            text = str(exc).strip()
+            print(f"error: {text.splitlines()[0] if text else repr(exc)}", file=sys.stderr)
+            return 2
+
+    run.__doc__ = tool.__doc__
+    return run
+
+
 def _common_options() -> argparse.ArgumentParser:
     common = argparse.ArgumentParser(add_help=False)
     common.add_argument("--station", default="sim", help="station name (default sim)")
@@ -611,7 +627,9 @@ def _common_options() -> argparse.ArgumentParser:
 
 def add_operator_commands(subparsers: Any) -> None:
     """Add ``operator keyboard``, ``operator script FILE`` and ``monitor`` to ``subparsers``
-    (the object ``add_subparsers`` returned); each leaf parser sets ``run``."""
+    (the object ``add_subparsers`` returned). Each leaf parser sets ``run(args) -> status``, which
+    prints bad input (a ValueError) as one line and returns 2, and ``tool``, the same function
+    letting the ValueError through."""
     common = _common_options()
     operator = subparsers.add_parser("operator", help="drive a station over zenoh")
     tools = operator.add_subparsers(dest="operator_command", required=True)
@@ -630,12 +648,12 @@ def add_operator_commands(subparsers: Any) -> None:
         "keyboard", parents=[common], help="drive from the terminal (curses; arrows/WASD)"
     )
     operator_options(kb)
-    kb.set_defaults(run=run_keyboard)
+    kb.set_defaults(run=_exit_2_on_bad_input(run_keyboard), tool=run_keyboard)
 
     sc = tools.add_parser("script", parents=[common], help="play a scripted operator (YAML)")
     sc.add_argument("file", metavar="FILE", help="script: {rate_hz, steps: [...]}")
     operator_options(sc)
-    sc.set_defaults(run=run_script)
+    sc.set_defaults(run=_exit_2_on_bad_input(run_script), tool=run_script)
 
     mon = subparsers.add_parser(
         "monitor", parents=[common], help="print a station's state and diagnostics"
@@ -646,7 +664,7 @@ def add_operator_commands(subparsers: Any) -> None:
     mon.add_argument(
         "--timeout", type=float, default=5.0, help="--once: seconds to wait for a state"
     )
-    mon.set_defaults(run=run_monitor)
+    mon.set_defaults(run=_exit_2_on_bad_input(run_monitor), tool=run_monitor)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
@@ -654,11 +672,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     parser = argparse.ArgumentParser(prog="teleop-vf")
     add_operator_commands(parser.add_subparsers(dest="command", required=True))
     args = parser.parse_args(argv)
-    try:
-        return int(args.run(args) or 0)
-    except ValueError as exc:
-        print(f"error: {exc}", file=sys.stderr)
-        return 2
+    return int(args.run(args) or 0)
 
 
 if __name__ == "__main__":

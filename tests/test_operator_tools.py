@@ -354,11 +354,16 @@ def test_cli_parses_the_subcommands() -> None:
         (["operator", "script", str(SWEEP), "--id", "x y"], "operator id"),
     ],
 )
-def test_bad_input_raises_one_line_value_error(argv: list[str], needle: str) -> None:
+def test_bad_input_is_one_line_and_status_2(
+    argv: list[str], needle: str, capsys: pytest.CaptureFixture[str]
+) -> None:
     args = parse(argv)
     with pytest.raises(ValueError) as info:
-        args.run(args)
+        args.tool(args)
     assert needle in str(info.value) and "\n" not in str(info.value)
+    assert args.run(args) == 2
+    err = capsys.readouterr().err
+    assert err.startswith("error: ") and needle in err and err.count("\n") == 1
 
 
 def test_main_exits_2_on_bad_input(capsys: pytest.CaptureFixture[str]) -> None:
