@@ -28,6 +28,7 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import Diagram, DiagramBuilder
 from pydrake.systems.primitives import Multiplexer, VectorLogSink
 
+from teleop_vf.control import CommandSchedule
 from teleop_vf.fixture import FixtureConfig
 from teleop_vf.metrics import RunLog, teleop_metrics, write_plots
 from teleop_vf.systems.fields import FIXTURE_ROLES, FieldComputation
@@ -48,6 +49,7 @@ __all__ = [
     "build_teleop",
     "load_teleop_scenario",
     "run",
+    "script_timeline",
 ]
 
 
@@ -160,13 +162,16 @@ def build_teleop(
     meshcat: Meshcat | None = None,
     *,
     link=None,
+    script=None,
     asynchronous: bool = True,
     log_period: float = 0.01,
 ) -> tuple[Diagram, TeleopHandles]:
     """The teleoperation diagram. ``operator`` "script" plays the scenario's twists and assist
     timeline; "zenoh" takes commands from ``link`` (a :class:`teleop_vf.link.StationLink`,
     polled by a :class:`ZenohCommandSource`) and publishes the station's state on it (a
-    :class:`StatePublisher`); the link is closed with the handles. ``asynchronous`` false
+    :class:`StatePublisher`); the link is closed with the handles. ``script`` (a
+    :class:`teleop_vf.operator_tools.Script`, world-frame steps) replaces the scenario's
+    twists and assist timeline for "script". ``asynchronous`` false
     computes every field on the loop (deterministic; see :class:`FieldComputation`)."""
     if not scenario.camera_enabled:
         raise ValueError("the teleoperation diagram needs the camera (camera_enabled: true)")
@@ -204,13 +209,12 @@ def build_teleop(
 
         extra = []
         if operator == "script":
-            source = builder.AddNamedSystem(
-                "scripted_operator",
-                ScriptedOperator(
-                    scenario.operator.schedule(),
-                    [(k.t, k.assist, k.enable) for k in scenario.assist],
-                ),
-            )
+            if script is None:
+                schedule = scenario.operator.schedule()
+                knots = [(k.t, k.assist, k.enable) for k in scenario.assist]
+            else:
+                schedule, knots = script_timeline(script)
+            source = builder.AddNamedSystem("scripted_operator", ScriptedOperator(schedule, knots))
         elif operator == "zenoh":
             from teleop_vf.systems.zenoh_source import StatePublisher, ZenohCommandSource
 
@@ -238,6 +242,16 @@ def build_teleop(
         builder.Connect(
             source.GetOutputPort("operator_command"), fixture.GetInputPort("operator_command")
         )
+
+        if meshcat is not None:
+            from teleop_vf.systems.visualization import FixtureVisualizer
+
+            view = builder.AddNamedSystem("fixture_visualizer", FixtureVisualizer(meshcat))
+            builder.Connect(
+                fields.GetOutputPort("fixture_field"), view.GetInputPort("fixture_field")
+            )
+            for name in ("tool_position", "contact_force", "in_contact"):
+                builder.Connect(station.GetOutputPort(name), view.GetInputPort(name))
 
         mux = builder.AddNamedSystem("log_mux", Multiplexer([size for _, size in _LOG_COLUMNS]))
         outputs = {
@@ -268,6 +282,27 @@ def build_teleop(
     diagram = builder.Build()
     diagram.set_name("teleop")
     return diagram, TeleopHandles(handles, fields, fixture, source, logger, extra)
+
+
+def script_timeline(script) -> tuple[CommandSchedule, list[tuple[float, float, bool]]]:
+    """The twists and (t, assist, enable) knots of an operator script's steps
+    (:class:`teleop_vf.operator_tools.Script`), played from t = 0; after the last step the
+    deadman is released."""
+    times, twists, knots, t = [], [], [], 0.0
+    for step in script.steps:
+        if step.frame != "world":
+            raise ValueError("a scripted operator in the simulation takes world-frame steps only")
+        times.append(t)
+        twists.append(step.linear if step.enable else (0.0, 0.0, 0.0))
+        knots.append((t, -1.0 if step.assist is None else step.assist, step.enable))
+        t += step.duration
+    times.append(t)
+    twists.append((0.0, 0.0, 0.0))
+    knots.append((t, -1.0, False))
+    schedule = CommandSchedule(
+        twist_times=times, twists=np.asarray(twists, float), force_times=[0.0], forces=[0.0]
+    )
+    return schedule, knots
 
 
 def _run_log(data: np.ndarray, times: np.ndarray) -> RunLog:

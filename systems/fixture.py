@@ -53,7 +53,10 @@ class FixtureFilter(LeafSystem):
         ``surface_normal`` (3, the cloud's normal at the contact point) for the controller;
       - ``fixture_status`` (:data:`STATUS_FIELDS`).
 
-    Without a field (before the first cloud is processed) it holds: zero velocity,
+    The normal sent on is the cloud's, low-pass filtered with ``normal_time_constant`` (s; the
+    nearest cloud point's normal jumps by a few degrees from point to point on a noisy scan, and
+    every jump would jolt the tool). Without a field (before the first cloud is processed) it
+    holds: zero velocity,
     ``config.default_force`` and ``initial_normal``. The last force setpoint is state, so a hold
     keeps it.
     """
@@ -62,9 +65,13 @@ class FixtureFilter(LeafSystem):
         self,
         config: FixtureConfig | None = None,
         initial_normal=(0.0, 0.0, 1.0),
+        normal_time_constant: float = 0.03,
     ) -> None:
         super().__init__()
         self._config = config or FixtureConfig()
+        if not normal_time_constant >= 0:
+            raise ValueError("normal_time_constant must not be negative")
+        self._normal_gain = min(1.0, self._config.control_period / max(normal_time_constant, 1e-12))
         self._command = self.DeclareVectorInputPort("operator_command", OPERATOR_COMMAND_SIZE)
         self._tool_position = self.DeclareVectorInputPort("tool_position", 3)
         self._field = self.DeclareAbstractInputPort("fixture_field", AbstractValue.Make(None))
@@ -110,7 +117,8 @@ class FixtureFilter(LeafSystem):
         )
         new[_V] = out.velocity
         new[_F] = out.force_setpoint
-        new[_N] = sample.normal
+        normal = old[_N] + self._normal_gain * (np.asarray(sample.normal) - old[_N])
+        new[_N] = normal / np.linalg.norm(normal)
         new[7] = field.region_names.index(out.region)
         new[8] = float(out.hold)
         new[9] = REASONS.index(out.reason)

@@ -122,15 +122,26 @@ def _cmd_sim(args: argparse.Namespace) -> int:
 
         meshcat = Meshcat(MeshcatParams(port=args.meshcat_port or 0))
         print(f"Meshcat: {meshcat.web_url()}", flush=True)
+    script = None
     if operator.startswith("script:"):
-        raise UsageError("--operator script:FILE is not supported yet: use script or zenoh")
+        from .operator_tools import load_script
+
+        try:
+            script = load_script(operator.split(":", 1)[1])
+        except (OSError, ValueError) as e:
+            raise UsageError(f"--operator {operator}: {_first_line(e)}") from None
+        if any(step.frame != "world" for step in script.steps):
+            raise UsageError(f"--operator {operator}: only world-frame steps can be played here")
+        operator = "script"
     duration = args.duration
     if duration is None:
         duration = math.inf if operator == "zenoh" else scenario.simulation_duration
+        if script is not None:
+            duration = sum(step.duration for step in script.steps) + 0.5
 
     def simulate(link=None):
         try:
-            diagram, handles = build_teleop(scenario, operator, meshcat, link=link)
+            diagram, handles = build_teleop(scenario, operator, meshcat, link=link, script=script)
         except (RuntimeError, ValueError, OSError) as e:
             raise UsageError(f"--config {args.config}: {_first_line(e)}") from None
         return run(diagram, handles, duration, args.realtime, args.report, meshcat=meshcat)

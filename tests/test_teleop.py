@@ -215,3 +215,32 @@ def test_sim_driven_over_zenoh(tmp_path):
     # state at 50 Hz of simulated time (the reader sees most of them)
     t = np.sort(np.array(list(stamps)))
     assert len(t) > 100 and np.median(np.diff(t)) == pytest.approx(0.02, abs=1e-6)
+
+
+def test_meshcat_shows_the_field_cloud_path_and_force(tmp_path):
+    from pydrake.geometry import Meshcat, MeshcatParams
+
+    teleop = _teleop()
+    meshcat = Meshcat(MeshcatParams(port=0))
+    scenario = teleop.load_teleop_scenario(CONFIGS / "bunny_force.yaml")
+    diagram, handles = teleop.build_teleop(scenario, meshcat=meshcat, asynchronous=False)
+    metrics = teleop.run(diagram, handles, 2.0, 0.0, report_dir=tmp_path, meshcat=meshcat)
+    assert metrics["contact_fraction"] == 1.0 or np.isnan(metrics["contact_fraction"])
+    for path in ("/fixture/cloud", "/fixture/force", "/drake/visualizer"):
+        assert meshcat.HasPath(path), path
+    assert "<html" in (tmp_path / "meshcat.html").read_text()[:2000].lower()
+
+
+def test_sim_plays_an_operator_script_and_rejects_a_bad_one(tmp_path):
+    script = tmp_path / "push.yaml"
+    script.write_text("steps:\n  - {duration: 1.0}\n  - {duration: 0.5, linear: [0, -0.02, 0]}\n")
+    base = [sys.executable, "-m", "teleop_vf", "sim", "--config", str(CONFIGS / "bunny_force.yaml")]
+    base += ["--no-meshcat", "--realtime", "0", "--report", str(tmp_path / "r")]
+    done = subprocess.run([*base, "--operator", f"script:{script}"], capture_output=True, text=True)
+    assert done.returncode == 0, done.stderr
+    metrics = json.loads((tmp_path / "r" / "metrics.json").read_text())
+    assert metrics["sim_time_s"] == pytest.approx(2.0)  # the script's 1.5 s and 0.5 s of hold
+    bad = subprocess.run(
+        [*base, "--operator", f"script:{tmp_path / 'none.yaml'}"], capture_output=True, text=True
+    )
+    assert bad.returncode == 2 and len(bad.stderr.strip().splitlines()) == 1, bad.stderr
