@@ -540,7 +540,7 @@ def run_script(args: argparse.Namespace) -> int:
     except LinkError as exc:
         return _link_failed(exc)
     tail = (
-        f"; station: accepted {diag.get('accepted')}, rejected {diag.get('rejected')}"
+        f"; station's last diag: accepted {diag.get('accepted')}, rejected {diag.get('rejected')}"
         if diag
         else ""
     )
