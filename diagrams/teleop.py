@@ -367,6 +367,7 @@ def run(
                 simulator.AdvanceTo(t)
             except KeyboardInterrupt:
                 interrupted = True
+                progress(f"interrupted at t = {context.get_time():.2f} s")
                 break
             sub = handles.fixture.GetMyContextFromRoot(context)
             status = handles.fixture.GetOutputPort("fixture_status").Eval(sub)

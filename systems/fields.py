@@ -11,6 +11,7 @@ from __future__ import annotations
 import concurrent.futures as cf
 import logging
 import multiprocessing
+import signal
 from collections.abc import Mapping
 
 import numpy as np
@@ -39,8 +40,32 @@ def fixture_field_from_cloud(
     return FixtureField.from_results(reach=reach, **results)
 
 
-def _warm_up() -> None:  # imports the numerics (and compiles nothing) in the worker
+def _warm_up() -> None:  # starts the worker (and its imports) while the simulation initialises
     return None
+
+
+def _ignore_interrupts() -> None:
+    # Ctrl-C reaches the whole process group: the simulation's process stops the worker.
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+class _Held:
+    """The state's value: a field (or None) and its cloud's stamp. Drake copies a system's
+    state for every unrestricted update (pydrake deep-copies Python values): a deep copy of a
+    FixtureField costs tens of milliseconds, 20 times a second. The field is immutable and the
+    state is only ever replaced, so a copy may share it."""
+
+    __slots__ = ("field", "stamp")
+
+    def __init__(self, field: FixtureField | None, stamp: int) -> None:
+        self.field = field
+        self.stamp = stamp
+
+    def __copy__(self) -> _Held:
+        return self
+
+    def __deepcopy__(self, memo) -> _Held:
+        return self
 
 
 class FieldComputation(LeafSystem):
@@ -92,7 +117,9 @@ class FieldComputation(LeafSystem):
         if asynchronous:
             # spawn, not fork: the parent holds Drake's and numba's threads.
             self._executor = cf.ProcessPoolExecutor(
-                max_workers=1, mp_context=multiprocessing.get_context("spawn")
+                max_workers=1,
+                mp_context=multiprocessing.get_context("spawn"),
+                initializer=_ignore_interrupts,
             )
             self._executor.submit(_warm_up)
 
@@ -100,8 +127,7 @@ class FieldComputation(LeafSystem):
             "point_cloud", AbstractValue.Make(PointCloud(np.zeros((0, 3))))
         )
         self._stamp = self.DeclareVectorInputPort("cloud_stamp", 1)
-        # (field or None, the stamp of its cloud)
-        self._field = self.DeclareAbstractState(AbstractValue.Make((None, 0)))
+        self._field = self.DeclareAbstractState(AbstractValue.Make(_Held(None, 0)))
         self.DeclareInitializationUnrestrictedUpdateEvent(self._initialize)
         self.DeclarePeriodicUnrestrictedUpdateEvent(check_period, 0.0, self._check)
         self.DeclareAbstractOutputPort(
@@ -115,14 +141,15 @@ class FieldComputation(LeafSystem):
         stamp = int(self._stamp.Eval(context)[0])
         field = fixture_field_from_cloud(self._cloud.Eval(context), self._specs, self._reach)
         self.computations += 1
-        state.get_mutable_abstract_state(self._field).set_value((field, stamp))
+        state.get_mutable_abstract_state(self._field).set_value(_Held(field, stamp))
 
     def _initialize(self, context, state) -> None:
         if len(self._cloud.Eval(context).points):
             self._compute_now(context, state)
 
     def _check(self, context, state) -> None:
-        field, have = context.get_abstract_state(self._field).get_value()
+        held = context.get_abstract_state(self._field).get_value()
+        field, have = held.field, held.stamp
         if field is None:
             if len(self._cloud.Eval(context).points):
                 self._compute_now(context, state)
@@ -139,7 +166,9 @@ class FieldComputation(LeafSystem):
                 )
             else:
                 self.computations += 1
-                state.get_mutable_abstract_state(self._field).set_value((new, self._pending_stamp))
+                state.get_mutable_abstract_state(self._field).set_value(
+                    _Held(new, self._pending_stamp)
+                )
                 have = self._pending_stamp
         stamp = int(self._stamp.Eval(context)[0])
         if stamp <= max(have, self._pending_stamp) or self._future is not None:
@@ -171,7 +200,7 @@ class FieldComputation(LeafSystem):
         self._future = None
 
     def CalcFixtureField(self, context, output: AbstractValue) -> None:
-        output.set_value(context.get_abstract_state(self._field).get_value()[0])
+        output.set_value(context.get_abstract_state(self._field).get_value().field)
 
     def close(self) -> None:
         """Stop the worker process (a running computation is abandoned)."""
