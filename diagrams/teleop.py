@@ -247,6 +247,9 @@ def build_teleop(
             from teleop_vf.systems.visualization import FixtureVisualizer
 
             view = builder.AddNamedSystem("fixture_visualizer", FixtureVisualizer(meshcat))
+            # Look at the bunny from the camera's side, above the table.
+            target = np.array([scenario.bunny.x, scenario.bunny.y, 0.15])
+            meshcat.SetCameraPose(target + np.array([0.35, 0.25, 0.3]), target)
             builder.Connect(
                 fields.GetOutputPort("fixture_field"), view.GetInputPort("fixture_field")
             )
