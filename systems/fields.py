@@ -108,6 +108,9 @@ class FieldComputation(LeafSystem):
             raise ValueError(f"fixture fields need roles among {FIXTURE_ROLES}, got {list(specs)}")
         if not check_period > 0:
             raise ValueError("check_period must be positive")
+        #: The newest field swapped in (an immutable value), for queries from outside the
+        #: diagram such as the link's ``field`` queryable; None until the first one.
+        self.latest: FixtureField | None = None
         self._specs = dict(specs)
         self._reach = float(reach)
         self._executor: cf.Executor | None = None
@@ -141,6 +144,7 @@ class FieldComputation(LeafSystem):
         stamp = int(self._stamp.Eval(context)[0])
         field = fixture_field_from_cloud(self._cloud.Eval(context), self._specs, self._reach)
         self.computations += 1
+        self.latest = field
         state.get_mutable_abstract_state(self._field).set_value(_Held(field, stamp))
 
     def _initialize(self, context, state) -> None:
@@ -166,6 +170,7 @@ class FieldComputation(LeafSystem):
                 )
             else:
                 self.computations += 1
+                self.latest = new
                 state.get_mutable_abstract_state(self._field).set_value(
                     _Held(new, self._pending_stamp)
                 )

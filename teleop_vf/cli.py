@@ -139,28 +139,54 @@ def _cmd_sim(args: argparse.Namespace) -> int:
         if script is not None:
             duration = sum(step.duration for step in script.steps) + 0.5
 
+    built: dict = {}
+
     def simulate(link=None):
         try:
             diagram, handles = build_teleop(scenario, operator, meshcat, link=link, script=script)
         except (RuntimeError, ValueError, OSError) as e:
             raise UsageError(f"--config {args.config}: {_first_line(e)}") from None
+        built["handles"] = handles
         return run(diagram, handles, duration, args.realtime, args.report, meshcat=meshcat)
 
+    def field_at(x: float, y: float, z: float) -> dict:
+        """The ``field`` queryable: the fixture at a point, from the newest field."""
+        import numpy as np
+
+        handles = built.get("handles")
+        field = None if handles is None else handles.fields.latest
+        if field is None:
+            raise LookupError("no field computed yet")
+        s = field.sample(np.array([x, y, z], dtype=float))
+        return {
+            "point": [float(v) for v in s.point],
+            "normal": [float(v) for v in s.normal],
+            "region": s.region,
+            "force_setpoint": s.force,
+            "speed_setpoint": s.speed,
+            "guidance": [float(v) for v in s.flow],
+            "in_obstacle": bool(s.in_obstacle),
+            "obstacle_distance": float(s.obstacle_distance),
+        }
+
     if operator == "zenoh":
-        from .link import SessionOptions, StationLink, open_session
+        from .link import DEFAULT_ENDPOINT, SessionOptions, StationLink, open_session
         from .protocol import Keys
 
         try:
             keys = Keys(args.station) if args.station else Keys()
+            listen = tuple(args.listen or ())
+            if not (listen or args.connect or args.zenoh_config):
+                listen = (DEFAULT_ENDPOINT,)  # where the operator tools look by default
             options = SessionOptions(
-                listen=tuple(args.listen or ()),
+                listen=listen,
                 connect=tuple(args.connect or ()),
                 config_file=args.zenoh_config,
             )
         except ValueError as e:
             raise UsageError(_first_line(e)) from None
         with open_session(options) as session:
-            link = StationLink(session, keys, config={"scenario": str(args.config)})
+            link = StationLink(session, keys, config={"scenario": str(args.config)}, field=field_at)
             print(f"station {keys.station}: waiting for an operator on {keys.cmd}", flush=True)
             metrics = simulate(link)
     else:
