@@ -189,6 +189,7 @@ def test_sim_driven_over_zenoh(tmp_path):
     )
 
     stamps = set()
+    field = None
     try:
         with (
             open_session(SessionOptions(connect=(endpoint,), lease_ms=1000)) as session,
@@ -200,6 +201,8 @@ def test_sim_driven_over_zenoh(tmp_path):
                 state = link.latest_state()
                 if state is not None:
                     stamps.add(state["t"])
+                    if field is None:  # the field queryable, at the tool's own position
+                        field = link.query_field(state["tool_position"])
                     moving = state["t"] > 1.2
                     link.send([0.0, -0.025 if moving else 0.0, 0.0], enable=True, assist=0.0)
                 time.sleep(0.01)
@@ -211,6 +214,9 @@ def test_sim_driven_over_zenoh(tmp_path):
     metrics = json.loads((out / "metrics.json").read_text())
     print(json.dumps(metrics, indent=1))
     assert metrics["path_length_m"] > 0.02  # the operator moved the tool
+    # an interpolation of the regions' 5 N and 20 N (to rounding)
+    assert field is not None and 5.0 - 1e-9 <= field["force_setpoint"] <= 20.0 + 1e-9, field
+    assert len(field["point"]) == 3 and abs(np.linalg.norm(field["normal"]) - 1.0) < 1e-9
     assert metrics["contact_fraction"] > 0.9
     # state at 50 Hz of simulated time (the reader sees most of them)
     t = np.sort(np.array(list(stamps)))
