@@ -26,6 +26,7 @@ on a loaded machine, while batched delivery measured just as fast on loopback.
 
 from __future__ import annotations
 
+import collections
 import json
 import logging
 import math
@@ -273,6 +274,8 @@ class StationLink:
         self._polls = 0
         self._max_drained = 0
         self._received = {"cmd": 0, "ros": 0}
+        # Wall-clock age of accepted JSON commands when polled (stamp → applied), last 1000.
+        self._latency: collections.deque[float] = collections.deque(maxlen=1000)
         self._queries = {"config": 0, "field": 0}
         self._query_errors: dict[str, int] = {}
         self._published = {"state": 0, "feedback": 0, "diag": 0}
@@ -343,7 +346,10 @@ class StationLink:
             return
         op = operator_id(cmd)
         self._last_heard[op] = now
-        if self.gate.offer(cmd, now, self._operator_alive) is None:
+        accepted = self.gate.offer(cmd, now, self._operator_alive)
+        if accepted is not None and source == "json":
+            self._latency.append(time.time() - cmd.stamp)
+        if accepted is None:
             reason = "not_in_charge" if self.gate.in_charge not in (None, op) else "stale_seq"
             self._log.log(reason, "dropped command seq %d from %s", cmd.seq, op, level=logging.INFO)
 
@@ -432,6 +438,21 @@ class StationLink:
             "operators_alive": sorted(self._alive),
             "received": dict(self._received),
             "query_errors": dict(self._query_errors),
+            "latency_ms": self.latency_ms(),
+        }
+
+    def latency_ms(self) -> dict[str, float | int | None]:
+        """Command → applied latency over the last 1000 accepted JSON commands: the wall-clock
+        time from the sender's ``stamp`` to the poll that hands the command to the simulation
+        (median and p99, ms). Meaningful when sender and station share a clock (one machine, or
+        synchronised clocks)."""
+        if not self._latency:
+            return {"count": 0, "median": None, "p99": None}
+        a = sorted(self._latency)
+        return {
+            "count": len(a),
+            "median": 1e3 * a[len(a) // 2],
+            "p99": 1e3 * a[min(len(a) - 1, int(0.99 * len(a)))],
         }
 
     def publish_diag(self, now: float) -> None:
