@@ -91,6 +91,18 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_bench_link(args: argparse.Namespace) -> int:
+    from .link_bench import run_link_bench
+
+    if not Path(args.config).is_file():
+        raise UsageError(f"--config {args.config}: no such file")
+    command = f"teleop-vf bench-link --config {args.config} --seconds {args.seconds:g}"
+    if args.flood:
+        command += f" --flood {args.flood}"
+    print(run_link_bench(args.config, args.seconds, args.flood).to_markdown(command))
+    return 0
+
+
 def _cmd_demo(args: argparse.Namespace) -> int:
     from .demo import run_field_demo
 
@@ -222,6 +234,14 @@ def build_parser() -> argparse.ArgumentParser:
     b.add_argument("--repeats", type=int, default=3)
     b.add_argument("--out", help="also write the markdown report here")
     b.set_defaults(run=_cmd_bench)
+
+    bl = sub.add_parser(
+        "bench-link", help="command latency and state rate of a station running at real time"
+    )
+    bl.add_argument("--config", default="configs/bunny_force.yaml", help="station scenario")
+    bl.add_argument("--seconds", type=float, default=10.0, help="how long to send commands")
+    bl.add_argument("--flood", type=int, default=0, help="malformed messages per second")
+    bl.set_defaults(run=_cmd_bench_link)
 
     d = sub.add_parser("demo", help="run the paper's experiments and write a report")
     d.add_argument("--out", default="out/demo", help="report folder (default out/demo)")

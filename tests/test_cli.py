@@ -524,3 +524,15 @@ def test_field_command_does_not_import_pydrake(tmp_path):
     assert run.returncode == 0, run.stderr
     assert out.is_file()
     assert "PYDRAKE: []" in run.stdout, run.stdout
+
+
+def test_bench_link_with_a_missing_config_exits_2_with_one_line(tmp_path):
+    proc = subprocess.run(
+        [sys.executable, "-m", "teleop_vf", "bench-link", "--config", str(tmp_path / "no.yaml")],
+        capture_output=True,
+        text=True,
+        timeout=60,
+    )
+    assert proc.returncode == 2
+    lines = proc.stderr.strip().splitlines()
+    assert len(lines) == 1 and "no such file" in lines[0], proc.stderr
