@@ -137,15 +137,14 @@ def build_solver(operator: LaplaceBeltrami, problem: DiffusionProblem) -> Diffus
     domain, dirichlet = problem.domain, problem.dirichlet
     n = len(domain)
     dom_idx = np.flatnonzero(domain)
-    w = operator.weights[dom_idx][:, dom_idx].tocsr()
-    lap = (sp.diags(np.asarray(w.sum(axis=1)).ravel()) - w).tocsr()
+    lap = operator.restricted(domain)
     mass = operator.mass[dom_idx]
     a = lap if problem.time is None else (sp.diags(mass) + problem.time * lap).tocsr()
 
     unconstrained = np.zeros(n, dtype=bool)
     local_free = ~dirichlet[dom_idx]
     if problem.time is None:
-        ncomp, comp = connected_components(w, directed=False)
+        ncomp, comp = connected_components(lap, directed=False)  # the diagonal links nothing
         has_dirichlet = np.zeros(ncomp, dtype=bool)
         has_dirichlet[comp[~local_free]] = True
         floating = ~has_dirichlet[comp]
