@@ -31,6 +31,7 @@ import json
 import logging
 import math
 import re
+import socket
 import time
 from collections.abc import Callable, Iterator, Mapping, Sequence
 from contextlib import contextmanager
@@ -130,6 +131,14 @@ def check_endpoint(endpoint: object, listen: bool = False) -> str:
             f"(use one of {', '.join(_IP_PROTOCOLS + _OTHER_PROTOCOLS)})"
         )
     return endpoint
+
+
+def free_port() -> int:
+    """A TCP port free on the loopback interface right now (zenoh endpoints need an explicit
+    one; for tests and benchmarks on one machine)."""
+    with socket.socket() as s:
+        s.bind(("127.0.0.1", 0))
+        return int(s.getsockname()[1])
 
 
 @dataclass(frozen=True)

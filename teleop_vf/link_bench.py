@@ -10,14 +10,13 @@ factor. A flood client sends ``flood`` malformed commands a second meanwhile.
 
 from __future__ import annotations
 
-import socket
 import subprocess
 import sys
 import threading
 import time
 from dataclasses import dataclass
 
-from .link import OperatorLink, SessionOptions, open_session
+from .link import OperatorLink, SessionOptions, free_port, open_session
 from .protocol import Keys
 
 
@@ -43,15 +42,9 @@ class LinkBench:
         )
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return int(s.getsockname()[1])
-
-
 def run_link_bench(config: str, seconds: float = 10.0, flood: int = 0) -> LinkBench:
     """Measure as described in the module docstring; ``flood`` messages per second (0: none)."""
-    endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
     sim = subprocess.Popen(
         [
             sys.executable,

@@ -9,7 +9,6 @@ from __future__ import annotations
 import json
 import os
 import signal
-import socket
 import statistics
 import subprocess
 import sys
@@ -22,6 +21,8 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+
+from teleop_vf.link import free_port
 
 zenoh = pytest.importorskip("zenoh")
 
@@ -56,13 +57,6 @@ STATE = {
     "hold": False,
     "hold_reason": None,
 }
-
-
-def free_port() -> int:
-    """A TCP port free on the loopback interface right now (zenoh needs an explicit one)."""
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 def wait_until(check: Callable[[], Any], timeout: float = 2.0, period: float = 0.001) -> Any:

@@ -10,7 +10,6 @@ shipped, with their ``certs/`` paths pointed at the temporary folder and a free 
 from __future__ import annotations
 
 import shutil
-import socket
 import subprocess
 import threading
 import time
@@ -20,6 +19,8 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+
+from teleop_vf.link import free_port
 
 pytest.importorskip("zenoh")
 
@@ -109,12 +110,6 @@ def _config(template: Path, certs: Path, out: Path, cert: str = "operator", ca: 
     return out
 
 
-def _free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def _wait(check: Any, timeout: float) -> Any:
     deadline = time.monotonic() + timeout
     while not (result := check()) and time.monotonic() < deadline:
@@ -124,7 +119,7 @@ def _wait(check: Any, timeout: float) -> Any:
 
 @contextmanager
 def mtls_station(certs: Path, tmp_path: Path) -> Iterator[tuple[StationLink, int]]:
-    port = _free_port()
+    port = free_port()
     config = _config(STATION_CONFIG, certs, tmp_path / "station.json5")
     options = SessionOptions(config_file=config, listen=(f"tls/127.0.0.1:{port}",))
     with open_session(options) as session:

@@ -5,7 +5,6 @@ from __future__ import annotations
 
 import argparse
 import json
-import socket
 import subprocess
 import sys
 import threading
@@ -18,6 +17,7 @@ from typing import Any
 import pytest
 import yaml
 
+from teleop_vf.link import free_port
 from teleop_vf.operator_tools import (
     KeyboardState,
     Script,
@@ -283,12 +283,6 @@ def test_keyboard_keeps_sending_disabled_commands_once_off() -> None:
 
 
 # ------------------------------------------------------------- against a StationLink (zenoh)
-
-
-def free_port() -> int:
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
 
 
 @contextmanager

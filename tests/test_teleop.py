@@ -11,6 +11,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
+from teleop_vf.link import free_port
+
 pytest.importorskip("pydrake")
 
 from teleop_vf.metrics import METRIC_KEYS
@@ -152,18 +154,10 @@ def test_sim_command_rejects_a_bad_config_with_one_line(tmp_path, text):
     assert len(lines) == 1 and lines[0].startswith("error:"), done.stderr
 
 
-def _free_port() -> int:
-    import socket
-
-    with socket.socket() as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
-
-
 def test_sim_driven_over_zenoh(tmp_path):
     from teleop_vf.link import OperatorLink, SessionOptions, open_session
 
-    endpoint = f"tcp/127.0.0.1:{_free_port()}"
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
     out = tmp_path / "report"
     sim = subprocess.Popen(
         [
