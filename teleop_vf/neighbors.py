@@ -37,23 +37,24 @@ class Neighbors:
 def knn(points: np.ndarray, k: int, tree: cKDTree | None = None) -> Neighbors:
     """The ``k`` nearest neighbours of each point (self excluded), with a kd-tree on all cores."""
     points = np.asarray(points, dtype=np.float64)
-    n = len(points)
-    if n < 2:
+    if len(points) < 2:
         raise ValueError("a neighbourhood needs at least two points")
-    k_eff = min(k, n - 1)
     tree = cKDTree(points) if tree is None else tree
-    dist, idx = tree.query(points, k=k_eff + 1, workers=-1)
+    return knn_of(tree, points, np.arange(len(points)), k)
+
+
+def knn_of(tree: cKDTree, points: np.ndarray, rows: np.ndarray, k: int) -> Neighbors:
+    """The ``k`` nearest neighbours of ``points[rows]`` in ``tree`` (built on ``points``), each
+    row's own point excluded — for asking more neighbours of a few points only."""
+    k = min(k, len(points) - 1)
+    dist, idx = tree.query(points[rows], k=k + 1, workers=-1)
     # The query point is normally first (always, once exact duplicates are removed).
-    if np.array_equal(idx[:, 0], np.arange(n)):
+    if np.array_equal(idx[:, 0], rows):
         return Neighbors(
             np.ascontiguousarray(idx[:, 1:], dtype=np.int64), np.ascontiguousarray(dist[:, 1:])
         )
-    # Otherwise drop the column where a row meets itself (or its last one).
-    self_col = idx == np.arange(n)[:, None]
-    has_self = self_col.any(axis=1)
-    drop = np.where(has_self, self_col.argmax(axis=1), k_eff)
-    keep = np.ones_like(idx, dtype=bool)
-    keep[np.arange(n), drop] = False
-    idx = idx[keep].reshape(n, k_eff)
-    dist = dist[keep].reshape(n, k_eff)
-    return Neighbors(idx.astype(np.int64), dist)
+    # Otherwise drop the column where a row meets itself, or its farthest.
+    keep = idx != rows[:, None]
+    keep[keep.all(axis=1), -1] = False
+    m = len(rows)
+    return Neighbors(idx[keep].reshape(m, k).astype(np.int64), dist[keep].reshape(m, k))

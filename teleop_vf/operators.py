@@ -33,7 +33,7 @@ import scipy.sparse as sp
 from scipy.spatial import cKDTree
 
 from .arrays import freeze_fields
-from .neighbors import Neighbors
+from .neighbors import Neighbors, knn_of
 
 # OpenMP first: thread-safe, and present wherever the numerical wheels run (libgomp); the TBB
 # layer is tried only after it, so an old system TBB does not warn on every start.
@@ -203,7 +203,7 @@ def laplace_beltrami(
         if nb.k < k:
             nb = Neighbors(neighbors.index[rows], neighbors.distance[rows])
         else:
-            nb = _query(tree, points, rows, min(n - 1, 2 * nb.k))
+            nb = knn_of(tree, points, rows, 2 * nb.k)
     W = sp.csr_matrix(
         (
             np.concatenate([p[2] for p in parts]),
@@ -221,16 +221,6 @@ def laplace_beltrami(
     return LaplaceBeltrami(
         L=L, mass=area, weights=W, open_boundary=is_open, open_direction=direction
     )
-
-
-def _query(tree: cKDTree, points: np.ndarray, rows: np.ndarray, k: int) -> Neighbors:
-    """The k nearest neighbours of points[rows], themselves excluded."""
-    dist, idx = tree.query(points[rows], k=k + 1, workers=-1)
-    keep = idx != rows[:, None]
-    # Keep exactly k per row: drop self where present, else the farthest.
-    drop_last = keep.all(axis=1)
-    keep[drop_last, -1] = False
-    return Neighbors(idx[keep].reshape(len(rows), k), dist[keep].reshape(len(rows), k))
 
 
 @numba.njit(cache=True)

@@ -16,7 +16,7 @@ from scipy.spatial import cKDTree
 
 from .arrays import freeze_fields
 from .cloud import PointCloud
-from .neighbors import Neighbors
+from .neighbors import Neighbors, knn_of
 from .operators import OPEN_GAP_ANGLE, angular_gaps, project_neighbors, tangent_frames
 
 
@@ -198,11 +198,7 @@ def open_boundary(
     mask, outward = _widest_gap(points, normals, neighbors, max_gap)
     if tree is not None and confirm_neighbors > neighbors.k and mask.any():
         rows = np.flatnonzero(mask)
-        k = min(confirm_neighbors, len(points) - 1)
-        dist, idx = tree.query(points[rows], k=k + 1, workers=-1)
-        keep = idx != rows[:, None]
-        keep[keep.all(axis=1), -1] = False
-        nb = Neighbors(idx[keep].reshape(len(rows), k), dist[keep].reshape(len(rows), k))
+        nb = knn_of(tree, points, rows, confirm_neighbors)
         m2, o2 = _widest_gap(points, normals[rows], nb, max_gap, origin=points[rows])
         mask[rows] = m2
         outward[rows] = o2
