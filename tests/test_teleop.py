@@ -244,3 +244,17 @@ def test_sim_plays_an_operator_script_and_rejects_a_bad_one(tmp_path):
         [*base, "--operator", f"script:{tmp_path / 'none.yaml'}"], capture_output=True, text=True
     )
     assert bad.returncode == 2 and len(bad.stderr.strip().splitlines()) == 1, bad.stderr
+
+
+def test_scenario_fixture_params_mirror_the_fixture_config():
+    """FixtureParams is FixtureConfig's YAML-loadable twin (yaml_load_typed needs a mutable
+    dataclass; FixtureConfig is frozen and validated): same fields and defaults, no drift."""
+    import dataclasses as dc
+
+    from teleop_vf.diagrams.teleop import FixtureParams
+    from teleop_vf.fixture import FixtureConfig
+
+    config = {f.name: f.default for f in dc.fields(FixtureConfig) if f.name != "control_period"}
+    params = {f.name: f.default for f in dc.fields(FixtureParams)}
+    assert params == config
+    assert FixtureParams().config(0.002) == FixtureConfig(control_period=0.002)
