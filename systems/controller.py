@@ -21,7 +21,7 @@ from pydrake.multibody.tree import (
 )
 from pydrake.systems.framework import BasicVector, LeafSystem
 
-from teleop_vf.control import AdmittanceGains, HybridForceMotionLaw
+from teleop_vf.control import CONTACT, AdmittanceGains, HybridForceMotionLaw
 
 __all__ = ["ContactForceSensor", "HybridForceMotionController"]
 
@@ -32,7 +32,9 @@ class HybridForceMotionController(LeafSystem):
     Input ports:
       - ``iiwa_state`` (2n): measured [q, v] of the arm.
       - ``tool_velocity_command`` (3): tangential tool-tip velocity, world, m/s.
-      - ``force_setpoint`` (1): normal force to hold, N.
+      - ``force_setpoint`` (1): normal force to hold, N; negative (e.g.
+        :data:`teleop_vf.control.RETREAT_SETPOINT`): lift off along the outward part of the
+        velocity command, never approaching nor pressing (see :mod:`teleop_vf.control`).
       - ``surface_normal`` (3): outward surface normal at the contact point, world.
       - ``contact_force`` (3): measured force on the tool from the surface, world, N.
 
@@ -42,7 +44,7 @@ class HybridForceMotionController(LeafSystem):
       - ``tool_pose`` (RigidTransform X_WT), ``tool_position`` (3), ``tool_velocity`` (3): the
         measured pose and tip velocity of ``tool_frame``.
       - ``normal_force`` (1): measured force along the (filtered) normal, N; positive presses.
-      - ``in_contact`` (1): 1 while regulating force, 0 while approaching.
+      - ``in_contact`` (1): 1 while regulating force, 0 while approaching or retreating.
 
     ``plant`` is the simulated plant; only its kinematics and gravity are used, in two scratch
     contexts of the controller's own (so one simulation at a time may use a controller).
@@ -219,7 +221,7 @@ class HybridForceMotionController(LeafSystem):
 
     def CalcInContact(self, context, output: BasicVector) -> None:
         x = context.get_discrete_state(self._state).get_value()
-        output.SetAtIndex(0, x[self._layout.mode])
+        output.SetAtIndex(0, float(x[self._layout.mode] == CONTACT))
 
 
 class ContactForceSensor(LeafSystem):

@@ -6,8 +6,13 @@ surface normal n by the normal-force error,
 
     ṗ_d = v_t − k_f (f_d − f_n) n          (in contact)
     ṗ_d = v_t − v_approach n               (approaching, until f_n exceeds a threshold)
+    ṗ_d = max(0, v·n) n                    (retreating: a negative force setpoint)
 
-with f_n = f·n the measured force pushing the tool out of the surface. The tool axis is turned
+with f_n = f·n the measured force pushing the tool out of the surface. A negative force setpoint
+(no contact can pull, so it has no other meaning; :data:`RETREAT_SETPOINT`) asks to lift off: the
+setpoint follows only the outward normal part of the velocity command (bounded by
+``max_normal_speed``; the tangential setpoint velocity ramps down to zero), never approaches and
+never presses, until a setpoint of zero or more sends it back to approaching. The tool axis is turned
 towards −n. A damped pseudo-inverse of the tip's spatial-velocity Jacobian turns the task velocity
 into joint velocities, a posture term acts in its null space, and the integrated joint setpoint
 q_d (clipped to the joint position and velocity limits) goes to the plant's own joint PD, with
@@ -34,6 +39,8 @@ _EYE6 = np.eye(6)
 __all__ = [
     "APPROACH",
     "CONTACT",
+    "RETREAT",
+    "RETREAT_SETPOINT",
     "AdmittanceGains",
     "CommandSchedule",
     "HybridForceMotionLaw",
@@ -45,6 +52,10 @@ __all__ = [
 #: Values of the mode entry of the state.
 APPROACH = 0.0
 CONTACT = 1.0
+RETREAT = 2.0
+
+#: The force setpoint that asks the law to retreat (any negative value does).
+RETREAT_SETPOINT = -1.0
 
 
 @dataclass
@@ -107,7 +118,7 @@ class StateLayout:
         self.p_d = slice(3 * n, 3 * n + 3)  # tool-tip setpoint, world
         self.normal = slice(3 * n + 3, 3 * n + 6)  # filtered unit surface normal, world
         self.v_t = slice(3 * n + 6, 3 * n + 9)  # tangential setpoint velocity, world
-        self.mode = 3 * n + 9  # APPROACH or CONTACT
+        self.mode = 3 * n + 9  # APPROACH, CONTACT or RETREAT
         self.timer = 3 * n + 10  # time spent below the release threshold in contact
         self.size = 3 * n + 11
 
@@ -222,7 +233,7 @@ class HybridForceMotionLaw:
         6 × n spatial-velocity Jacobian ``J`` (rows: angular, then translational, world) are
         evaluated at q_d; ``tau_ff`` (the gravity compensation at q_d) is stored for output.
         A zero or non-finite normal keeps the previous one; a non-finite velocity command or
-        force setpoint commands zero.
+        force setpoint commands zero. A negative ``force_setpoint`` retreats (module docstring).
         """
         # Scalar work is done on Python floats: a small numpy call costs ~1 µs (GUIDE §3).
         g, s, dt = self.gains, self.layout, self.dt
@@ -239,13 +250,21 @@ class HybridForceMotionLaw:
             norm = math.sqrt(mx * mx + my * my + mz * mz)
             mx, my, mz = mx / norm, my / norm, mz / norm
 
-        # Contact mode: approach → contact above the threshold; back after a spell without force.
+        # Contact mode: approach → contact above the threshold; back after a spell without force;
+        # retreat while the setpoint is negative, then approach again.
         f_n = float(contact_force[0]) * mx + float(contact_force[1]) * my
         f_n += float(contact_force[2]) * mz
         if not math.isfinite(f_n):
             f_n = 0.0
+        f_d = float(force_setpoint)
+        if not math.isfinite(f_d):
+            f_d = 0.0
+        retreat = f_d < 0.0
         mode, timer = float(x[s.mode]), float(x[s.timer])
-        if mode == APPROACH:
+        if retreat:
+            mode, timer = RETREAT, 0.0
+        elif mode != CONTACT:  # approaching, or ending a retreat
+            mode = APPROACH
             if f_n > g.contact_threshold:
                 mode, timer = CONTACT, 0.0
         elif f_n < g.release_threshold:
@@ -266,6 +285,8 @@ class HybridForceMotionLaw:
             vx = vy = vz = 0.0
         dot = vx * mx + vy * my + vz * mz
         tx, ty, tz = vx - dot * mx, vy - dot * my, vz - dot * mz
+        if retreat:
+            tx = ty = tz = 0.0
         speed = math.sqrt(tx * tx + ty * ty + tz * tz)
         if speed > g.max_tangential_speed:
             c = g.max_tangential_speed / speed
@@ -278,11 +299,12 @@ class HybridForceMotionLaw:
             c = self._max_velocity_change / change
             tx, ty, tz = ox + c * dx, oy + c * dy, oz + c * dz
 
-        # Normal setpoint velocity: admittance in contact, a fixed speed while approaching.
-        if mode == CONTACT:
-            f_d = float(force_setpoint)
-            if not math.isfinite(f_d):
-                f_d = 0.0
+        # Normal setpoint velocity: admittance in contact, a fixed speed while approaching, the
+        # command's outward part while retreating (net of what the ramping tangential velocity,
+        # tangent to an earlier normal, carries along this one: the setpoint never moves inward).
+        if retreat:
+            inward = tx * mx + ty * my + tz * mz - min(max(dot, 0.0), g.max_normal_speed)
+        elif mode == CONTACT:
             inward = min(max(g.force_gain * (f_d - f_n), -g.max_normal_speed), g.max_normal_speed)
         else:
             inward = g.approach_speed

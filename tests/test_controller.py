@@ -17,6 +17,8 @@ from hypothesis import strategies as st
 from teleop_vf.control import (
     APPROACH,
     CONTACT,
+    RETREAT,
+    RETREAT_SETPOINT,
     AdmittanceGains,
     CommandSchedule,
     HybridForceMotionLaw,
@@ -154,6 +156,34 @@ def test_contact_is_released_only_after_a_spell_without_force():
         assert x[s.mode] == (CONTACT if k < 50 else APPROACH)
 
 
+def test_a_negative_setpoint_lifts_off_along_the_command_then_approaches_again():
+    law = make_law(approach_speed=0.02)
+    s = law.layout
+    x = run(law, start(law), 1000, force=5.0)
+    assert x[s.mode] == CONTACT
+    z0 = x[s.p_d][2]
+    # Outward at 2 cm/s for 0.5 s, with a tangential part that is dropped: 1 cm straight up.
+    log = []
+    x = run(law, x, 500, command=(0.03, 0.0, 0.02), force=RETREAT_SETPOINT, log=log)
+    assert all(entry[0][s.mode] == RETREAT for entry in log)
+    np.testing.assert_allclose(x[s.p_d] - [0.0, 0.0, z0], [0.0, 0.0, 0.01], atol=1e-9)
+    assert log[-1][1] == 0.0  # off the floor: no force
+    # No command, or one into the surface: it stays where it is, without force.
+    for command in ((0.0, 0.0, 0.0), (0.0, 0.0, -0.05)):
+        p = x[s.p_d].copy()
+        x = run(law, x, 300, command=command, force=RETREAT_SETPOINT)
+        np.testing.assert_allclose(x[s.p_d], p, atol=1e-12)
+        assert x[s.mode] == RETREAT
+    # A setpoint again: approach at the fixed speed and regulate the force.
+    log = []
+    x = run(law, x, 1500, force=5.0, log=log)
+    modes = np.array([entry[0][s.mode] for entry in log])
+    assert modes[0] == APPROACH and x[s.mode] == CONTACT
+    touchdown = int(np.argmax(modes == CONTACT))
+    assert 0.4 < touchdown * DT < 0.7  # ≈ 1 cm (and the compression) at 2 cm/s
+    assert abs(log[-1][1] - 5.0) < 0.05
+
+
 def test_the_setpoint_leads_the_tip_by_at_most_the_offset_bound():
     law = make_law(max_setpoint_offset=0.004)
     s = law.layout
@@ -220,7 +250,7 @@ vector = st.lists(anything, min_size=3, max_size=3).map(np.array)
     normal=vector,
     force=vector,
     setpoint=anything,
-    mode=st.sampled_from([APPROACH, CONTACT]),
+    mode=st.sampled_from([APPROACH, CONTACT, RETREAT]),
     seed=st.integers(0, 2**16),
 )
 def test_any_input_keeps_the_joint_setpoints_finite_and_within_the_limits(
@@ -244,6 +274,37 @@ def test_any_input_keeps_the_joint_setpoints_finite_and_within_the_limits(
     np.testing.assert_allclose(np.linalg.norm(x1[s.normal]), 1.0)
     assert np.linalg.norm(x1[s.v_t]) <= 0.15 + 1e-12
     assert np.linalg.norm(x1[s.v_t] - x[s.v_t]) <= 0.5 * DT + 1e-12
+
+
+@given(
+    command=vector,
+    normal=vector,
+    force=vector,
+    setpoint=st.one_of(st.floats(-1e3, -1e-300), st.just(-np.inf)),
+    mode=st.sampled_from([APPROACH, CONTACT, RETREAT]),
+    seed=st.integers(0, 2**16),
+)
+def test_a_retreat_never_moves_the_setpoint_into_the_surface(
+    command, normal, force, setpoint, mode, seed
+):
+    """Whatever the command, force, normal and the tangential velocity still ramping down,
+    the setpoint moves outward along the (new) normal by at most max_normal_speed·dt."""
+    law = make_law()
+    s = law.layout
+    rng = np.random.default_rng(seed)
+    q = rng.uniform(-0.5, 0.5, 7)
+    p, z = toy_kinematics(q)
+    x = law.initial_state(q, p, z, np.zeros(7))
+    x[s.mode] = mode
+    v_t = rng.standard_normal(3)
+    x[s.v_t] = 0.15 * rng.uniform() * v_t / np.linalg.norm(v_t)
+    x1 = law.step(x, command, setpoint, normal, force, p, z, J_TOY, np.zeros(7))
+    if not np.isfinite(setpoint):
+        assert x1[s.mode] != RETREAT  # a non-finite setpoint means zero, not a retreat
+        return
+    assert x1[s.mode] == RETREAT
+    lift = (x1[s.p_d] - x[s.p_d]) @ x1[s.normal]
+    assert -1e-15 <= lift <= law.gains.max_normal_speed * DT * (1 + 1e-9)
 
 
 # ---------------------------------------------------------------------------------------------
