@@ -56,7 +56,8 @@ __all__ = [
 @dc.dataclass
 class FixtureParams:
     """The constants of :class:`teleop_vf.fixture.FixtureConfig` (its control period is the
-    scenario's ``control_period``)."""
+    scenario's ``control_period``). ``on_hold``: "hold" (stand still in contact) or "retreat"
+    (lift off ``retreat_distance`` m along the normal at ``retreat_speed`` m/s, then stay)."""
 
     default_force: float = 10.0
     max_force: float = 30.0
@@ -69,6 +70,9 @@ class FixtureParams:
     speed_regulation: bool = True
     guidance: bool = True
     forbidden: bool = True
+    on_hold: str = "hold"
+    retreat_distance: float = 0.03
+    retreat_speed: float = 0.02
 
     def config(self, control_period: float) -> FixtureConfig:
         return FixtureConfig(control_period=control_period, **dc.asdict(self))

@@ -11,7 +11,7 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, LeafSystem
 
-from teleop_vf.control import CommandSchedule
+from teleop_vf.control import RETREAT_SETPOINT, CommandSchedule
 from teleop_vf.fixture import REASONS, FixtureConfig, filter_command
 
 __all__ = ["OPERATOR_COMMAND_SIZE", "STATUS_FIELDS", "FixtureFilter", "ScriptedOperator"]
@@ -23,7 +23,8 @@ OPERATOR_COMMAND_SIZE = 8
 #: The entries of the ``fixture_status`` output, in order. ``region`` is the index of the region
 #: name in the field's ``region_names`` (0 free, −1 before the first field); ``reason`` the index
 #: in :data:`teleop_vf.fixture.REASONS` (−1: no field yet); ``obstacle_steps`` counts the control
-#: steps so far with the contact point inside an obstacle.
+#: steps so far with the contact point inside an obstacle; ``retreat`` (0/1) marks a hold that
+#: lifts off and ``lift`` (m) how far it has lifted so far.
 STATUS_FIELDS = (
     "region",
     "hold",
@@ -35,11 +36,14 @@ STATUS_FIELDS = (
     "guidance_x",
     "guidance_y",
     "guidance_z",
+    "retreat",
+    "lift",
 )
 
-# Discrete state layout.
+# Discrete state layout: velocity, force setpoint, normal, then the status.
 _V, _F, _N, _STATUS = slice(0, 3), 3, slice(4, 7), slice(7, 7 + len(STATUS_FIELDS))
 _SIZE = 7 + len(STATUS_FIELDS)
+_S = {name: 7 + i for i, name in enumerate(STATUS_FIELDS)}
 
 
 class FixtureFilter(LeafSystem):
@@ -49,16 +53,19 @@ class FixtureFilter(LeafSystem):
       - ``fixture_field`` (abstract FixtureField or None).
 
     Output ports (held between updates, so one period of delay and no algebraic loop):
-      - ``tool_velocity_command`` (3, m/s, world), ``force_setpoint`` (1, N),
-        ``surface_normal`` (3, the cloud's normal at the contact point) for the controller;
+      - ``tool_velocity_command`` (3, m/s, world), ``force_setpoint`` (1, N;
+        :data:`teleop_vf.control.RETREAT_SETPOINT` during a retreat hold, which the controller
+        takes as "lift off along the command"), ``surface_normal`` (3, the cloud's normal at the
+        contact point) for the controller;
       - ``fixture_status`` (:data:`STATUS_FIELDS`).
 
     The normal sent on is the cloud's, low-pass filtered with ``normal_time_constant`` (s; the
     nearest cloud point's normal jumps by a few degrees from point to point on a noisy scan, and
     every jump would jolt the tool). Without a field (before the first cloud is processed) it
     holds: zero velocity,
-    ``config.default_force`` and ``initial_normal``. The last force setpoint is state, so a hold
-    keeps it.
+    ``config.default_force`` and ``initial_normal`` (never a retreat: the tool has not touched
+    anything yet). The last force setpoint and a retreat's lift are state, so a hold keeps the
+    one and a retreat ends at ``config.retreat_distance``.
     """
 
     def __init__(
@@ -79,9 +86,9 @@ class FixtureFilter(LeafSystem):
         initial[_F] = self._config.default_force
         n = np.asarray(initial_normal, float)
         initial[_N] = n / np.linalg.norm(n)
-        initial[7] = -1.0  # region: none
-        initial[8] = 1.0  # hold
-        initial[9] = -1.0  # reason: no field
+        initial[_S["region"]] = -1.0  # none
+        initial[_S["hold"]] = 1.0
+        initial[_S["reason"]] = -1.0  # no field
         self._state = self.DeclareDiscreteState(initial)
         self.DeclarePeriodicDiscreteUpdateEvent(self._config.control_period, 0.0, self._update)
         ticket = {self.discrete_state_ticket(self._state)}
@@ -114,19 +121,23 @@ class FixtureFilter(LeafSystem):
             assist=assist,
             enabled=bool(command[6] > 0.5),
             last_force=float(old[_F]),
+            lift=float(old[_S["lift"]]),
         )
         new[_V] = out.velocity
-        new[_F] = out.force_setpoint
+        new[_F] = RETREAT_SETPOINT if out.retreat else out.force_setpoint
         normal = old[_N] + self._normal_gain * (np.asarray(sample.normal) - old[_N])
         new[_N] = normal / np.linalg.norm(normal)
-        new[7] = field.region_names.index(out.region)
-        new[8] = float(out.hold)
-        new[9] = REASONS.index(out.reason)
-        new[10] = out.speed_setpoint
-        new[11] = out.assist
-        new[12] = float(sample.in_obstacle)
-        new[13] = old[13] + float(sample.in_obstacle)
-        new[14:17] = out.guidance
+        new[_S["region"]] = field.region_names.index(out.region)
+        new[_S["hold"]] = float(out.hold)
+        new[_S["reason"]] = REASONS.index(out.reason)
+        new[_S["speed_setpoint"]] = out.speed_setpoint
+        new[_S["assist"]] = out.assist
+        new[_S["in_obstacle"]] = float(sample.in_obstacle)
+        new[_S["obstacle_steps"]] = old[_S["obstacle_steps"]] + float(sample.in_obstacle)
+        g = _S["guidance_x"]
+        new[g : g + 3] = out.guidance
+        new[_S["retreat"]] = float(out.retreat)
+        new[_S["lift"]] = out.lift
         discrete_state.set_value(self._state, new)
 
     def _get(self, context) -> np.ndarray:

@@ -94,7 +94,8 @@ class StatePublisher(LeafSystem):
     Input ports: ``tool_position``, ``tool_velocity``, ``contact_force`` (3 each),
     ``normal_force``, ``in_contact``, ``force_setpoint`` (1 each), ``fixture_status``
     (:data:`teleop_vf.systems.fixture.STATUS_FIELDS`) and ``fixture_field`` (for region names).
-    ``source`` gives the applied sequence number and the hold reason.
+    ``source`` gives the applied sequence number and the hold reason. Beyond the protocol's
+    fields, ``state`` carries ``retreat`` (a hold that lifts the tool off, ``on_hold: retreat``).
     """
 
     def __init__(
@@ -141,12 +142,14 @@ class StatePublisher(LeafSystem):
                 "tool_velocity": get["tool_velocity"].tolist(),
                 "contact": bool(get["in_contact"][0] > 0.5),
                 "normal_force": float(get["normal_force"][0]),
-                "force_setpoint": float(get["force_setpoint"][0]),
+                # 0 during a retreat (the controller's port carries a negative setpoint then).
+                "force_setpoint": max(float(get["force_setpoint"][0]), 0.0),
                 "speed_setpoint": float(status["speed_setpoint"]),
                 "region": name,
                 "guidance": [status["guidance_x"], status["guidance_y"], status["guidance_z"]],
                 "hold": hold is not None,
                 "hold_reason": hold,
+                "retreat": bool(status["retreat"] > 0.5),
             }
         )
         self._link.publish_feedback(

@@ -44,6 +44,9 @@ OBSTACLE_FACETS = 6
 #: Why a command was limited or held (``FilteredCommand.reason``).
 REASONS = ("free", "obstacle", "escape", "non_finite", "disabled")
 
+#: What a hold does (``FixtureConfig.on_hold``): stand still in contact, or lift off and stay.
+ON_HOLD = ("hold", "retreat")
+
 #: Commands beyond this (m/s, per component) are scaled down to it before any arithmetic, so
 #: that huge finite inputs cannot overflow; every later cap is far below.
 _COMMAND_CEILING = 1.0e3
@@ -60,6 +63,11 @@ class FixtureConfig:
     tip's radius) is kept between the contact point and every obstacle; it must exceed one
     period's travel at ``max_speed``. ``escape_speed`` (m/s) is the outward speed inside an
     obstacle. Each switch acts only where its field exists.
+
+    ``on_hold`` (:data:`ON_HOLD`) is what a hold does: "hold" stands still and keeps the force
+    setpoint; "retreat" lifts the tool off along the surface normal at ``retreat_speed`` (m/s)
+    until it has risen ``retreat_distance`` (m) since the hold began, and then stands still,
+    pressing nothing (see :func:`filter_command`).
     """
 
     default_force: float = 10.0
@@ -74,6 +82,9 @@ class FixtureConfig:
     speed_regulation: bool = True
     guidance: bool = True
     forbidden: bool = True
+    on_hold: str = "hold"
+    retreat_distance: float = 0.03
+    retreat_speed: float = 0.02
 
     def __post_init__(self) -> None:
         for name in (
@@ -85,13 +96,30 @@ class FixtureConfig:
             "obstacle_margin",
             "escape_speed",
             "control_period",
+            "retreat_distance",
+            "retreat_speed",
         ):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
                 raise ValueError(f"FixtureConfig.{name} must be a finite number, got {v!r}")
-        for name in ("max_force", "default_speed", "max_speed", "escape_speed", "control_period"):
+        for name in (
+            "max_force",
+            "default_speed",
+            "max_speed",
+            "escape_speed",
+            "control_period",
+            "retreat_speed",
+        ):
             if getattr(self, name) <= 0:
                 raise ValueError(f"FixtureConfig.{name} must be positive")
+        if self.on_hold not in ON_HOLD:
+            raise ValueError(
+                f"FixtureConfig.on_hold must be one of {', '.join(ON_HOLD)}, got {self.on_hold!r}"
+            )
+        if self.retreat_distance < 0:
+            raise ValueError("FixtureConfig.retreat_distance must not be negative")
+        if self.retreat_speed > self.max_speed:
+            raise ValueError("FixtureConfig.retreat_speed must not exceed max_speed")
         if not 0.0 <= self.default_force <= self.max_force:
             raise ValueError("FixtureConfig.default_force must be in [0, max_force]")
         if not 0.0 <= self.assist <= 1.0:
@@ -150,6 +178,11 @@ class FilteredCommand:
     the normal, ``speed_setpoint`` (m/s) is the speed the fixture allowed, ``assist`` the guidance
     weight applied, ``guidance`` the unit guidance direction used (zero if none). ``hold`` means
     stand still; ``reason`` is one of :data:`REASONS`.
+
+    ``retreat`` marks a hold that lifts off (``on_hold: retreat``): then ``velocity`` points
+    along the outward normal (or is zero once the lift is done), ``force_setpoint`` is 0 and
+    the controller must not press (it is told so by a negative setpoint), and ``lift`` (m) is
+    how far the retreat has lifted the tool since the hold began, this step included.
     """
 
     velocity: np.ndarray
@@ -160,6 +193,8 @@ class FilteredCommand:
     hold: bool
     reason: str
     guidance: np.ndarray
+    retreat: bool = False
+    lift: float = 0.0
 
     def __post_init__(self) -> None:
         freeze_fields(self)
@@ -592,8 +627,48 @@ def _law(
     return reason
 
 
-def _hold(reason: str, region: str, config: FixtureConfig, last_force: float | None):
-    """Stand still; keep the last safe force setpoint (or the default)."""
+def _retreat(reason: str, region: str, config: FixtureConfig, normal, lift: float):
+    """Lift off along the unit outward normal until ``retreat_distance`` is reached, then stand
+    still; a non-finite lift counts as done, an unusable normal stands still."""
+    distance, period, done = config.retreat_distance, config.control_period, float(lift)
+    done = min(max(done, 0.0), distance) if math.isfinite(done) else distance
+    remaining = distance - done
+    # (Below a picometre the lift is done: rounding in the sum of the steps.)
+    speed = min(config.retreat_speed, remaining / period) if remaining > 1e-12 else 0.0
+    velocity = np.zeros(3)
+    try:
+        n = np.asarray(normal, dtype=np.float64).reshape(3)
+        norm = math.sqrt(float(n @ n))
+    except (TypeError, ValueError):
+        norm = math.nan
+    if speed > 0.0 and 1e-6 < norm < math.inf:
+        velocity = (speed / norm) * n
+        done = min(distance, done + speed * period)
+    return FilteredCommand(
+        velocity=velocity,
+        force_setpoint=0.0,
+        speed_setpoint=0.0,
+        assist=0.0,
+        region=region,
+        hold=True,
+        reason=reason,
+        guidance=np.zeros(3),
+        retreat=True,
+        lift=done,
+    )
+
+
+def _hold(
+    reason: str,
+    sample: FixtureSample,
+    config: FixtureConfig,
+    last_force: float | None,
+    lift: float,
+):
+    """Stand still and keep the last safe force setpoint (or the default); or retreat."""
+    region = sample.region
+    if config.on_hold == "retreat":
+        return _retreat(reason, region, config, sample.normal, lift)
     force = config.default_force
     if last_force is not None and math.isfinite(last_force):
         force = min(max(float(last_force), 0.0), config.max_force)
@@ -617,6 +692,7 @@ def filter_command(
     assist: float | None = None,
     enabled: bool = True,
     last_force: float | None = None,
+    lift: float = 0.0,
 ) -> FilteredCommand:
     """The fixture's command for one control step (a pure function of its arguments).
 
@@ -647,9 +723,15 @@ def filter_command(
     Non-finite input (command, assist or sample; also a zero normal) → hold with reason
     "non_finite"; ``enabled=False`` → hold with reason "disabled". A hold has zero velocity and
     keeps ``last_force`` (clipped; the default if None or non-finite) as the force setpoint.
+
+    With ``on_hold: retreat`` a hold retreats instead: ``lift`` is the previous step's
+    ``FilteredCommand.lift`` (0 at the first step of a hold), and the velocity is
+    min(retreat_speed, (retreat_distance − lift)/T) along the sample's unit normal, so the lift
+    never exceeds ``retreat_distance``; the force setpoint is 0 (``retreat`` set). A command
+    that is not held has ``lift`` 0, so the next hold starts afresh.
     """
     if not enabled:
-        return _hold("disabled", sample.region, config, last_force)
+        return _hold("disabled", sample, config, last_force, lift)
     force, speed = sample.force, sample.speed
     try:
         cmd = np.asarray(cmd_linear, dtype=np.float64).reshape(3)
@@ -658,7 +740,7 @@ def filter_command(
     except (TypeError, ValueError):
         finite = False
     if not finite:
-        return _hold("non_finite", sample.region, config, last_force)
+        return _hold("non_finite", sample, config, last_force, lift)
     params = np.array(
         [
             config.default_speed,
@@ -688,7 +770,7 @@ def filter_command(
         out,
     )
     if code == _NON_FINITE:
-        return _hold("non_finite", sample.region, config, last_force)
+        return _hold("non_finite", sample, config, last_force, lift)
     setpoint = config.default_force
     if config.force_regulation and force is not None:
         setpoint = float(force)

@@ -471,6 +471,74 @@ def test_disabled_holds_with_the_last_safe_force(plane):
     assert nan.force_setpoint == CONFIG.default_force
 
 
+RETREAT = FixtureConfig(on_hold="retreat", retreat_distance=0.01, retreat_speed=0.02)
+
+
+def test_a_retreat_hold_lifts_off_along_the_normal_then_stands_still(dome):
+    x = _on_sphere(40, 30)
+    s = dome.fixture.sample(x)
+    lift, path, outs = 0.0, np.zeros(3), []
+    for _ in range(700):  # 0.7 s; the lift takes 0.5 s
+        out = filter_command(np.array([0.05, 0.0, -0.1]), s, RETREAT, enabled=False, lift=lift)
+        outs.append(out)
+        path += out.velocity * RETREAT.control_period
+        lift = out.lift
+    assert all(o.hold and o.retreat and o.reason == "disabled" for o in outs)
+    assert all(o.force_setpoint == 0.0 and not o.guidance.any() for o in outs)
+    # Straight out along the normal, at the retreat speed, by exactly the distance; then still.
+    np.testing.assert_allclose(path, 0.01 * s.normal, atol=1e-15)
+    np.testing.assert_allclose(outs[0].velocity, 0.02 * s.normal, atol=1e-15)
+    assert lift == pytest.approx(0.01, abs=1e-12) and not outs[-1].velocity.any()
+    assert sum(o.velocity.any() for o in outs) == 500
+    # The hold ends: the fixture's own command again, and the next hold starts afresh.
+    back = filter_command(np.array([0.01, 0.0, 0.0]), s, RETREAT, lift=lift)
+    assert not back.hold and not back.retreat and back.lift == 0.0
+    assert back.force_setpoint == pytest.approx(s.force)
+    # A hold that is not a retreat keeps the force and never moves (the default).
+    kept = filter_command(np.zeros(3), s, CONFIG, enabled=False, last_force=7.0, lift=0.004)
+    assert not kept.retreat and kept.force_setpoint == 7.0 and not kept.velocity.any()
+
+
+@settings(max_examples=100, deadline=None)
+@given(
+    st.lists(
+        st.tuples(
+            st.booleans(),  # enabled
+            st.tuples(*[st.floats(-0.2, 0.2)] * 3),
+            st.integers(0, 10**9),
+        ),
+        min_size=1,
+        max_size=200,
+    ),
+    st.one_of(st.floats(-1.0, 1.0), st.sampled_from([math.nan, math.inf, -math.inf])),
+    st.floats(0.0, 0.05),
+    st.floats(1e-3, 0.1),
+)
+def test_a_retreat_never_points_into_the_surface_nor_lifts_beyond_the_distance(
+    dome, steps, first_lift, distance, speed
+):
+    """Any run of commands and deadman changes, from any (even corrupt) carried-over lift:
+    held steps move only outward, no faster than retreat_speed, and one hold's lift adds up
+    to at most retreat_distance."""
+    config = FixtureConfig(on_hold="retreat", retreat_distance=distance, retreat_speed=speed)
+    points = dome.fixture.points
+    lift, total = first_lift, 0.0
+    for enabled, cmd, index in steps:
+        s = dome.fixture.sample(points[index % len(points)])
+        out = filter_command(np.array(cmd), s, config, enabled=enabled, lift=lift)
+        assert out.retreat == (not enabled) and 0.0 <= out.lift <= distance
+        if enabled:
+            total = 0.0
+        else:
+            v = out.velocity
+            outward = v @ s.normal
+            assert outward >= 0.0 and np.linalg.norm(v) <= speed * (1 + 1e-12)
+            np.testing.assert_allclose(v, outward * s.normal, atol=1e-15)
+            total += outward * config.control_period
+            assert total <= distance * (1 + 1e-12) + 1e-18
+        lift = out.lift
+
+
 @pytest.mark.parametrize(
     "change",
     [
@@ -491,6 +559,13 @@ def test_a_corrupt_sample_holds(plane, change):
     out = filter_command(np.array([0.01, 0.0, 0.0]), s, CONFIG, last_force=8.0)
     assert out.hold and out.reason == "non_finite" and not out.velocity.any()
     assert out.force_setpoint == 8.0
+    # A retreat lifts along a usable normal and otherwise stands still, pressing nothing.
+    up = filter_command(np.array([0.01, 0.0, 0.0]), s, RETREAT, last_force=8.0)
+    assert up.hold and up.retreat and up.reason == "non_finite" and up.force_setpoint == 0.0
+    if "normal" in change:
+        assert not up.velocity.any() and up.lift == 0.0
+    else:
+        np.testing.assert_allclose(up.velocity, [0.0, 0.0, RETREAT.retreat_speed], atol=1e-15)
 
 
 @pytest.mark.parametrize("assist", [math.nan, math.inf])
@@ -565,6 +640,11 @@ def test_bad_bundles_and_configs_are_rejected(plane):
         {"escape_speed": 1.0},
         {"control_period": 0.0},
         {"default_speed": True},
+        {"on_hold": "fly"},
+        {"retreat_distance": -0.01},
+        {"retreat_speed": 0.0},
+        {"retreat_speed": 0.5},
+        {"retreat_distance": math.inf},
     ):
         with pytest.raises(ValueError):
             FixtureConfig(**bad)

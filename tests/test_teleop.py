@@ -86,6 +86,49 @@ def test_scripted_force_run_tracks_the_diffused_setpoint(tmp_path):
         assert (tmp_path / name).stat().st_size > 0
 
 
+def _released_deadman(tmp_path, on_hold, duration):
+    """bunny_force with the operator still: in contact by 0.8 s, the deadman released from 1.2 s
+    to 2.4 s (a retreat: 2 cm at 4 cm/s), then pressed again."""
+    teleop = _teleop()
+    data = f"""
+operator: {{twists: [{{t: 0.0, v: [0.0, 0.0, 0.0]}}]}}
+assist: [{{t: 0.0, assist: 0.0}}, {{t: 1.2, assist: 0.0, enable: false}},
+         {{t: 2.4, assist: 0.0, enable: true}}]
+fixture: {{on_hold: {on_hold}, retreat_distance: 0.02, retreat_speed: 0.04}}
+"""
+    scenario = teleop.load_teleop_scenario(CONFIGS / "bunny_force.yaml", data=data)
+    diagram, handles = teleop.build_teleop(scenario, asynchronous=False)
+    teleop.run(diagram, handles, duration, 0.0, report_dir=tmp_path, progress=print)
+    log = np.load(tmp_path / "log.npz")
+    t = log["time"]
+    at = int(np.searchsorted(t, 1.2))
+    lift = (log["tool_position"] - log["tool_position"][at]) @ log["surface_normal"][at]
+    return t, log, lift
+
+
+def test_a_released_deadman_holds_in_contact_by_default(tmp_path):
+    t, log, lift = _released_deadman(tmp_path, "hold", 2.0)
+    held = t > 1.25
+    assert log["hold"][held].all() and log["in_contact"][t > 0.8].all()
+    assert np.abs(log["normal_force"][held] - 5.0).max() < 0.5
+    assert np.abs(lift[held]).max() < 5e-4
+
+
+def test_a_released_deadman_retreats_when_the_scenario_says_so(tmp_path):
+    t, log, lift = _released_deadman(tmp_path, "retreat", 3.6)
+    assert log["in_contact"][(t > 0.8) & (t < 1.2)].all()
+    held = (t > 1.25) & (t < 2.4)
+    assert log["hold"][held].all() and (log["force_setpoint"][held] < 0).all()
+    # Lifted off along the normal by the retreat distance (less the tip's compression), in
+    # 0.5 s, and no further; no contact and no force once off.
+    off = (t > 1.8) & (t < 2.4)
+    assert not log["in_contact"][off].any() and not log["normal_force"][off].any()
+    assert 0.018 < lift[off].min() and lift[held].max() < 0.021
+    # Pressed again: it approaches and regains contact at the setpoint.
+    assert log["in_contact"][t > 3.3].all()
+    assert abs(log["normal_force"][-1] - 5.0) < 0.2
+
+
 def test_guidance_run_never_enters_the_obstacle(tmp_path):
     metrics, _ = _run("bunny_guidance.yaml", 6.5, tmp_path)
     print(json.dumps(metrics, indent=1))
