@@ -12,15 +12,26 @@ Elimination, not row overwriting: the unknowns are the non-Dirichlet domain poin
 A_UU u_U = b_U − A_UD g_D. Overwriting rows of L with identity rows does not impose a value in a
 heat step, where M is left untouched.
 
-Relative accuracy: all weights are non-negative, so A_UU is an M-matrix; its LU factors without
-pivoting keep that sign structure, and forward and back substitution then add only non-negative
-terms for non-negative data. Tiny values (a heat step decays like exp(−d/h)) therefore keep their
-relative accuracy down to the float64 underflow; :func:`heat_log_potential` continues beyond it.
+Backends: A_UU is symmetric positive definite (a Dirichlet point in every component for the
+steady problem, M > 0 for a heat step), so it is factored by CHOLMOD's supernodal Cholesky (from
+``cvxopt``, about 3–9× faster than SuperLU on these matrices) with SuperLU as the fallback where
+cvxopt is not installed or a matrix is not positive definite; ``TELEOP_VF_SOLVER=superlu`` (or the
+``backend`` argument) forces SuperLU. Problems of one cloud whose unknowns are the same points (the
+Laplace and heat fields and the target potential share them) share one fill-reducing ordering.
+
+Relative accuracy: all weights are non-negative, so A_UU is an M-matrix; its Cholesky factor, and
+its LU factors without pivoting, keep that sign structure (non-positive off-diagonals: each entry
+is a non-positive one minus non-negative products, exactly so in floating point), and forward and
+back substitution then add only non-negative terms for non-negative data. Tiny values (a heat step
+decays like exp(−d/h)) therefore keep their relative accuracy down to the float64 underflow;
+:func:`heat_log_potential` continues beyond it.
 """
 
 from __future__ import annotations
 
 import hashlib
+import os
+import threading
 import weakref
 from collections import OrderedDict
 from dataclasses import dataclass, field
@@ -34,6 +45,10 @@ from .operators import LaplaceBeltrami
 
 #: Values below this are recomputed by continuation (far above the float64 underflow, 2.2e-308).
 RELIABLE_FLOOR = 1e-200
+#: Environment variable naming the default backend of :func:`factor`.
+BACKEND_ENV = "TELEOP_VF_SOLVER"
+#: "auto": CHOLMOD where it is installed and the matrix is positive definite, else SuperLU.
+BACKENDS = ("auto", "cholmod", "superlu")
 
 
 class DiffusionError(ValueError):
@@ -82,7 +97,12 @@ class DiffusionSolver:
     coupling: sp.csr_matrix  # A_UD
     mass: np.ndarray  # M on U (for the heat step's right-hand side)
     unconstrained: np.ndarray  # (N,) bool
-    _lu: object = field(repr=False)
+    _lu: CholmodFactor | SuperLUFactor | None = field(repr=False)
+
+    @property
+    def backend(self) -> str | None:
+        """Who factored the matrix: "cholmod" or "superlu" (None: there are no unknowns)."""
+        return None if self._lu is None else self._lu.backend
 
     def solve(
         self,
@@ -121,19 +141,147 @@ class DiffusionSolver:
         return out[:, 0] if vector else out
 
 
-def factor(matrix: sp.spmatrix) -> object:
+class SuperLUFactor:
     """Sparse LU of a symmetric M-matrix: minimum-degree ordering on A + Aᵀ, symmetric mode and
     diagonal pivots (no row exchanges), which keeps the factors' sign structure."""
-    return splu(
-        sp.csc_matrix(matrix),
-        permc_spec="MMD_AT_PLUS_A",
-        diag_pivot_thresh=0.0,
-        options={"SymmetricMode": True},
-    )
+
+    backend = "superlu"
+
+    def __init__(self, matrix: sp.spmatrix) -> None:
+        self._lu = splu(
+            sp.csc_matrix(matrix),
+            permc_spec="MMD_AT_PLUS_A",
+            diag_pivot_thresh=0.0,
+            options={"SymmetricMode": True},
+        )
+
+    def solve(self, rhs: np.ndarray) -> np.ndarray:
+        """A⁻¹ rhs for rhs (n,) or (n, m)."""
+        return self._lu.solve(rhs)
 
 
-def build_solver(operator: LaplaceBeltrami, problem: DiffusionProblem) -> DiffusionSolver:
-    """Factor the problem's reduced matrix (see module docstring)."""
+class CholmodFactor:
+    """Supernodal Cholesky P A Pᵀ = L Lᵀ of a symmetric positive definite matrix by CHOLMOD (as
+    bundled by cvxopt), reading its lower triangle, with an AMD ordering shared by all matrices of
+    one sparsity pattern. Raises :class:`NotPositiveDefinite` if A is not positive definite."""
+
+    backend = "cholmod"
+
+    def __init__(self, matrix: sp.spmatrix) -> None:
+        cv = _cvxopt()
+        if cv is None:
+            raise ImportError("the CHOLMOD backend needs cvxopt (pip install cvxopt)")
+        self._cv = cv
+        lower = sp.tril(matrix, format="csc")
+        lower.sum_duplicates()
+        n = lower.shape[0]
+        cols = np.repeat(np.arange(n, dtype=np.int64), np.diff(lower.indptr))
+        a = cv.spmatrix(lower.data, lower.indices.astype(np.int64), cols, (n, n))
+        with _CHOLMOD_LOCK:  # cvxopt's options are module-wide
+            ordering = _ordering(lower, a, cv)
+            saved = dict(cv.cholmod.options)
+            cv.cholmod.options.clear()
+            # Only the given ordering (no second AMD run); supernodal L Lᵀ.
+            cv.cholmod.options.update({"nmethods": 1, "supernodal": 2, "postorder": True})
+            try:
+                self._factor = cv.cholmod.symbolic(a, p=ordering)
+            finally:
+                cv.cholmod.options.clear()
+                cv.cholmod.options.update(saved)
+        try:
+            cv.cholmod.numeric(a, self._factor)
+        except ArithmeticError as error:
+            raise NotPositiveDefinite(
+                f"matrix of order {n} is not positive definite (CHOLMOD stopped at column "
+                f"{error.args[0] if error.args else '?'})"
+            ) from None
+
+    def solve(self, rhs: np.ndarray) -> np.ndarray:
+        """A⁻¹ rhs for rhs (n,) or (n, m)."""
+        b = self._cv.matrix(np.asfortranarray(rhs.reshape(len(rhs), -1), dtype=np.float64))
+        self._cv.cholmod.solve(self._factor, b)
+        return np.asarray(b).reshape(rhs.shape)
+
+
+class NotPositiveDefinite(ArithmeticError):
+    """CHOLMOD found a matrix that is not positive definite."""
+
+
+_CHOLMOD_LOCK = threading.Lock()
+_ORDERINGS: OrderedDict[tuple, object] = OrderedDict()
+_ORDERINGS_CAPACITY = 8
+
+
+def _cvxopt():
+    """cvxopt's modules used here (a namespace), or None where cvxopt is not installed."""
+    try:
+        from cvxopt import amd, cholmod, matrix, spmatrix
+    except ImportError:
+        return None
+    return _CvxoptModules(amd, cholmod, matrix, spmatrix)
+
+
+@dataclass(frozen=True)
+class _CvxoptModules:
+    amd: object
+    cholmod: object
+    matrix: object
+    spmatrix: object
+
+
+def _ordering(lower: sp.csc_matrix, a: object, cv: _CvxoptModules) -> object:
+    """AMD ordering of the pattern of ``lower`` (its cvxopt twin ``a``), computed once per
+    pattern and kept for the last few patterns. Call with the CHOLMOD lock held."""
+    digest = hashlib.blake2b(digest_size=16)
+    digest.update(lower.indptr.tobytes())
+    digest.update(lower.indices.tobytes())
+    key = (lower.shape[0], lower.indptr.dtype.str, digest.hexdigest())
+    ordering = _ORDERINGS.get(key)
+    if ordering is None:
+        ordering = cv.amd.order(a, "L")
+        _ORDERINGS[key] = ordering
+        while len(_ORDERINGS) > _ORDERINGS_CAPACITY:
+            _ORDERINGS.popitem(last=False)
+    else:
+        _ORDERINGS.move_to_end(key)
+    return ordering
+
+
+def resolve_backend(backend: str | None = None) -> str:
+    """The backend to use: ``backend`` if given, else ``$TELEOP_VF_SOLVER``, else "auto"."""
+    choice = backend if backend is not None else os.environ.get(BACKEND_ENV) or "auto"
+    choice = choice.strip().lower()
+    if choice not in BACKENDS:
+        raise ValueError(f"unknown sparse backend '{choice}' (use one of {', '.join(BACKENDS)})")
+    return choice
+
+
+def cholmod_available() -> bool:
+    """Whether the CHOLMOD backend can be used (cvxopt is installed)."""
+    return _cvxopt() is not None
+
+
+def factor(matrix: sp.spmatrix, backend: str | None = None) -> CholmodFactor | SuperLUFactor:
+    """Factor a symmetric M-matrix (positive definite as the problems here pose it).
+
+    ``backend`` (see :func:`resolve_backend`): "cholmod" requires cvxopt and a positive definite
+    matrix; "superlu" always uses SuperLU; "auto" tries CHOLMOD and falls back to SuperLU."""
+    choice = resolve_backend(backend)
+    if choice == "superlu" or (choice == "auto" and not cholmod_available()):
+        return SuperLUFactor(matrix)
+    try:
+        return CholmodFactor(matrix)
+    except NotPositiveDefinite:
+        if choice == "cholmod":
+            raise
+        return SuperLUFactor(matrix)
+
+
+def build_solver(
+    operator: LaplaceBeltrami, problem: DiffusionProblem, backend: str | None = None
+) -> DiffusionSolver:
+    """Factor the problem's reduced matrix (see module docstring); ``backend`` as in
+    :func:`factor`."""
     domain, dirichlet = problem.domain, problem.dirichlet
     n = len(domain)
     dom_idx = np.flatnonzero(domain)
@@ -153,7 +301,7 @@ def build_solver(operator: LaplaceBeltrami, problem: DiffusionProblem) -> Diffus
     u_loc = np.flatnonzero(local_free)
     d_loc = np.flatnonzero(~local_free & ~unconstrained[dom_idx])
     a_uu = a[u_loc][:, u_loc]
-    lu = factor(a_uu) if len(u_loc) else None
+    lu = factor(a_uu, backend) if len(u_loc) else None
     return DiffusionSolver(
         problem=problem,
         unknown=dom_idx[u_loc],
@@ -169,12 +317,14 @@ class SolverCache:
     """Factorizations kept while the cloud (operator) and the boundary sets are unchanged.
 
     Keyed on the operator and a digest of the problem's masks and time; least recently used
-    entries are dropped beyond ``capacity``. ``hits`` and ``misses`` count lookups.
+    entries are dropped beyond ``capacity``. ``hits`` and ``misses`` count lookups. ``backend``
+    is passed to :func:`build_solver` (None: ``$TELEOP_VF_SOLVER``, else "auto").
     """
 
-    def __init__(self, capacity: int = 16) -> None:
+    def __init__(self, capacity: int = 16, backend: str | None = None) -> None:
         self._entries: OrderedDict[tuple, tuple[weakref.ref, DiffusionSolver]] = OrderedDict()
         self.capacity = capacity
+        self.backend = None if backend is None else resolve_backend(backend)
         self.hits = 0
         self.misses = 0
 
@@ -186,7 +336,7 @@ class SolverCache:
             self.hits += 1
             return entry[1]
         self.misses += 1
-        solver = build_solver(operator, problem)
+        solver = build_solver(operator, problem, self.backend)
         self._entries[key] = (weakref.ref(operator), solver)
         while len(self._entries) > self.capacity:
             self._entries.popitem(last=False)
@@ -234,7 +384,9 @@ def heat_log_response(
     with np.errstate(divide="ignore"):
         for c, col in enumerate(np.flatnonzero(live)):
             zero_data = dirichlet & (scaled[:, c] == 0)
-            log_u[:, col] = _continued_log(operator, domain, zero_data, u[:, c], time)
+            log_u[:, col] = _continued_log(
+                operator, domain, zero_data, u[:, c], time, cache.backend
+            )
             log_u[:, col] += np.log(scale[col])
     return log_u
 
@@ -245,6 +397,7 @@ def _continued_log(
     zero_data: np.ndarray,
     u: np.ndarray,
     time: float,
+    backend: str | None = None,
 ) -> np.ndarray:
     """log u of one heat response, continued where u is below the reliable floor (see
     :func:`heat_log_response`); ``zero_data`` are Dirichlet points held at 0."""
@@ -262,7 +415,7 @@ def _continued_log(
         data = np.zeros(len(u))
         data[layer] = np.exp(log_u[layer] - shift)
         sub = remaining | layer | (zero_data & near)
-        solver = build_solver(operator, DiffusionProblem(sub, sub & ~remaining, time))
+        solver = build_solver(operator, DiffusionProblem(sub, sub & ~remaining, time), backend)
         v = solver.solve(values=data)
         good = remaining & (v >= RELIABLE_FLOOR)
         if not good.any():

@@ -1,11 +1,13 @@
 """Steady Laplace and backward-Euler heat solves against exact solutions, and the solver's
 contracts (Dirichlet values held, maximum principle, factorization reuse, unconstrained
-components, continuation beyond the float64 underflow).
+components, continuation beyond the float64 underflow, the CHOLMOD and SuperLU backends).
 
 Tolerances are derived from the spacing h of the sampling; each constant C is stated.
 """
 
 from __future__ import annotations
+
+import sys
 
 import numpy as np
 import pytest
@@ -26,10 +28,14 @@ from hypothesis import strategies as st
 from scipy.special import k0
 
 from teleop_vf.diffusion import (
+    BACKEND_ENV,
     DiffusionError,
     DiffusionProblem,
+    NotPositiveDefinite,
     SolverCache,
     build_solver,
+    cholmod_available,
+    factor,
     heat_log_response,
 )
 from teleop_vf.surface import build_surface
@@ -324,6 +330,99 @@ def test_many_right_hand_sides_equal_single_solves(time):
         )
         assert single.shape == (n,)
         assert np.abs(together[:, j] - single).max() <= 1e-12 * np.abs(single).max()
+
+
+# ----------------------------------------------------------------------------------------------
+# Backends: CHOLMOD (cvxopt) by default, SuperLU as the fallback
+
+
+def _backend_problems(n, theta, h):
+    """A steady and a heat problem with the same unknowns (so they share one ordering), and a
+    heat and a steady problem on a sub-domain (zero Neumann at its border)."""
+    caps = (theta < 0.4) | (theta > 2.5)
+    cap_domain = theta < 2.0
+    return [
+        DiffusionProblem(everywhere(n), caps, None),
+        DiffusionProblem(everywhere(n), caps, 2.0 * h**2),
+        DiffusionProblem(cap_domain, cap_domain & (theta < 0.3), h**2),
+        DiffusionProblem(cap_domain, cap_domain & (theta < 0.3), None),
+    ]
+
+
+def test_cholmod_and_superlu_agree_on_the_same_systems():
+    """The default backend is CHOLMOD (cvxopt is a dependency), and it solves the same systems
+    as SuperLU to 1e-10 relative, one right-hand side or many, values, initial states and
+    sources alike."""
+    assert cholmod_available(), "cvxopt is a dependency: the CHOLMOD backend must be there"
+    cloud, surface = sphere_surface("random")
+    op = surface.operator
+    n = len(cloud)
+    theta = sphere_theta(cloud.points)
+    rng = np.random.default_rng(21)
+    values, initial, source = rng.normal(size=(3, n, 4))
+    for problem in _backend_problems(n, theta, cloud.h):
+        fast = build_solver(op, problem)
+        slow = build_solver(op, problem, backend="superlu")
+        assert (fast.backend, slow.backend) == ("cholmod", "superlu")
+        heat = problem.time is not None
+        for cols in (slice(0, 1), slice(0, 4)):
+            kwargs = {"values": values[:, cols], "source": source[:, cols]}
+            if heat:
+                kwargs["initial"] = initial[:, cols]
+            a, b = fast.solve(**kwargs), slow.solve(**kwargs)
+            assert np.abs(a - b).max() <= 1e-10 * np.abs(b).max(), (problem.time, cols)
+
+
+def test_superlu_is_used_when_forced_by_the_environment(monkeypatch):
+    cloud, surface = _max_principle_surface()
+    n = len(cloud)
+    problem = DiffusionProblem(everywhere(n), sphere_theta(cloud.points) < 0.5, cloud.h**2)
+    values = np.ones(n)
+    default = build_solver(surface.operator, problem)
+    monkeypatch.setenv(BACKEND_ENV, "superlu")
+    forced = build_solver(surface.operator, problem)
+    cached = SolverCache().get(surface.operator, problem)
+    assert forced.backend == cached.backend == "superlu"
+    a, b = default.solve(values=values), forced.solve(values=values)
+    assert np.abs(a - b).max() <= 1e-10 * np.abs(b).max()
+    # An explicit argument wins over the environment; a bad name is refused.
+    assert build_solver(surface.operator, problem, backend="auto").backend == default.backend
+    monkeypatch.setenv(BACKEND_ENV, "umfpack")
+    with pytest.raises(ValueError, match="umfpack"):
+        build_solver(surface.operator, problem)
+
+
+def test_superlu_is_the_fallback_without_cvxopt(monkeypatch):
+    """With cvxopt not importable (as where it is not installed), "auto" factors with SuperLU,
+    the whole heat response included, and "cholmod" says what is missing."""
+    for name in ("cvxopt", "cvxopt.cholmod", "cvxopt.amd"):
+        monkeypatch.setitem(sys.modules, name, None)  # `import cvxopt` now raises ImportError
+    assert not cholmod_available()
+    cloud, surface = cached("strip_1600x3", lambda: strip(1600, 3))
+    n = len(cloud)
+    source = cloud.points[:, 0] <= 0.0
+    t = surface.spacing**2
+    cache = SolverCache()
+    log_u = heat_log_response(
+        surface.operator, everywhere(n), source, source * 1.0, t, cache=cache
+    )[:, 0]
+    assert np.all(np.isfinite(log_u)) and log_u.min() < -1000.0
+    assert cache.get(surface.operator, DiffusionProblem(everywhere(n), source, t)).backend == (
+        "superlu"
+    )
+    with pytest.raises(ImportError, match="cvxopt"):
+        build_solver(surface.operator, DiffusionProblem(everywhere(n), source, t), "cholmod")
+
+
+def test_a_matrix_that_is_not_positive_definite_falls_back_to_superlu():
+    """Symmetric but indefinite: "auto" falls back to SuperLU, "cholmod" refuses."""
+    a = sp.csc_matrix(np.array([[1.0, 2.0, 0.0], [2.0, 1.0, 0.0], [0.0, 0.0, 3.0]]))
+    b = np.array([3.0, 3.0, 3.0])
+    lu = factor(a)
+    assert lu.backend == "superlu"
+    assert np.allclose(lu.solve(b), [1.0, 1.0, 1.0], rtol=1e-14, atol=0)
+    with pytest.raises(NotPositiveDefinite, match="not positive definite"):
+        factor(a, "cholmod")
 
 
 # ----------------------------------------------------------------------------------------------
