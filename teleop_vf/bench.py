@@ -14,6 +14,7 @@ Accuracy: the steady Dirichlet problem on the unit sphere, u = 1 on the cap θ �
 
 from __future__ import annotations
 
+import importlib.metadata
 import os
 import platform
 import resource
@@ -33,7 +34,7 @@ from .cloud import (
     clean,
 )
 from .data import bunny_cloud, load_bunny_mesh
-from .diffusion import SolverCache
+from .diffusion import SolverCache, cholmod_available, resolve_backend
 from .fields import behaviour_field, guidance_field
 from .query import FieldQuery
 from .regions import SphereSelector, segment
@@ -78,6 +79,7 @@ class Machine:
     scipy: str
     system: str
     load: tuple[float, float]
+    solver: str = ""
 
 
 @dataclass(frozen=True)
@@ -159,6 +161,7 @@ def _machine_lines(report: BenchReport) -> list[str]:
         f"- command: `{report.command}`",
         f"- machine: {m.cores} cores, {m.cpu}; {m.system}",
         f"- Python {m.python}, numpy {m.numpy}, scipy {m.scipy}",
+        f"- our sparse factorization: {m.solver}",
         f"- load average (1 min) before / after: {m.load[0]:.2f} / {m.load[1]:.2f}",
         f"- median of {report.repeats} interleaved runs per size (ours, reference, …), "
         f"`time.perf_counter`, bunny resampled with seed {report.seed}; one untimed warm-up run "
@@ -242,6 +245,13 @@ def _load() -> float:
         return float("nan")
 
 
+def _solver() -> str:
+    """Which backend our fields' factorizations use (see :mod:`teleop_vf.diffusion`)."""
+    if resolve_backend() != "superlu" and cholmod_available():
+        return f"CHOLMOD supernodal Cholesky (cvxopt {importlib.metadata.version('cvxopt')})"
+    return f"SuperLU (scipy {scipy.__version__})"
+
+
 def _machine(load_before: float) -> Machine:
     return Machine(
         cores=_cores(),
@@ -251,6 +261,7 @@ def _machine(load_before: float) -> Machine:
         scipy=scipy.__version__,
         system=f"{platform.system()} {platform.release()}",
         load=(load_before, _load()),
+        solver=_solver(),
     )
 
 
