@@ -16,8 +16,8 @@ Backends: A_UU is symmetric positive definite (a Dirichlet point in every compon
 steady problem, M > 0 for a heat step), so it is factored by CHOLMOD's supernodal Cholesky (from
 ``cvxopt``, about 3–9× faster than SuperLU on these matrices) with SuperLU as the fallback where
 cvxopt is not installed or a matrix is not positive definite; ``TELEOP_VF_SOLVER=superlu`` (or the
-``backend`` argument) forces SuperLU. Problems of one cloud whose unknowns are the same points (the
-Laplace and heat fields and the target potential share them) share one fill-reducing ordering.
+``backend`` argument) forces SuperLU. Problems of one :class:`SolverCache` whose unknowns are the
+same points (the Laplace and heat fields and the target potential) share one ordering.
 
 Relative accuracy: all weights are non-negative, so A_UU is an M-matrix; its Cholesky factor, and
 its LU factors without pivoting, keep that sign structure (non-positive off-diagonals: each entry
@@ -34,6 +34,7 @@ import os
 import threading
 import weakref
 from collections import OrderedDict
+from collections.abc import Callable
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -162,12 +163,13 @@ class SuperLUFactor:
 
 class CholmodFactor:
     """Supernodal Cholesky P A Pᵀ = L Lᵀ of a symmetric positive definite matrix by CHOLMOD (as
-    bundled by cvxopt), reading its lower triangle, with an AMD ordering shared by all matrices of
-    one sparsity pattern. Raises :class:`NotPositiveDefinite` if A is not positive definite."""
+    bundled by cvxopt), reading its lower triangle, with an AMD ordering P taken from
+    ``orderings`` when one is kept there for the same sparsity pattern (else computed, and kept).
+    Raises :class:`NotPositiveDefinite` if A is not positive definite."""
 
     backend = "cholmod"
 
-    def __init__(self, matrix: sp.spmatrix) -> None:
+    def __init__(self, matrix: sp.spmatrix, orderings: Orderings | None = None) -> None:
         cv = _cvxopt()
         if cv is None:
             raise ImportError("the CHOLMOD backend needs cvxopt (pip install cvxopt)")
@@ -177,8 +179,9 @@ class CholmodFactor:
         n = lower.shape[0]
         cols = np.repeat(np.arange(n, dtype=np.int64), np.diff(lower.indptr))
         a = cv.spmatrix(lower.data, lower.indices.astype(np.int64), cols, (n, n))
+        orderings = orderings if orderings is not None else Orderings(capacity=0)
+        ordering = orderings.get(lower, lambda: cv.amd.order(a, "L"))
         with _CHOLMOD_LOCK:  # cvxopt's options are module-wide
-            ordering = _ordering(lower, a, cv)
             saved = dict(cv.cholmod.options)
             cv.cholmod.options.clear()
             # Only the given ordering (no second AMD run); supernodal L Lᵀ.
@@ -208,8 +211,38 @@ class NotPositiveDefinite(ArithmeticError):
 
 
 _CHOLMOD_LOCK = threading.Lock()
-_ORDERINGS: OrderedDict[tuple, object] = OrderedDict()
-_ORDERINGS_CAPACITY = 8
+
+
+class Orderings:
+    """Fill-reducing orderings by sparsity pattern, the ``capacity`` most recent ones: matrices
+    with the same pattern (the Laplace and heat systems on the same unknowns) share one."""
+
+    def __init__(self, capacity: int = 4) -> None:
+        self.capacity = capacity
+        self._entries: OrderedDict[tuple, object] = OrderedDict()
+        self._lock = threading.Lock()
+
+    def get(self, pattern: sp.csc_matrix, compute: Callable[[], object]) -> object:
+        """The ordering kept for ``pattern``'s sparsity pattern, else ``compute()`` (kept)."""
+        if self.capacity <= 0:
+            return compute()
+        digest = hashlib.blake2b(digest_size=16)
+        digest.update(np.ascontiguousarray(pattern.indptr, dtype=np.int64).tobytes())
+        digest.update(np.ascontiguousarray(pattern.indices, dtype=np.int64).tobytes())
+        key = (pattern.shape, digest.hexdigest())
+        with self._lock:
+            if key in self._entries:
+                self._entries.move_to_end(key)
+                return self._entries[key]
+        ordering = compute()
+        with self._lock:
+            self._entries[key] = ordering
+            while len(self._entries) > self.capacity:
+                self._entries.popitem(last=False)
+        return ordering
+
+    def __len__(self) -> int:
+        return len(self._entries)
 
 
 def _cvxopt():
@@ -229,24 +262,6 @@ class _CvxoptModules:
     spmatrix: object
 
 
-def _ordering(lower: sp.csc_matrix, a: object, cv: _CvxoptModules) -> object:
-    """AMD ordering of the pattern of ``lower`` (its cvxopt twin ``a``), computed once per
-    pattern and kept for the last few patterns. Call with the CHOLMOD lock held."""
-    digest = hashlib.blake2b(digest_size=16)
-    digest.update(lower.indptr.tobytes())
-    digest.update(lower.indices.tobytes())
-    key = (lower.shape[0], lower.indptr.dtype.str, digest.hexdigest())
-    ordering = _ORDERINGS.get(key)
-    if ordering is None:
-        ordering = cv.amd.order(a, "L")
-        _ORDERINGS[key] = ordering
-        while len(_ORDERINGS) > _ORDERINGS_CAPACITY:
-            _ORDERINGS.popitem(last=False)
-    else:
-        _ORDERINGS.move_to_end(key)
-    return ordering
-
-
 def resolve_backend(backend: str | None = None) -> str:
     """The backend to use: ``backend`` if given, else ``$TELEOP_VF_SOLVER``, else "auto"."""
     choice = backend if backend is not None else os.environ.get(BACKEND_ENV) or "auto"
@@ -261,16 +276,19 @@ def cholmod_available() -> bool:
     return _cvxopt() is not None
 
 
-def factor(matrix: sp.spmatrix, backend: str | None = None) -> CholmodFactor | SuperLUFactor:
+def factor(
+    matrix: sp.spmatrix, backend: str | None = None, orderings: Orderings | None = None
+) -> CholmodFactor | SuperLUFactor:
     """Factor a symmetric M-matrix (positive definite as the problems here pose it).
 
     ``backend`` (see :func:`resolve_backend`): "cholmod" requires cvxopt and a positive definite
-    matrix; "superlu" always uses SuperLU; "auto" tries CHOLMOD and falls back to SuperLU."""
+    matrix; "superlu" always uses SuperLU; "auto" tries CHOLMOD and falls back to SuperLU.
+    ``orderings``: where CHOLMOD finds and keeps orderings by sparsity pattern."""
     choice = resolve_backend(backend)
     if choice == "superlu" or (choice == "auto" and not cholmod_available()):
         return SuperLUFactor(matrix)
     try:
-        return CholmodFactor(matrix)
+        return CholmodFactor(matrix, orderings)
     except NotPositiveDefinite:
         if choice == "cholmod":
             raise
@@ -278,10 +296,13 @@ def factor(matrix: sp.spmatrix, backend: str | None = None) -> CholmodFactor | S
 
 
 def build_solver(
-    operator: LaplaceBeltrami, problem: DiffusionProblem, backend: str | None = None
+    operator: LaplaceBeltrami,
+    problem: DiffusionProblem,
+    backend: str | None = None,
+    orderings: Orderings | None = None,
 ) -> DiffusionSolver:
-    """Factor the problem's reduced matrix (see module docstring); ``backend`` as in
-    :func:`factor`."""
+    """Factor the problem's reduced matrix (see module docstring); ``backend`` and ``orderings``
+    as in :func:`factor`."""
     domain, dirichlet = problem.domain, problem.dirichlet
     n = len(domain)
     dom_idx = np.flatnonzero(domain)
@@ -301,7 +322,7 @@ def build_solver(
     u_loc = np.flatnonzero(local_free)
     d_loc = np.flatnonzero(~local_free & ~unconstrained[dom_idx])
     a_uu = a[u_loc][:, u_loc]
-    lu = factor(a_uu, backend) if len(u_loc) else None
+    lu = factor(a_uu, backend, orderings) if len(u_loc) else None
     return DiffusionSolver(
         problem=problem,
         unknown=dom_idx[u_loc],
@@ -318,13 +339,16 @@ class SolverCache:
 
     Keyed on the operator and a digest of the problem's masks and time; least recently used
     entries are dropped beyond ``capacity``. ``hits`` and ``misses`` count lookups. ``backend``
-    is passed to :func:`build_solver` (None: ``$TELEOP_VF_SOLVER``, else "auto").
+    is passed to :func:`build_solver` (None: ``$TELEOP_VF_SOLVER``, else "auto"); the cache also
+    keeps the orderings of the last few sparsity patterns, which problems with the same unknowns
+    share (a Laplace and a heat field with the same Dirichlet set, the target potential).
     """
 
     def __init__(self, capacity: int = 16, backend: str | None = None) -> None:
         self._entries: OrderedDict[tuple, tuple[weakref.ref, DiffusionSolver]] = OrderedDict()
         self.capacity = capacity
         self.backend = None if backend is None else resolve_backend(backend)
+        self.orderings = Orderings()
         self.hits = 0
         self.misses = 0
 
@@ -336,7 +360,7 @@ class SolverCache:
             self.hits += 1
             return entry[1]
         self.misses += 1
-        solver = build_solver(operator, problem, self.backend)
+        solver = build_solver(operator, problem, self.backend, self.orderings)
         self._entries[key] = (weakref.ref(operator), solver)
         while len(self._entries) > self.capacity:
             self._entries.popitem(last=False)

@@ -352,7 +352,7 @@ def _backend_problems(n, theta, h):
 def test_cholmod_and_superlu_agree_on_the_same_systems():
     """The default backend is CHOLMOD (cvxopt is a dependency), and it solves the same systems
     as SuperLU to 1e-10 relative, one right-hand side or many, values, initial states and
-    sources alike."""
+    sources alike, also when two systems share an ordering."""
     assert cholmod_available(), "cvxopt is a dependency: the CHOLMOD backend must be there"
     cloud, surface = sphere_surface("random")
     op = surface.operator
@@ -360,8 +360,9 @@ def test_cholmod_and_superlu_agree_on_the_same_systems():
     theta = sphere_theta(cloud.points)
     rng = np.random.default_rng(21)
     values, initial, source = rng.normal(size=(3, n, 4))
+    cache = SolverCache()
     for problem in _backend_problems(n, theta, cloud.h):
-        fast = build_solver(op, problem)
+        fast = cache.get(op, problem)
         slow = build_solver(op, problem, backend="superlu")
         assert (fast.backend, slow.backend) == ("cholmod", "superlu")
         heat = problem.time is not None
@@ -371,6 +372,8 @@ def test_cholmod_and_superlu_agree_on_the_same_systems():
                 kwargs["initial"] = initial[:, cols]
             a, b = fast.solve(**kwargs), slow.solve(**kwargs)
             assert np.abs(a - b).max() <= 1e-10 * np.abs(b).max(), (problem.time, cols)
+    # Two pairs of problems, each pair with the same unknowns: one ordering per pair.
+    assert len(cache.orderings) == 2
 
 
 def test_superlu_is_used_when_forced_by_the_environment(monkeypatch):
