@@ -36,17 +36,44 @@ class LabelSelector:
         return np.asarray(cloud.labels) == self.label
 
 
+#: Colour spaces of :class:`ColorSelector`.
+COLOR_SPACES = ("rgb", "chroma")
+#: Points darker than this (r + g + b, 0–765) have no reliable chromaticity: never selected.
+CHROMA_MIN_SUM = 30.0
+
+
+def chromaticity(colors: np.ndarray) -> np.ndarray:
+    """(N, 3) rgb chromaticity (r, g, b) / (r + g + b) of (N, 3) colours; zero for black."""
+    c = np.asarray(colors, dtype=np.float64)
+    total = c.sum(axis=-1, keepdims=True)
+    return np.divide(c, total, out=np.zeros_like(c), where=total > 0)
+
+
 @dataclass(frozen=True)
 class ColorSelector:
-    """Points whose RGB colour (0–255) is within Euclidean distance ``tol`` of ``color``."""
+    """Points whose RGB colour (0–255) is within Euclidean distance ``tol`` of ``color``.
+
+    With ``space="chroma"`` the distance is between chromaticities (r, g, b) / (r + g + b), so
+    ``tol`` is in 0–1 (0.2 separates well-saturated colours): a rendered or photographed colour
+    keeps its chromaticity under white light of any brightness, where its RGB value follows the
+    shading. Points darker than :data:`CHROMA_MIN_SUM` are then never selected.
+    """
 
     color: tuple[float, float, float]
     tol: float = 30.0
+    space: str = "rgb"
 
     def mask(self, cloud: PointCloud) -> np.ndarray:
         if cloud.colors is None:
             raise RegionError(f"select by colour {list(self.color)}: the cloud has no colours")
-        d = np.asarray(cloud.colors, dtype=np.float64) - np.asarray(self.color, dtype=np.float64)
+        colors = np.asarray(cloud.colors, dtype=np.float64)
+        if self.space == "chroma":
+            d = chromaticity(colors) - chromaticity(np.asarray(self.color, dtype=np.float64))
+            bright = colors.sum(axis=1) >= CHROMA_MIN_SUM
+            return bright & (np.einsum("nc,nc->n", d, d) <= self.tol**2)
+        if self.space != "rgb":
+            raise RegionError(f"select by colour: unknown space {self.space!r} (use rgb or chroma)")
+        d = colors - np.asarray(self.color, dtype=np.float64)
         return np.einsum("nc,nc->n", d, d) <= self.tol**2
 
 

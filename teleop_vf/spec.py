@@ -16,6 +16,7 @@ from typing import Any
 import yaml
 
 from .regions import (
+    COLOR_SPACES,
     BoxSelector,
     ColorSelector,
     IndexSelector,
@@ -35,12 +36,14 @@ class SpecError(ValueError):
 @dataclass(frozen=True)
 class RegionSpec:
     """One region: its name, how its points are selected, and its behaviour (a value for
-    laplace/heat fields, a role for guidance)."""
+    laplace/heat fields, a role for guidance), and optionally the colour (RGB 0–255) it is
+    painted with on a simulated object."""
 
     name: str
     select: Selector
     value: float | None = None
     role: str | None = None
+    color: tuple[float, float, float] | None = None
 
 
 @dataclass(frozen=True)
@@ -94,7 +97,7 @@ def _vector(x: Any, n: int, where: str) -> tuple[float, ...]:
 def _selector(sel: Any, where: str) -> Selector:
     if not isinstance(sel, Mapping) or not sel:
         raise SpecError(f"{where}.select must be a mapping such as {{label: 1}}")
-    keys = set(sel) - {"tol"}
+    keys = set(sel) - {"tol", "space"}
     if len(keys) != 1:
         raise SpecError(
             f"{where}.select needs exactly one of label, color, sphere, box, indices; got "
@@ -107,8 +110,12 @@ def _selector(sel: Any, where: str) -> Selector:
             raise SpecError(f"{where}.select.label must be an integer, got {arg!r}")
         return LabelSelector(int(arg))
     if kind == "color":
-        tol = _number(sel.get("tol", 30.0), f"{where}.select.tol", positive=True)
-        return ColorSelector(_vector(arg, 3, f"{where}.select.color"), tol)  # type: ignore[arg-type]
+        space = sel.get("space", "rgb")
+        if space not in COLOR_SPACES:
+            raise SpecError(f"{where}.select.space must be rgb or chroma, got {space!r}")
+        default_tol = 30.0 if space == "rgb" else 0.2
+        tol = _number(sel.get("tol", default_tol), f"{where}.select.tol", positive=True)
+        return ColorSelector(_vector(arg, 3, f"{where}.select.color"), tol, space)  # type: ignore[arg-type]
     if kind == "sphere":
         if not isinstance(arg, Mapping):
             raise SpecError(f"{where}.select.sphere must be {{center: [x, y, z], radius: r}}")
@@ -163,21 +170,25 @@ def parse_spec(data: Any) -> FieldSpec:
         if not isinstance(name, str) or not name:
             raise SpecError(f"{where}.name must be a non-empty string")
         where = f"region '{name}'"
-        extra = set(r) - {"name", "select", "value", "role"}
+        extra = set(r) - {"name", "select", "value", "role", "color"}
         if extra:
             raise SpecError(f"{where}: unknown key(s) {', '.join(sorted(map(str, extra)))}")
         sel = _selector(r.get("select"), where)
+        color = None if r.get("color") is None else _vector(r["color"], 3, f"{where}.color")
+        if color is not None and not all(0 <= c <= 255 for c in color):
+            raise SpecError(f"{where}.color must be RGB in 0–255, got {r['color']!r}")
         if kind == "distance":
-            regions.append(RegionSpec(name, sel))
+            regions.append(RegionSpec(name, sel, color=color))  # type: ignore[arg-type]
         elif kind == "guidance":
             role = r.get("role")
             if role not in ROLES:
                 raise SpecError(f"{where}: guidance needs role obstacle or target, got {role!r}")
-            regions.append(RegionSpec(name, sel, role=role))
+            regions.append(RegionSpec(name, sel, role=role, color=color))  # type: ignore[arg-type]
         else:
             if "value" not in r:
                 raise SpecError(f"{where}: a {kind} field needs a value per region")
-            regions.append(RegionSpec(name, sel, value=_number(r["value"], f"{where}.value")))
+            value = _number(r["value"], f"{where}.value")
+            regions.append(RegionSpec(name, sel, value=value, color=color))  # type: ignore[arg-type]
     names = [r.name for r in regions]
     if len(set(names)) != len(names):
         raise SpecError("region names must be unique")

@@ -605,3 +605,56 @@ def test_long_edges_are_cut_even_when_knn_links_the_pieces():
     count, labels = connected_components(neighbors, len(points))
     assert count == 2
     assert (labels[-12:] == 1).all() and (labels[:-12] == 0).all()
+
+
+# ---------------------------------------------------------------------------------------------
+# Selecting points by colour: RGB distance, or chromaticity, which shading leaves unchanged
+
+
+def _shaded(rgb, brightness: np.ndarray) -> np.ndarray:
+    return np.clip(np.outer(brightness, rgb), 0, 255).round().astype(np.uint8)
+
+
+def test_chroma_colour_selection_ignores_shading_where_rgb_distance_does_not():
+    from teleop_vf.regions import CHROMA_MIN_SUM, ColorSelector, chromaticity
+
+    brightness = np.linspace(0.2, 1.0, 9)
+    red, beige = (220, 40, 40), (217, 199, 168)
+    colors = np.concatenate([_shaded(red, brightness), _shaded(beige, brightness), [[0, 0, 0]]])
+    cloud = PointCloud(RNG.normal(size=(len(colors), 3)), colors)
+    by_chroma = ColorSelector((220.0, 40.0, 40.0), 0.2, "chroma").mask(cloud)
+    np.testing.assert_array_equal(by_chroma, [True] * 9 + [False] * 10)
+    by_rgb = ColorSelector((220.0, 40.0, 40.0), 60.0).mask(cloud)
+    assert by_rgb[:9].sum() < 4  # the darker reds are far in RGB
+    np.testing.assert_allclose(
+        chromaticity(colors[:9]), np.tile([0.733, 0.133, 0.133], (9, 1)), atol=0.01
+    )
+    np.testing.assert_array_equal(chromaticity(np.zeros((2, 3))), np.zeros((2, 3)))
+    # Too dark to tell: never selected, whatever its chromaticity.
+    dim = PointCloud(np.zeros((1, 3)), np.array([[int(CHROMA_MIN_SUM) - 10, 3, 3]], np.uint8))
+    assert not ColorSelector((220.0, 40.0, 40.0), 0.5, "chroma").mask(dim).any()
+    with pytest.raises(ValueError, match="unknown space"):
+        ColorSelector((1.0, 2.0, 3.0), 0.1, "hsv").mask(cloud)
+
+
+def test_spec_reads_the_colour_space_and_a_regions_paint_colour():
+    from teleop_vf.regions import ColorSelector, SphereSelector
+    from teleop_vf.spec import SpecError, parse_spec
+
+    def spec(select, **region):
+        return {"regions": [{"name": "a", "select": select, "value": 1.0, **region}]}
+
+    (region,) = parse_spec(spec({"color": [220, 40, 40], "space": "chroma"})).regions
+    assert region.select == ColorSelector((220.0, 40.0, 40.0), 0.2, "chroma")
+    (region,) = parse_spec(spec({"color": [220, 40, 40], "space": "rgb", "tol": 9})).regions
+    assert region.select == ColorSelector((220.0, 40.0, 40.0), 9.0) and region.color is None
+    ball = {"sphere": {"center": [0, 0, 0], "radius": 0.1}}
+    (region,) = parse_spec(spec(ball, color=[30, 190, 50])).regions
+    assert region.select == SphereSelector((0.0, 0.0, 0.0), 0.1)
+    assert region.color == (30.0, 190.0, 50.0)
+    with pytest.raises(SpecError, match="space must be rgb or chroma"):
+        parse_spec(spec({"color": [1, 2, 3], "space": "hue"}))
+    with pytest.raises(SpecError, match="color must be RGB in 0–255"):
+        parse_spec(spec(ball, color=[300, 0, 0]))
+    with pytest.raises(SpecError, match="color"):
+        parse_spec(spec(ball, color="red"))
