@@ -6,6 +6,8 @@ works before or after ``Finalize()``, but before any context exists):
 - :func:`bunny_obj_path` converts the Stanford bunny scan (PLY) into a cached OBJ, the format
   Drake loads, scaled, z-up and standing on z = 0;
 - :func:`add_bunny` adds it welded to the world as a rigid-hydroelastic mesh;
+- :func:`paint_bunny` splits its visual into one coloured mesh per annotated region, so that the
+  camera and Meshcat see the regions (the collision mesh stays one);
 - :func:`add_iiwa_with_tool` parses ``models/`` (package ``teleop_vf_models``) and welds the arm
   to the world and the tool to its flange;
 - :func:`filter_arm_bunny_collisions` lets only the tool touch the bunny;
@@ -19,14 +21,18 @@ back to point contact with the mesh's convex hull (a phantom surface), hence the
 from __future__ import annotations
 
 import os
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
+from pydrake.common import MemoryFile
 from pydrake.geometry import (
     AddContactMaterial,
     AddRigidHydroelasticProperties,
     CollisionFilterDeclaration,
     GeometrySet,
+    InMemoryMesh,
     Mesh,
     ProximityProperties,
     SceneGraph,
@@ -43,6 +49,7 @@ from pydrake.multibody.tree import (
 )
 
 __all__ = [
+    "BUNNY_COLOR",
     "BUNNY_SCALE",
     "IIWA_KD",
     "IIWA_KP",
@@ -52,6 +59,7 @@ __all__ = [
     "TOOL_TIP_RADIUS",
     "TOOL_URL",
     "X_7_TOOL",
+    "BunnyVisual",
     "add_bunny",
     "add_iiwa_with_tool",
     "bunny_mesh",
@@ -60,6 +68,7 @@ __all__ = [
     "filter_arm_bunny_collisions",
     "iiwa_body_indices",
     "models_package_map_path",
+    "paint_bunny",
     "set_iiwa_pd_gains",
 ]
 
@@ -75,6 +84,8 @@ TOOL_TIP_RADIUS = 0.01
 
 # The scan is 0.153 m tall once z-up; 1.8 makes a 0.276 m table-top bunny.
 BUNNY_SCALE = 1.8
+# The bunny's own diffuse colour (RGBA): the free region's when it is painted.
+BUNNY_COLOR = (0.85, 0.78, 0.66, 1.0)
 # Bump when the conversion changes, so that stale cached OBJ files are not reused.
 _BUNNY_OBJ_VERSION = 2
 
@@ -163,6 +174,100 @@ def bunny_obj_path(scale: float, cache_dir: Path | None = None) -> Path:
     return path
 
 
+@dataclass(frozen=True)
+class BunnyVisual:
+    """One visual part of the bunny: a triangle mesh in the bunny's frame B and its colour."""
+
+    name: str
+    points: np.ndarray  # (V, 3) m
+    normals: np.ndarray  # (V, 3) unit
+    faces: np.ndarray  # (F, 3), counter-clockwise seen from outside
+    rgba: tuple[float, float, float, float]
+
+    def obj_text(self) -> str:
+        """The part as OBJ text with vertex normals (what Drake's VTK renderer needs)."""
+        lines = [
+            f"# {self.name}: part of the Stanford bunny's visual, by teleop_vf",
+            *(f"v {x:.7f} {y:.7f} {z:.7f}" for x, y, z in self.points),
+            *(f"vn {x:.6f} {y:.6f} {z:.6f}" for x, y, z in self.normals),
+            *(f"f {a}//{a} {b}//{b} {c}//{c}" for a, b, c in self.faces + 1),
+        ]
+        return "\n".join(lines) + "\n"
+
+    def mesh(self) -> Mesh:
+        """An in-memory Drake mesh of the part."""
+        return Mesh(InMemoryMesh(mesh_file=MemoryFile(self.obj_text(), ".obj", self.name)))
+
+
+def _subdivide(
+    points: np.ndarray, normals: np.ndarray, faces: np.ndarray, split: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Split the ``split`` faces 1 → 4 at their edge midpoints (shared midpoints made once;
+    normals interpolated), keeping the winding."""
+    chosen = faces[split]
+    edges = np.concatenate([chosen[:, [0, 1]], chosen[:, [1, 2]], chosen[:, [2, 0]]])
+    unique, inverse = np.unique(np.sort(edges, axis=1), axis=0, return_inverse=True)
+    mid = len(points) + inverse.reshape(3, -1).T  # (S, 3): midpoints of ab, bc, ca
+    n_mid = normals[unique[:, 0]] + normals[unique[:, 1]]
+    n_mid /= np.maximum(np.linalg.norm(n_mid, axis=1, keepdims=True), 1e-12)
+    points = np.concatenate([points, 0.5 * (points[unique[:, 0]] + points[unique[:, 1]])])
+    normals = np.concatenate([normals, n_mid])
+    a, b, c = chosen.T
+    ab, bc, ca = mid.T
+    children = np.concatenate(
+        [np.column_stack(t) for t in ((a, ab, ca), (ab, b, bc), (ca, bc, c), (ab, bc, ca))]
+    )
+    return points, normals, np.concatenate([faces[~split], children])
+
+
+def paint_bunny(
+    scale: float,
+    X_WB: RigidTransform,
+    regions: Sequence[tuple[str, Callable[[np.ndarray], np.ndarray], Sequence[float]]],
+    *,
+    base_color: Sequence[float] = BUNNY_COLOR,
+    levels: int = 3,
+) -> list[BunnyVisual]:
+    """The bunny's visual split by region: the unpainted rest in ``base_color``, then one part
+    per region that claims faces, in its RGBA colour (values 0–1).
+
+    ``regions`` are (name, inside, rgba) with ``inside`` mapping (M, 3) world points to an (M,)
+    bool mask; a face belongs to the first region holding its centroid. Faces whose corners
+    lie in different regions are split ``levels`` times first (1 → 4 at the edge midpoints), so
+    the paint follows a region's border to an eighth of the mesh's edge length at the default.
+    """
+    points, faces = bunny_mesh(float(scale))
+    normals = _vertex_normals(points, faces)
+    R, t = X_WB.rotation().matrix(), X_WB.translation()
+
+    def region_of(p_B: np.ndarray) -> np.ndarray:
+        p_W = p_B @ R.T + t
+        out = np.zeros(len(p_B), dtype=np.int64)
+        for r, (_, inside, _) in reversed(list(enumerate(regions, start=1))):
+            out[np.asarray(inside(p_W), dtype=bool)] = r
+        return out
+
+    for _ in range(levels if regions else 0):
+        corner = region_of(points)[faces]
+        split = (corner != corner[:, :1]).any(axis=1)
+        if not split.any():
+            break
+        points, normals, faces = _subdivide(points, normals, faces, split)
+    face_region = region_of(points[faces].mean(axis=1))
+    parts = []
+    colors = [tuple(base_color), *(tuple(rgba) for _, _, rgba in regions)]
+    names = ["bunny_visual", *(f"bunny_visual_{name}" for name, _, _ in regions)]
+    for r, (name, rgba) in enumerate(zip(names, colors)):
+        chosen = faces[face_region == r]
+        if not len(chosen):
+            continue
+        used, local = np.unique(chosen, return_inverse=True)
+        parts.append(
+            BunnyVisual(name, points[used], normals[used], local.reshape(-1, 3), rgba)  # type: ignore[arg-type]
+        )
+    return parts
+
+
 def add_bunny(
     plant: MultibodyPlant,
     obj_path: Path | str,
@@ -172,12 +277,16 @@ def add_bunny(
     friction: float = 0.4,
     hunt_crossley_dissipation: float = 5.0,
     resolution_hint: float = 0.01,
-    color: tuple[float, float, float, float] = (0.85, 0.78, 0.66, 1.0),
+    color: tuple[float, float, float, float] = BUNNY_COLOR,
+    visuals: Sequence[BunnyVisual] = (),
 ) -> tuple[ModelInstanceIndex, BodyIndex]:
     """Add the OBJ at ``obj_path`` welded to the world at ``X_WB`` as a rigid-hydroelastic mesh.
 
-    The visual is the same mesh. Returns the new model instance and the bunny's body. The
-    resolution hint is recorded but Drake uses a rigid mesh's own triangles as they are.
+    The visual is the same mesh in ``color``, or the given ``visuals`` (e.g. from
+    :func:`paint_bunny`), each a geometry of its own with illustration and perception roles, so
+    the camera and Meshcat both see the colours. Returns the new model instance and the
+    bunny's body. The resolution hint is recorded but Drake uses a rigid mesh's own triangles
+    as they are.
     """
     instance = plant.AddModelInstance(name)
     body = plant.AddRigidBody(name, instance, SpatialInertia.SolidSphereWithMass(1.0, 0.1))
@@ -191,7 +300,14 @@ def add_bunny(
         properties=properties,
     )
     plant.RegisterCollisionGeometry(body, RigidTransform(), mesh, f"{name}_collision", properties)
-    plant.RegisterVisualGeometry(body, RigidTransform(), mesh, f"{name}_visual", np.array(color))
+    if not visuals:
+        plant.RegisterVisualGeometry(
+            body, RigidTransform(), mesh, f"{name}_visual", np.array(color)
+        )
+    for part in visuals:
+        plant.RegisterVisualGeometry(
+            body, RigidTransform(), part.mesh(), part.name, np.array(part.rgba)
+        )
     return instance, body.index()
 
 

@@ -27,6 +27,7 @@ from pydrake.systems.framework import Diagram, DiagramBuilder
 
 from teleop_vf.diagrams import models
 from teleop_vf.diagrams.models import (
+    BUNNY_COLOR,
     BUNNY_SCALE,
     TOOL_TIP_RADIUS,
     add_bunny,
@@ -34,6 +35,7 @@ from teleop_vf.diagrams.models import (
     bunny_mesh,
     bunny_obj_path,
     filter_arm_bunny_collisions,
+    paint_bunny,
     set_iiwa_pd_gains,
 )
 
@@ -343,3 +345,112 @@ def test_a_depth_camera_sees_the_bunny_where_the_model_puts_it(cache):
     centre = depth[24, 32, 0]
     assert abs(centre - (height - p_W[2])) < 0.005
     assert not np.isfinite(depth[0, 0, 0]) or depth[0, 0, 0] > height - 0.05  # table level: nothing
+
+
+def _area(points: np.ndarray, faces: np.ndarray) -> float:
+    a, b, c = (points[faces[:, i]] for i in range(3))
+    return 0.5 * float(np.linalg.norm(np.cross(b - a, c - a), axis=1).sum())
+
+
+def test_painting_splits_the_visual_by_region_along_the_region_borders():
+    P_B, F = bunny_mesh(BUNNY_SCALE)
+    top, _ = surface_point()
+
+    def ball(center, radius):
+        return lambda p: np.linalg.norm(p - center, axis=1) <= radius
+
+    red, blue = (0.9, 0.1, 0.1, 1.0), (0.1, 0.2, 0.9, 1.0)
+    # "later" overlaps "first" and holds only what "first" leaves it.
+    regions = [
+        ("first", ball(top, 0.02), red),
+        ("later", ball(top + np.array([0, 0.02, 0]), 0.02), blue),
+    ]
+    parts = paint_bunny(BUNNY_SCALE, X_WB, regions)
+    assert [p.name for p in parts] == ["bunny_visual", "bunny_visual_first", "bunny_visual_later"]
+    assert [p.rgba for p in parts] == [BUNNY_COLOR, red, blue]
+    # The parts tile the surface: splitting faces keeps the area, and the part's faces are
+    # where their region says, the first region winning the overlap.
+    assert sum(_area(p.points, p.faces) for p in parts) == pytest.approx(_area(P_B, F), rel=1e-9)
+    for part in parts:
+        np.testing.assert_allclose(np.linalg.norm(part.normals, axis=1), 1, atol=1e-9)
+        a, b, c = (part.points[part.faces[:, i]] for i in range(3))
+        outward = np.einsum("ij,ij->i", np.cross(b - a, c - a), part.normals[part.faces[:, 0]])
+        assert (outward > 0).mean() > 0.99  # the winding still faces out
+    centroid = {
+        p.name: (p.points[p.faces].mean(axis=1) @ X_WB.rotation().matrix().T + X_WB.translation())
+        for p in parts
+    }
+    assert regions[0][1](centroid["bunny_visual_first"]).all()
+    later = centroid["bunny_visual_later"]
+    assert regions[1][1](later).all() and not regions[0][1](later).any()
+    rest = centroid["bunny_visual"]
+    assert not (regions[0][1](rest) | regions[1][1](rest)).any()
+    # Three splits: faces along a border are an eighth of the mesh's edges.
+    edge = np.linalg.norm(P_B[F[:, 0]] - P_B[F[:, 1]], axis=1).max()
+    first = parts[1]
+    corners = first.points[first.faces] @ X_WB.rotation().matrix().T + X_WB.translation()
+    outside = ~regions[0][1](corners.reshape(-1, 3)).reshape(-1, 3)
+    border = first.faces[outside.any(axis=1)]
+    assert len(border)
+    assert np.linalg.norm(
+        first.points[border[:, 0]] - first.points[border[:, 1]], axis=1
+    ).max() <= (edge / 8 + 1e-9)
+    # The painted area is the ball's cap, to within the border's faces.
+    cap = _area(first.points, first.faces)
+    fine = paint_bunny(BUNNY_SCALE, X_WB, regions[:1], levels=5)[1]
+    assert cap == pytest.approx(_area(fine.points, fine.faces), rel=0.03)
+    # No region: the one mesh.
+    (whole,) = paint_bunny(BUNNY_SCALE, X_WB, [])
+    assert len(whole.faces) == len(F)
+
+
+def test_a_painted_bunny_keeps_one_collision_mesh_and_renders_its_colours(cache):
+    """Each part is a visual geometry with illustration and perception colours; the camera
+    sees the painted patch in its colour and the rest in the bunny's."""
+    from pydrake.common.schema import Transform
+    from pydrake.geometry import MakeRenderEngineVtk, RenderEngineVtkParams, Rgba
+    from pydrake.math import RollPitchYaw
+    from pydrake.systems.sensors import ApplyCameraConfig, CameraConfig
+
+    p_W, _ = surface_point()
+    red = (0.9, 0.1, 0.1, 1.0)
+    parts = paint_bunny(
+        BUNNY_SCALE, X_WB, [("patch", lambda p: np.linalg.norm(p - p_W, axis=1) < 0.02, red)]
+    )
+    builder = DiagramBuilder()
+    plant, scene_graph = AddMultibodyPlant(MultibodyPlantConfig(time_step=1e-3), builder)
+    _, body = add_bunny(plant, bunny_obj_path(BUNNY_SCALE, cache), X_WB, visuals=parts)
+    plant.Finalize()
+    inspector = scene_graph.model_inspector()
+    assert len(plant.GetCollisionGeometriesForBody(plant.get_body(body))) == 1
+    visuals = plant.GetVisualGeometriesForBody(plant.get_body(body))
+    assert [inspector.GetName(g) for g in visuals] == [
+        "bunny::bunny_visual",
+        "bunny::bunny_visual_patch",
+    ]
+    for geometry, rgba in zip(visuals, (BUNNY_COLOR, red)):
+        for properties in (
+            inspector.GetIllustrationProperties(geometry),
+            inspector.GetPerceptionProperties(geometry),
+        ):
+            assert properties.GetProperty("phong", "diffuse") == Rgba(*rgba)
+    scene_graph.AddRenderer("vtk", MakeRenderEngineVtk(RenderEngineVtkParams()))
+    config = CameraConfig(width=64, height=48, name="above", renderer_name="vtk", rgb=True)
+    # 12 cm above the patch, looking down (2 mm a pixel): the patch is 20 pixels across.
+    config.X_PB = Transform(
+        RigidTransform(RollPitchYaw(np.pi, 0, 0), [p_W[0], p_W[1], p_W[2] + 0.12])
+    )
+    ApplyCameraConfig(config=config, builder=builder)
+    camera = builder.GetSubsystemByName("rgbd_sensor_above")
+    builder.ExportOutput(camera.color_image_output_port(), "color")
+    diagram = builder.Build()
+    rgb = np.array(diagram.GetOutputPort("color").Eval(diagram.CreateDefaultContext()).data)
+    centre = rgb[22:27, 30:35, :3].reshape(-1, 3).astype(float)
+    chroma = centre / centre.sum(axis=1, keepdims=True)
+    np.testing.assert_allclose(
+        chroma, np.tile(np.array(red[:3]) / sum(red[:3]), (25, 1)), atol=0.03
+    )
+    beside = rgb[22:27, [12, 14, 50, 52], :3].reshape(-1, 3).astype(float)  # 2 cm beside it
+    chroma = beside / beside.sum(axis=1, keepdims=True)
+    beige = np.array(BUNNY_COLOR[:3]) / sum(BUNNY_COLOR[:3])
+    np.testing.assert_allclose(chroma, np.tile(beige, (20, 1)), atol=0.03)
