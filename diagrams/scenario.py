@@ -12,6 +12,12 @@ raw scan's coordinates (manipulation's ``bun_zipper_res2.ply``: y up, metres, un
 one spec serves every placement. :func:`scan_to_world` gives the similarity transform from scan
 coordinates to W for a :class:`BunnyPlacement`, and :func:`field_spec_in_world` maps a spec's
 geometric selectors through it. A :class:`FieldSource` says which frame its file uses.
+
+Painting. The station paints every sphere or box region of the scenario's field specs onto the
+bunny's visual in the region's ``color`` (else :data:`PAINT_PALETTE`'s, by its order in the
+spec), so the camera sees the annotation; a :class:`FieldSource` with ``segment: color`` then
+finds its regions in the camera's cloud by that colour's chromaticity instead of by geometry
+(:func:`color_segmented`), as the paper's Φ maps (p, c) to behaviours.
 """
 
 import dataclasses as dc
@@ -26,25 +32,44 @@ from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
 from pydrake.multibody.plant import MultibodyPlantConfig
 from pydrake.systems.sensors import CameraConfig
 
+from teleop_vf.cloud import PointCloud
 from teleop_vf.control import AdmittanceGains, CommandSchedule
-from teleop_vf.regions import BoxSelector, SphereSelector
-from teleop_vf.spec import CleaningSpec, FieldSpec, RegionSpec, load_spec
+from teleop_vf.regions import BoxSelector, ColorSelector, SphereSelector, chromaticity
+from teleop_vf.spec import CleaningSpec, FieldSpec, load_spec
 from teleop_vf.systems.camera import CloudAcquisitionConfig
 
-from .models import BUNNY_SCALE
+from .models import BUNNY_COLOR, BUNNY_SCALE
 
 __all__ = [
+    "PAINT_PALETTE",
     "BunnyPlacement",
     "FieldSource",
     "ForceKnot",
     "OperatorScript",
+    "PaintedRegion",
     "ScanToWorld",
     "Scenario",
     "TimedTwist",
+    "color_segmented",
     "field_spec_in_world",
     "load_scenario",
+    "region_colors",
     "scan_to_world",
 ]
+
+#: Paint colours (RGB 0–255) of a spec's regions without a ``color``, by their order: red, blue
+#: and green are at least 0.44 apart in chromaticity from each other and from the bunny's own
+#: colour; the rest need a smaller ``color_tol`` beside them.
+PAINT_PALETTE: tuple[tuple[int, int, int], ...] = (
+    (220, 40, 40),
+    (40, 80, 220),
+    (30, 190, 50),
+    (210, 30, 210),
+    (30, 170, 200),
+    (230, 200, 20),
+)
+#: Regions that can be painted: those selected by geometry.
+_PAINTABLE = (SphereSelector, BoxSelector)
 
 #: Elbow up, tool pointing down, over the bunny's back (joint positions, rad).
 DEFAULT_IIWA_POSITIONS = [0.0, 0.1, 0.0, -1.2, 0.0, 1.6, 0.0]
@@ -104,18 +129,39 @@ class OperatorScript:
 class FieldSource:
     """A field specification file and the frame of its coordinates: ``scan`` (the raw bunny
     scan's, mapped with :func:`field_spec_in_world`) or ``world``. A relative path is relative
-    to the scenario file."""
+    to the scenario file.
+
+    ``segment`` says how the cloud's regions are found: ``geometry`` (the spec's selectors) or
+    ``color`` (each sphere or box region by the chromaticity of the colour the station paints
+    it with, within ``color_tol``; see :func:`color_segmented`)."""
 
     spec: str = ""
     frame: str = "scan"
+    segment: str = "geometry"
+    color_tol: float = 0.2
 
-    def load(self, bunny: BunnyPlacement) -> FieldSpec:
+    def geometry(self, bunny: BunnyPlacement) -> FieldSpec:
+        """The spec in the world frame with its selectors as written (what is painted)."""
         spec = load_spec(self.spec)
         if self.frame == "scan":
             return field_spec_in_world(spec, scan_to_world(bunny))
         if self.frame == "world":
             return spec
         raise ValueError(f"field {self.spec}: frame must be 'scan' or 'world', got {self.frame!r}")
+
+    def load(self, bunny: BunnyPlacement) -> FieldSpec:
+        """The spec the field computation uses on the camera's cloud."""
+        spec = self.geometry(bunny)
+        if self.segment == "geometry":
+            return spec
+        if self.segment == "color":
+            try:
+                return color_segmented(spec, self.color_tol)
+            except ValueError as e:
+                raise ValueError(f"field {self.spec}: {e}") from None
+        raise ValueError(
+            f"field {self.spec}: segment must be 'geometry' or 'color', got {self.segment!r}"
+        )
 
 
 def _default_camera() -> CameraConfig:
@@ -172,10 +218,115 @@ class Scenario:
     camera: CameraConfig = dc.field(default_factory=_default_camera)
     cloud: CloudAcquisitionConfig = dc.field(default_factory=CloudAcquisitionConfig)
     fields: list[FieldSource] = dc.field(default_factory=list)
+    #: Paint the field specs' sphere and box regions onto the bunny's visual (see the module
+    #: docstring); false leaves it one colour.
+    paint_regions: bool = True
     operator: OperatorScript = dc.field(default_factory=OperatorScript)
     lcm_buses: typing.Mapping[str, DrakeLcmParams] = dc.field(
         default_factory=lambda: dict(default=DrakeLcmParams(lcm_url="memq://null"))
     )
+
+    def field_sources(self) -> list[FieldSource]:
+        """Every field source of the scenario: ``fields`` and, in a scenario with a fixture,
+        ``fixture_fields``' (in that order)."""
+        fixture = getattr(self, "fixture_fields", None) or {}
+        return [*self.fields, *fixture.values()]
+
+    def painted_regions(self) -> list["PaintedRegion"]:
+        """The regions the station paints on the bunny, world frame, in the sources' order (a
+        face belongs to the first region that holds it); none without ``paint_regions``.
+
+        Raises ValueError when a colour-segmented source's colour is also painted for another
+        source's region (within twice its ``color_tol``): give the regions distinct ``color``s.
+        """
+        if not self.paint_regions:
+            return []
+        painted: list[PaintedRegion] = []
+        owners: list[FieldSource] = []
+        for source in self.field_sources():
+            spec = source.geometry(self.bunny)
+            for region, color in zip(spec.regions, region_colors(spec)):
+                if isinstance(region.select, _PAINTABLE):
+                    painted.append(PaintedRegion(region.name, region.select, color))
+                    owners.append(source)
+        chroma = chromaticity(np.array([p.color for p in painted], float).reshape(-1, 3))
+        for i, (source, region) in enumerate(zip(owners, painted)):
+            if source.segment != "color":
+                continue
+            near = np.linalg.norm(chroma - chroma[i], axis=1) <= 2 * source.color_tol
+            clash = [p.name for j, p in enumerate(painted) if near[j] and owners[j] is not source]
+            if clash:
+                raise ValueError(
+                    f"field {source.spec}: region '{region.name}' is found by colour, but "
+                    f"{clash} of another field are painted a colour too close to it; give "
+                    "them distinct colours"
+                )
+        return painted
+
+
+@dc.dataclass(frozen=True)
+class PaintedRegion:
+    """A region painted on the bunny: its name, world-frame selector and colour (RGB 0–255)."""
+
+    name: str
+    select: SphereSelector | BoxSelector
+    color: tuple[float, float, float]
+
+    def inside(self, points: np.ndarray) -> np.ndarray:
+        """(M,) bool: which of the (M, 3) world points the region holds."""
+        return self.select.mask(PointCloud(points))
+
+    @property
+    def rgba(self) -> tuple[float, float, float, float]:
+        r, g, b = (float(c) / 255.0 for c in self.color)
+        return (r, g, b, 1.0)
+
+
+def region_colors(spec: FieldSpec) -> list[tuple[float, float, float]]:
+    """The paint colour (RGB 0–255) of each region: its ``color``, else the palette's by order."""
+    return [
+        region.color
+        if region.color is not None
+        else tuple(float(c) for c in PAINT_PALETTE[i % len(PAINT_PALETTE)])
+        for i, region in enumerate(spec.regions)
+    ]  # type: ignore[misc]
+
+
+def color_segmented(spec: FieldSpec, tol: float = 0.2) -> FieldSpec:
+    """``spec`` with each region selected by the chromaticity of its paint colour within
+    ``tol`` (:class:`ColorSelector` in ``chroma`` space) instead of by its geometry.
+
+    Every region must be a sphere or box (those are painted), and each paint colour must lie
+    more than ``2 tol`` in chromaticity from the others and from the bunny's own colour, so a
+    point matches at most one; otherwise ValueError.
+    """
+    if not tol > 0:
+        raise ValueError(f"color_tol must be positive, got {tol}")
+    colors = region_colors(spec)
+    for region in spec.regions:
+        if not isinstance(region.select, _PAINTABLE):
+            raise ValueError(
+                f"region '{region.name}' is selected by {type(region.select).__name__}; only "
+                "sphere and box regions are painted, so only they can be found by colour"
+            )
+    base = tuple(255.0 * c for c in BUNNY_COLOR[:3])
+    chroma = chromaticity(np.array([base, *colors], float))
+    distance = np.linalg.norm(chroma[:, None] - chroma[None], axis=2)
+    np.fill_diagonal(distance, np.inf)
+    for i, region in enumerate(spec.regions, start=1):
+        j = int(np.argmin(distance[i]))
+        if distance[i, j] <= 2 * tol:
+            other = "the bunny's own colour" if j == 0 else f"region '{spec.regions[j - 1].name}'"
+            raise ValueError(
+                f"region '{region.name}': its colour {list(colors[i - 1])} is within "
+                f"{distance[i, j]:.2f} (chromaticity) of {other}; colour segmentation with "
+                f"color_tol {tol:g} needs more than {2 * tol:g}"
+            )
+    regions = tuple(
+        dc.replace(region, select=ColorSelector(color, tol, "chroma"), color=color)
+        for region, color in zip(spec.regions, colors)
+    )
+    return dc.replace(spec, regions=regions)
 
 
 def load_scenario(
@@ -260,7 +411,7 @@ def field_spec_in_world(spec: FieldSpec, transform: ScanToWorld) -> FieldSpec:
                 )
             corners = transform(np.array([select.min, select.max]))
             select = BoxSelector(tuple(corners.min(axis=0)), tuple(corners.max(axis=0)))
-        regions.append(RegionSpec(region.name, select, value=region.value, role=region.role))
+        regions.append(dc.replace(region, select=select))
     cleaning = spec.cleaning
     if cleaning.voxel_size is not None:
         cleaning = CleaningSpec(

@@ -13,6 +13,10 @@ or any other source to drive:
 :func:`build_scripted_station` wraps it with a :class:`ScriptedCommandSource` that plays the
 scenario's operator script with the bunny mesh's normals.
 
+The bunny's visual is painted with the scenario's regions (:meth:`Scenario.painted_regions`,
+one visual geometry per region on the bunny's body, each with illustration and perception
+roles), so the camera and Meshcat see them; its collision geometry stays the one mesh.
+
 Contact: only the tool's tip touches the bunny (the arm's links and the tool's shaft are filtered
 from it: the links would fall back to point contact with the mesh's convex hull, and the
 controller holds the tool along the normal, so the shaft never reaches the surface). The plant
@@ -59,6 +63,7 @@ from .models import (
     bunny_mesh,
     bunny_obj_path,
     filter_arm_bunny_collisions,
+    paint_bunny,
     set_iiwa_pd_gains,
 )
 from .scenario import ScanToWorld, Scenario, scan_to_world
@@ -141,7 +146,13 @@ def build_station(
     plant, scene_graph = AddMultibodyPlant(scenario.plant_config, builder)
     iiwa, tool = add_iiwa_with_tool(plant)
     X_WB = scenario.bunny.X_WB()
-    _, bunny_body = add_bunny(plant, bunny_obj_path(scenario.bunny.scale), X_WB)
+    painted = scenario.painted_regions()
+    visuals = (
+        paint_bunny(scenario.bunny.scale, X_WB, [(p.name, p.inside, p.rgba) for p in painted])
+        if painted
+        else ()
+    )
+    _, bunny_body = add_bunny(plant, bunny_obj_path(scenario.bunny.scale), X_WB, visuals=visuals)
     if scenario.table:
         # Visual (and camera-visible) only: the bunny is welded, so the table needs no contact.
         plant.RegisterVisualGeometry(

@@ -21,23 +21,29 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import LogVectorOutput
 
+from teleop_vf.cloud import PointCloud, clean
 from teleop_vf.data import load_bunny_mesh, sample_surface
 from teleop_vf.diagrams.models import bunny_mesh
 from teleop_vf.diagrams.scenario import (
+    PAINT_PALETTE,
     BunnyPlacement,
+    FieldSource,
     Scenario,
+    color_segmented,
     field_spec_in_world,
     load_scenario,
     scan_to_world,
 )
 from teleop_vf.diagrams.station import build_scripted_station, build_station
-from teleop_vf.regions import BoxSelector, SphereSelector
+from teleop_vf.diagrams.teleop import load_teleop_scenario
+from teleop_vf.regions import BoxSelector, ColorSelector, LabelSelector, SphereSelector, segment
 from teleop_vf.spec import FieldSpec, RegionSpec, load_spec
 
 pytestmark = pytest.mark.drake
 
 ROOT = Path(__file__).resolve().parents[1]
 STATION_TEST = ROOT / "configs" / "station_test.yaml"
+FORCE_COLOR = ROOT / "configs" / "bunny_force_color.yaml"
 LOGGED = (
     "normal_force",
     "force_setpoint",
@@ -209,7 +215,6 @@ def test_field_specs_in_scan_coordinates_select_the_same_points_in_the_world():
     box = RegionSpec("box", BoxSelector((-0.02, 0.08, -0.05), (0.03, 0.12, 0.0)), value=1.0)
     spec = dataclasses.replace(spec, regions=(*spec.regions, box), viewpoint=(0.0, 0.3, 0.4))
     world = field_spec_in_world(spec, transform)
-    from teleop_vf.cloud import PointCloud
 
     scan_cloud, world_cloud = PointCloud(points), PointCloud(transform(points))
     for scan_region, world_region in zip(spec.regions, world.regions):
@@ -223,6 +228,61 @@ def test_field_specs_in_scan_coordinates_select_the_same_points_in_the_world():
     turned = scan_to_world(BunnyPlacement(yaw_deg=30.0))
     with pytest.raises(ValueError, match="box"):
         field_spec_in_world(FieldSpec(regions=(box,)), turned)
+
+
+def test_colour_segmentation_selects_each_painted_region_by_its_chromaticity():
+    scenario = load_teleop_scenario(FORCE_COLOR)
+    source = scenario.fixture_fields["force"]
+    assert source.segment == "color" and source.color_tol == 0.2
+    geometric, by_color = source.geometry(scenario.bunny), source.load(scenario.bunny)
+    assert all(isinstance(r.select, SphereSelector) for r in geometric.regions)
+    assert [r.select for r in by_color.regions] == [
+        ColorSelector(tuple(float(c) for c in PAINT_PALETTE[i]), 0.2, "chroma") for i in (0, 1)
+    ]
+    assert [r.value for r in by_color.regions] == [r.value for r in geometric.regions]
+    assert by_color.cleaning == geometric.cleaning
+    # The explicit spec for `teleop-vf field` says the same.
+    explicit = field_spec_in_world(
+        load_spec(ROOT / "configs" / "field_force_color.yaml"), scan_to_world(scenario.bunny)
+    )
+    assert [r.select for r in explicit.regions] == [r.select for r in by_color.regions]
+    assert explicit.cleaning == by_color.cleaning
+    # The painted regions: the fixture's, in the palette's colours.
+    painted = scenario.painted_regions()
+    assert [(p.name, p.color) for p in painted] == [
+        ("soft", (220.0, 40.0, 40.0)),
+        ("firm", (40.0, 80.0, 220.0)),
+    ]
+    assert painted[0].select == geometric.regions[0].select
+    assert not dataclasses.replace(scenario, paint_regions=False).painted_regions()
+
+
+def test_colour_segmentation_refuses_unpainted_regions_and_close_colours():
+    ball = SphereSelector((0.0, 0.0, 0.0), 0.1)
+    with pytest.raises(ValueError, match="only sphere and box regions are painted"):
+        color_segmented(FieldSpec(regions=(RegionSpec("a", LabelSelector(1), 1.0),)))
+    close = FieldSpec(
+        regions=(
+            RegionSpec("a", ball, 1.0, color=(200.0, 40.0, 40.0)),
+            RegionSpec("b", ball, 2.0, color=(220.0, 60.0, 40.0)),
+        )
+    )
+    with pytest.raises(ValueError, match=r"region 'a'.*of region 'b'"):
+        color_segmented(close)
+    assert color_segmented(close, tol=0.02).regions[1].select.tol == 0.02
+    beige = FieldSpec(regions=(RegionSpec("a", ball, 1.0, color=(200.0, 180.0, 150.0)),))
+    with pytest.raises(ValueError, match="the bunny's own colour"):
+        color_segmented(beige)
+    # Two fields painted alike: the colour-segmented one would find the other's region too.
+    scenario = load_teleop_scenario(
+        FORCE_COLOR, data="{fields: [{spec: %s}]}" % (ROOT / "configs" / "field_speed.yaml")
+    )
+    with pytest.raises(ValueError, match="distinct colours"):
+        scenario.painted_regions()
+    with pytest.raises(ValueError, match="segment must be"):
+        FieldSource(spec=str(ROOT / "configs" / "field_force.yaml"), segment="hue").load(
+            BunnyPlacement()
+        )
 
 
 # ---------------------------------------------------------------------------------------------
@@ -355,8 +415,68 @@ def test_the_camera_renders_the_robot_unless_told_not_to(sees_robot):
 
     assert all(rendered(handles.iiwa)) == sees_robot and any(rendered(handles.iiwa)) == sees_robot
     assert all(rendered(handles.tool)) == sees_robot
-    (bunny,) = plant.GetVisualGeometriesForBody(plant.get_body(handles.bunny_body))
-    assert inspector.GetPerceptionProperties(bunny) is not None
+    bunny = plant.GetVisualGeometriesForBody(plant.get_body(handles.bunny_body))
+    assert all(inspector.GetPerceptionProperties(g) is not None for g in bunny)
+
+
+def test_the_station_paints_the_scenarios_regions_on_the_bunny_visual_only():
+    scenario = load_scenario(STATION_TEST, data="camera_enabled: false")
+    spec = scenario.fields[0].geometry(scenario.bunny)
+    _, handles = build_station(scenario)
+    plant, inspector = handles.plant, handles.scene_graph.model_inspector()
+    body = plant.get_body(handles.bunny_body)
+    visuals = plant.GetVisualGeometriesForBody(body)
+    names = [inspector.GetName(g) for g in visuals]
+    assert names == ["bunny::bunny_visual"] + [
+        f"bunny::bunny_visual_{r.name}" for r in spec.regions
+    ]
+    for geometry, rgb in zip(visuals[1:], PAINT_PALETTE):
+        for properties in (
+            inspector.GetIllustrationProperties(geometry),
+            inspector.GetPerceptionProperties(geometry),
+        ):
+            diffuse = properties.GetProperty("phong", "diffuse")
+            np.testing.assert_allclose(
+                [diffuse.r(), diffuse.g(), diffuse.b()], np.array(rgb) / 255.0
+            )
+    (collision,) = plant.GetCollisionGeometriesForBody(body)
+    assert inspector.GetName(collision) == "bunny::bunny_collision"
+    plain = load_scenario(STATION_TEST, data="{camera_enabled: false, paint_regions: false}")
+    _, handles = build_station(plain)
+    body = handles.plant.get_body(handles.bunny_body)
+    assert len(handles.plant.GetVisualGeometriesForBody(body)) == 1
+
+
+def iou(a: np.ndarray, b: np.ndarray) -> float:
+    return float((a & b).sum() / (a | b).sum())
+
+
+def test_the_camera_sees_the_painted_regions_and_colour_finds_them(record_property):
+    """A real VTK render of the painted bunny (bunny_force_color.yaml's camera, 1 mm depth
+    noise): the regions selected by chromaticity agree with the spheres they were painted
+    from, on the raw cloud and on the field's voxel-averaged one."""
+    scenario = load_teleop_scenario(FORCE_COLOR)
+    source = scenario.fixture_fields["force"]
+    geometric, by_color = source.geometry(scenario.bunny), source.load(scenario.bunny)
+    diagram, handles = build_station(scenario)
+    context = handles.cloud.GetMyContextFromRoot(diagram.CreateDefaultContext())
+    raw = handles.cloud.capture(context)
+    numbers = {}
+    for label, cloud in (
+        ("raw", raw),
+        ("voxel", clean(raw, voxel_size=geometric.cleaning.voxel_size)[0]),
+    ):
+        truth = segment(cloud, [(r.name, r.select) for r in geometric.regions]).region
+        found = segment(cloud, [(r.name, r.select) for r in by_color.regions]).region
+        for r, region in enumerate(geometric.regions, start=1):
+            numbers[f"{label}_{region.name}_points"] = int((truth == r).sum())
+            numbers[f"{label}_{region.name}_iou"] = iou(truth == r, found == r)
+            assert (truth == r).sum() > 50
+            assert numbers[f"{label}_{region.name}_iou"] >= 0.8
+        # Hardly any of the free region is taken for a region (border pixels only).
+        numbers[f"{label}_free_taken"] = int(((truth == 0) & (found > 0)).sum())
+        assert numbers[f"{label}_free_taken"] <= 0.01 * (truth == 0).sum()
+    report(record_property, numbers, "colour segmentation")
 
 
 def test_scripted_sweep_holds_contact_and_tracks_the_force_ramp(record_property):
@@ -407,3 +527,6 @@ def test_meshcat_shows_the_station():
     assert meshcat.port() > 0
     for path in ("iiwa14/iiwa_link_7", "tool/tool_body", "bunny/bunny"):
         assert meshcat.HasPath(f"/drake/visualizer/{path}"), path
+    # The painted bunny: its rest and one part per region of field_force.yaml.
+    for part in ("bunny_visual", "bunny_visual_soft", "bunny_visual_firm"):
+        assert meshcat.HasPath(f"/drake/visualizer/bunny/bunny/bunny/{part}"), part
