@@ -248,9 +248,17 @@ def build_teleop(
         )
 
         if meshcat is not None:
-            from teleop_vf.systems.visualization import FixtureVisualizer
+            from teleop_vf.systems.visualization import FixtureVisualizer, MeshcatFixtureControls
 
             view = builder.AddNamedSystem("fixture_visualizer", FixtureVisualizer(meshcat))
+            # Sliders for α and the fixture's switches, read by the filter at every step.
+            controls = builder.AddNamedSystem(
+                "fixture_controls", MeshcatFixtureControls(meshcat, config)
+            )
+            builder.Connect(
+                controls.GetOutputPort("fixture_overrides"),
+                fixture.GetInputPort("fixture_overrides"),
+            )
             # Look at the bunny from the camera's side, above the table.
             target = np.array([scenario.bunny.x, scenario.bunny.y, 0.15])
             meshcat.SetCameraPose(target + np.array([0.35, 0.25, 0.3]), target)

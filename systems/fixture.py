@@ -7,6 +7,9 @@ once per control period.
 
 from __future__ import annotations
 
+import dataclasses
+import math
+
 import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, LeafSystem
@@ -14,11 +17,31 @@ from pydrake.systems.framework import BasicVector, LeafSystem
 from teleop_vf.control import RETREAT_SETPOINT, CommandSchedule
 from teleop_vf.fixture import REASONS, FixtureConfig, filter_command
 
-__all__ = ["OPERATOR_COMMAND_SIZE", "STATUS_FIELDS", "FixtureFilter", "ScriptedOperator"]
+__all__ = [
+    "OPERATOR_COMMAND_SIZE",
+    "OVERRIDE_FIELDS",
+    "STATUS_FIELDS",
+    "FixtureFilter",
+    "ScriptedOperator",
+    "no_overrides",
+]
 
 #: operator_command: linear (3, m/s, world), angular (3, rad/s), enable (0/1), assist (α; NaN:
 #: the fixture's default).
 OPERATOR_COMMAND_SIZE = 8
+
+#: The entries of the ``fixture_overrides`` input, in order: ``assist``, a guidance weight α
+#: that replaces the operator's (clipped to [0, 1]; NaN or negative: the operator's own, else
+#: the scenario's), and the fixture's switches (:class:`teleop_vf.fixture.FixtureConfig`):
+#: above 0.5 on, else off, NaN the scenario's.
+OVERRIDE_FIELDS = ("assist", "force_regulation", "speed_regulation", "guidance", "forbidden")
+_SWITCHES = OVERRIDE_FIELDS[1:]
+
+
+def no_overrides() -> np.ndarray:
+    """A ``fixture_overrides`` value that changes nothing (all NaN)."""
+    return np.full(len(OVERRIDE_FIELDS), math.nan)
+
 
 #: The entries of the ``fixture_status`` output, in order. ``region`` is the index of the region
 #: name in the field's ``region_names`` (0 free, −1 before the first field); ``reason`` the index
@@ -50,7 +73,10 @@ class FixtureFilter(LeafSystem):
     """Input ports:
       - ``operator_command`` (8): see :data:`OPERATOR_COMMAND_SIZE`;
       - ``tool_position`` (3, world): the tool tip, taken as the contact point;
-      - ``fixture_field`` (abstract FixtureField or None).
+      - ``fixture_field`` (abstract FixtureField or None);
+      - ``fixture_overrides`` (:data:`OVERRIDE_FIELDS`; optional: unconnected, nothing is
+        overridden), read at every control step, e.g. from Meshcat's sliders
+        (:class:`teleop_vf.systems.visualization.MeshcatFixtureControls`).
 
     Output ports (held between updates, so one period of delay and no algebraic loop):
       - ``tool_velocity_command`` (3, m/s, world), ``force_setpoint`` (1, N;
@@ -82,6 +108,8 @@ class FixtureFilter(LeafSystem):
         self._command = self.DeclareVectorInputPort("operator_command", OPERATOR_COMMAND_SIZE)
         self._tool_position = self.DeclareVectorInputPort("tool_position", 3)
         self._field = self.DeclareAbstractInputPort("fixture_field", AbstractValue.Make(None))
+        self._overrides = self.DeclareVectorInputPort("fixture_overrides", len(OVERRIDE_FIELDS))
+        self._configs: dict[tuple, FixtureConfig] = {}
         initial = np.zeros(_SIZE)
         initial[_F] = self._config.default_force
         n = np.asarray(initial_normal, float)
@@ -104,6 +132,16 @@ class FixtureFilter(LeafSystem):
     def config(self) -> FixtureConfig:
         return self._config
 
+    def _overridden(self, overrides: np.ndarray) -> FixtureConfig:
+        """The scenario's config with the switches of ``overrides`` (one per combination)."""
+        key = tuple(None if math.isnan(v) else bool(v > 0.5) for v in overrides[1:].tolist())
+        config = self._configs.get(key)
+        if config is None:
+            changes = {k: v for k, v in zip(_SWITCHES, key, strict=True) if v is not None}
+            config = dataclasses.replace(self._config, **changes)
+            self._configs[key] = config
+        return config
+
     def _update(self, context, discrete_state) -> None:
         old = context.get_discrete_state(self._state).get_value()
         new = old.copy()
@@ -114,10 +152,17 @@ class FixtureFilter(LeafSystem):
         command = self._command.Eval(context)
         sample = field.sample(self._tool_position.Eval(context))
         assist = None if np.isnan(command[7]) else float(command[7])
+        config = self._config
+        if self._overrides.HasValue(context):
+            overrides = self._overrides.Eval(context)
+            config = self._overridden(overrides)
+            alpha = float(overrides[0])
+            if alpha >= 0.0:  # (False for NaN)
+                assist = min(alpha, 1.0)
         out = filter_command(
             command[0:3],
             sample,
-            self._config,
+            config,
             assist=assist,
             enabled=bool(command[6] > 0.5),
             last_force=float(old[_F]),

@@ -1,9 +1,12 @@
-"""Meshcat views of the fixture: the field-coloured cloud, the tool's path and the contact force.
+"""Meshcat views of the fixture: the field-coloured cloud, the tool's path and the contact force;
+and Meshcat controls for the fixture.
 
 :class:`FixtureVisualizer` draws into a pydrake ``Meshcat`` beside the scene's
 ``MeshcatVisualizer``: under ``/fixture/`` the current field's cloud coloured by its force (or
 speed) field with the regions' points tinted (guidance: obstacles red, targets green), the
 tool tip's path while in contact and the contact force as a segment from the tip (5 mm per N).
+:class:`MeshcatFixtureControls` adds sliders for the assistance α and the fixture's switches and
+feeds them to the fixture filter's ``fixture_overrides`` port.
 """
 
 from __future__ import annotations
@@ -13,9 +16,12 @@ from pydrake.common.value import AbstractValue
 from pydrake.geometry import Meshcat, Rgba
 from pydrake.perception import BaseField, Fields
 from pydrake.perception import PointCloud as DrakePointCloud
-from pydrake.systems.framework import LeafSystem
+from pydrake.systems.framework import BasicVector, LeafSystem
 
-__all__ = ["FixtureVisualizer", "field_colors"]
+from teleop_vf.fixture import FixtureConfig
+from teleop_vf.systems.fixture import OVERRIDE_FIELDS
+
+__all__ = ["FixtureVisualizer", "MeshcatFixtureControls", "field_colors"]
 
 _LOW = np.array([0.15, 0.35, 0.95])  # blue: the field's smallest value
 _HIGH = np.array([0.95, 0.25, 0.15])  # red: its largest
@@ -83,3 +89,61 @@ class FixtureVisualizer(LeafSystem):
         meshcat.SetLineSegments(
             f"{prefix}/force", tip[:, None], end[:, None], 6.0, Rgba(0.9, 0.1, 0.9, 1)
         )
+
+
+class MeshcatFixtureControls(LeafSystem):
+    """Meshcat sliders for the fixture, polled every ``period`` seconds (and at initialisation)
+    into the output ``fixture_overrides`` (:data:`teleop_vf.systems.fixture.OVERRIDE_FIELDS`),
+    for :class:`teleop_vf.systems.fixture.FixtureFilter`'s input of that name.
+
+    Sliders (their names are :attr:`ASSIST` and the values of :attr:`SWITCHES`): the assistance
+    α from 0 to 1 in steps of 0.05, whose left end (−0.05) defers to the operator's own α (the
+    scenario's without one), and one 0/1 slider per switch (force regulation, speed regulation,
+    guidance, forbidden regions), starting at ``config``'s. Sliders of those names already in
+    ``meshcat`` are replaced.
+    """
+
+    ASSIST = "fixture α (left: operator's)"
+    SWITCHES = {
+        "force_regulation": "force regulation",
+        "speed_regulation": "speed regulation",
+        "guidance": "guidance",
+        "forbidden": "forbidden regions",
+    }
+    OPERATOR = -0.05  # the α slider's left end
+
+    def __init__(
+        self, meshcat: Meshcat, config: FixtureConfig | None = None, period: float = 0.05
+    ) -> None:
+        super().__init__()
+        config = config or FixtureConfig()
+        self._meshcat = meshcat
+        names = meshcat.GetSliderNames()
+        self._sliders = (self.ASSIST, *(self.SWITCHES[k] for k in OVERRIDE_FIELDS[1:]))
+        for name in self._sliders:
+            if name in names:
+                meshcat.DeleteSlider(name)
+        meshcat.AddSlider(self.ASSIST, self.OPERATOR, 1.0, 0.05, self.OPERATOR)
+        for key in OVERRIDE_FIELDS[1:]:
+            meshcat.AddSlider(self.SWITCHES[key], 0.0, 1.0, 1.0, float(getattr(config, key)))
+        self._state = self.DeclareDiscreteState(self._read())
+        self.DeclareInitializationDiscreteUpdateEvent(self._poll)
+        self.DeclarePeriodicDiscreteUpdateEvent(period, 0.0, self._poll)
+        self.DeclareVectorOutputPort(
+            "fixture_overrides",
+            len(OVERRIDE_FIELDS),
+            self.CalcFixtureOverrides,
+            prerequisites_of_calc={self.discrete_state_ticket(self._state)},
+        )
+
+    def _read(self) -> np.ndarray:
+        values = np.array([self._meshcat.GetSliderValue(name) for name in self._sliders])
+        if values[0] < 0.0:
+            values[0] = np.nan  # the operator's α
+        return values
+
+    def _poll(self, context, discrete_state) -> None:
+        discrete_state.set_value(self._state, self._read())
+
+    def CalcFixtureOverrides(self, context, output: BasicVector) -> None:
+        output.SetFromVector(context.get_discrete_state(self._state).get_value())

@@ -660,3 +660,79 @@ def test_sample_layout(plane):
     assert s.obstacle_facets.shape[1] == 4 and s.obstacle_free_radius >= s.obstacle_distance
     assert s.obstacle_direction @ (plane.obstacle_centre - s.point) > 0
     assert not s.point.flags.writeable
+
+
+# ------------------------------------------------------------------------------------------------
+# The FixtureFilter LeafSystem with Meshcat's controls
+
+
+@pytest.mark.drake
+def test_meshcat_sliders_override_the_filters_assist_and_switches(plane):
+    pytest.importorskip("pydrake")
+    from pydrake.common.value import AbstractValue
+    from pydrake.geometry import Meshcat, MeshcatParams
+    from pydrake.systems.analysis import Simulator
+    from pydrake.systems.framework import DiagramBuilder
+
+    from teleop_vf.systems.fixture import STATUS_FIELDS, FixtureFilter, no_overrides
+    from teleop_vf.systems.visualization import MeshcatFixtureControls
+
+    meshcat = Meshcat(MeshcatParams(port=0))
+    builder = DiagramBuilder()
+    fixture = builder.AddSystem(FixtureFilter(CONFIG))
+    controls = builder.AddSystem(MeshcatFixtureControls(meshcat, CONFIG, period=0.05))
+    builder.Connect(controls.get_output_port(), fixture.GetInputPort("fixture_overrides"))
+    for name in ("operator_command", "tool_position", "fixture_field"):
+        builder.ExportInput(fixture.GetInputPort(name), name)
+    diagram = builder.Build()
+    simulator = Simulator(diagram)
+    root = simulator.get_mutable_context()
+    # Pushing straight at the obstacle from within the margin of its border, asking for α = 0.
+    x = np.array([0.066, 0.1, 0.0])
+    cmd = np.array([0.05, 0.0, 0.0])
+    command = np.r_[cmd, np.zeros(3), 1.0, 0.0]
+    diagram.GetInputPort("operator_command").FixValue(root, command)
+    diagram.GetInputPort("tool_position").FixValue(root, x)
+    diagram.GetInputPort("fixture_field").FixValue(root, AbstractValue.Make(plane.fixture))
+    context = fixture.GetMyContextFromRoot(root)
+    s = plane.fixture.sample(x)
+
+    def advance(t):
+        simulator.AdvanceTo(t)
+        status = dict(zip(STATUS_FIELDS, fixture.GetOutputPort("fixture_status").Eval(context)))
+        return fixture.GetOutputPort("tool_velocity_command").Eval(context), status
+
+    v, status = advance(0.02)  # the sliders start at the scenario's: as without Meshcat
+    expected = filter_command(cmd, s, CONFIG, assist=0.0)
+    assert expected.reason == "obstacle"
+    np.testing.assert_allclose(v, expected.velocity, atol=1e-15)
+    assert REASONS[int(status["reason"])] == "obstacle" and status["assist"] == 0.0
+    assert fixture.GetOutputPort("force_setpoint").Eval(context)[0] == pytest.approx(s.force)
+
+    meshcat.SetSliderValue(MeshcatFixtureControls.SWITCHES["forbidden"], 0.0)
+    meshcat.SetSliderValue(MeshcatFixtureControls.ASSIST, 1.0)
+    v, status = advance(0.1)  # polled at 20 Hz
+    free = filter_command(cmd, s, dataclasses.replace(CONFIG, forbidden=False), assist=1.0)
+    assert free.reason == "free" and status["assist"] == 1.0
+    assert REASONS[int(status["reason"])] == "free"
+    np.testing.assert_allclose(v, free.velocity, atol=1e-15)
+
+    meshcat.SetSliderValue(MeshcatFixtureControls.SWITCHES["guidance"], 0.0)
+    meshcat.SetSliderValue(MeshcatFixtureControls.ASSIST, -1.0)  # the left end: the operator's
+    meshcat.SetSliderValue(MeshcatFixtureControls.SWITCHES["force_regulation"], 0.0)
+    _, status = advance(0.2)
+    assert status["assist"] == 0.0
+    force = fixture.GetOutputPort("force_setpoint").Eval(context)[0]
+    assert force == CONFIG.default_force != pytest.approx(s.force)
+
+    # Without the controls (the port unconnected) or with nothing overridden: the config's.
+    alone = FixtureFilter(CONFIG)
+    ctx = alone.CreateDefaultContext()
+    alone.GetInputPort("operator_command").FixValue(ctx, command)
+    alone.GetInputPort("tool_position").FixValue(ctx, x)
+    alone.GetInputPort("fixture_field").FixValue(ctx, AbstractValue.Make(plane.fixture))
+    for overrides in (None, no_overrides()):
+        if overrides is not None:
+            alone.GetInputPort("fixture_overrides").FixValue(ctx, overrides)
+        update = alone.EvalUniquePeriodicDiscreteUpdate(ctx).get_vector().get_value()
+        np.testing.assert_allclose(update[0:3], expected.velocity, atol=1e-15)

@@ -263,15 +263,25 @@ def test_sim_driven_over_zenoh(tmp_path):
 def test_meshcat_shows_the_field_cloud_path_and_force(tmp_path):
     from pydrake.geometry import Meshcat, MeshcatParams
 
+    from teleop_vf.systems.visualization import MeshcatFixtureControls
+
     teleop = _teleop()
     meshcat = Meshcat(MeshcatParams(port=0))
-    scenario = teleop.load_teleop_scenario(CONFIGS / "bunny_force.yaml")
+    # The force field asks for 5 N here; the force-regulation slider off: the default 8 N.
+    scenario = teleop.load_teleop_scenario(
+        CONFIGS / "bunny_force.yaml", data="fixture: {default_force: 8.0}"
+    )
     diagram, handles = teleop.build_teleop(scenario, meshcat=meshcat, asynchronous=False)
+    assert set(MeshcatFixtureControls.SWITCHES.values()) < set(meshcat.GetSliderNames())
+    meshcat.SetSliderValue(MeshcatFixtureControls.SWITCHES["force_regulation"], 0.0)
     metrics = teleop.run(diagram, handles, 2.0, 0.0, report_dir=tmp_path, meshcat=meshcat)
     assert metrics["contact_fraction"] == 1.0 or np.isnan(metrics["contact_fraction"])
     for path in ("/fixture/cloud", "/fixture/force", "/drake/visualizer"):
         assert meshcat.HasPath(path), path
     assert "<html" in (tmp_path / "meshcat.html").read_text()[:2000].lower()
+    log = np.load(tmp_path / "log.npz")
+    assert np.all(log["force_setpoint"] == 8.0)
+    assert abs(log["normal_force"][-1] - 8.0) < 0.5
 
 
 def test_sim_plays_an_operator_script_and_rejects_a_bad_one(tmp_path):
