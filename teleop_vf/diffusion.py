@@ -174,13 +174,17 @@ class CholmodFactor:
         if cv is None:
             raise ImportError("the CHOLMOD backend needs cvxopt (pip install cvxopt)")
         self._cv = cv
-        lower = sp.tril(matrix, format="csc")
-        lower.sum_duplicates()
-        n = lower.shape[0]
-        cols = np.repeat(np.arange(n, dtype=np.int64), np.diff(lower.indptr))
-        a = cv.spmatrix(lower.data, lower.indices.astype(np.int64), cols, (n, n))
+        # Row i of a symmetric matrix is its column i: the CSR arrays read as CSC, and the
+        # lower triangle is where the (row) index is at least the column's.
+        m = sp.csr_matrix(matrix)
+        n = m.shape[0]
+        cols = np.repeat(np.arange(n, dtype=np.int64), np.diff(m.indptr))
+        rows = m.indices.astype(np.int64)
+        lower = rows >= cols
+        rows, cols = rows[lower], cols[lower]
+        a = cv.spmatrix(m.data[lower], rows, cols, (n, n))
         orderings = orderings if orderings is not None else Orderings(capacity=0)
-        ordering = orderings.get(lower, lambda: cv.amd.order(a, "L"))
+        ordering = orderings.get((n, rows, cols), lambda: cv.amd.order(a, "L"))
         with _CHOLMOD_LOCK:  # cvxopt's options are module-wide
             saved = dict(cv.cholmod.options)
             cv.cholmod.options.clear()
@@ -222,14 +226,18 @@ class Orderings:
         self._entries: OrderedDict[tuple, object] = OrderedDict()
         self._lock = threading.Lock()
 
-    def get(self, pattern: sp.csc_matrix, compute: Callable[[], object]) -> object:
-        """The ordering kept for ``pattern``'s sparsity pattern, else ``compute()`` (kept)."""
+    def get(
+        self, pattern: tuple[int, np.ndarray, np.ndarray], compute: Callable[[], object]
+    ) -> object:
+        """The ordering kept for the pattern (order, row and column indices of the entries),
+        else ``compute()`` (then kept)."""
         if self.capacity <= 0:
             return compute()
+        n, rows, cols = pattern
         digest = hashlib.blake2b(digest_size=16)
-        digest.update(np.ascontiguousarray(pattern.indptr, dtype=np.int64).tobytes())
-        digest.update(np.ascontiguousarray(pattern.indices, dtype=np.int64).tobytes())
-        key = (pattern.shape, digest.hexdigest())
+        digest.update(np.ascontiguousarray(rows, dtype=np.int64).tobytes())
+        digest.update(np.ascontiguousarray(cols, dtype=np.int64).tobytes())
+        key = (n, digest.hexdigest())
         with self._lock:
             if key in self._entries:
                 self._entries.move_to_end(key)
@@ -321,13 +329,14 @@ def build_solver(
         local_free &= ~floating
     u_loc = np.flatnonzero(local_free)
     d_loc = np.flatnonzero(~local_free & ~unconstrained[dom_idx])
-    a_uu = a[u_loc][:, u_loc]
+    rows = a[u_loc]
+    a_uu = rows[:, u_loc]
     lu = factor(a_uu, backend, orderings) if len(u_loc) else None
     return DiffusionSolver(
         problem=problem,
         unknown=dom_idx[u_loc],
         known=dom_idx[d_loc],
-        coupling=a[u_loc][:, d_loc].tocsr(),
+        coupling=rows[:, d_loc].tocsr(),
         mass=mass[u_loc],
         unconstrained=unconstrained,
         _lu=lu,
