@@ -238,6 +238,7 @@ def test_sim_driven_over_zenoh(tmp_path):
                 state = link.latest_state()
                 if state is not None:
                     stamps.add(state["t"])
+                    assert state["retreat"] is False  # the scenario holds in contact
                     if field is None:  # the field queryable, at the tool's own position
                         field = link.query_field(state["tool_position"])
                     moving = state["t"] > 1.2
