@@ -48,6 +48,7 @@ __all__ = [
     "TeleopScenario",
     "build_teleop",
     "load_teleop_scenario",
+    "read_run_log",
     "run",
     "script_timeline",
 ]
@@ -318,6 +319,12 @@ def script_timeline(script) -> tuple[CommandSchedule, list[tuple[float, float, b
         twist_times=times, twists=np.asarray(twists, float), force_times=[0.0], forces=[0.0]
     )
     return schedule, knots
+
+
+def read_run_log(handles: TeleopHandles, root_context) -> RunLog:
+    """The logged signals of a simulation of :func:`build_teleop`'s diagram (its root context)."""
+    log = handles.logger.FindLog(root_context)
+    return _run_log(log.data(), log.sample_times())
 
 
 def _run_log(data: np.ndarray, times: np.ndarray) -> RunLog:

@@ -61,3 +61,22 @@ def integrate_flow(
         done |= np.isin(s["region"], targets)
         paths.append(x.copy())
     return AgentRun(paths=np.stack(paths), reached=done, obstacle_entries=entries, steps=steps)
+
+
+def farthest_point_sample(
+    points: np.ndarray, count: int, *, initial: np.ndarray | None = None
+) -> np.ndarray:
+    """Indices of ``count`` points spread over ``points`` (N, 3): each next one is the point
+    farthest from those chosen so far (Gonzalez's 2-approximation of the k-centre problem). The
+    first is the point farthest from ``initial`` (M, 3) if given, else from the centroid."""
+    points = np.asarray(points, float)
+    count = min(int(count), len(points))
+    if count <= 0:
+        return np.zeros(0, dtype=np.int64)
+    seeds = points.mean(axis=0, keepdims=True) if initial is None or not len(initial) else initial
+    d = np.min(np.linalg.norm(points[:, None, :] - np.asarray(seeds)[None, :, :], axis=2), axis=1)
+    chosen = np.empty(count, dtype=np.int64)
+    for k in range(count):  # one vectorised distance update per chosen point
+        chosen[k] = int(np.argmax(d))
+        d = np.minimum(d, np.linalg.norm(points - points[chosen[k]], axis=1))
+    return chosen

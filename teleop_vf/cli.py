@@ -104,9 +104,22 @@ def _cmd_bench_link(args: argparse.Namespace) -> int:
 
 
 def _cmd_demo(args: argparse.Namespace) -> int:
-    from .demo import run_field_demo
+    out = Path(args.out)
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"--out {out}: not a folder")
+    from .diagrams.demo import run_demo
 
-    return run_field_demo(Path(args.out), quick=args.quick)
+    meshcat = None
+    if not args.no_meshcat:
+        from pydrake.geometry import Meshcat, MeshcatParams
+
+        meshcat = Meshcat(MeshcatParams(port=args.meshcat_port or 0))
+        print(f"Meshcat: {meshcat.web_url()}", flush=True)
+
+    def log(line: str) -> None:
+        print(line, flush=True)
+
+    return run_demo(out, quick=args.quick, meshcat=meshcat, log=log)
 
 
 def _cmd_sim(args: argparse.Namespace) -> int:
@@ -247,6 +260,7 @@ def build_parser() -> argparse.ArgumentParser:
     d.add_argument("--out", default="out/demo", help="report folder (default out/demo)")
     d.add_argument("--quick", action="store_true", help="fewer starts, shorter runs")
     d.add_argument("--no-meshcat", action="store_true", help="no Meshcat server or recording")
+    d.add_argument("--meshcat-port", type=int, default=None, help="Meshcat's port (default: free)")
     d.set_defaults(run=_cmd_demo)
 
     s = sub.add_parser("sim", help="simulate the teleoperation station with its fixtures")

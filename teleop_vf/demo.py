@@ -6,7 +6,6 @@ integrated along the flow from many starts at depth noise σ = 0, 1 and 2 mm. Wr
 
 from __future__ import annotations
 
-import json
 import platform
 import time
 from importlib import resources
@@ -15,8 +14,9 @@ from pathlib import Path
 import numpy as np
 
 from .agents import integrate_flow
+from .baseline import euclidean_behaviour, euclidean_flow, off_surface_share, surface_slope
 from .data import load_bunny_mesh, synthetic_partial_view
-from .figures import figure_one
+from .figures import baseline_figure, figure_one
 from .pipeline import FieldResult, compute_field, write_result
 from .query import FieldQuery
 from .spec import FieldSpec, load_spec
@@ -72,51 +72,77 @@ def _guidance_run(result: FieldResult, count: int, seed: int) -> dict:
     }
 
 
-def run_field_demo(out: Path, *, quick: bool = False, log=print) -> int:
-    """Run the field-only experiments and write the report folder; returns an exit status."""
+def field_experiments(out: Path, *, quick: bool = False, log=print) -> tuple[dict, dict]:
+    """Experiment 2 on the field alone (agents from many starts at σ = 0, 1 and 2 mm), the
+    force field of Experiment 1 on the same view, the Euclidean baseline of both, Figure 1 and
+    the baseline figure, and the fields' files. Returns (metrics, figure file names)."""
     out.mkdir(parents=True, exist_ok=True)
-    t_start = time.perf_counter()
     vertices, faces = load_bunny_mesh()
     force_spec: FieldSpec = load_spec(config_path("field_force.yaml"))
     guide_spec: FieldSpec = load_spec(config_path("field_guidance.yaml"))
-    n_agents = 40 if quick else 200
-    metrics: dict = {"exp1": {}, "exp2": {"field": {"success_rate": {}, "obstacle_entries": {}}}}
+    n_agents = 200
+    metrics: dict = {
+        "exp1": {"field": {}},
+        "exp2": {"field": {"success_rate": {}, "obstacle_entries": {}, "agents": n_agents}},
+        "baseline": {"exp1": {}, "exp2": {"field": {"success_rate": {}, "obstacle_entries": {}}}},
+    }
     results = {}
+    base2 = metrics["baseline"]["exp2"]["field"]
     for sigma_mm in (0, 1, 2):
-        log(f"[demo] camera view of the bunny, depth noise σ = {sigma_mm} mm")
         cloud = synthetic_partial_view(
             vertices, faces, CAMERA, SAMPLES // (2 if quick else 1), noise_std=sigma_mm * 1e-3
         )
         t0 = time.perf_counter()
         guide = compute_field(cloud, guide_spec, name=f"bunny σ={sigma_mm} mm")
         t_field = time.perf_counter() - t0
-        log(f"[demo]   guidance field on {len(guide.cloud)} points in {t_field:.2f} s; agents…")
         g = _guidance_run(guide, n_agents, seed=sigma_mm)
+        e = _euclidean_run(guide, n_agents, seed=sigma_mm)
         key = f"sigma_{sigma_mm}mm"
         metrics["exp2"]["field"]["success_rate"][key] = g["success_rate"]
         metrics["exp2"]["field"]["obstacle_entries"][key] = g["obstacle_entries"]
+        base2["success_rate"][key] = e["success_rate"]
+        base2["obstacle_entries"][key] = e["obstacle_entries"]
+        base2.setdefault("agents_entering", {})[key] = e["agents_entering"]
         log(
-            f"[demo]   {g['agents']} agents: success {g['success_rate']:.3f}, "
-            f"obstacle entries {g['obstacle_entries']}"
+            f"[field] σ = {sigma_mm} mm: {len(guide.cloud)} points, field {t_field:.2f} s; "
+            f"{g['agents']} agents success {g['success_rate']:.3f}, obstacle entries "
+            f"{g['obstacle_entries']} (Euclidean: {e['success_rate']:.3f}, "
+            f"{e['obstacle_entries']} in {e['agents_entering']} agents)"
         )
         if sigma_mm == 1:
-            results["guidance"] = (guide, g["run"])
+            results["guidance"] = (guide, g["run"], e["run"])
+            base2["off_surface_share"] = e["off_surface_share"]
+            metrics["exp2"]["field"]["off_surface_share"] = off_surface_share(
+                guide.guidance.flow, guide.surface.normals
+            )
             t0 = time.perf_counter()
             force = compute_field(cloud, force_spec, name="bunny σ=1 mm")
-            metrics["exp1"]["field_seconds"] = time.perf_counter() - t0
+            metrics["exp1"]["field"]["seconds"] = time.perf_counter() - t0
             results["force"] = force
     force = results["force"]
-    guide, run = results["guidance"]
+    guide, run, erun = results["guidance"]
     v = force.behaviour.value
-    metrics["exp1"].update(
+    free = force.segmentation.region == 0
+    v_e = euclidean_behaviour(
+        force.surface.points, force.segmentation.region, np.asarray(force.spec.values, float)
+    )
+    slope = surface_slope(force.surface.gradient, v, free)
+    slope_e = surface_slope(force.surface.gradient, v_e, free)
+    metrics["exp1"]["field"].update(
         {
             "points": len(force.cloud),
             "spacing_m": force.surface.spacing,
             "force_range_n": float(np.ptp(force.spec.values)),
             "force_min_n": float(v.min()),
             "force_max_n": float(v.max()),
+            "force_slope_p99_n_per_m": float(np.percentile(slope, 99)),
         }
     )
+    metrics["baseline"]["exp1"] = {
+        "force_max_difference_n": float(np.abs(v_e - v)[free].max()),
+        "force_rms_difference_n": float(np.sqrt(np.mean((v_e - v)[free] ** 2))),
+        "force_slope_p99_n_per_m": float(np.percentile(slope_e, 99)),
+    }
     write_result(force, out / "force.npz")
     write_result(force, out / "force.ply")
     write_result(guide, out / "guidance.npz")
@@ -137,12 +163,58 @@ def run_field_demo(out: Path, *, quick: bool = False, log=print) -> int:
         viewpoint=CAMERA,
         flow_region=_on(force, guide, guide.segmentation.region),
     )
-    metrics["seconds"] = time.perf_counter() - t_start
-    metrics["machine"] = {"python": platform.python_version(), "cpus": _cpus()}
-    (out / "metrics.json").write_text(json.dumps(metrics, indent=2) + "\n")
-    (out / "report.md").write_text(_report(metrics, fig.name))
-    log(f"[demo] report: {out / 'report.md'} ({metrics['seconds']:.1f} s)")
-    return 0
+    pick = slice(None, None, max(1, run.paths.shape[1] // 16))
+    base = baseline_figure(
+        out / "baseline.png",
+        force.surface.points,
+        np.abs(v_e - v),
+        guide.surface.points,
+        guide.segmentation.region,
+        list(np.swapaxes(run.paths[:, pick], 0, 1)),
+        list(np.swapaxes(erun.paths[:, pick], 0, 1)),
+        viewpoint=CAMERA,
+    )
+    return metrics, {"figure1": fig.name, "baseline": base.name}
+
+
+def _euclidean_run(result: FieldResult, count: int, seed: int) -> dict:
+    """Agents from the same starts on the straight-line guidance of the Euclidean baseline."""
+    s = result.surface
+    region = result.segmentation.region
+    roles = result.spec.roles
+    targets = np.array([i + 1 for i, r in enumerate(roles) if r == "target"])
+    obstacles = np.array([i + 1 for i, r in enumerate(roles) if r == "obstacle"])
+    flow = euclidean_flow(s.points, region, targets)
+    q = FieldQuery(
+        s.points, s.normals, region, np.zeros(len(region)), np.zeros_like(flow), s.spacing, flow
+    )
+    extent = float(np.ptp(s.points, axis=0).max())
+    run = integrate_flow(
+        q,
+        _starts(result, count, seed),
+        targets=targets,
+        obstacles=obstacles,
+        step=0.5 * s.spacing,
+        max_steps=int(6 * extent / (0.5 * s.spacing)),
+    )
+    return {
+        "run": run,
+        "success_rate": run.success_rate,
+        "obstacle_entries": int(run.obstacle_entries.sum()),
+        "agents_entering": int((run.obstacle_entries > 0).sum()),
+        "off_surface_share": off_surface_share(flow, s.normals),
+    }
+
+
+def machine() -> dict:
+    """What the numbers were measured on."""
+    import os
+
+    return {
+        "python": platform.python_version(),
+        "cpus": os.cpu_count() or 1,
+        "processor": platform.processor() or platform.machine(),
+    }
 
 
 def _on(target: FieldResult, source: FieldResult, values: np.ndarray) -> np.ndarray:
@@ -151,42 +223,3 @@ def _on(target: FieldResult, source: FieldResult, values: np.ndarray) -> np.ndar
         return values
     q = source.surface.tree.query(target.surface.points)[1]
     return values[q]
-
-
-def _cpus() -> int:
-    import os
-
-    return os.cpu_count() or 1
-
-
-def _report(m: dict, figure: str) -> str:
-    f = m["exp2"]["field"]
-    rows = "\n".join(
-        f"| {k.replace('sigma_', 'σ = ').replace('mm', ' mm')} | {f['success_rate'][k]:.3f} | "
-        f"{f['obstacle_entries'][k]} |"
-        for k in f["success_rate"]
-    )
-    e1 = m["exp1"]
-    return f"""# Diffusion-based virtual fixtures on the bunny — field experiments
-
-A simulated depth camera sees part of the Stanford bunny ({e1["points"]} points, mean spacing
-h = {e1["spacing_m"] * 1000:.2f} mm). Two regions carry contact forces; an obstacle and a target
-carry guidance.
-
-![Figure 1]({figure})
-
-## Experiment 1 — force interpolation (Laplace)
-
-Diffused force between {e1["force_min_n"]:.2f} N and {e1["force_max_n"]:.2f} N (regions
-{e1["force_range_n"]:.0f} N apart); computed in {e1["field_seconds"]:.2f} s.
-
-## Experiment 2 — guidance on the field alone
-
-Agents follow the flow from starts spread over the free surface.
-
-| depth noise | success rate | obstacle entries |
-|---|---|---|
-{rows}
-
-Total time {m["seconds"]:.1f} s on {m["machine"]["cpus"]} CPUs, Python {m["machine"]["python"]}.
-"""

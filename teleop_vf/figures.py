@@ -112,3 +112,95 @@ def figure_one(
     fig.savefig(p, dpi=110)
     plt.close(fig)
     return p
+
+
+def _setup():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _regions(ax, xy, order, region, alpha: float = 0.6) -> None:
+    colors = np.array(REGION_COLORS)[np.minimum(region, len(REGION_COLORS) - 1)]
+    ax.scatter(xy[order, 0], xy[order, 1], c=colors[order], s=3, linewidths=0, alpha=alpha)
+
+
+def _paths(ax, paths, basis, color: str) -> None:
+    for p in paths:
+        if len(p) == 0:
+            continue
+        pxy, _ = _project(np.asarray(p), basis)
+        ax.plot(pxy[:, 0], pxy[:, 1], color=color, lw=1.0)
+        ax.plot(pxy[0, 0], pxy[0, 1], "o", color=color, ms=3)
+
+
+def paths_figure(
+    path: str | Path,
+    points: np.ndarray,
+    region: np.ndarray,
+    panels: list[tuple[str, list[np.ndarray]]],
+    viewpoint: np.ndarray | None = None,
+    names: list[str] | None = None,
+) -> Path:
+    """One panel per (title, paths): tool or agent paths (each (K, 3)) over the segmented cloud."""
+    plt = _setup()
+    basis = _view_basis(points, viewpoint)
+    xy, depth = _project(points, basis)
+    order = np.argsort(depth)
+    fig, axes = plt.subplots(1, len(panels), figsize=(6 * len(panels), 5.2), squeeze=False)
+    for ax, (title, paths) in zip(axes[0], panels):
+        _regions(ax, xy, order, region)
+        _paths(ax, paths, basis, "black")
+        _axes(ax, title)
+    if names:
+        ax = axes[0][0]
+        for r, name in enumerate(["Ω0 free", *names]):
+            ax.scatter([], [], c=REGION_COLORS[min(r, len(REGION_COLORS) - 1)], label=name)
+        ax.legend(loc="lower left", fontsize=8, markerscale=2)
+    fig.tight_layout()
+    p = Path(path)
+    fig.savefig(p, dpi=100)
+    plt.close(fig)
+    return p
+
+
+def baseline_figure(
+    path: str | Path,
+    force_points: np.ndarray,
+    difference: np.ndarray,
+    guide_points: np.ndarray,
+    guide_region: np.ndarray,
+    ours: list[np.ndarray],
+    euclidean: list[np.ndarray],
+    viewpoint: np.ndarray | None = None,
+) -> Path:
+    """Surface metric against R³: (a) the force difference |F_R³ − F_ours|, (b) agents on our
+    flow, (c) agents on the straight-line (Euclidean) guidance, which cross the obstacle."""
+    plt = _setup()
+    fig, axes = plt.subplots(1, 3, figsize=(16, 5.2), constrained_layout=True)
+    basis = _view_basis(force_points, viewpoint)
+    xy, depth = _project(force_points, basis)
+    order = np.argsort(depth)
+    ax = axes[0]
+    sc = ax.scatter(
+        xy[order, 0], xy[order, 1], c=difference[order], s=3, cmap="magma", linewidths=0
+    )
+    fig.colorbar(sc, ax=ax, shrink=0.8, label="|F(R³) − F(surface)| (N)")
+    _axes(ax, "(a) force: Euclidean minus surface metric")
+    basis = _view_basis(guide_points, viewpoint)
+    xy, depth = _project(guide_points, basis)
+    order = np.argsort(depth)
+    for ax, paths, title in (
+        (axes[1], ours, "(b) guidance on the surface metric"),
+        (axes[2], euclidean, "(c) straight-line guidance in R³"),
+    ):
+        _regions(ax, xy, order, guide_region)
+        _paths(ax, paths, basis, "black")
+        _axes(ax, title)
+    p = Path(path)
+    fig.savefig(p, dpi=100)
+    plt.close(fig)
+    return p

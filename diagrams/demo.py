@@ -1,0 +1,264 @@
+"""``teleop-vf demo``: the paper's two experiments end to end, with a report.
+
+1. On the field alone (:func:`teleop_vf.demo.field_experiments`): agents on the guidance flow
+   from 200 starts at depth noise σ = 0, 1 and 2 mm, the force field, and the Euclidean
+   baseline of both.
+2. On the robot (:mod:`teleop_vf.diagrams.experiments`), through a zenoh session on loopback and
+   an operator in its own process: Experiment 1 (``configs/bunny_force.yaml`` and
+   ``configs/bunny_speed.yaml``, the operator sweeping across the regions) and Experiment 2
+   (``configs/bunny_guidance.yaml`` from many starts, α = 1 and α = 0.5).
+
+Writes ``report.md``, ``metrics.json``, the figures and (with Meshcat) ``meshcat.html`` — one
+guidance run recorded — to the output folder, prints per-stage progress lines and a closing
+table; :func:`run_demo` returns 0 when every target is met, 1 otherwise.
+"""
+
+from __future__ import annotations
+
+import dataclasses as dc
+import json
+import math
+import time
+from collections.abc import Callable
+from pathlib import Path
+
+import numpy as np
+
+from teleop_vf.demo import config_path, field_experiments, machine
+from teleop_vf.figures import paths_figure
+from teleop_vf.metrics import write_plots
+from teleop_vf.remote_operator import ScriptJob, push_toward
+from teleop_vf.report import demo_report, summary_table, targets
+
+from .experiments import (
+    LoopbackStation,
+    SessionRun,
+    choose_guidance_starts,
+    guidance_outcome,
+    reached_target,
+    sweep_script,
+)
+from .teleop import load_teleop_scenario
+
+__all__ = ["DemoSizes", "run_demo"]
+
+#: How far above a start the tool begins, along the normal (it approaches from there), m.
+LIFT = 0.015
+
+
+@dc.dataclass(frozen=True)
+class DemoSizes:
+    """How much the demo runs: guidance starts on the robot (of which behind the obstacle),
+    the longest a guidance run may take (simulated s), and the sweeps' length (s)."""
+
+    starts: int = 12
+    crossing: int = 4
+    guidance_timeout: float = 20.0
+    sweep: float | None = None  # None: the scenario's own duration
+
+    @classmethod
+    def quick(cls) -> DemoSizes:
+        return cls(starts=3, crossing=2, guidance_timeout=16.0, sweep=4.5)
+
+
+def _json_safe(value):
+    if isinstance(value, dict):
+        return {k: _json_safe(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_json_safe(v) for v in value]
+    if isinstance(value, (np.floating, float)):
+        v = float(value)
+        return v if math.isfinite(v) else None
+    if isinstance(value, np.integer):
+        return int(value)
+    if isinstance(value, np.bool_):
+        return bool(value)
+    return value
+
+
+def _sweep(station: LoopbackStation, name: str, duration: float | None, log) -> SessionRun:
+    scenario = load_teleop_scenario(config_path(name))
+    if duration is not None:
+        scenario.simulation_duration = duration
+    script = sweep_script(scenario)
+    run = station.run(scenario, ScriptJob(script), scenario.simulation_duration, realtime_rate=1.0)
+    m = run.metrics
+    log(
+        f"[robot] {name}: force RMS {m['force_rms_error_n']:.3f} N, speed RMS "
+        f"{m['speed_rms_error_mps'] * 1000:.1f} mm/s, contact {m['contact_fraction']:.3f}, "
+        f"real time {m['realtime_factor']:.2f}, {run.link.get('accepted', 0)} commands"
+    )
+    if run.report.error:
+        raise RuntimeError(f"the operator failed: {run.report.error}")
+    return run
+
+
+def _guidance(
+    station: LoopbackStation, sizes: DemoSizes, meshcat, log
+) -> tuple[dict, list[SessionRun], list[dict]]:
+    scenario = load_teleop_scenario(config_path("bunny_guidance.yaml"))
+    spec = scenario.fixture_specs()["guidance"]
+    goals = [r.name for r in spec.regions if r.role == "target"]
+    until = reached_target(goals)
+    push = 0.5 * scenario.fixture.default_speed
+    runs, rows = [], []
+    start = np.asarray(scenario.tool_start, float)
+    starts: list[tuple[np.ndarray, bool]] = [(start, True)]  # the scenario's own: behind it
+    k = 0
+    while k < len(starts):
+        tool_start, crossing = starts[k]
+        for alpha in (1.0, 0.5):
+            s = dc.replace(scenario, tool_start=[float(v) for v in tool_start])
+            speed = 0.0 if alpha == 1.0 else push
+            toward = (0.0, 0.0, 0.0)
+            if runs and runs[0].field is not None:
+                toward = tuple(runs[0].field.obstacle_points.mean(axis=0))
+            elif alpha < 1.0:
+                raise RuntimeError("the first guidance run computed no field")
+            job = push_toward(toward, speed, alpha, duration=sizes.guidance_timeout + 10.0)
+            record = meshcat is not None and not runs
+            run = station.run(
+                s, job, sizes.guidance_timeout, until=until, meshcat=meshcat, record=record
+            )
+            if run.report.error:
+                raise RuntimeError(f"the operator failed: {run.report.error}")
+            o = guidance_outcome(run, goals)
+            runs.append(run)
+            rows.append(
+                {
+                    "start": [float(v) for v in tool_start],
+                    "alpha": alpha,
+                    "crossing": bool(crossing),
+                    "reached": o.reached,
+                    "obstacle_entries": o.obstacle_entries,
+                    "contact_fraction": o.contact_fraction,
+                    "time_to_target_s": o.time_to_target_s,
+                    "force_rms_error_n": run.metrics["force_rms_error_n"],
+                    "force_max_n": run.metrics["force_max_n"],
+                    "sim_time_s": run.metrics["sim_time_s"],
+                    "wall_time_s": run.wall,
+                    "path": o.path,
+                }
+            )
+            log(
+                f"[robot] guidance {len(rows)}/{2 * sizes.starts}: α = {alpha:.1f}, "
+                f"{'behind the obstacle' if crossing else 'elsewhere'}, "
+                f"{'reached' if o.reached else 'NOT reached'} in {o.time_to_target_s:.2f} s, "
+                f"obstacle steps {o.obstacle_entries}, contact {o.contact_fraction:.3f}"
+            )
+        if k == 0:
+            if runs[0].field is None:
+                raise RuntimeError("the first guidance run computed no field")
+            p, n, flags = choose_guidance_starts(
+                scenario, runs[0].field, goals, sizes.starts - 1, sizes.crossing - 1, LIFT
+            )
+            starts += [(pi + LIFT * ni, bool(fi)) for pi, ni, fi in zip(p, n, flags)]
+        k += 1
+    times = [r["time_to_target_s"] for r in rows if r["reached"]]
+    contact = [r["contact_fraction"] for r in rows]
+    summary = {
+        "success_rate": float(np.mean([r["reached"] for r in rows])),
+        "obstacle_entries": int(sum(r["obstacle_entries"] for r in rows)),
+        "contact_fraction": float(np.nanmin(contact)) if contact else math.nan,
+        "median_time_to_target_s": float(np.median(times)) if times else math.nan,
+        "starts": len(starts),
+        "crossing_starts": int(sum(c for _, c in starts)),
+        "push_speed_mps": push,
+        "force_rms_error_n": float(np.nanmax([r["force_rms_error_n"] for r in rows])),
+        "force_max_n": float(max(r["force_max_n"] for r in rows)),
+    }
+    for alpha in (1.0, 0.5):
+        sel = [r for r in rows if r["alpha"] == alpha]
+        summary[f"alpha_{alpha:.1f}"] = {
+            "success_rate": float(np.mean([r["reached"] for r in sel])),
+            "median_time_to_target_s": float(
+                np.median([r["time_to_target_s"] for r in sel if r["reached"]] or [math.nan])
+            ),
+        }
+    return summary, runs, rows
+
+
+def run_demo(
+    out: Path,
+    *,
+    quick: bool = False,
+    meshcat=None,
+    log: Callable[[str], None] = print,
+) -> int:
+    """Run everything (see the module docstring); 0 when every target is met."""
+    t0 = time.perf_counter()
+    out.mkdir(parents=True, exist_ok=True)
+    sizes = DemoSizes.quick() if quick else DemoSizes()
+    log("[field] experiment 2 on the field alone, the force field and the Euclidean baseline")
+    metrics, figures = field_experiments(out, quick=quick, log=log)
+    metrics["quick"] = quick
+    log(f"[field] done in {time.perf_counter() - t0:.1f} s")
+    with LoopbackStation() as station:
+        log(f"[robot] station on {station.endpoint}, operator process connected")
+        force = _sweep(station, "bunny_force.yaml", sizes.sweep, log)
+        speed = _sweep(station, "bunny_speed.yaml", sizes.sweep, log)
+        guide, guide_runs, rows = _guidance(station, sizes, meshcat, log)
+        endpoint = station.endpoint
+    force_spec = load_teleop_scenario(config_path("bunny_force.yaml")).fixture_specs()["force"]
+    fm, sm = force.metrics, speed.metrics
+    metrics["exp1"].update(
+        {
+            "force_rms_error_n": fm["force_rms_error_n"],
+            "force_max_abs_error_n": fm["force_max_abs_error_n"],
+            "force_range_n": float(np.ptp(force_spec.values)),
+            "forces_n": [float(v) for v in force_spec.values],
+            "contact_fraction": fm["contact_fraction"],
+            "force_max_n": fm["force_max_n"],
+            "speed_rms_error_mps": sm["speed_rms_error_mps"],
+            "speed_contact_fraction": sm["contact_fraction"],
+        }
+    )
+    metrics["exp2"]["robot"] = {
+        **guide,
+        "runs": [{k: v for k, v in r.items() if k != "path"} for r in rows],
+    }
+    all_runs = [force, speed, *guide_runs]
+    sim = sum(r.metrics["sim_time_s"] for r in all_runs)
+    wall = sum(r.wall for r in all_runs)
+    metrics["sim_time_s"] = sim
+    metrics["realtime_factor"] = sim / wall if wall > 0 else math.nan
+    metrics["link"] = {
+        "endpoint": endpoint,
+        "accepted": int(sum(r.link.get("accepted", 0) for r in all_runs)),
+        "rejected": int(sum(r.link.get("rejected", 0) for r in all_runs)),
+    }
+
+    (out / "exp1_force").mkdir(exist_ok=True)
+    (out / "exp1_speed").mkdir(exist_ok=True)
+    write_plots(force.log, out / "exp1_force")
+    write_plots(speed.log, out / "exp1_speed")
+    figures["force"] = "exp1_force/force.png"
+    figures["speed"] = "exp1_speed/speed.png"
+    field = guide_runs[0].field
+    names = list(field.region_names[1:])
+    panels = [
+        (f"(a) α = {a:.1f}", [r["path"] for r in rows if r["alpha"] == a]) for a in (1.0, 0.5)
+    ]
+    camera = load_teleop_scenario(config_path("bunny_guidance.yaml")).camera
+    viewpoint = np.asarray(camera.X_PB.GetDeterministicValue().translation())
+    paths_figure(
+        out / "robot_paths.png",
+        field.points,
+        field.query.region,
+        panels,
+        viewpoint=viewpoint,
+        names=names,
+    )
+    figures["robot_paths"] = "robot_paths.png"
+    if guide_runs[0].html:
+        (out / "meshcat.html").write_text(guide_runs[0].html)
+        figures["meshcat"] = "meshcat.html"
+    metrics["seconds"] = time.perf_counter() - t0
+    metrics["machine"] = machine()
+    metrics["targets_met"] = all(t.met for t in targets(metrics))
+    (out / "metrics.json").write_text(json.dumps(_json_safe(metrics), indent=2) + "\n")
+    (out / "report.md").write_text(demo_report(metrics, figures))
+    log("")
+    log(summary_table(metrics))
+    log(f"\nreport: {out / 'report.md'} ({metrics['seconds']:.0f} s)")
+    return 0 if metrics["targets_met"] else 1

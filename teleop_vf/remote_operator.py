@@ -1,0 +1,211 @@
+"""A scripted operator in a process of its own, commanding a station over zenoh.
+
+The demo's experiments drive the station through the real link, as a person at another machine
+would: :class:`RemoteOperator` starts a process (``spawn``: no state shared with the simulation)
+that opens its own zenoh session, declares its liveliness token and plays *jobs* sent from the
+parent, one at a time:
+
+- :class:`ScriptJob` plays an operator script (:func:`teleop_vf.operator_tools.play_script`);
+- :class:`PushJob` is a closed-loop operator: at ``rate_hz`` it reads the station's newest
+  ``state``; it holds still (deadman held, zero velocity, no assistance) until the station
+  reports contact, then commands ``speed`` toward a point (``toward``; e.g. an obstacle it is
+  not supposed to enter) with the given assistance level.
+
+Each job first waits for the station, ends when its time is up or :meth:`RemoteOperator.stop` is
+called, and always finishes with one disabled command (the station holds at once). The parent
+gets a :class:`JobReport` back.
+"""
+
+from __future__ import annotations
+
+import math
+import multiprocessing
+import queue
+import time
+from collections.abc import Sequence
+from dataclasses import dataclass
+
+from .link import OperatorLink, SessionOptions, open_session
+from .operator_tools import Script, play_script
+from .protocol import Keys
+
+__all__ = ["JobReport", "PushJob", "RemoteOperator", "ScriptJob"]
+
+
+@dataclass(frozen=True)
+class ScriptJob:
+    """Play ``script`` in real time."""
+
+    script: Script
+
+
+@dataclass(frozen=True)
+class PushJob:
+    """Once the station reports contact (at most ``settle`` s of waiting, holding still), command
+    ``speed`` (m/s) toward ``toward`` (world, m) from the tool's reported position, at
+    ``rate_hz``, with assistance ``assist`` and the deadman held; ``duration`` s in all.
+    ``speed`` 0 sends zero velocity (an operator who only holds the deadman)."""
+
+    toward: tuple[float, float, float]
+    speed: float
+    assist: float
+    duration: float
+    rate_hz: float = 50.0
+    settle: float = 3.0
+
+
+@dataclass(frozen=True)
+class JobReport:
+    """What a job did: commands sent, seconds taken, states received, and an error (or None)."""
+
+    sent: int
+    seconds: float
+    states: int
+    error: str | None = None
+
+
+def _push(link: OperatorLink, job: PushJob, stop) -> int:
+    period = 1.0 / job.rate_hz
+    start = time.monotonic()
+    sent = 0
+    goal = [float(v) for v in job.toward]
+    settled = False
+    while not stop.is_set() and time.monotonic() - start < job.duration:
+        linear = (0.0, 0.0, 0.0)
+        state = link.latest_state()
+        if not settled:
+            settled = bool(state and state.get("contact")) or (
+                time.monotonic() - start >= job.settle
+            )
+        if not settled:
+            link.send(linear, enable=True, assist=0.0)
+        elif job.speed > 0 and state is not None:
+            p = state["tool_position"]
+            d = [goal[i] - float(p[i]) for i in range(3)]
+            norm = math.sqrt(sum(x * x for x in d))
+            if norm > 1e-9:
+                linear = tuple(job.speed * x / norm for x in d)
+        if settled:
+            link.send(linear, enable=True, assist=job.assist)
+        sent += 1
+        stop.wait(max(0.0, start + sent * period - time.monotonic()))
+    return sent
+
+
+def _serve(options: SessionOptions, station: str, operator: str, jobs, reports, stop) -> None:
+    """The operator process: play jobs until a ``None`` job arrives."""
+    with open_session(options) as session:
+        link = OperatorLink(session, Keys(station), operator)
+        reports.put("ready")
+        try:
+            while (job := jobs.get()) is not None:
+                t0 = time.monotonic()
+                before = link.received()["state"]
+                try:
+                    if not link.wait_for_station(10.0):
+                        raise TimeoutError(f"station {station!r} did not appear within 10 s")
+                    if isinstance(job, ScriptJob):
+                        sent = play_script(link, job.script).sent
+                    else:
+                        sent = _push(link, job, stop) + 1
+                        link.send((0.0, 0.0, 0.0), enable=False)
+                    error = None
+                except Exception as exc:  # reported to the parent, which decides
+                    sent, error = 0, f"{type(exc).__name__}: {exc}"
+                reports.put(
+                    JobReport(sent, time.monotonic() - t0, link.received()["state"] - before, error)
+                )
+        finally:
+            link.close()
+
+
+class RemoteOperator:
+    """The operator process (see the module docstring); a context manager.
+
+    ``options`` is the operator's zenoh session (e.g. ``connect=("tcp/127.0.0.1:PORT",)`` to a
+    station listening there); ``station`` the station's name.
+    """
+
+    def __init__(
+        self,
+        options: SessionOptions,
+        station: str = "sim",
+        operator: str = "demo",
+        start_timeout: float = 30.0,
+    ) -> None:
+        ctx = multiprocessing.get_context("spawn")
+        self._jobs = ctx.Queue()
+        self._reports = ctx.Queue()
+        self._stop = ctx.Event()
+        self._process = ctx.Process(
+            target=_serve,
+            args=(options, station, operator, self._jobs, self._reports, self._stop),
+            name="remote-operator",
+            daemon=True,
+        )
+        self._process.start()
+        self._busy = False
+        try:
+            ready = self._reports.get(timeout=start_timeout)
+        except queue.Empty:
+            self.close()
+            raise RuntimeError("the operator process did not start") from None
+        if ready != "ready":
+            self.close()
+            raise RuntimeError(f"the operator process failed to start: {ready}")
+
+    def start(self, job: ScriptJob | PushJob) -> None:
+        """Begin ``job`` (the previous one must have finished: see :meth:`finish`)."""
+        if self._busy:
+            raise RuntimeError("a job is still running")
+        self._stop.clear()
+        self._busy = True
+        self._jobs.put(job)
+
+    def stop(self) -> None:
+        """Ask the running job to end now (it still sends its final disabled command)."""
+        self._stop.set()
+
+    def finish(self, timeout: float = 30.0) -> JobReport:
+        """Wait for the running job's report."""
+        if not self._busy:
+            raise RuntimeError("no job is running")
+        try:
+            report = self._reports.get(timeout=timeout)
+        except queue.Empty:
+            raise RuntimeError(f"the operator's job did not finish within {timeout:g} s") from None
+        self._busy = False
+        return report
+
+    @property
+    def alive(self) -> bool:
+        return self._process.is_alive()
+
+    def close(self) -> None:
+        """End the process (after the running job, if any, is stopped)."""
+        if self._process.is_alive():
+            self._stop.set()
+            self._jobs.put(None)
+            self._process.join(timeout=10.0)
+        if self._process.is_alive():
+            self._process.kill()
+            self._process.join(timeout=5.0)
+
+    def __enter__(self) -> RemoteOperator:
+        return self
+
+    def __exit__(self, *_exc: object) -> None:
+        self.close()
+
+
+def push_toward(point: Sequence[float], speed: float, assist: float, duration: float) -> PushJob:
+    """A :class:`PushJob` from plain numbers (validated)."""
+    if not (len(point) == 3 and all(math.isfinite(float(v)) for v in point)):
+        raise ValueError("point must be 3 finite numbers")
+    if not (math.isfinite(speed) and speed >= 0):
+        raise ValueError("speed must be finite and non-negative")
+    if not 0.0 <= assist <= 1.0:
+        raise ValueError("assist must be in [0, 1]")
+    if not (math.isfinite(duration) and duration > 0):
+        raise ValueError("duration must be positive")
+    return PushJob(tuple(float(v) for v in point), float(speed), float(assist), float(duration))
