@@ -149,10 +149,10 @@ def _guidance(
         if k == 0:
             if runs[0].field is None:
                 raise RuntimeError("the first guidance run computed no field")
-            p, n, flags = choose_guidance_starts(
+            more, flags = choose_guidance_starts(
                 scenario, runs[0].field, goals, sizes.starts - 1, sizes.crossing - 1, LIFT
             )
-            starts += [(pi + LIFT * ni, bool(fi)) for pi, ni, fi in zip(p, n, flags)]
+            starts += [(p, bool(f)) for p, f in zip(more, flags)]
         k += 1
     times = [r["time_to_target_s"] for r in rows if r["reached"]]
     contact = [r["contact_fraction"] for r in rows]

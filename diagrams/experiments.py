@@ -249,17 +249,19 @@ def choose_guidance_starts(
     count: int,
     crossing: int,
     lift: float,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """:func:`guidance_starts` the arm can reach (:func:`reachable`) with room for the tool
-    above them (:func:`tool_clearance`): the crossing ones first, then the others, each group
-    in farthest-point order. Returns (points, normals, crossing flags)."""
+) -> tuple[np.ndarray, np.ndarray]:
+    """Tool starts ``lift`` (m) above :func:`guidance_starts` along the cloud's normal, kept
+    where there is room for the tool (:func:`tool_clearance`) and the arm reaches them
+    (:func:`reachable`): the crossing ones first, then the others, each group in
+    farthest-point order. Returns (tool starts, crossing flags)."""
     pool = 4
     p, n, flags = guidance_starts(field, targets, pool * count, crossing=pool * crossing)
-    ok = tool_clearance(field.points, p, n) & reachable(scenario, p, lift)
+    starts = p + lift * n
+    ok = tool_clearance(field.points, p, n) & reachable(scenario, starts)
     first = np.flatnonzero(ok & flags)[:crossing]
     rest = np.flatnonzero(ok & ~flags)[: count - len(first)]
     take = np.concatenate([first, rest])
-    return p[take], n[take], flags[take]
+    return starts[take], flags[take]
 
 
 def tool_clearance(
@@ -279,9 +281,10 @@ def tool_clearance(
     return ~blocked.any(axis=1)
 
 
-def reachable(scenario: TeleopScenario, points: np.ndarray, lift: float) -> np.ndarray:
-    """Whether the arm can put the tool tip ``lift`` (m) above each point along the bunny's
-    normal there, tool axis along the normal (the station's own inverse kinematics)."""
+def reachable(scenario: TeleopScenario, starts: np.ndarray) -> np.ndarray:
+    """Whether the station can start with the tool tip at each point (world, m): the same
+    inverse kinematics as :func:`teleop_vf.diagrams.station.build_station` (tool axis along
+    the bunny's normal there, joint limits)."""
     from pydrake.multibody.plant import MultibodyPlant
 
     plant = MultibodyPlant(0.0)
@@ -289,11 +292,10 @@ def reachable(scenario: TeleopScenario, points: np.ndarray, lift: float) -> np.n
     plant.Finalize()
     normals = bunny_normal_lookup(scenario)
     q0 = np.asarray(scenario.iiwa_positions, float)
-    ok = np.zeros(len(points), dtype=bool)
-    for k, p in enumerate(np.asarray(points, float)):  # one IK program per candidate
-        n = normals(p)
+    ok = np.zeros(len(starts), dtype=bool)
+    for k, p in enumerate(np.asarray(starts, float)):  # one IK program per candidate
         try:
-            solve_tool_ik(plant, p + lift * n, n, q0)
+            solve_tool_ik(plant, p, normals(p), q0)
         except RuntimeError:
             continue
         ok[k] = True

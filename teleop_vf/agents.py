@@ -73,10 +73,12 @@ def farthest_point_sample(
     count = min(int(count), len(points))
     if count <= 0:
         return np.zeros(0, dtype=np.int64)
-    seeds = points.mean(axis=0, keepdims=True) if initial is None or not len(initial) else initial
-    d = np.min(np.linalg.norm(points[:, None, :] - np.asarray(seeds)[None, :, :], axis=2), axis=1)
+    fresh = initial is None or not len(initial)
+    seeds = points.mean(axis=0, keepdims=True) if fresh else np.asarray(initial, float)
+    d = np.min(np.linalg.norm(points[:, None, :] - seeds[None, :, :], axis=2), axis=1)
     chosen = np.empty(count, dtype=np.int64)
     for k in range(count):  # one vectorised distance update per chosen point
         chosen[k] = int(np.argmax(d))
-        d = np.minimum(d, np.linalg.norm(points - points[chosen[k]], axis=1))
+        step = np.linalg.norm(points - points[chosen[k]], axis=1)
+        d = step if (k == 0 and fresh) else np.minimum(d, step)  # the centroid is no centre
     return chosen

@@ -119,7 +119,11 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     def log(line: str) -> None:
         print(line, flush=True)
 
-    return run_demo(out, quick=args.quick, meshcat=meshcat, log=log)
+    try:
+        return run_demo(out, quick=args.quick, meshcat=meshcat, log=log)
+    except RuntimeError as e:  # a run that cannot go on (no field, the operator failed, ...)
+        print(f"error: demo stopped: {_first_line(e)}", file=sys.stderr)
+        return 1
 
 
 def _cmd_sim(args: argparse.Namespace) -> int:

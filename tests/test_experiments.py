@@ -1,0 +1,200 @@
+"""The demo's building blocks: start selection, the Euclidean baseline, the report's targets,
+the operator process over a real zenoh link, and one recorded guidance run on the station."""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from teleop_vf.agents import farthest_point_sample
+from teleop_vf.baseline import euclidean_behaviour, euclidean_flow, off_surface_share
+from teleop_vf.link import SessionOptions, StationLink, free_port, open_session
+from teleop_vf.protocol import Keys
+from teleop_vf.remote_operator import RemoteOperator, push_toward
+from teleop_vf.report import metric, summary_table, targets
+
+# ---------------------------------------------------------------------------- pure parts
+
+
+@given(st.integers(0, 2**31 - 1), st.integers(2, 12))
+def test_farthest_point_sample_spreads_distinct_points(seed: int, count: int) -> None:
+    pts = np.random.default_rng(seed).uniform(-1, 1, (300, 3))
+    idx = farthest_point_sample(pts, count)
+    assert len(set(idx.tolist())) == count
+    chosen = pts[idx]
+    # Gonzalez: every point lies within the covering radius r of the chosen ones, and the
+    # chosen ones are pairwise at least r apart (so no two are close together).
+    r = np.min(np.linalg.norm(pts[:, None] - chosen[None], axis=2), axis=1).max()
+    pair = np.linalg.norm(chosen[:, None] - chosen[None], axis=2)[np.triu_indices(count, 1)]
+    assert pair.min() >= r - 1e-12
+
+
+def test_farthest_point_sample_starts_away_from_initial_points() -> None:
+    pts = np.array([[0.0, 0, 0], [1, 0, 0], [5, 0, 0]])
+    assert farthest_point_sample(pts, 1, initial=np.array([[5.0, 0, 0]]))[0] == 0
+    assert len(farthest_point_sample(pts, 0)) == 0
+
+
+def test_straight_lines_and_tool_clearance() -> None:
+    pytest.importorskip("pydrake")
+    from teleop_vf.diagrams.experiments import straight_line_crosses, tool_clearance
+
+    obstacle = np.array([[0.5, 0.0, 0.0]])
+    a = np.array([[0.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
+    b = np.array([[1.0, 0.0, 0.0], [1.0, 1.0, 0.0]])
+    assert straight_line_crosses(a, b, obstacle, 0.05).tolist() == [True, False]
+    assert not straight_line_crosses(a, b, np.zeros((0, 3)), 0.05).any()
+    # A flat patch, and an overhang 5 cm above the point at x = 0.
+    g = np.linspace(-0.1, 0.1, 21)
+    flat = np.column_stack([*(m.ravel() for m in np.meshgrid(g, g)), np.zeros(21 * 21)])
+    roof = np.array([[0.0, 0.0, 0.05], [0.01, 0.0, 0.05]])
+    cloud = np.vstack([flat, roof])
+    pts = np.array([[0.0, 0.0, 0.0], [0.09, 0.09, 0.0]])
+    up = np.array([[0.0, 0.0, 1.0], [0.0, 0.0, 1.0]])
+    assert tool_clearance(cloud, pts, up).tolist() == [False, True]
+
+
+def test_euclidean_baseline_keeps_region_values_and_interpolates_between() -> None:
+    x = np.linspace(0.0, 1.0, 101)
+    pts = np.column_stack([x, np.zeros_like(x), np.zeros_like(x)])
+    region = np.zeros(101, dtype=int)
+    region[:10], region[-10:] = 1, 2
+    u = euclidean_behaviour(pts, region, np.array([5.0, 20.0]))
+    assert np.all(u[:10] == 5.0) and np.all(u[-10:] == 20.0)
+    assert np.all((u >= 5.0) & (u <= 20.0))
+    assert u[50] == pytest.approx(12.5)  # equidistant from both
+    assert np.all(np.diff(u) >= -1e-12)
+    flow = euclidean_flow(pts, region, np.array([2]))
+    assert np.allclose(flow[:90], [1.0, 0.0, 0.0]) and np.all(flow[-10:] == 0.0)
+    normals = np.tile([0.0, 0.0, 1.0], (101, 1))
+    assert off_surface_share(flow, normals) == 0.0
+    assert off_surface_share(np.tile([0.0, 0.6, 0.8], (101, 1)), normals) == pytest.approx(0.8)
+
+
+def _metrics(**over) -> dict:
+    m = {
+        "exp1": {"force_rms_error_n": 0.2, "force_range_n": 15.0, "contact_fraction": 1.0},
+        "exp2": {
+            "robot": {"success_rate": 1.0, "obstacle_entries": 0, "contact_fraction": 0.995},
+            "field": {
+                "success_rate": {f"sigma_{s}mm": 1.0 for s in (0, 1, 2)},
+                "obstacle_entries": {f"sigma_{s}mm": 0 for s in (0, 1, 2)},
+            },
+        },
+        "realtime_factor": 1.2,
+        "seconds": 50.0,
+    }
+    m["exp1"]["speed_contact_fraction"] = 1.0
+    for key, value in over.items():
+        node = m
+        *path, last = key.split(".")
+        for part in path:
+            node = node[part]
+        node[last] = value
+    return m
+
+
+def test_targets_pass_and_each_miss_is_named() -> None:
+    assert all(t.met for t in targets(_metrics()))
+    for key, bad in (
+        ("exp1.force_rms_error_n", 1.6),
+        ("exp2.robot.contact_fraction", 0.98),
+        ("exp2.robot.obstacle_entries", 1),
+        ("exp2.field.success_rate.sigma_2mm", 0.995),
+        ("exp1.contact_fraction", math.nan),
+    ):
+        missed = [t.key for t in targets(_metrics(**{key: bad})) if not t.met]
+        assert missed == [key]
+    assert "MISSED" in summary_table(_metrics(**{"exp2.robot.obstacle_entries": 3}))
+    with pytest.raises(KeyError, match="exp9"):
+        metric(_metrics(), "exp9.x")
+
+
+# ---------------------------------------------------------------------------- zenoh
+
+
+def test_remote_operator_pushes_toward_a_point_over_zenoh() -> None:
+    pytest.importorskip("zenoh")
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    keys = Keys("exptest")
+    with open_session(SessionOptions(listen=(endpoint,))) as session:
+        link = StationLink(session, keys)
+        with RemoteOperator(SessionOptions(connect=(endpoint,), lease_ms=1000), "exptest") as op:
+            op.start(push_toward((1.0, 0.0, 0.0), 0.02, 0.5, duration=30.0))
+            commands, deadline = [], time.monotonic() + 20.0
+            t = 0.0
+            while len(commands) < 10 and time.monotonic() < deadline:
+                t += 0.01
+                link.publish_state(
+                    {
+                        "t": t,
+                        "seq_applied": -1,
+                        "tool_position": [0.0, 0.0, 0.0],
+                        "tool_velocity": [0.0, 0.0, 0.0],
+                        "contact": True,
+                        "normal_force": 5.0,
+                        "force_setpoint": 5.0,
+                        "speed_setpoint": 0.0,
+                        "region": "free",
+                        "guidance": [0.0, 0.0, 0.0],
+                        "hold": False,
+                        "hold_reason": None,
+                    }
+                )
+                command, _ = link.poll(time.monotonic())
+                if command is not None and command.seq not in {c.seq for c in commands}:
+                    commands.append(command)
+                time.sleep(0.01)
+            op.stop()
+            report = op.finish()
+            assert report.error is None and report.sent >= 10
+            moving = [c for c in commands if any(c.linear)]
+            assert moving, commands
+            for c in moving:
+                assert c.enable and c.assist == 0.5
+                assert c.linear[0] == pytest.approx(0.02) and abs(c.linear[1]) < 1e-12
+            assert op.alive
+        link.close()
+    with pytest.raises(ValueError, match="assist"):
+        push_toward((0, 0, 0), 0.01, 1.5, 1.0)
+
+
+# ---------------------------------------------------------------------------- the station
+
+
+def test_recorded_guidance_run_over_zenoh_reaches_the_target() -> None:
+    """One Experiment 2 run as the demo makes it: the scenario's own start (behind the
+    obstacle), α = 1, the operator in its own process, Meshcat recording."""
+    pytest.importorskip("pydrake")
+    from pydrake.geometry import Meshcat
+
+    from teleop_vf.demo import config_path
+    from teleop_vf.diagrams.experiments import (
+        LoopbackStation,
+        guidance_outcome,
+        reached_target,
+    )
+    from teleop_vf.diagrams.teleop import load_teleop_scenario
+
+    scenario = load_teleop_scenario(config_path("bunny_guidance.yaml"))
+    meshcat = Meshcat()
+    with LoopbackStation("exprun") as station:
+        run = station.run(
+            scenario,
+            push_toward((0.0, 0.0, 0.0), 0.0, 1.0, duration=30.0),
+            12.0,
+            until=reached_target(["goal"]),
+            meshcat=meshcat,
+            record=True,
+        )
+    outcome = guidance_outcome(run, ["goal"])
+    assert run.report.error is None and run.link["accepted"] > 50
+    assert outcome.reached and outcome.obstacle_entries == 0
+    assert outcome.contact_fraction >= 0.99
+    assert run.metrics["sim_time_s"] < 12.0  # stopped at the target, not at the time limit
+    assert run.html is not None and "<html" in run.html[:2000].lower()
