@@ -14,7 +14,7 @@ heat step, where M is left untouched.
 
 Backends: A_UU is symmetric positive definite (a Dirichlet point in every component for the
 steady problem, M > 0 for a heat step), so it is factored by CHOLMOD's supernodal Cholesky (from
-``cvxopt``, about 3–9× faster than SuperLU on these matrices) with SuperLU as the fallback where
+``cvxopt``, 2–4× faster than SuperLU per field on these matrices) with SuperLU as the fallback where
 cvxopt is not installed or a matrix is not positive definite; ``TELEOP_VF_SOLVER=superlu`` (or the
 ``backend`` argument) forces SuperLU. Problems of one :class:`SolverCache` whose unknowns are the
 same points (the Laplace and heat fields and the target potential) share one ordering.
