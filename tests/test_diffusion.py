@@ -349,10 +349,11 @@ def _backend_problems(n, theta, h):
     ]
 
 
-def test_cholmod_and_superlu_agree_on_the_same_systems():
+def test_cholmod_and_superlu_agree_on_the_same_systems(monkeypatch):
     """The default backend is CHOLMOD (cvxopt is a dependency), and it solves the same systems
     as SuperLU to 1e-10 relative, one right-hand side or many, values, initial states and
     sources alike, also when two systems share an ordering."""
+    monkeypatch.delenv(BACKEND_ENV, raising=False)
     assert cholmod_available(), "cvxopt is a dependency: the CHOLMOD backend must be there"
     cloud, surface = sphere_surface("random")
     op = surface.operator
@@ -377,6 +378,7 @@ def test_cholmod_and_superlu_agree_on_the_same_systems():
 
 
 def test_superlu_is_used_when_forced_by_the_environment(monkeypatch):
+    monkeypatch.delenv(BACKEND_ENV, raising=False)
     cloud, surface = _max_principle_surface()
     n = len(cloud)
     problem = DiffusionProblem(everywhere(n), sphere_theta(cloud.points) < 0.5, cloud.h**2)
