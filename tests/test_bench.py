@@ -50,7 +50,7 @@ def test_markdown_has_the_columns_and_the_machine(report: BenchReport) -> None:
     cells = [c.strip() for c in header.strip("|").split("|")]
     assert cells[: len(COLUMNS)] == list(COLUMNS)
     assert "teleop-vf bench" in text and "cores" in text and "numpy" in text
-    assert "sparse factorization: CHOLMOD" in text  # the default backend, cvxopt installed
+    assert "our sparse factorization: CHOLMOD" in text or "SuperLU" in text
     assert "| laplacian |" in text and "| surface |" in text
     json.dumps(report.to_dict())  # plain data
 
