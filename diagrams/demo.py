@@ -81,7 +81,8 @@ def _sweep(station: LoopbackStation, name: str, duration: float | None, log) -> 
     if duration is not None:
         scenario.simulation_duration = duration
     script = sweep_script(scenario)
-    run = station.run(scenario, ScriptJob(script), scenario.simulation_duration, realtime_rate=1.0)
+    # The operator waits for contact, then plays the sweep; the run ends with its script.
+    run = station.run(scenario, ScriptJob(script), script.duration + 10.0, realtime_rate=1.0)
     m = run.metrics
     log(
         f"[robot] {name}: force RMS {m['force_rms_error_n']:.3f} N, speed RMS "

@@ -27,7 +27,7 @@ from pydrake.geometry import Meshcat
 from pydrake.systems.analysis import Simulator
 from scipy.spatial import cKDTree
 
-from teleop_vf.agents import farthest_point_sample
+from teleop_vf.agents import farthest_point_sample, integrate_flow
 from teleop_vf.fixture import FixtureField
 from teleop_vf.link import SessionOptions, StationLink, free_port, open_session
 from teleop_vf.metrics import RunLog, teleop_metrics
@@ -35,7 +35,7 @@ from teleop_vf.operator_tools import Script, ScriptStep
 from teleop_vf.protocol import Keys
 from teleop_vf.remote_operator import JobReport, PushJob, RemoteOperator, ScriptJob
 
-from .models import add_iiwa_with_tool
+from .models import TOOL_TIP_RADIUS, add_iiwa_with_tool
 from .station import bunny_normal_lookup, solve_tool_ik
 from .teleop import TeleopScenario, build_teleop, read_run_log
 
@@ -48,6 +48,7 @@ __all__ = [
     "guidance_starts",
     "reachable",
     "reached_target",
+    "smooth_way",
     "straight_line_crosses",
     "sweep_script",
     "tool_clearance",
@@ -105,10 +106,10 @@ class LoopbackStation:
         meshcat: Meshcat | None = None,
         record: bool = False,
     ) -> SessionRun:
-        """Simulate ``scenario`` with the operator playing ``job`` for ``duration`` simulated
-        seconds, or until ``until(fixture_status, region_names)`` is true (checked every
-        :data:`CHECK_PERIOD`). With ``record`` (and ``meshcat``) the run is recorded and its
-        self-contained HTML returned."""
+        """Simulate ``scenario`` with the operator playing ``job`` for at most ``duration``
+        simulated seconds: until ``until(fixture_status, region_names)`` is true or the
+        operator's job has ended (checked every :data:`CHECK_PERIOD`). With ``record`` (and
+        ``meshcat``) the run is recorded and its self-contained HTML returned."""
         link = StationLink(self.session, self.keys, config={"scenario": "demo"})
         if meshcat is not None:
             meshcat.Delete()
@@ -134,6 +135,9 @@ class LoopbackStation:
             while t < duration:
                 t = min(duration, t + CHECK_PERIOD)
                 simulator.AdvanceTo(t)
+                if self.operator.done():
+                    simulator.AdvanceTo(t + 0.3)  # the final disabled command arrives
+                    break
                 if until is not None:
                     field = handles.fields.latest
                     names = field.region_names if field is not None else ()
@@ -200,8 +204,8 @@ def guidance_starts(
     count: int,
     *,
     crossing: int,
-    min_normal_z: float = 0.55,
-    target_distance: tuple[float, float] = (0.025, 0.08),
+    min_normal_z: float = 0.4,
+    target_distance: tuple[float, float] = (0.025, 0.1),
     obstacle_clearance: float = 0.01,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Up to ``count`` start points (and their normals) spread over the free surface the tool
@@ -251,17 +255,57 @@ def choose_guidance_starts(
     lift: float,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Tool starts ``lift`` (m) above :func:`guidance_starts` along the cloud's normal, kept
-    where there is room for the tool (:func:`tool_clearance`) and the arm reaches them
-    (:func:`reachable`): the crossing ones first, then the others, each group in
-    farthest-point order. Returns (tool starts, crossing flags)."""
-    pool = 4
+    where there is room for the tool (:func:`tool_clearance`), the flow's way to the target has
+    no crease the tip cannot follow (:func:`smooth_way`) and the arm reaches them
+    (:func:`reachable`): ``crossing`` of the crossing ones first, then the rest spread by
+    farthest-point sampling among all that qualify. Returns (tool starts, crossing flags)."""
+    pool = 8
     p, n, flags = guidance_starts(field, targets, pool * count, crossing=pool * crossing)
     starts = p + lift * n
-    ok = tool_clearance(field.points, p, n) & reachable(scenario, starts)
+    ok = tool_clearance(field.points, p, n) & smooth_way(field, p, targets)
+    ok[ok] = reachable(scenario, starts[ok])
     first = np.flatnonzero(ok & flags)[:crossing]
-    rest = np.flatnonzero(ok & ~flags)[: count - len(first)]
-    take = np.concatenate([first, rest])
+    others = np.setdiff1d(np.flatnonzero(ok), first)
+    rest = others[farthest_point_sample(p[others], count - len(first), initial=p[first])]
+    take = np.concatenate([first, rest]).astype(int)
     return starts[take], flags[take]
+
+
+def smooth_way(
+    field: FixtureField,
+    points: np.ndarray,
+    targets: Sequence[str],
+    *,
+    span: float = TOOL_TIP_RADIUS,
+    max_turn_deg: float = 30.0,
+) -> np.ndarray:
+    """Whether the flow's way from each point to the target (agents integrated on the field)
+    turns the surface normal by at most ``max_turn_deg`` over any ``span`` (m) of path. A
+    sphere tip of radius r cannot follow a concave crease much tighter than r: it touches both
+    sides, and the force along the second side is not regulated (the crease between the
+    bunny's head and back measured up to 250 N)."""
+    q = field.query
+    step = 0.5 * q.spacing
+    run = integrate_flow(
+        q,
+        points,
+        targets=_codes(field.region_names, targets),
+        obstacles=_codes(
+            field.region_names, [n for n in field.region_names[1:] if n not in set(targets)]
+        ),
+        step=step,
+        max_steps=int(0.3 / step),
+    )
+    paths = run.paths  # (steps + 1, M, 3)
+    k = max(1, round(span / step))
+    normals = q.many(paths.reshape(-1, 3))["normal"].reshape(paths.shape)
+    cos = (
+        np.einsum("smc,smc->sm", normals[k:], normals[:-k])
+        if len(paths) > k
+        else np.ones((1, len(points)))
+    )
+    turn = np.degrees(np.arccos(np.clip(cos, -1.0, 1.0))).max(axis=0)
+    return run.reached & (turn <= max_turn_deg)
 
 
 def tool_clearance(

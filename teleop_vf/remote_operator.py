@@ -5,7 +5,8 @@ would: :class:`RemoteOperator` starts a process (``spawn``: no state shared with
 that opens its own zenoh session, declares its liveliness token and plays *jobs* sent from the
 parent, one at a time:
 
-- :class:`ScriptJob` plays an operator script (:func:`teleop_vf.operator_tools.play_script`);
+- :class:`ScriptJob` plays an operator script (:func:`teleop_vf.operator_tools.play_script`)
+  once the station reports contact;
 - :class:`PushJob` is a closed-loop operator: at ``rate_hz`` it reads the station's newest
   ``state``; it holds still (deadman held, zero velocity, no assistance) until the station
   reports contact, then commands ``speed`` toward a point (``toward``; e.g. an obstacle it is
@@ -34,9 +35,13 @@ __all__ = ["JobReport", "PushJob", "RemoteOperator", "ScriptJob"]
 
 @dataclass(frozen=True)
 class ScriptJob:
-    """Play ``script`` in real time."""
+    """Play ``script`` in real time, once the station reports contact (holding still, deadman
+    held, for at most ``settle`` s until then), as an operator watching the station would: a
+    script is a sweep over the surface, and a station slower than real time is still
+    approaching when the wall clock says the sweep begins."""
 
     script: Script
+    settle: float = 5.0
 
 
 @dataclass(frozen=True)
@@ -62,6 +67,21 @@ class JobReport:
     seconds: float
     states: int
     error: str | None = None
+
+
+def _settle(link: OperatorLink, settle: float, rate_hz: float, stop) -> int:
+    """Hold still with the deadman held until the station reports contact (or ``settle`` s)."""
+    period = 1.0 / rate_hz
+    start = time.monotonic()
+    sent = 0
+    while not stop.is_set() and time.monotonic() - start < settle:
+        state = link.latest_state()
+        if state is not None and state.get("contact"):
+            break
+        link.send((0.0, 0.0, 0.0), enable=True)
+        sent += 1
+        stop.wait(max(0.0, start + sent * period - time.monotonic()))
+    return sent
 
 
 def _push(link: OperatorLink, job: PushJob, stop) -> int:
@@ -105,7 +125,8 @@ def _serve(options: SessionOptions, station: str, operator: str, jobs, reports, 
                     if not link.wait_for_station(10.0):
                         raise TimeoutError(f"station {station!r} did not appear within 10 s")
                     if isinstance(job, ScriptJob):
-                        sent = play_script(link, job.script).sent
+                        sent = _settle(link, job.settle, job.script.rate_hz, stop)
+                        sent += play_script(link, job.script).sent
                     else:
                         sent = _push(link, job, stop) + 1
                         link.send((0.0, 0.0, 0.0), enable=False)
@@ -145,6 +166,7 @@ class RemoteOperator:
         )
         self._process.start()
         self._busy = False
+        self._done: JobReport | None = None
         try:
             ready = self._reports.get(timeout=start_timeout)
         except queue.Empty:
@@ -170,12 +192,24 @@ class RemoteOperator:
         """Wait for the running job's report."""
         if not self._busy:
             raise RuntimeError("no job is running")
+        if self._done is not None:
+            report, self._done, self._busy = self._done, None, False
+            return report
         try:
             report = self._reports.get(timeout=timeout)
         except queue.Empty:
             raise RuntimeError(f"the operator's job did not finish within {timeout:g} s") from None
         self._busy = False
         return report
+
+    def done(self) -> bool:
+        """Whether the running job has finished (non-blocking; :meth:`finish` gives its report)."""
+        if self._done is None and self._busy:
+            try:
+                self._done = self._reports.get_nowait()
+            except queue.Empty:
+                return False
+        return self._done is not None
 
     @property
     def alive(self) -> bool:

@@ -193,8 +193,8 @@ def test_recorded_guidance_run_over_zenoh_reaches_the_target() -> None:
             record=True,
         )
     outcome = guidance_outcome(run, ["goal"])
-    assert run.report.error is None and run.link["accepted"] > 50
-    assert outcome.reached and outcome.obstacle_entries == 0
+    assert run.report.error is None and run.link["accepted"] > 50, (run.report, run.link)
+    assert outcome.reached and outcome.obstacle_entries == 0, (outcome, run.metrics)
     assert outcome.contact_fraction >= 0.99
     assert run.metrics["sim_time_s"] < 12.0  # stopped at the target, not at the time limit
     assert run.html is not None and "<html" in run.html[:2000].lower()
