@@ -210,10 +210,19 @@ def machine() -> dict:
     """What the numbers were measured on."""
     import os
 
+    processor = platform.processor() or platform.machine()
+    try:
+        with open("/proc/cpuinfo") as f:
+            processor = next(
+                (line.split(":", 1)[1].strip() for line in f if line.startswith("model name")),
+                processor,
+            )
+    except OSError:
+        pass
     return {
         "python": platform.python_version(),
         "cpus": os.cpu_count() or 1,
-        "processor": platform.processor() or platform.machine(),
+        "processor": processor,
     }
 
 
