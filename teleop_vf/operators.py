@@ -449,29 +449,71 @@ def tangent_gradient(
     points: np.ndarray, normals: np.ndarray, neighbors: Neighbors, k: int = 8
 ) -> TangentGradient:
     """The least-squares tangent gradient over the ``k`` nearest neighbours of each point."""
-    points = np.asarray(points, dtype=np.float64)
+    points = np.ascontiguousarray(points, dtype=np.float64)
     nb = neighbors.first(min(k, neighbors.k))
     n, kk = nb.index.shape
     frames = tangent_frames(normals)
-    x, y = project_neighbors(points, frames, nb)
-    s2 = np.mean(nb.distance**2, axis=1, keepdims=True)
-    s2 = np.where(s2 > 0, s2, 1.0)
-    w = np.exp(-(x * x + y * y) / (2.0 * s2))
-    axx = np.sum(w * x * x, 1)
-    axy = np.sum(w * x * y, 1)
-    ayy = np.sum(w * y * y, 1)
-    reg = 1e-9 * (axx + ayy) + 1e-300
-    axx = axx + reg
-    ayy = ayy + reg
-    det = axx * ayy - axy * axy
-    # (AᵀWA)⁻¹ Aᵀ W per neighbour: coefficients in the tangent basis (e1, e2), then in 3-D.
-    cx = w * (ayy[:, None] * x - axy[:, None] * y) / det[:, None]
-    cy = w * (axx[:, None] * y - axy[:, None] * x) / det[:, None]
-    # Rows of the three blocks share the neighbour pattern: build the CSR arrays directly.
-    data = np.concatenate(
-        [(cx * frames.e1[:, None, a] + cy * frames.e2[:, None, a]).ravel() for a in range(3)]
+    data, row_sums = _gradient_coefficients(
+        points,
+        frames.e1,
+        frames.e2,
+        np.ascontiguousarray(nb.index),
+        np.ascontiguousarray(nb.distance),
     )
+    # Rows of the three blocks share the neighbour pattern: build the CSR arrays directly.
     indices = np.tile(nb.index.ravel(), 3)
     indptr = np.arange(0, 3 * n * kk + 1, kk)
-    C = sp.csr_matrix((data, indices, indptr), shape=(3 * n, n))
-    return TangentGradient(C=C, row_sums=np.add.reduceat(data, indptr[:-1]))
+    C = sp.csr_matrix((data.ravel(), indices, indptr), shape=(3 * n, n))
+    return TangentGradient(C=C, row_sums=row_sums.ravel())
+
+
+@numba.njit(cache=True, parallel=True)
+def _gradient_coefficients(points, e1, e2, index, distance):  # pragma: no cover - compiled
+    """Per point, the weighted least-squares fit of a linear function in the tangent plane
+    (Gaussian weights of width the RMS neighbour distance): (AᵀWA)⁻¹AᵀW per neighbour, in 3-D.
+
+    Returns the coefficients (3, n, k) of the x, y, z blocks and their row sums (3, n).
+    """
+    n, k = index.shape
+    data = np.empty((3, n, k))
+    sums = np.zeros((3, n))
+    for i in numba.prange(n):
+        s2 = 0.0
+        for j in range(k):
+            s2 += distance[i, j] * distance[i, j]
+        s2 /= k
+        if not s2 > 0:
+            s2 = 1.0
+        x = np.empty(k)
+        y = np.empty(k)
+        w = np.empty(k)
+        axx = 0.0
+        axy = 0.0
+        ayy = 0.0
+        for j in range(k):
+            q = index[i, j]
+            dx = points[q, 0] - points[i, 0]
+            dy = points[q, 1] - points[i, 1]
+            dz = points[q, 2] - points[i, 2]
+            xj = dx * e1[i, 0] + dy * e1[i, 1] + dz * e1[i, 2]
+            yj = dx * e2[i, 0] + dy * e2[i, 1] + dz * e2[i, 2]
+            wj = np.exp(-(xj * xj + yj * yj) / (2.0 * s2))
+            x[j] = xj
+            y[j] = yj
+            w[j] = wj
+            axx += wj * xj * xj
+            axy += wj * xj * yj
+            ayy += wj * yj * yj
+        # A Tikhonov guard for degenerate neighbourhoods.
+        reg = 1e-9 * (axx + ayy) + 1e-300
+        axx += reg
+        ayy += reg
+        det = axx * ayy - axy * axy
+        for j in range(k):
+            cx = w[j] * (ayy * x[j] - axy * y[j]) / det
+            cy = w[j] * (axx * y[j] - axy * x[j]) / det
+            for a in range(3):
+                c = cx * e1[i, a] + cy * e2[i, a]
+                data[a, i, j] = c
+                sums[a, i] += c
+    return data, sums
