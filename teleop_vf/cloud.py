@@ -12,6 +12,7 @@ import zipfile
 from dataclasses import dataclass
 from pathlib import Path
 
+import numba
 import numpy as np
 from scipy import sparse
 from scipy.sparse import csgraph
@@ -623,19 +624,106 @@ def connected_components(
 ORIENT_NEIGHBORS = 8
 
 
-def _pca_normals(points: np.ndarray, index: np.ndarray, chunk: int = 16384) -> np.ndarray:
+def _pca_normals(points: np.ndarray, index: np.ndarray) -> np.ndarray:
     """Unit normals: smallest-eigenvalue eigenvector of each point's neighbourhood covariance."""
-    n = len(points)
+    return _pca_kernel(
+        np.ascontiguousarray(points, dtype=np.float64), np.ascontiguousarray(index, dtype=np.int64)
+    )
+
+
+@numba.njit(cache=True)
+def _jacobi_smallest(a: np.ndarray, v: np.ndarray) -> int:  # pragma: no cover - compiled
+    """Cyclic Jacobi rotations on the symmetric 3×3 ``a`` (overwritten by its eigenvalues on
+    the diagonal) accumulating the eigenvectors in ``v``; returns the column of the smallest
+    eigenvalue (Golub & Van Loan, "Matrix Computations", §8.5)."""
+    for r in range(3):
+        for c in range(3):
+            v[r, c] = 1.0 if r == c else 0.0
+    for _ in range(32):
+        off = a[0, 1] * a[0, 1] + a[0, 2] * a[0, 2] + a[1, 2] * a[1, 2]
+        scale = a[0, 0] * a[0, 0] + a[1, 1] * a[1, 1] + a[2, 2] * a[2, 2]
+        if off <= 1e-36 * scale or off == 0.0:
+            break
+        for p, q in ((0, 1), (0, 2), (1, 2)):
+            apq = a[p, q]
+            if apq == 0.0:
+                continue
+            theta = (a[q, q] - a[p, p]) / (2.0 * apq)
+            if abs(theta) > 1e150:
+                t = 0.5 / theta
+            else:
+                t = np.sign(theta) / (abs(theta) + np.sqrt(theta * theta + 1.0))
+                if theta == 0.0:
+                    t = 1.0
+            c = 1.0 / np.sqrt(t * t + 1.0)
+            s = t * c
+            for k in range(3):  # columns p, q of a·P
+                akp = a[k, p]
+                akq = a[k, q]
+                a[k, p] = c * akp - s * akq
+                a[k, q] = s * akp + c * akq
+            for k in range(3):  # rows p, q of Pᵀ·a
+                apk = a[p, k]
+                aqk = a[q, k]
+                a[p, k] = c * apk - s * aqk
+                a[q, k] = s * apk + c * aqk
+            a[p, q] = 0.0
+            a[q, p] = 0.0
+            for k in range(3):
+                vkp = v[k, p]
+                vkq = v[k, q]
+                v[k, p] = c * vkp - s * vkq
+                v[k, q] = s * vkp + c * vkq
+    best = 0
+    for r in range(1, 3):
+        if a[r, r] < a[best, best]:
+            best = r
+    return best
+
+
+@numba.njit(cache=True, parallel=True)
+def _pca_kernel(points: np.ndarray, index: np.ndarray) -> np.ndarray:  # pragma: no cover
+    """Per point, the covariance of the point and its neighbours and its smallest eigenvector
+    (PCA normals, Hoppe et al. 1992), in chunks with their own 3×3 scratch matrices."""
+    n, k = index.shape
     normals = np.empty((n, 3))
-    for start in range(0, n, chunk):  # cache-sized batches, not a per-point loop
-        stop = min(start + chunk, n)
-        hood = np.concatenate([np.arange(start, stop)[:, None], index[start:stop]], axis=1)
-        local = points[hood]
-        local -= local.mean(axis=1, keepdims=True)
-        covariance = np.matmul(local.transpose(0, 2, 1), local)  # batched einsum nki,nkj->nij
-        _, vectors = np.linalg.eigh(covariance)
-        normals[start:stop] = vectors[:, :, 0]
-    normals /= np.linalg.norm(normals, axis=1, keepdims=True)
+    chunk = 256
+    for start in numba.prange((n + chunk - 1) // chunk):
+        a = np.empty((3, 3))
+        v = np.empty((3, 3))
+        for i in range(start * chunk, min(n, (start + 1) * chunk)):
+            mx = points[i, 0]
+            my = points[i, 1]
+            mz = points[i, 2]
+            for j in range(k):
+                q = index[i, j]
+                mx += points[q, 0]
+                my += points[q, 1]
+                mz += points[q, 2]
+            mx /= k + 1
+            my /= k + 1
+            mz /= k + 1
+            for r in range(3):
+                for c in range(3):
+                    a[r, c] = 0.0
+            for j in range(-1, k):
+                q = i if j < 0 else index[i, j]
+                dx = points[q, 0] - mx
+                dy = points[q, 1] - my
+                dz = points[q, 2] - mz
+                a[0, 0] += dx * dx
+                a[0, 1] += dx * dy
+                a[0, 2] += dx * dz
+                a[1, 1] += dy * dy
+                a[1, 2] += dy * dz
+                a[2, 2] += dz * dz
+            a[1, 0] = a[0, 1]
+            a[2, 0] = a[0, 2]
+            a[2, 1] = a[1, 2]
+            best = _jacobi_smallest(a, v)
+            norm = np.sqrt(v[0, best] ** 2 + v[1, best] ** 2 + v[2, best] ** 2)
+            for c in range(3):
+                normals[i, c] = v[c, best] / norm
     return normals
 
 

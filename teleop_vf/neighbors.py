@@ -4,10 +4,16 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 from scipy.spatial import cKDTree
 
 from .arrays import freeze_fields
+
+# OpenMP first: thread-safe, and present wherever the numerical wheels run (libgomp); the TBB
+# layer is tried only after it, so an old system TBB does not warn on every start. Set here, as
+# every module with parallel kernels imports this one.
+numba.config.THREADING_LAYER_PRIORITY = ["omp", "tbb", "workqueue"]
 
 
 @dataclass(frozen=True)

@@ -35,10 +35,6 @@ from scipy.spatial import cKDTree
 from .arrays import freeze_fields
 from .neighbors import Neighbors, knn_of
 
-# OpenMP first: thread-safe, and present wherever the numerical wheels run (libgomp); the TBB
-# layer is tried only after it, so an old system TBB does not warn on every start.
-numba.config.THREADING_LAYER_PRIORITY = ["omp", "tbb", "workqueue"]
-
 #: A gap between consecutive neighbours (by angle in the tangent plane) wider than this marks the
 #: scan's open boundary (PCL BoundaryEstimation's default criterion).
 OPEN_GAP_ANGLE = 0.5 * np.pi
