@@ -19,8 +19,9 @@ q_d (clipped to the joint position and velocity limits) goes to the plant's own 
 gravity feed-forward added on the actuation input by the caller.
 
 :class:`HybridForceMotionLaw` holds the gains and limits and advances a flat state vector
-(:class:`StateLayout`) by one control period given the kinematics at q_d; it allocates nothing it
-can precompute, since one step runs at 1 kHz in Python (GUIDE §3: aim for ≲ 250 µs).
+(:class:`StateLayout`) by one control period given the kinematics at q_d, in one compiled
+(numba) kernel: it runs at 1 kHz inside the simulation loop, where the same law in Python cost
+about 200 µs of each 1 ms step.
 
 :class:`SurfaceNormalLookup` answers the outward normal of the nearest vertex of a triangle mesh
 (smoothed over a radius) and :class:`CommandSchedule` plays a timed script; together they drive
@@ -30,11 +31,9 @@ the controller before a fixture filter exists.
 import math
 from dataclasses import dataclass, field
 
+import numba
 import numpy as np
-from scipy.linalg.lapack import dposv as _dposv
 from scipy.spatial import cKDTree
-
-_EYE6 = np.eye(6)
 
 __all__ = [
     "APPROACH",
@@ -170,15 +169,30 @@ class HybridForceMotionLaw:
         self.lower = lower + gains.joint_position_margin
         self.upper = upper - gains.joint_position_margin
         self.inverse_speed_limit = 1.0 / (gains.joint_velocity_fraction * velocity_limit)
-        self._inverse_limit_distance = 1.0 / gains.joint_limit_distance
         self.posture = np.clip(posture, self.lower, self.upper)
-        self._eye_n = np.eye(n)
-        self._damping_6 = gains.damping**2 * np.eye(6)
         tau = gains.normal_filter_time
-        self._normal_blend = 1.0 if tau <= 0 else self.dt / (tau + self.dt)
-        self._row_weights = np.array([[gains.orientation_weight]] * 3 + [[1.0]] * 3)
-        self._rhs = np.zeros((6, 3))  # work array of step(); a law steps one context at a time
-        self._max_velocity_change = gains.max_tangential_acceleration * self.dt
+        g = gains
+        self._params = np.array(
+            [
+                self.dt,
+                1.0 if tau <= 0 else self.dt / (tau + self.dt),  # the normal filter's blend
+                g.contact_threshold,
+                g.release_threshold,
+                g.release_time,
+                g.max_tangential_speed,
+                g.max_tangential_acceleration * self.dt,
+                g.max_normal_speed,
+                g.force_gain,
+                g.approach_speed,
+                g.max_setpoint_offset,
+                g.orientation_gain,
+                g.position_gain,
+                g.orientation_weight,
+                g.posture_gain,
+                1.0 / g.joint_limit_distance,
+                g.damping**2,
+            ]
+        )
 
     def initial_state(
         self, q: np.ndarray, p_tip: np.ndarray, tool_axis: np.ndarray, tau_ff: np.ndarray
@@ -193,22 +207,6 @@ class HybridForceMotionLaw:
         x[s.normal] = -axis / np.linalg.norm(axis)
         x[s.mode] = APPROACH
         return x
-
-    def _solve(
-        self, J: np.ndarray, B: np.ndarray, posture_pull: np.ndarray, h: np.ndarray
-    ) -> tuple[np.ndarray, np.ndarray]:
-        """Weighted damped least squares, J⁺ = H Jᵀ (J H Jᵀ + λ² I)⁻¹ with H = diag(h):
-        q̇ = J⁺ B₀ + (I − J⁺ J) z and the feed-forward J⁺ B₂, from one Cholesky solve with three
-        right-hand sides (B₁ = J z is filled in here)."""
-        B[:, 1] = J @ posture_pull
-        JH = J * h
-        _, Y, info = _dposv(JH @ J.T + self._damping_6, B)
-        if info != 0:
-            raise FloatingPointError(
-                f"the damped Jacobian system is not positive definite ({info})"
-            )
-        JtY = JH.T @ Y
-        return JtY[:, 0] - JtY[:, 1] + posture_pull, JtY[:, 2]
 
     def normal_force(self, x: np.ndarray, contact_force: np.ndarray) -> float:
         """The measured force along the (filtered) outward normal: positive pushes the tool out."""
@@ -235,137 +233,232 @@ class HybridForceMotionLaw:
         A zero or non-finite normal keeps the previous one; a non-finite velocity command or
         force setpoint commands zero. A negative ``force_setpoint`` retreats (module docstring).
         """
-        # Scalar work is done on Python floats: a small numpy call costs ~1 µs (GUIDE §3).
-        g, s, dt = self.gains, self.layout, self.dt
-        i = s.normal.start
-        mx, my, mz = float(x[i]), float(x[i + 1]), float(x[i + 2])
-
-        # Surface normal: unit, filtered, and kept if the input is unusable.
-        nx, ny, nz = float(surface_normal[0]), float(surface_normal[1]), float(surface_normal[2])
-        norm = math.sqrt(nx * nx + ny * ny + nz * nz)
-        if 1e-9 < norm < math.inf:
-            b = self._normal_blend
-            a = b / norm
-            mx, my, mz = (1.0 - b) * mx + a * nx, (1.0 - b) * my + a * ny, (1.0 - b) * mz + a * nz
-            norm = math.sqrt(mx * mx + my * my + mz * mz)
-            mx, my, mz = mx / norm, my / norm, mz / norm
-
-        # Contact mode: approach → contact above the threshold; back after a spell without force;
-        # retreat while the setpoint is negative, then approach again.
-        f_n = float(contact_force[0]) * mx + float(contact_force[1]) * my
-        f_n += float(contact_force[2]) * mz
-        if not math.isfinite(f_n):
-            f_n = 0.0
-        f_d = float(force_setpoint)
-        if not math.isfinite(f_d):
-            f_d = 0.0
-        retreat = f_d < 0.0
-        mode, timer = float(x[s.mode]), float(x[s.timer])
-        if retreat:
-            mode, timer = RETREAT, 0.0
-        elif mode != CONTACT:  # approaching, or ending a retreat
-            mode = APPROACH
-            if f_n > g.contact_threshold:
-                mode, timer = CONTACT, 0.0
-        elif f_n < g.release_threshold:
-            timer += dt
-            if timer > g.release_time:
-                mode, timer = APPROACH, 0.0
-        else:
-            timer = 0.0
-
-        # Tangential setpoint velocity: the command's tangential part, bounded in speed and
-        # rate of change.
-        vx, vy, vz = (
-            float(velocity_command[0]),
-            float(velocity_command[1]),
-            float(velocity_command[2]),
+        x_next = np.empty(self.layout.size)
+        _law_step(
+            np.asarray(x, np.float64),
+            np.asarray(velocity_command, np.float64),
+            float(force_setpoint),
+            np.asarray(surface_normal, np.float64),
+            np.asarray(contact_force, np.float64),
+            np.asarray(p_tip, np.float64),
+            np.asarray(tool_axis, np.float64),
+            np.asarray(J, np.float64),
+            np.asarray(tau_ff, np.float64),
+            self.lower,
+            self.upper,
+            self.inverse_speed_limit,
+            self.posture,
+            self._params,
+            x_next,
         )
-        if not math.isfinite(vx + vy + vz):
-            vx = vy = vz = 0.0
-        dot = vx * mx + vy * my + vz * mz
-        tx, ty, tz = vx - dot * mx, vy - dot * my, vz - dot * mz
-        if retreat:
-            tx = ty = tz = 0.0
-        speed = math.sqrt(tx * tx + ty * ty + tz * tz)
-        if speed > g.max_tangential_speed:
-            c = g.max_tangential_speed / speed
-            tx, ty, tz = c * tx, c * ty, c * tz
-        j = s.v_t.start
-        ox, oy, oz = float(x[j]), float(x[j + 1]), float(x[j + 2])
-        dx, dy, dz = tx - ox, ty - oy, tz - oz
-        change = math.sqrt(dx * dx + dy * dy + dz * dz)
-        if change > self._max_velocity_change:
-            c = self._max_velocity_change / change
-            tx, ty, tz = ox + c * dx, oy + c * dy, oz + c * dz
-
-        # Normal setpoint velocity: admittance in contact, a fixed speed while approaching, the
-        # command's outward part while retreating (net of what the ramping tangential velocity,
-        # tangent to an earlier normal, carries along this one: the setpoint never moves inward).
-        if retreat:
-            inward = tx * mx + ty * my + tz * mz - min(max(dot, 0.0), g.max_normal_speed)
-        elif mode == CONTACT:
-            inward = min(max(g.force_gain * (f_d - f_n), -g.max_normal_speed), g.max_normal_speed)
-        else:
-            inward = g.approach_speed
-        px, py, pz = tx - inward * mx, ty - inward * my, tz - inward * mz
-        k = s.p_d.start
-        ex = float(x[k]) + dt * px - float(p_tip[0])
-        ey = float(x[k + 1]) + dt * py - float(p_tip[1])
-        ez = float(x[k + 2]) + dt * pz - float(p_tip[2])
-        # Anti-windup: the setpoint may lead the tip at q_d by at most max_setpoint_offset.
-        lead = math.sqrt(ex * ex + ey * ey + ez * ez)
-        if lead > g.max_setpoint_offset:
-            c = g.max_setpoint_offset / lead
-            ex, ey, ez = c * ex, c * ey, c * ez
-
-        # Task velocities [ω; v]: the tool axis turns towards −n, ω = k (z × (−n)); the tip
-        # follows p_d (column 0); column 2 is the feed-forward of the commanded motion alone.
-        zx, zy, zz = float(tool_axis[0]), float(tool_axis[1]), float(tool_axis[2])
-        kr, kp = g.orientation_gain, g.position_gain
-        wx, wy, wz = kr * (zz * my - zy * mz), kr * (zx * mz - zz * mx), kr * (zy * mx - zx * my)
-        B = self._rhs
-        B[0, 0] = B[0, 2] = wx
-        B[1, 0] = B[1, 2] = wy
-        B[2, 0] = B[2, 2] = wz
-        B[3, 0], B[4, 0], B[5, 0] = px + kp * ex, py + kp * ey, pz + kp * ez
-        B[3, 2], B[4, 2], B[5, 2] = tx, ty, tz
-
-        # Damped least squares with the orientation rows weighted by w (the tip's position has
-        # priority where both cannot be met) and the posture in the null space. Joints near a
-        # position limit are used less: the joint-space metric weighs joint i by h_i = its
-        # distance to the nearer limit over joint_limit_distance (at most 1), which hands its
-        # share of the task smoothly to the others (weighted least norm); a plain clip at the
-        # limit would stop it dead and jolt the tool.
-        q_d = x[s.q_d]
-        posture_pull = g.posture_gain * (self.posture - q_d)
-        B[:3] *= g.orientation_weight
-        room = np.minimum(q_d - self.lower, self.upper - q_d)
-        h = np.minimum(np.maximum(room * self._inverse_limit_distance, 0.02), 1.0)
-        q_dot, v_ff = self._solve(J * self._row_weights, B, posture_pull, h)
-        excess = (np.abs(q_dot) * self.inverse_speed_limit).max()
-        if excess > 1.0:
-            q_dot /= excess
-        q_next = np.minimum(np.maximum(q_d + dt * q_dot, self.lower), self.upper)
-        # The velocity setpoint carries only the feed-forward of the commanded motion, not the
-        # admittance's normal motion nor the error feedback: the PD's damping kd·v_d would
-        # otherwise turn each admittance correction into an immediate force step (a Cartesian
-        # damping of thousands of N·s/m times k_f is far above one) and the loop chatters.
-        excess = (np.abs(v_ff) * self.inverse_speed_limit).max()
-        if excess > 1.0:
-            v_ff /= excess
-        v_ff[(q_next <= self.lower) | (q_next >= self.upper)] = 0.0
-
-        x_next = np.empty(s.size)
-        x_next[s.q_d] = q_next
-        x_next[s.v_d] = v_ff
-        x_next[s.tau_ff] = tau_ff
-        x_next[k : k + 3] = (float(p_tip[0]) + ex, float(p_tip[1]) + ey, float(p_tip[2]) + ez)
-        x_next[i : i + 3] = (mx, my, mz)
-        x_next[j : j + 3] = (tx, ty, tz)
-        x_next[s.mode] = mode
-        x_next[s.timer] = timer
         return x_next
+
+
+@numba.njit(cache=True)
+def _law_step(
+    x,
+    command,
+    f_d,
+    surface_normal,
+    contact_force,
+    p_tip,
+    z,
+    J,
+    tau_ff,
+    lower,
+    upper,
+    inverse_speed,
+    posture,
+    prm,
+    out,
+):  # pragma: no cover
+    """:meth:`HybridForceMotionLaw.step` into ``out`` (compiled: the Python version cost about
+    200 µs per step inside the simulation loop). ``prm`` is the law's packed gains."""
+    n = len(lower)
+    i, j, k, mode_at = 3 * n + 3, 3 * n + 6, 3 * n, 3 * n + 9
+    dt, blend = prm[0], prm[1]
+    contact_threshold, release_threshold, release_time = prm[2], prm[3], prm[4]
+    max_speed, max_change, max_normal = prm[5], prm[6], prm[7]
+    force_gain, approach, max_offset = prm[8], prm[9], prm[10]
+    kr, kp, weight, posture_gain = prm[11], prm[12], prm[13], prm[14]
+    inverse_distance, damping2 = prm[15], prm[16]
+
+    # Surface normal: unit, filtered, and kept if the input is unusable.
+    mx, my, mz = x[i], x[i + 1], x[i + 2]
+    nx, ny, nz = surface_normal[0], surface_normal[1], surface_normal[2]
+    norm = math.sqrt(nx * nx + ny * ny + nz * nz)
+    if 1e-9 < norm < math.inf:
+        a = blend / norm
+        mx, my, mz = (
+            (1.0 - blend) * mx + a * nx,
+            (1.0 - blend) * my + a * ny,
+            (1.0 - blend) * mz + a * nz,
+        )
+        norm = math.sqrt(mx * mx + my * my + mz * mz)
+        mx, my, mz = mx / norm, my / norm, mz / norm
+
+    # Contact mode: approach → contact above the threshold; back after a spell without force;
+    # retreat while the setpoint is negative, then approach again.
+    f_n = contact_force[0] * mx + contact_force[1] * my + contact_force[2] * mz
+    if not math.isfinite(f_n):
+        f_n = 0.0
+    if not math.isfinite(f_d):
+        f_d = 0.0
+    retreat = f_d < 0.0
+    mode, timer = x[mode_at], x[mode_at + 1]
+    if retreat:
+        mode, timer = RETREAT, 0.0
+    elif mode != CONTACT:  # approaching, or ending a retreat
+        mode = APPROACH
+        if f_n > contact_threshold:
+            mode, timer = CONTACT, 0.0
+    elif f_n < release_threshold:
+        timer += dt
+        if timer > release_time:
+            mode, timer = APPROACH, 0.0
+    else:
+        timer = 0.0
+
+    # Tangential setpoint velocity: the command's tangential part, bounded in speed and rate of
+    # change.
+    vx, vy, vz = command[0], command[1], command[2]
+    if not math.isfinite(vx + vy + vz):
+        vx = vy = vz = 0.0
+    dot = vx * mx + vy * my + vz * mz
+    tx, ty, tz = vx - dot * mx, vy - dot * my, vz - dot * mz
+    if retreat:
+        tx = ty = tz = 0.0
+    speed = math.sqrt(tx * tx + ty * ty + tz * tz)
+    if speed > max_speed:
+        c = max_speed / speed
+        tx, ty, tz = c * tx, c * ty, c * tz
+    ox, oy, oz = x[j], x[j + 1], x[j + 2]
+    dx, dy, dz = tx - ox, ty - oy, tz - oz
+    change = math.sqrt(dx * dx + dy * dy + dz * dz)
+    if change > max_change:
+        c = max_change / change
+        tx, ty, tz = ox + c * dx, oy + c * dy, oz + c * dz
+
+    # Normal setpoint velocity: admittance in contact, a fixed speed while approaching, the
+    # command's outward part while retreating (net of what the ramping tangential velocity,
+    # tangent to an earlier normal, carries along this one: the setpoint never moves inward).
+    if retreat:
+        inward = tx * mx + ty * my + tz * mz - min(max(dot, 0.0), max_normal)
+    elif mode == CONTACT:
+        inward = min(max(force_gain * (f_d - f_n), -max_normal), max_normal)
+    else:
+        inward = approach
+    px, py, pz = tx - inward * mx, ty - inward * my, tz - inward * mz
+    ex = x[k] + dt * px - p_tip[0]
+    ey = x[k + 1] + dt * py - p_tip[1]
+    ez = x[k + 2] + dt * pz - p_tip[2]
+    # Anti-windup: the setpoint may lead the tip at q_d by at most max_setpoint_offset.
+    lead = math.sqrt(ex * ex + ey * ey + ez * ez)
+    if lead > max_offset:
+        c = max_offset / lead
+        ex, ey, ez = c * ex, c * ey, c * ez
+
+    # Task velocities [ω; v], orientation rows weighted: the tool axis turns towards −n,
+    # ω = k (z × (−n)); the tip follows p_d (column 0); column 2 is the feed-forward of the
+    # commanded motion alone; column 1 is J_w z for the posture's null-space term.
+    zx, zy, zz = z[0], z[1], z[2]
+    wx = weight * kr * (zz * my - zy * mz)
+    wy = weight * kr * (zx * mz - zz * mx)
+    wz = weight * kr * (zy * mx - zx * my)
+    B = np.empty((6, 3))
+    B[0, 0] = B[0, 2] = wx
+    B[1, 0] = B[1, 2] = wy
+    B[2, 0] = B[2, 2] = wz
+    B[3, 0], B[4, 0], B[5, 0] = px + kp * ex, py + kp * ey, pz + kp * ez
+    B[3, 2], B[4, 2], B[5, 2] = tx, ty, tz
+
+    # Damped weighted least squares: J⁺ = H J_wᵀ (J_w H J_wᵀ + λ² I)⁻¹ with H = diag(h), the
+    # orientation rows weighted (the tip's position has priority where both cannot be met);
+    # q̇ = J⁺ B₀ + (I − J⁺ J_w) z with z the posture pull, and the feed-forward J⁺ B₂. Joints
+    # near a position limit are used less: h_i is the joint's distance to the nearer limit over
+    # joint_limit_distance, in [0.02, 1] (weighted least norm, which hands its share of the task
+    # smoothly to the others; a plain clip at the limit would stop it dead and jolt the tool).
+    Jw = np.empty((6, n))
+    pull = np.empty(n)
+    h = np.empty(n)
+    for c in range(n):
+        q = x[c]
+        pull[c] = posture_gain * (posture[c] - q)
+        room = min(q - lower[c], upper[c] - q)
+        h[c] = min(max(room * inverse_distance, 0.02), 1.0)
+        for r in range(6):
+            Jw[r, c] = J[r, c] * (weight if r < 3 else 1.0)
+    for r in range(6):
+        acc = 0.0
+        for c in range(n):
+            acc += Jw[r, c] * pull[c]
+        B[r, 1] = acc
+    A = np.empty((6, 6))
+    for r in range(6):
+        for s in range(r + 1):
+            acc = 0.0
+            for c in range(n):
+                acc += Jw[r, c] * h[c] * Jw[s, c]
+            A[r, s] = acc + (damping2 if r == s else 0.0)
+    # Cholesky A = L Lᵀ (lower triangle, in place), then L Lᵀ Y = B.
+    for r in range(6):
+        for s in range(r + 1):
+            acc = A[r, s]
+            for m in range(s):
+                acc -= A[r, m] * A[s, m]
+            if r == s:
+                if not acc > 0.0:
+                    raise FloatingPointError("the damped Jacobian system is not positive definite")
+                A[r, r] = math.sqrt(acc)
+            else:
+                A[r, s] = acc / A[s, s]
+    for col in range(3):
+        for r in range(6):
+            acc = B[r, col]
+            for m in range(r):
+                acc -= A[r, m] * B[m, col]
+            B[r, col] = acc / A[r, r]
+        for r in range(5, -1, -1):
+            acc = B[r, col]
+            for m in range(r + 1, 6):
+                acc -= A[m, r] * B[m, col]
+            B[r, col] = acc / A[r, r]
+    q_dot = np.empty(n)
+    v_ff = np.empty(n)
+    excess_q = 0.0
+    excess_v = 0.0
+    nan_q = False
+    nan_v = False
+    for c in range(n):
+        y0 = y1 = y2 = 0.0
+        for r in range(6):
+            y0 += Jw[r, c] * B[r, 0]
+            y1 += Jw[r, c] * B[r, 1]
+            y2 += Jw[r, c] * B[r, 2]
+        q_dot[c] = h[c] * (y0 - y1) + pull[c]
+        v_ff[c] = h[c] * y2
+        e = abs(q_dot[c]) * inverse_speed[c]
+        nan_q |= math.isnan(e)
+        excess_q = max(excess_q, e)
+        e = abs(v_ff[c]) * inverse_speed[c]
+        nan_v |= math.isnan(e)
+        excess_v = max(excess_v, e)
+    # The velocity setpoint carries only the feed-forward of the commanded motion, not the
+    # admittance's normal motion nor the error feedback: the PD's damping kd·v_d would
+    # otherwise turn each admittance correction into an immediate force step (a Cartesian
+    # damping of thousands of N·s/m times k_f is far above one) and the loop chatters.
+    scale_q = excess_q if excess_q > 1.0 and not nan_q else 1.0
+    scale_v = excess_v if excess_v > 1.0 and not nan_v else 1.0
+    for c in range(n):
+        q_next = min(max(x[c] + dt * (q_dot[c] / scale_q), lower[c]), upper[c])
+        out[c] = q_next
+        out[n + c] = 0.0 if q_next <= lower[c] or q_next >= upper[c] else v_ff[c] / scale_v
+        out[2 * n + c] = tau_ff[c]
+    out[k], out[k + 1], out[k + 2] = p_tip[0] + ex, p_tip[1] + ey, p_tip[2] + ez
+    out[i], out[i + 1], out[i + 2] = mx, my, mz
+    out[j], out[j + 1], out[j + 2] = tx, ty, tz
+    out[mode_at] = mode
+    out[mode_at + 1] = timer
 
 
 # ----------------------------------------------------------------------------------------------
