@@ -20,8 +20,10 @@ roles), so the camera and Meshcat see them; its collision geometry stays the one
 Contact: only the tool's tip touches the bunny (the arm's links and the tool's shaft are filtered
 from it: the links would fall back to point contact with the mesh's convex hull, and the
 controller holds the tool along the normal, so the shaft never reaches the surface). The plant
-runs the iiwa's in-plant joint PD on ``iiwa_desired_state`` with the controller's gravity
-feed-forward on its actuation input.
+runs the iiwa's in-plant joint PD on ``iiwa_desired_state`` and compensates the arm's and the
+tool's gravity itself (gravity is off for them, :func:`compensate_gravity`, as the iiwa's own
+joint controllers compensate it); the controller's feed-forward torque (zero) goes to its
+actuation input.
 
 Speed (pydrake 1.51.1, 2 shared cores, the scripted sweep of ``configs/station_test.yaml``):
 about 1.7× real time without the camera and 1.3× with it capturing at 1 Hz
@@ -62,6 +64,7 @@ from .models import (
     add_iiwa_with_tool,
     bunny_mesh,
     bunny_obj_path,
+    compensate_gravity,
     filter_arm_bunny_collisions,
     paint_bunny,
     set_iiwa_pd_gains,
@@ -163,6 +166,7 @@ def build_station(
             np.array([0.55, 0.45, 0.35, 1.0]),
         )
     set_iiwa_pd_gains(plant, iiwa)
+    compensate_gravity(plant, iiwa, tool)
     plant.Finalize()
     filter_arm_bunny_collisions(plant, scene_graph, iiwa, bunny_body, tool_instance=tool)
     if not scenario.camera_sees_robot:
@@ -185,6 +189,7 @@ def build_station(
             plant.GetFrameByName(TOOL_FRAME),
             scenario.controller,
             scenario.control_period,
+            gravity_feedforward=False,  # compensate_gravity
         ),
     )
     builder.Connect(plant.get_state_output_port(iiwa), controller.GetInputPort("iiwa_state"))

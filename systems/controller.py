@@ -48,6 +48,9 @@ class HybridForceMotionController(LeafSystem):
 
     ``plant`` is the simulated plant; only its kinematics and gravity are used, in two scratch
     contexts of the controller's own (so one simulation at a time may use a controller).
+    ``gravity_feedforward`` false leaves the feed-forward torque zero, for a plant that
+    compensates the arm's gravity itself (the station's: see
+    :func:`teleop_vf.diagrams.models.compensate_gravity`).
     ``tool_frame`` is the tip frame whose z axis is the tool axis. The null-space posture
     defaults to the plant's default positions of ``iiwa``; the joint limits are the plant's.
     """
@@ -59,8 +62,10 @@ class HybridForceMotionController(LeafSystem):
         tool_frame: Frame,
         gains: AdmittanceGains | None = None,
         time_step: float = 1e-3,
+        gravity_feedforward: bool = True,
     ) -> None:
         super().__init__()
+        self._gravity = bool(gravity_feedforward)
         self._plant = plant
         self._iiwa = iiwa
         self._frame = tool_frame
@@ -98,8 +103,11 @@ class HybridForceMotionController(LeafSystem):
             posture=posture,
         )
         s = self.law.layout
-        self._layout = s
+        # Offsets into the third state group (the law's state after q_d, v_d and τ_ff).
+        self._normal = slice(s.normal.start - 3 * n, s.normal.stop - 3 * n)
+        self._mode = s.mode - 3 * n
         self._zero3 = np.zeros(3)
+        self._zero_torque = np.zeros(plant.num_velocities())
 
         self._iiwa_state = self.DeclareVectorInputPort("iiwa_state", 2 * n)
         self._velocity_command = self.DeclareVectorInputPort("tool_velocity_command", 3)
@@ -107,20 +115,17 @@ class HybridForceMotionController(LeafSystem):
         self._surface_normal = self.DeclareVectorInputPort("surface_normal", 3)
         self._contact_force = self.DeclareVectorInputPort("contact_force", 3)
 
-        self._state = self.DeclareDiscreteState(s.size)
+        # Three state groups, so that the plant's two inputs are state output ports (computed in
+        # C++, no Python call per step): [q_d, v_d], τ_ff and the rest of the law's state.
+        self._desired = self.DeclareDiscreteState(2 * n)
+        self._torque = self.DeclareDiscreteState(n)
+        self._state = self.DeclareDiscreteState(s.size - 3 * n)
         self.DeclareInitializationDiscreteUpdateEvent(self._initialize)
         self.DeclarePeriodicDiscreteUpdateEvent(time_step, 0.0, self._update)
 
+        self.DeclareStateOutputPort("iiwa_desired_state", self._desired)
+        self.DeclareStateOutputPort("iiwa_feedforward_torque", self._torque)
         state_only = {self.discrete_state_ticket(self._state)}
-        self.DeclareVectorOutputPort(
-            "iiwa_desired_state", 2 * n, self.CalcIiwaDesiredState, prerequisites_of_calc=state_only
-        )
-        self.DeclareVectorOutputPort(
-            "iiwa_feedforward_torque",
-            n,
-            self.CalcIiwaFeedforwardTorque,
-            prerequisites_of_calc=state_only,
-        )
         measured = {self._iiwa_state.ticket()}
         self.DeclareAbstractOutputPort(
             "tool_pose",
@@ -138,10 +143,7 @@ class HybridForceMotionController(LeafSystem):
             "normal_force",
             1,
             self.CalcNormalForce,
-            prerequisites_of_calc={
-                self.discrete_state_ticket(self._state),
-                self._contact_force.ticket(),
-            },
+            prerequisites_of_calc=state_only | {self._contact_force.ticket()},
         )
         self.DeclareVectorOutputPort(
             "in_contact", 1, self.CalcInContact, prerequisites_of_calc=state_only
@@ -157,28 +159,50 @@ class HybridForceMotionController(LeafSystem):
         J = plant.CalcJacobianSpatialVelocity(
             context, JacobianWrtVariable.kV, self._frame, self._zero3, self._world, self._world
         )
-        tau_g = plant.CalcGravityGeneralizedForces(context)
+        if self._gravity:
+            tau = -plant.CalcGravityGeneralizedForces(context)
+        else:
+            tau = self._zero_torque
         if self._columns is not None:
             J = J[:, self._columns]
-            tau_g = tau_g[self._columns]
+            tau = tau[self._columns]
         R = X_WT.rotation().matrix()
-        return X_WT.translation(), R[:, 2], J, -tau_g
+        return X_WT.translation(), R[:, 2], J, tau
 
-    def _set_measured(self, context) -> None:
+    def _set_measured(self, context, velocities: bool = False) -> None:
         x = self._iiwa_state.Eval(context)
-        self._plant.SetPositionsAndVelocities(self._measured, self._iiwa, x)
+        if velocities:
+            self._plant.SetPositionsAndVelocities(self._measured, self._iiwa, x)
+        else:
+            self._plant.SetPositions(self._measured, self._iiwa, x[: self._n])
 
     # -- events -------------------------------------------------------------------------------
+
+    def _law_state(self, context) -> np.ndarray:
+        """The law's flat state (:class:`teleop_vf.control.StateLayout`) from the three groups."""
+        return np.concatenate(
+            [
+                context.get_discrete_state(self._desired).get_value(),
+                context.get_discrete_state(self._torque).get_value(),
+                context.get_discrete_state(self._state).get_value(),
+            ]
+        )
+
+    def _store(self, discrete_state, x: np.ndarray) -> None:
+        n = self._n
+        discrete_state.set_value(self._desired, x[: 2 * n])
+        discrete_state.set_value(self._torque, x[2 * n : 3 * n])
+        discrete_state.set_value(self._state, x[3 * n :])
 
     def _initialize(self, context, discrete_state) -> None:
         # Hold the measured configuration (inside the limits' margins).
         q = np.clip(self._iiwa_state.Eval(context)[: self._n], self.law.lower, self.law.upper)
         p, z, _, tau = self._kinematics(q)
-        discrete_state.set_value(self._state, self.law.initial_state(q, p, z, tau))
+        self._store(discrete_state, self.law.initial_state(q, p, z, tau))
 
     def _update(self, context, discrete_state) -> None:
-        x = context.get_discrete_state(self._state).get_value()
-        p, z, J, tau = self._kinematics(x[self._layout.q_d])
+        x = self._law_state(context)
+        p, z, J, tau = self._kinematics(x[: self._n])
         x_next = self.law.step(
             x,
             self._velocity_command.Eval(context),
@@ -190,17 +214,9 @@ class HybridForceMotionController(LeafSystem):
             J,
             tau,
         )
-        discrete_state.set_value(self._state, x_next)
+        self._store(discrete_state, x_next)
 
     # -- outputs ------------------------------------------------------------------------------
-
-    def CalcIiwaDesiredState(self, context, output: BasicVector) -> None:
-        x = context.get_discrete_state(self._state).get_value()
-        output.SetFromVector(x[: 2 * self._n])
-
-    def CalcIiwaFeedforwardTorque(self, context, output: BasicVector) -> None:
-        x = context.get_discrete_state(self._state).get_value()
-        output.SetFromVector(x[self._layout.tau_ff])
 
     def CalcToolPose(self, context, output: AbstractValue) -> None:
         self._set_measured(context)
@@ -211,17 +227,18 @@ class HybridForceMotionController(LeafSystem):
         output.SetFromVector(self._frame.CalcPoseInWorld(self._measured).translation())
 
     def CalcToolVelocity(self, context, output: BasicVector) -> None:
-        self._set_measured(context)
+        self._set_measured(context, velocities=True)
         V = self._frame.CalcSpatialVelocityInWorld(self._measured)
         output.SetFromVector(V.translational())
 
     def CalcNormalForce(self, context, output: BasicVector) -> None:
-        x = context.get_discrete_state(self._state).get_value()
-        output.SetAtIndex(0, self.law.normal_force(x, self._contact_force.Eval(context)))
+        n = context.get_discrete_state(self._state).get_value()[self._normal]
+        f = self._contact_force.Eval(context)
+        output.SetAtIndex(0, float(f[0] * n[0] + f[1] * n[1] + f[2] * n[2]))
 
     def CalcInContact(self, context, output: BasicVector) -> None:
         x = context.get_discrete_state(self._state).get_value()
-        output.SetAtIndex(0, float(x[self._layout.mode] == CONTACT))
+        output.SetAtIndex(0, float(x[self._mode] == CONTACT))
 
 
 class ContactForceSensor(LeafSystem):
@@ -243,36 +260,44 @@ class ContactForceSensor(LeafSystem):
         self._surface_bodies = {int(b) for b in surface_bodies}
         if self._tool_bodies & self._surface_bodies:
             raise ValueError("a body cannot be both tool and surface")
-        self._tool_geometries = {
+        tool = [
             g for b in tool_bodies for g in plant.GetCollisionGeometriesForBody(plant.get_body(b))
-        }
-        self._surface_geometries = {
+        ]
+        surface = [
             g
             for b in surface_bodies
             for g in plant.GetCollisionGeometriesForBody(plant.get_body(b))
-        }
-        self.DeclareAbstractInputPort("contact_results", AbstractValue.Make(ContactResults()))
+        ]
+        # The sign of F_Ac_W (it acts on the body of geometry M) per ordered geometry pair, so
+        # that one lookup classifies a contact.
+        self._pair_sign = {(t, u): 1.0 for t in tool for u in surface}
+        self._pair_sign.update({(u, t): -1.0 for t in tool for u in surface})
+        self._results = self.DeclareAbstractInputPort(
+            "contact_results", AbstractValue.Make(ContactResults())
+        )
         self.DeclareVectorOutputPort("contact_force", 3, self.CalcContactForce)
 
     def CalcContactForce(self, context, output: BasicVector) -> None:
-        results = self.get_input_port(0).Eval(context)
-        total = np.zeros(3)
-        tool, surface = self._tool_geometries, self._surface_geometries
+        results = self._results.Eval(context)
+        fx = fy = fz = 0.0
+        sign_of = self._pair_sign
         for i in range(results.num_hydroelastic_contacts()):
             info = results.hydroelastic_contact_info(i)
             patch = info.contact_surface()
-            m, n = patch.id_M(), patch.id_N()
-            # F_Ac_W acts on the body of geometry M.
-            if m in tool and n in surface:
-                total += info.F_Ac_W().translational()
-            elif n in tool and m in surface:
-                total -= info.F_Ac_W().translational()
+            sign = sign_of.get((patch.id_M(), patch.id_N()))
+            if sign is not None:
+                f = info.F_Ac_W().translational()
+                fx, fy, fz = fx + sign * f[0], fy + sign * f[1], fz + sign * f[2]
         for i in range(results.num_point_pair_contacts()):
             info = results.point_pair_contact_info(i)
             a, b = int(info.bodyA_index()), int(info.bodyB_index())
             # contact_force() acts on body B.
             if b in self._tool_bodies and a in self._surface_bodies:
-                total += info.contact_force()
+                f = info.contact_force()
+                fx, fy, fz = fx + f[0], fy + f[1], fz + f[2]
             elif a in self._tool_bodies and b in self._surface_bodies:
-                total -= info.contact_force()
-        output.SetFromVector(total)
+                f = info.contact_force()
+                fx, fy, fz = fx - f[0], fy - f[1], fz - f[2]
+        output.SetAtIndex(0, fx)
+        output.SetAtIndex(1, fy)
+        output.SetAtIndex(2, fz)
