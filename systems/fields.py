@@ -11,6 +11,7 @@ from __future__ import annotations
 import concurrent.futures as cf
 import logging
 import multiprocessing
+import os
 import signal
 from collections.abc import Mapping
 
@@ -44,9 +45,18 @@ def _warm_up() -> None:  # starts the worker (and its imports) while the simulat
     return None
 
 
-def _ignore_interrupts() -> None:
+#: How much nicer than the simulation the worker process runs: on a machine with few cores
+#: the control loop, not the next field, must get the CPU when both want it.
+WORKER_NICENESS = 10
+
+
+def _init_worker() -> None:
     # Ctrl-C reaches the whole process group: the simulation's process stops the worker.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    try:
+        os.nice(WORKER_NICENESS)
+    except OSError:  # not permitted here: run at the same priority
+        pass
 
 
 class _Held:
@@ -84,7 +94,8 @@ class FieldComputation(LeafSystem):
 
     Later clouds. With ``asynchronous`` (the default), a new stamp is sent to a one-worker
     ``ProcessPoolExecutor`` (a separate process, so the numerics do not hold the simulation's
-    GIL; the cloud is pickled in and the FixtureField out), and the periodic check every
+    GIL, and :data:`WORKER_NICENESS` below the simulation's priority; the cloud is pickled in
+    and the FixtureField out), and the periodic check every
     ``check_period`` seconds only asks ``future.done()``, which never blocks: the control loop
     runs on with the previous field until the new one is ready, and the check swaps it into the
     state. While one computation runs, newer clouds wait and only the newest is computed next.
@@ -122,7 +133,7 @@ class FieldComputation(LeafSystem):
             self._executor = cf.ProcessPoolExecutor(
                 max_workers=1,
                 mp_context=multiprocessing.get_context("spawn"),
-                initializer=_ignore_interrupts,
+                initializer=_init_worker,
             )
             self._executor.submit(_warm_up)
 
