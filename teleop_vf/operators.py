@@ -30,10 +30,9 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 import scipy.sparse as sp
-from scipy.spatial import cKDTree
 
 from .arrays import freeze_fields
-from .neighbors import Neighbors, knn_of
+from .neighbors import Neighbors, Search, knn_of, search_index
 
 #: A gap between consecutive neighbours (by angle in the tangent plane) wider than this marks the
 #: scan's open boundary (PCL BoundaryEstimation's default criterion).
@@ -139,7 +138,7 @@ def laplace_beltrami(
     normals: np.ndarray,
     neighbors: Neighbors,
     *,
-    tree: cKDTree | None = None,
+    tree: Search | None = None,
     first: int | None = None,
     open_edge: np.ndarray | None = None,
 ) -> LaplaceBeltrami:
@@ -148,7 +147,7 @@ def laplace_beltrami(
     A cell is certain once every candidate that could still cut it has been seen: a neighbour
     farther than twice the cell's farthest vertex cannot. Uncertain cells (sparse or irregular
     sampling) are recomputed with more candidates: the ``first`` nearest, then all of
-    ``neighbors``, then twice as many again (queried from ``tree``).
+    ``neighbors``, then twice as many again (queried from ``tree``, a grid or kd-tree of the points).
 
     The cells of points on the scan's open edge (``open_edge``, e.g. from
     :func:`teleop_vf.regions.open_boundary`) are closed across their widest gap, as a mesh's
@@ -160,7 +159,7 @@ def laplace_beltrami(
     frames = tangent_frames(normals)
     spacing = np.mean(neighbors.distance[:, : min(6, k)], axis=1)
     spacing = np.where(spacing > 0, spacing, np.max(spacing))
-    tree = cKDTree(points) if tree is None else tree
+    tree = search_index(points) if tree is None else tree
     clip = np.zeros(n, dtype=bool) if open_edge is None else np.asarray(open_edge, dtype=bool)
 
     rows = np.arange(n)

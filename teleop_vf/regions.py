@@ -12,11 +12,10 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.sparse as sp
-from scipy.spatial import cKDTree
 
 from .arrays import freeze_fields
 from .cloud import PointCloud
-from .neighbors import Neighbors, knn_of
+from .neighbors import Neighbors, Search, knn_of
 from .operators import OPEN_GAP_ANGLE, angular_gaps, project_neighbors, tangent_frames
 
 
@@ -209,7 +208,7 @@ def open_boundary(
     neighbors: Neighbors,
     max_gap: float = OPEN_GAP_ANGLE,
     *,
-    tree: cKDTree | None = None,
+    tree: Search | None = None,
     confirm_neighbors: int = 48,
 ) -> OpenBoundary:
     """PCL's BoundaryEstimation criterion, vectorised: a point is on the boundary when the

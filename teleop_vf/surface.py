@@ -6,13 +6,14 @@ from __future__ import annotations
 
 import time
 from dataclasses import dataclass
+from functools import cached_property
 
 import numpy as np
 from scipy.spatial import cKDTree
 
 from .arrays import freeze_fields
 from .cloud import connected_components, estimate_normals, mean_spacing, surface_rank_check
-from .neighbors import Neighbors, knn
+from .neighbors import Neighbors, Search, knn, search_index
 from .operators import LaplaceBeltrami, TangentGradient, laplace_beltrami, tangent_gradient
 from .regions import OpenBoundary, open_boundary
 
@@ -32,7 +33,7 @@ class Surface:
     points: np.ndarray
     normals: np.ndarray
     neighbors: Neighbors
-    tree: cKDTree
+    search: Search  # what the neighbours were found with (grid or kd-tree)
     spacing: float
     operator: LaplaceBeltrami
     gradient: TangentGradient
@@ -45,6 +46,12 @@ class Surface:
 
     def __len__(self) -> int:
         return len(self.points)
+
+    @cached_property
+    def tree(self) -> cKDTree:
+        """A kd-tree of the points, for nearest-point queries of arbitrary positions (built on
+        first use: the surface itself needs only ``search``)."""
+        return cKDTree(self.points)
 
 
 def build_surface(
@@ -71,19 +78,19 @@ def build_surface(
     points = np.ascontiguousarray(points, dtype=np.float64)
     surface_rank_check(points, name=name)
     lap("rank check")
-    tree = cKDTree(points)
-    nb = knn(points, NEIGHBORS, tree=tree)
-    lap("kd-tree + kNN")
+    search = search_index(points)
+    nb = knn(points, NEIGHBORS, tree=search)
+    lap("kNN")
     if normals is None:
         normals = estimate_normals(
             points, nb.first(min(NORMAL_NEIGHBORS, nb.k)), viewpoint=viewpoint
         )
     normals = np.ascontiguousarray(normals, dtype=np.float64)
     lap("normals")
-    op = laplace_beltrami(points, normals, nb, tree=tree, first=OPERATOR_NEIGHBORS)
+    op = laplace_beltrami(points, normals, nb, tree=search, first=OPERATOR_NEIGHBORS)
     lap("Laplace–Beltrami")
     # The scan's open edge by PCL's criterion, and the cells the operator found open.
-    detected = open_boundary(points, normals, nb, tree=tree)
+    detected = open_boundary(points, normals, nb, tree=search)
     on_edge = detected.mask | op.open_boundary
     outward = np.where(detected.mask[:, None], detected.outward, op.open_direction)
     edge = OpenBoundary(mask=on_edge, outward=outward)
@@ -96,7 +103,7 @@ def build_surface(
         points=points,
         normals=normals,
         neighbors=nb,
-        tree=tree,
+        search=search,
         spacing=mean_spacing(nb),
         operator=op,
         gradient=grad,
