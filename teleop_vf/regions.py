@@ -10,13 +10,14 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 import scipy.sparse as sp
 
 from .arrays import freeze_fields
 from .cloud import PointCloud
 from .neighbors import Neighbors, Search, knn_of
-from .operators import OPEN_GAP_ANGLE, angular_gaps, project_neighbors, tangent_frames
+from .operators import OPEN_GAP_ANGLE, TangentFrames, tangent_frames
 
 
 class RegionError(ValueError):
@@ -211,21 +212,26 @@ def open_boundary(
     tree: Search | None = None,
     confirm_neighbors: int = 48,
 ) -> OpenBoundary:
-    """PCL's BoundaryEstimation criterion, vectorised: a point is on the boundary when the
-    neighbours projected to its tangent plane leave an angular gap wider than ``max_gap``.
+    """PCL's BoundaryEstimation criterion: a point is on the boundary when the neighbours
+    projected to its tangent plane leave an angular gap wider than ``max_gap``.
 
     The wrap-around gap counts, the point is never its own neighbour, and the tangent basis is
     well defined on exactly planar clouds. On irregular (random) samples a few neighbours leave
     such gaps by chance (one point in five with 16), so points flagged with the given neighbours
     are checked again with ``confirm_neighbors`` from ``tree`` (when given); grid-like
-    depth-camera clouds rarely need it.
+    depth-camera clouds rarely need it. The check doubles the neighbours on the way (16, 32,
+    48): more neighbours only split gaps, so a point cleared with fewer is cleared with all, and
+    only the few still flagged are asked for the full count.
     """
-    points = np.asarray(points, dtype=np.float64)
-    mask, outward = _widest_gap(points, normals, neighbors, max_gap)
-    if tree is not None and confirm_neighbors > neighbors.k and mask.any():
-        rows = np.flatnonzero(mask)
-        nb = knn_of(tree, points, rows, confirm_neighbors)
-        m2, o2 = _widest_gap(points, normals[rows], nb, max_gap, origin=points[rows])
+    points = np.ascontiguousarray(points, dtype=np.float64)
+    frames = tangent_frames(normals)
+    rows = np.arange(len(points))
+    mask, outward = _widest_gap(points, frames, rows, neighbors, max_gap)
+    k = neighbors.k
+    while tree is not None and k < confirm_neighbors and mask[rows].any():
+        rows = rows[mask[rows]]
+        k = min(2 * k, confirm_neighbors)
+        m2, o2 = _widest_gap(points, frames, rows, knn_of(tree, points, rows, k), max_gap)
         mask[rows] = m2
         outward[rows] = o2
     return OpenBoundary(mask=mask, outward=outward)
@@ -233,22 +239,63 @@ def open_boundary(
 
 def _widest_gap(
     points: np.ndarray,
-    normals: np.ndarray,
+    frames: TangentFrames,
+    rows: np.ndarray,
     neighbors: Neighbors,
     max_gap: float,
-    origin: np.ndarray | None = None,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Whether each point's widest angular gap exceeds ``max_gap``, and its outward direction."""
-    frames = tangent_frames(normals)
-    x, y = project_neighbors(points, frames, neighbors, origin=origin)
-    ang, gaps = angular_gaps(x, y)
-    rows = np.arange(len(gaps))
-    j = np.argmax(gaps, axis=1)
-    widest = gaps[rows, j]
-    mask = widest > max_gap
-    mid = ang[rows, j] + 0.5 * widest
-    out = np.cos(mid)[:, None] * frames.e1 + np.sin(mid)[:, None] * frames.e2
-    out[~mask] = 0.0
+    """Whether the widest angular gap of each of ``rows`` exceeds ``max_gap``, and its outward
+    direction (zero where not)."""
+    return _gap_kernel(
+        points,
+        frames.e1,
+        frames.e2,
+        np.ascontiguousarray(rows, dtype=np.int64),
+        np.ascontiguousarray(neighbors.index),
+        float(max_gap),
+    )
+
+
+@numba.njit(cache=True, parallel=True)
+def _gap_kernel(points, e1, e2, rows, index, max_gap):  # pragma: no cover - compiled
+    """Per row: the neighbours' angles in the tangent plane (e1, e2), sorted, the widest gap
+    between consecutive ones (wrap-around included; the first on ties) and its bisector."""
+    m, k = index.shape
+    mask = np.zeros(m, np.bool_)
+    out = np.zeros((m, 3))
+    chunk = 64
+    for c in numba.prange((m + chunk - 1) // chunk):
+        ang = np.empty(k)
+        for q in range(c * chunk, min(m, (c + 1) * chunk)):
+            i = rows[q]
+            for j in range(k):
+                p = index[q, j]
+                dx = points[p, 0] - points[i, 0]
+                dy = points[p, 1] - points[i, 1]
+                dz = points[p, 2] - points[i, 2]
+                x = dx * e1[i, 0] + dy * e1[i, 1] + dz * e1[i, 2]
+                y = dx * e2[i, 0] + dy * e2[i, 1] + dz * e2[i, 2]
+                a = np.arctan2(y, x)
+                s = j  # insertion sort: k is small
+                while s > 0 and ang[s - 1] > a:
+                    ang[s] = ang[s - 1]
+                    s -= 1
+                ang[s] = a
+            # The first widest gap in the order (gaps after ang[0], …, ang[k-2], then the wrap).
+            widest = -1.0
+            at = 0.0
+            for j in range(k):
+                g = ang[j + 1] - ang[j] if j + 1 < k else 2.0 * np.pi - (ang[k - 1] - ang[0])
+                if g > widest:
+                    widest = g
+                    at = ang[j]
+            if widest > max_gap:
+                mask[q] = True
+                mid = at + 0.5 * widest
+                cm = np.cos(mid)
+                sm = np.sin(mid)
+                for a3 in range(3):
+                    out[q, a3] = cm * e1[i, a3] + sm * e2[i, a3]
     return mask, out
 
 
