@@ -727,61 +727,18 @@ def _pca_kernel(points: np.ndarray, index: np.ndarray) -> np.ndarray:  # pragma:
     return normals
 
 
-def _tree_signs(parent: np.ndarray, edge_sign: np.ndarray) -> np.ndarray:
-    """Product of edge signs from each node to its root, by pointer doubling (no per-node loop).
-
-    ``parent[root] == root`` and ``edge_sign[root] == 1``.
-    """
-    pointer = parent.copy()
-    sign = edge_sign.copy()
-    while True:
-        grand = pointer[pointer]
-        if np.array_equal(grand, pointer):
-            return sign
-        sign = sign * sign[pointer]
-        pointer = grand
-
-
 def _orient_by_propagation(
     points: np.ndarray, normals: np.ndarray, neighbors: Neighbors
 ) -> np.ndarray:
-    n = len(points)
-    rows, cols = _knn_edges(neighbors)
-    alignment = np.abs(np.einsum("ij,ij->i", normals[rows], normals[cols]))
-    # Hoppe's 1 − |n_i·n_j|, plus how far the edge leaves the tangent planes: an edge across a
-    # thin part (the two sides of the bunny's ear) has parallel normals but runs along them.
-    offset = points[cols] - points[rows]
-    offset /= np.maximum(np.linalg.norm(offset, axis=1, keepdims=True), np.finfo(float).tiny)
-    leaving = 0.5 * (
-        np.abs(np.einsum("ij,ij->i", normals[rows], offset))
-        + np.abs(np.einsum("ij,ij->i", normals[cols], offset))
-    )
-    weight = 1.0 - np.minimum(alignment, 1.0) + leaving + 1e-6
-    # Each undirected edge once, in the upper triangle; the MST reads the graph as undirected.
-    # Mutual neighbours give an edge twice with identical weights: the imaginary part counts the
-    # copies that the CSR conversion sums, and the sum is divided by it.
-    low, high = np.minimum(rows, cols), np.maximum(rows, cols)
-    summed = sparse.csr_matrix((weight + 1j, (low, high)), shape=(n, n))
-    graph = sparse.csr_matrix(
-        (summed.data.real / summed.data.imag, summed.indices, summed.indptr), shape=(n, n)
-    )
-    tree = csgraph.minimum_spanning_tree(graph)
-    count, component = csgraph.connected_components(tree, directed=False)
-    # One root per component, tied to a virtual super-root so a single BFS covers the forest.
-    _, roots = np.unique(component, return_index=True)
-    tree = sparse.coo_matrix(tree)
-    super_rows = np.concatenate([tree.row, np.full(count, n)])
-    super_cols = np.concatenate([tree.col, roots])
-    forest = sparse.csr_matrix(
-        (np.ones(len(super_rows)), (super_rows, super_cols)), shape=(n + 1, n + 1)
-    )
-    _, predecessor = csgraph.breadth_first_order(
-        forest, n, directed=False, return_predecessors=True
-    )
-    parent = predecessor[:n].astype(np.int64)
-    parent[roots] = roots
-    edge_sign = np.where(np.einsum("ij,ij->i", normals, normals[parent]) < 0, -1.0, 1.0)
-    normals = normals * _tree_signs(parent, edge_sign)[:, None]
+    """Signs propagated along the minimum spanning forest of the symmetric kNN graph, by
+    Kruskal's algorithm with a parity union-find (each node keeps whether it is flipped relative
+    to its set's root, so no tree is walked afterwards); then one global sign per component."""
+    points = np.ascontiguousarray(points, dtype=np.float64)
+    normals = np.ascontiguousarray(normals, dtype=np.float64)
+    index = np.ascontiguousarray(neighbors.index, dtype=np.int64)
+    weight, flip = _edge_weights(points, normals, index)
+    sign, component, count = _kruskal_signs(index, flip, np.argsort(weight, axis=None))
+    normals = normals * sign[:, None]
     # Per component, the global sign that makes most normals point away from its centroid.
     sizes = np.bincount(component, minlength=count).astype(np.float64)
     centroid = (
@@ -792,8 +749,103 @@ def _orient_by_propagation(
     )
     outward = np.sign(np.einsum("ij,ij->i", normals, points - centroid[component]))
     votes = np.bincount(component, weights=outward, minlength=count)
-    flip = np.where(votes < 0, -1.0, 1.0)
-    return normals * flip[component][:, None]
+    flip_component = np.where(votes < 0, -1.0, 1.0)
+    return normals * flip_component[component][:, None]
+
+
+@numba.njit(cache=True, parallel=True)
+def _edge_weights(points, normals, index):  # pragma: no cover - compiled
+    """Per kNN edge: Hoppe's 1 − |n_i·n_j|, plus how far the edge leaves the tangent planes (an
+    edge across a thin part, such as the two sides of the bunny's ear, has parallel normals but
+    runs along them), and whether the two normals disagree in sign."""
+    n, k = index.shape
+    weight = np.empty((n, k))
+    flip = np.empty((n, k), np.bool_)
+    tiny = np.finfo(np.float64).tiny
+    for i in numba.prange(n):
+        for j in range(k):
+            q = index[i, j]
+            dot = (
+                normals[i, 0] * normals[q, 0]
+                + normals[i, 1] * normals[q, 1]
+                + normals[i, 2] * normals[q, 2]
+            )
+            dx = points[q, 0] - points[i, 0]
+            dy = points[q, 1] - points[i, 1]
+            dz = points[q, 2] - points[i, 2]
+            norm = max(np.sqrt(dx * dx + dy * dy + dz * dz), tiny)
+            dx /= norm
+            dy /= norm
+            dz /= norm
+            leaving = 0.5 * (
+                abs(normals[i, 0] * dx + normals[i, 1] * dy + normals[i, 2] * dz)
+                + abs(normals[q, 0] * dx + normals[q, 1] * dy + normals[q, 2] * dz)
+            )
+            weight[i, j] = 1.0 - min(abs(dot), 1.0) + leaving + 1e-6
+            flip[i, j] = dot < 0
+    return weight, flip
+
+
+@numba.njit(cache=True)
+def _find(parent, parity, x):  # pragma: no cover - compiled
+    """Root of x and x's parity relative to it, compressing the path (parities composed)."""
+    root = x
+    p = 0
+    while parent[root] != root:
+        p ^= parity[root]
+        root = parent[root]
+    # Second pass: point every node on the path at the root, with its parity to the root.
+    while parent[x] != root and x != root:
+        nxt = parent[x]
+        px = parity[x]
+        parent[x] = root
+        parity[x] = p
+        p ^= px
+        x = nxt
+    return root
+
+
+@numba.njit(cache=True)
+def _kruskal_signs(index, flip, order):  # pragma: no cover - compiled
+    """Kruskal's minimum spanning forest over the kNN edges in ``order`` (by weight), each edge
+    joining two sets with the parity that makes its endpoints agree. Returns the sign per node
+    (the lowest-numbered node of each component keeps its own), the component labels (by their
+    lowest-numbered node) and their count."""
+    n, k = index.shape
+    parent = np.arange(n)
+    parity = np.zeros(n, np.int64)
+    size = np.ones(n, np.int64)
+    for e in order:
+        i = e // k
+        q = index[i, e % k]
+        ri = _find(parent, parity, i)
+        rq = _find(parent, parity, q)
+        if ri == rq:
+            continue
+        # After _find, parity[i] is i's parity to its root (or 0 at the root itself).
+        pi = parity[i] if i != ri else 0
+        pq = parity[q] if q != rq else 0
+        rel = pi ^ pq ^ (1 if flip[i, e % k] else 0)
+        if size[ri] < size[rq]:
+            ri, rq = rq, ri
+        parent[rq] = ri
+        parity[rq] = rel
+        size[ri] += size[rq]
+    sign = np.empty(n)
+    component = np.empty(n, np.int64)
+    label = np.full(n, -1, np.int64)
+    reference = np.zeros(n)
+    count = 0
+    for x in range(n):
+        r = _find(parent, parity, x)
+        s = -1.0 if (x != r and parity[x] == 1) else 1.0
+        if label[r] < 0:
+            label[r] = count
+            reference[r] = s
+            count += 1
+        sign[x] = s * reference[r]
+        component[x] = label[r]
+    return sign, component, count
 
 
 def estimate_normals(

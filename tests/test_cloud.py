@@ -6,6 +6,8 @@ import numpy as np
 import open3d as o3d
 import pytest
 from plyfile import PlyData, PlyElement
+from scipy import sparse
+from scipy.sparse import csgraph
 
 from teleop_vf.cloud import (
     CloudError,
@@ -19,7 +21,7 @@ from teleop_vf.cloud import (
     surface_rank_check,
     write_cloud_ply,
 )
-from teleop_vf.cloud import _tree_signs as tree_signs
+from teleop_vf.cloud import _kruskal_signs as kruskal_signs
 from teleop_vf.neighbors import knn
 
 RNG = np.random.default_rng(12345)
@@ -510,20 +512,39 @@ def test_clean_composes_all_steps_index_map():
 # ------------------------------------------------------------------------------------ normals
 
 
-def test_tree_signs_by_pointer_doubling_match_walking_the_tree():
+def test_kruskal_signs_match_walking_the_minimum_spanning_tree():
+    """Random weights and sign flips per undirected edge, so the answer depends on the tree:
+    the parity union-find must give the signs of walking scipy's minimum spanning tree from the
+    lowest-numbered node of each component."""
     rng = np.random.default_rng(3)
-    n = 500
-    parent = np.array([0] + [int(rng.integers(0, i)) for i in range(1, n)])
-    parent[[17, 200]] = [17, 200]  # three roots
-    sign = rng.choice([-1.0, 1.0], size=n)
-    sign[parent == np.arange(n)] = 1.0
-    expected = np.ones(n)
-    for i in range(n):  # the reference walks each path; the code must not
-        j = i
-        while parent[j] != j:
-            expected[i] *= sign[j]
-            j = parent[j]
-    np.testing.assert_array_equal(tree_signs(parent, sign), expected)
+    points = np.vstack([rng.normal(size=(300, 3)), rng.normal(size=(200, 3)) + 50.0])
+    neighbors = knn(points, 6)
+    n, k = neighbors.index.shape
+    rows = np.repeat(np.arange(n), k)
+    cols = neighbors.index.ravel()
+    low, high = np.minimum(rows, cols), np.maximum(rows, cols)
+    pair_weight = rng.random((n, n))
+    pair_flip = rng.random((n, n)) < 0.5
+    weight, flip = pair_weight[low, high], pair_flip[low, high]
+    sign, component, count = kruskal_signs(
+        neighbors.index, flip.reshape(n, k), np.argsort(weight, kind="stable")
+    )
+    pairs = np.unique(low * n + high)  # mutual neighbours: one edge, not a summed pair
+    a, b = pairs // n, pairs % n
+    graph = csgraph.minimum_spanning_tree(
+        sparse.csr_matrix((pair_weight[a, b], (a, b)), shape=(n, n))
+    )
+    ncomp, labels = csgraph.connected_components(graph, directed=False)
+    assert count == ncomp == 2
+    expected = np.zeros(n)
+    for root in [int(np.flatnonzero(labels == c).min()) for c in range(ncomp)]:
+        order, parent = csgraph.breadth_first_order(graph, root, directed=False)
+        expected[root] = 1.0
+        for node in order[1:]:  # the reference walks the tree; the code must not
+            p = parent[node]
+            expected[node] = expected[p] * (-1.0 if pair_flip[min(p, node), max(p, node)] else 1.0)
+    np.testing.assert_array_equal(sign, expected)
+    assert np.array_equal(component[:300], np.zeros(300)) and np.all(component[300:] == 1)
 
 
 def test_normals_on_a_sphere_point_outward():
