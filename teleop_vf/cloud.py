@@ -14,8 +14,6 @@ from pathlib import Path
 
 import numba
 import numpy as np
-from scipy import sparse
-from scipy.sparse import csgraph
 
 from teleop_vf.neighbors import Neighbors, knn
 
@@ -589,15 +587,11 @@ def mean_spacing(neighbors: Neighbors, k: int = 6) -> float:
     return float(neighbors.first(k).distance.mean())
 
 
-def _knn_edges(neighbors: Neighbors) -> tuple[np.ndarray, np.ndarray]:
-    n, k = neighbors.index.shape
-    return np.repeat(np.arange(n, dtype=np.int64), k), neighbors.index.reshape(-1)
-
-
 def connected_components(
     neighbors: Neighbors, n: int, *, max_edge_factor: float | None = 3.0
 ) -> tuple[int, np.ndarray]:
-    """Components of the symmetric kNN graph, numbered by decreasing size (0 is the largest).
+    """Components of the symmetric kNN graph, numbered by decreasing size (0 is the largest;
+    equal sizes by their lowest-numbered point), by a compiled union-find over the edges.
 
     An edge longer than ``max_edge_factor`` times the larger local spacing (mean distance to the 6
     nearest) of its two endpoints is cut, so pieces of a scan that kNN bridges stay apart.
@@ -606,18 +600,58 @@ def connected_components(
         raise CloudError(
             f"connected_components: {neighbors.index.shape[0]} neighbour rows, not {n}"
         )
-    rows, cols = _knn_edges(neighbors)
-    if max_edge_factor is not None:
-        spacing = local_spacing(neighbors, min(6, neighbors.k))
-        limit = max_edge_factor * np.maximum(spacing[rows], spacing[cols])
-        keep = neighbors.distance.reshape(-1) <= limit
-        rows, cols = rows[keep], cols[keep]
-    graph = sparse.coo_matrix((np.ones(len(rows), dtype=np.int8), (rows, cols)), shape=(n, n))
-    count, labels = csgraph.connected_components(graph.tocsr(), directed=False)
+    spacing = local_spacing(neighbors, min(6, neighbors.k))
+    factor = np.inf if max_edge_factor is None else float(max_edge_factor)
+    labels, count = _union_components(
+        np.ascontiguousarray(neighbors.index, dtype=np.int64),
+        np.ascontiguousarray(neighbors.distance, dtype=np.float64),
+        spacing,
+        factor,
+    )
     sizes = np.bincount(labels, minlength=count)
     rank = np.empty(count, dtype=np.int64)
     rank[np.argsort(-sizes, kind="stable")] = np.arange(count)
     return int(count), rank[labels]
+
+
+@numba.njit(cache=True)
+def _union_components(index, distance, spacing, factor):  # pragma: no cover - compiled
+    """Union-find (by size, with path halving) over the kNN edges no longer than ``factor``
+    times the larger spacing of their ends; labels in the order of each set's lowest node."""
+    n, k = index.shape
+    parent = np.arange(n)
+    size = np.ones(n, np.int64)
+    for i in range(n):
+        for j in range(k):
+            q = index[i, j]
+            if not distance[i, j] <= factor * max(spacing[i], spacing[q]):
+                continue
+            a = i
+            while parent[a] != a:
+                parent[a] = parent[parent[a]]
+                a = parent[a]
+            b = q
+            while parent[b] != b:
+                parent[b] = parent[parent[b]]
+                b = parent[b]
+            if a == b:
+                continue
+            if size[a] < size[b]:
+                a, b = b, a
+            parent[b] = a
+            size[a] += size[b]
+    labels = np.empty(n, np.int64)
+    label = np.full(n, -1, np.int64)
+    count = 0
+    for x in range(n):
+        r = x
+        while parent[r] != r:
+            r = parent[r]
+        if label[r] < 0:
+            label[r] = count
+            count += 1
+        labels[x] = label[r]
+    return labels, count
 
 
 #: Neighbours whose edges the orientation's spanning tree may use.
