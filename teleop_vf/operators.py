@@ -219,93 +219,96 @@ def laplace_beltrami(
 
 
 @numba.njit(cache=True)
-def _cell(qx, qy, tag, m, r, w_out):  # pragma: no cover - compiled
+def _cell(qx, qy, tag, m, r, w_out, ang, order, px, py, pt, hull, vx, vy):  # pragma: no cover
     """Voronoi cell of the origin bounded by the lines q·v = 1 (polar points q, m of them).
 
     Writes the cotangent weight (Voronoi edge length / distance) of every real neighbour on the
     cell into ``w_out``; returns (area, farthest vertex distance, whether a far safety line
-    bounds the cell).
+    bounds the cell). The remaining arguments are scratch buffers of at least m entries.
     """
-    ang = np.empty(m)
     for j in range(m):
-        ang[j] = np.arctan2(qy[j], qx[j])
-    order = np.argsort(ang)
+        a = _pseudo_angle(qx[j], qy[j])
+        t = j  # insertion sort by angle: m is small
+        while t > 0 and ang[t - 1] > a:
+            ang[t] = ang[t - 1]
+            order[t] = order[t - 1]
+            t -= 1
+        ang[t] = a
+        order[t] = j
     # Of several constraints in the same direction only the nearest line (largest |q|) counts.
-    keep = np.ones(m, np.bool_)
-    best = 0
-    for t in range(1, m):
-        j = order[t]
-        b = order[best]
-        if ang[j] - ang[b] < 1e-12:
-            if qx[j] * qx[j] + qy[j] * qy[j] > qx[b] * qx[b] + qy[b] * qy[b]:
-                keep[best] = False
-                best = t
-            else:
-                keep[t] = False
-        else:
-            best = t
     mm = 0
     for t in range(m):
-        if keep[t]:
-            mm += 1
-    px = np.empty(mm)
-    py = np.empty(mm)
-    pt = np.empty(mm, np.int64)
-    c = 0
-    for t in range(m):
-        if keep[t]:
-            px[c] = qx[order[t]]
-            py[c] = qy[order[t]]
-            pt[c] = tag[order[t]]
-            c += 1
-    m = mm
-    prv = np.empty(m, np.int64)
-    nxt = np.empty(m, np.int64)
-    for j in range(m):
-        prv[j] = (j - 1) % m
-        nxt[j] = (j + 1) % m
-    alive = np.ones(m, np.bool_)
-    count = m
-    changed = True
-    # Convex hull of a polygon that is star-shaped around the origin: drop non-convex vertices
-    # until none is left (each one lies inside the triangle of its neighbours and the origin).
-    while changed and count > 3:
-        changed = False
-        for j in range(m):
-            if not alive[j] or count <= 3:
+        j = order[t]
+        q2 = qx[j] * qx[j] + qy[j] * qy[j]
+        if mm > 0:
+            b2 = px[mm - 1] * px[mm - 1] + py[mm - 1] * py[mm - 1]
+            dot = qx[j] * px[mm - 1] + qy[j] * py[mm - 1]
+            cross = qx[j] * py[mm - 1] - qy[j] * px[mm - 1]
+            if dot > 0.0 and cross * cross <= 1e-24 * q2 * b2:
+                if q2 > b2:
+                    px[mm - 1] = qx[j]
+                    py[mm - 1] = qy[j]
+                    pt[mm - 1] = tag[j]
                 continue
-            a = prv[j]
-            b = nxt[j]
-            cross = (px[j] - px[a]) * (py[b] - py[j]) - (py[j] - py[a]) * (px[b] - px[j])
-            scale = px[j] * px[j] + py[j] * py[j] + px[a] * px[a] + py[a] * py[a]
-            if cross <= 1e-12 * scale:
-                alive[j] = False
-                nxt[a] = b
-                prv[b] = a
-                count -= 1
-                changed = True
-    vx = np.zeros(m)
-    vy = np.zeros(m)
-    for j in range(m):
-        if alive[j]:
-            b = nxt[j]
-            det = px[j] * py[b] - py[j] * px[b]
-            if det != 0.0:
-                vx[j] = (py[b] - py[j]) / det
-                vy[j] = (px[j] - px[b]) / det
+        px[mm] = qx[j]
+        py[mm] = qy[j]
+        pt[mm] = tag[j]
+        mm += 1
+    m = mm
+    # Convex hull of a polygon that is star-shaped around the origin (Graham's scan around an
+    # interior point): start at the farthest point, which is on the hull, and drop every vertex
+    # that is not convex with respect to its neighbours (it lies inside the triangle of its
+    # neighbours and the origin).
+    first = 0
+    for j in range(1, m):
+        if px[j] * px[j] + py[j] * py[j] > px[first] * px[first] + py[first] * py[first]:
+            first = j
+    top = 0
+    for step in range(m + 1):
+        j = (first + step) % m
+        while top >= 2 and _reflex(px, py, hull[top - 2], hull[top - 1], j):
+            top -= 1
+        if step < m:
+            hull[top] = j
+            top += 1
     area = 0.0
     reach = 0.0
     far = False
-    for j in range(m):
-        if alive[j]:
-            a = prv[j]
-            area += 0.5 * abs(vx[a] * vy[j] - vy[a] * vx[j])
-            reach = max(reach, np.hypot(vx[j], vy[j]))
-            if pt[j] >= 0:
-                w_out[pt[j]] = np.hypot(vx[j] - vx[a], vy[j] - vy[a]) / r[pt[j]]
-            elif pt[j] == -2:
-                far = True
+    for h in range(top):
+        j = hull[h]
+        b = hull[(h + 1) % top]
+        det = px[j] * py[b] - py[j] * px[b]
+        vx[h] = (py[b] - py[j]) / det if det != 0.0 else 0.0
+        vy[h] = (px[j] - px[b]) / det if det != 0.0 else 0.0
+    for h in range(top):
+        j = hull[h]
+        a = (h - 1) % top
+        area += 0.5 * abs(vx[a] * vy[h] - vy[a] * vx[h])
+        reach = max(reach, np.sqrt(vx[h] * vx[h] + vy[h] * vy[h]))
+        if pt[j] >= 0:
+            ex = vx[h] - vx[a]
+            ey = vy[h] - vy[a]
+            w_out[pt[j]] = np.sqrt(ex * ex + ey * ey) / r[pt[j]]
+        elif pt[j] == -2:
+            far = True
     return area, reach, far
+
+
+@numba.njit(cache=True, inline="always")
+def _pseudo_angle(x, y):  # pragma: no cover - compiled
+    """A number in [0, 4) increasing with the angle of (x, y) from +x (the "diamond angle"):
+    sorts directions as the angle does, without an arctangent."""
+    if y >= 0.0:
+        return y / (x + y) if x >= 0.0 else 1.0 - x / (y - x)
+    return 2.0 - y / (-x - y) if x < 0.0 else 3.0 + x / (x - y)
+
+
+@numba.njit(cache=True, inline="always")
+def _reflex(px, py, a, j, b):  # pragma: no cover - compiled
+    """Whether vertex j is not convex between a and b (collinear counts as not convex)."""
+    cross = (px[j] - px[a]) * (py[b] - py[j]) - (py[j] - py[a]) * (px[b] - px[j])
+    scale = px[j] * px[j] + py[j] * py[j] + px[a] * px[a] + py[a] * py[a]
+    return cross <= 1e-12 * scale
 
 
 @numba.njit(cache=True, parallel=True)
@@ -332,82 +335,99 @@ def _voronoi_cells(
     far_out = np.zeros(n, np.bool_)
     used = np.full(n, np.nan)
     cap = k + 2 + n_far
-    for i in numba.prange(n):
-        p = rows[i]
+    chunk = 64
+    for c in numba.prange((n + chunk - 1) // chunk):
+        # Scratch buffers per chunk of rows, not per cell.
         qx = np.empty(cap)
         qy = np.empty(cap)
         tag = np.empty(cap, np.int64)
         r = np.empty(k)
-        m = 0
-        s = spacing[p]
-        rmax = 0.0
-        for j in range(k):
-            q = index[i, j]
-            dx = points[q, 0] - points[p, 0]
-            dy = points[q, 1] - points[p, 1]
-            dz = points[q, 2] - points[p, 2]
-            x = dx * e1[p, 0] + dy * e1[p, 1] + dz * e1[p, 2]
-            y = dx * e2[p, 0] + dy * e2[p, 1] + dz * e2[p, 2]
-            r2 = x * x + y * y
-            r[j] = np.sqrt(r2)
-            if r2 > 1e-12 * s * s:
-                qx[m] = 2.0 * x / r2
-                qy[m] = 2.0 * y / r2
-                tag[m] = j
-                m += 1
-                rmax = max(rmax, r[j])
-        n_real = m
-        far_radius = max(2.0 * rmax, 3.0 * s)
-        for f in range(n_far):
-            phi = 2.0 * np.pi * f / n_far
-            qx[m] = np.cos(phi) / far_radius
-            qy[m] = np.sin(phi) / far_radius
-            tag[m] = -2
-            m += 1
-        open_cell = clip[i]
-        if not open_cell and last and n_real > 0:
-            _, rho, far = _cell(qx, qy, tag, m, r, weights[i])
-            # Unbounded by real points, or reaching far beyond them: the scan's edge.
-            open_cell = far or rho > open_reach * s
-        if open_cell and n_real > 1:
-            ang = np.empty(n_real)
-            for j in range(n_real):
-                ang[j] = np.arctan2(qy[j], qx[j])
-            order = np.argsort(ang)
-            widest = 0.0
-            start = 0.0
-            stop = 0.0
-            for t in range(n_real):
-                a0 = ang[order[t]]
-                a1 = ang[order[t + 1]] if t + 1 < n_real else ang[order[0]] + 2 * np.pi
-                if a1 - a0 > widest:
-                    widest = a1 - a0
-                    start = a0
-                    stop = a1
-            if widest > gap_angle:
-                weights[i, :] = 0.0
-                inv = 1.0 / (clip_offset * s)
-                if widest >= np.pi:
-                    # A convex edge: the cell stays inside the wedge of the two edge neighbours
-                    # that bound the gap, as a mesh's boundary edges bound a dual cell.
-                    qx[m] = -np.sin(start) * inv
-                    qy[m] = np.cos(start) * inv
-                    qx[m + 1] = np.sin(stop) * inv
-                    qy[m + 1] = -np.cos(stop) * inv
-                    tag[m] = -1
-                    tag[m + 1] = -1
-                    m += 2
-                else:
-                    mid = 0.5 * (start + stop)
-                    qx[m] = np.cos(mid) * inv
-                    qy[m] = np.sin(mid) * inv
-                    tag[m] = -1
+        ang = np.empty(cap)
+        order = np.empty(cap, np.int64)
+        px = np.empty(cap)
+        py = np.empty(cap)
+        pt = np.empty(cap, np.int64)
+        hull = np.empty(cap, np.int64)
+        vx = np.empty(cap)
+        vy = np.empty(cap)
+        for i in range(c * chunk, min(n, (c + 1) * chunk)):
+            p = rows[i]
+            m = 0
+            s = spacing[p]
+            rmax = 0.0
+            for j in range(k):
+                q = index[i, j]
+                dx = points[q, 0] - points[p, 0]
+                dy = points[q, 1] - points[p, 1]
+                dz = points[q, 2] - points[p, 2]
+                x = dx * e1[p, 0] + dy * e1[p, 1] + dz * e1[p, 2]
+                y = dx * e2[p, 0] + dy * e2[p, 1] + dz * e2[p, 2]
+                r2 = x * x + y * y
+                r[j] = np.sqrt(r2)
+                if r2 > 1e-12 * s * s:
+                    qx[m] = 2.0 * x / r2
+                    qy[m] = 2.0 * y / r2
+                    tag[m] = j
                     m += 1
-                used[i] = 0.5 * (start + stop)
-        a, rho, far = _cell(qx, qy, tag, m, r, weights[i])
-        area[i] = a
-        reach[i] = rho
-        far_out[i] = far
+                    rmax = max(rmax, r[j])
+            n_real = m
+            far_radius = max(2.0 * rmax, 3.0 * s)
+            for f in range(n_far):
+                phi = 2.0 * np.pi * f / n_far
+                qx[m] = np.cos(phi) / far_radius
+                qy[m] = np.sin(phi) / far_radius
+                tag[m] = -2
+                m += 1
+            open_cell = clip[i]
+            if not open_cell and last and n_real > 0:
+                _, rho, far = _cell(
+                    qx, qy, tag, m, r, weights[i], ang, order, px, py, pt, hull, vx, vy
+                )
+                # Unbounded by real points, or reaching far beyond them: the scan's edge.
+                open_cell = far or rho > open_reach * s
+            if open_cell and n_real > 1:
+                for j in range(n_real):
+                    a = np.arctan2(qy[j], qx[j])
+                    t = j
+                    while t > 0 and ang[t - 1] > a:
+                        ang[t] = ang[t - 1]
+                        t -= 1
+                    ang[t] = a
+                widest = 0.0
+                start = 0.0
+                stop = 0.0
+                for t in range(n_real):
+                    a0 = ang[t]
+                    a1 = ang[t + 1] if t + 1 < n_real else ang[0] + 2 * np.pi
+                    if a1 - a0 > widest:
+                        widest = a1 - a0
+                        start = a0
+                        stop = a1
+                if widest > gap_angle:
+                    weights[i, :] = 0.0
+                    inv = 1.0 / (clip_offset * s)
+                    if widest >= np.pi:
+                        # A convex edge: the cell stays inside the wedge of the two edge
+                        # neighbours that bound the gap, as a mesh's boundary edges bound a
+                        # dual cell.
+                        qx[m] = -np.sin(start) * inv
+                        qy[m] = np.cos(start) * inv
+                        qx[m + 1] = np.sin(stop) * inv
+                        qy[m + 1] = -np.cos(stop) * inv
+                        tag[m] = -1
+                        tag[m + 1] = -1
+                        m += 2
+                    else:
+                        mid = 0.5 * (start + stop)
+                        qx[m] = np.cos(mid) * inv
+                        qy[m] = np.sin(mid) * inv
+                        tag[m] = -1
+                        m += 1
+                    used[i] = 0.5 * (start + stop)
+            a, rho, far = _cell(qx, qy, tag, m, r, weights[i], ang, order, px, py, pt, hull, vx, vy)
+            area[i] = a
+            reach[i] = rho
+            far_out[i] = far
     return weights, area, reach, far_out, used
 
 
