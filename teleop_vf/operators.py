@@ -69,35 +69,6 @@ def tangent_frames(normals: np.ndarray) -> TangentFrames:
     return TangentFrames(e1, e2)
 
 
-def project_neighbors(
-    points: np.ndarray,
-    frames: TangentFrames,
-    neighbors: Neighbors,
-    origin: np.ndarray | None = None,
-) -> tuple[np.ndarray, np.ndarray]:
-    """Neighbour offsets p_j − p_i in each point's tangent coordinates: x (N, k), y (N, k).
-
-    ``origin`` holds the p_i when the rows are a slice of the cloud (default: ``points``).
-    """
-    origin = points if origin is None else origin
-    d = points[neighbors.index] - origin[:, None, :]
-    x = np.einsum("nkc,nc->nk", d, frames.e1)
-    y = np.einsum("nkc,nc->nk", d, frames.e2)
-    return x, y
-
-
-def angular_gaps(x: np.ndarray, y: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Angles of neighbours sorted around each point and the gap after each one (wrap included).
-
-    Returns (sorted angles (N, k), gaps (N, k)); gap[:, j] is the angle from the j-th to the next.
-    """
-    ang = np.sort(np.arctan2(y, x), axis=1)
-    gaps = np.empty_like(ang)
-    gaps[:, :-1] = np.diff(ang, axis=1)
-    gaps[:, -1] = 2.0 * np.pi - (ang[:, -1] - ang[:, 0])
-    return ang, gaps
-
-
 @dataclass(frozen=True)
 class LaplaceBeltrami:
     """Stiffness and lumped mass of the Laplace–Beltrami operator, Δu ≈ −M⁻¹ L u.
@@ -227,7 +198,7 @@ def _cell(qx, qy, tag, m, r, w_out, ang, order, px, py, pt, hull, vx, vy):  # pr
     bounds the cell). The remaining arguments are scratch buffers of at least m entries.
     """
     for j in range(m):
-        a = _pseudo_angle(qx[j], qy[j])
+        a = pseudo_angle(qx[j], qy[j])
         t = j  # insertion sort by angle: m is small
         while t > 0 and ang[t - 1] > a:
             ang[t] = ang[t - 1]
@@ -295,7 +266,7 @@ def _cell(qx, qy, tag, m, r, w_out, ang, order, px, py, pt, hull, vx, vy):  # pr
 
 
 @numba.njit(cache=True, inline="always")
-def _pseudo_angle(x, y):  # pragma: no cover - compiled
+def pseudo_angle(x, y):  # pragma: no cover - compiled
     """A number in [0, 4) increasing with the angle of (x, y) from +x (the "diamond angle"):
     sorts directions as the angle does, without an arctangent."""
     if y >= 0.0:

@@ -17,7 +17,7 @@ import scipy.sparse as sp
 from .arrays import freeze_fields
 from .cloud import PointCloud
 from .neighbors import Neighbors, Search, knn_of
-from .operators import OPEN_GAP_ANGLE, TangentFrames, tangent_frames
+from .operators import OPEN_GAP_ANGLE, TangentFrames, pseudo_angle, tangent_frames
 
 
 class RegionError(ValueError):
@@ -259,24 +259,60 @@ def _widest_gap(
 @numba.njit(cache=True, parallel=True)
 def _gap_kernel(points, e1, e2, rows, index, max_gap):  # pragma: no cover - compiled
     """Per row: the neighbours' angles in the tangent plane (e1, e2), sorted, the widest gap
-    between consecutive ones (wrap-around included; the first on ties) and its bisector."""
+    between consecutive ones (wrap-around included; the first on ties) and its bisector.
+
+    A row is first screened without arctangents: directions sorted by a pseudo-angle, a gap
+    wider than ``max_gap`` (< π) shows as consecutive directions with cos(gap) < cos(max_gap),
+    or turning clockwise (gap > π). Only rows that pass (with a margin for rounding) get the
+    exact angles.
+    """
     m, k = index.shape
     mask = np.zeros(m, np.bool_)
     out = np.zeros((m, 3))
+    screen = k >= 2 and max_gap < np.pi
+    limit = np.cos(max_gap) + 1e-9
     chunk = 64
     for c in numba.prange((m + chunk - 1) // chunk):
+        x = np.empty(k)
+        y = np.empty(k)
+        key = np.empty(k)
         ang = np.empty(k)
         for q in range(c * chunk, min(m, (c + 1) * chunk)):
             i = rows[q]
+            degenerate = False
             for j in range(k):
                 p = index[q, j]
                 dx = points[p, 0] - points[i, 0]
                 dy = points[p, 1] - points[i, 1]
                 dz = points[p, 2] - points[i, 2]
-                x = dx * e1[i, 0] + dy * e1[i, 1] + dz * e1[i, 2]
-                y = dx * e2[i, 0] + dy * e2[i, 1] + dz * e2[i, 2]
-                a = np.arctan2(y, x)
+                xj = dx * e1[i, 0] + dy * e1[i, 1] + dz * e1[i, 2]
+                yj = dx * e2[i, 0] + dy * e2[i, 1] + dz * e2[i, 2]
+                degenerate |= xj == 0.0 and yj == 0.0
+                a = pseudo_angle(xj, yj)
                 s = j  # insertion sort: k is small
+                while s > 0 and key[s - 1] > a:
+                    key[s] = key[s - 1]
+                    x[s] = x[s - 1]
+                    y[s] = y[s - 1]
+                    s -= 1
+                key[s] = a
+                x[s] = xj
+                y[s] = yj
+            if screen and not degenerate:
+                wide = False
+                for j in range(k):
+                    b = j + 1 if j + 1 < k else 0
+                    cross = x[j] * y[b] - y[j] * x[b]
+                    dot = x[j] * x[b] + y[j] * y[b]
+                    norm = np.sqrt((x[j] * x[j] + y[j] * y[j]) * (x[b] * x[b] + y[b] * y[b]))
+                    if cross < 0.0 or dot < limit * norm:
+                        wide = True
+                        break
+                if not wide:
+                    continue
+            for j in range(k):
+                a = np.arctan2(y[j], x[j])
+                s = j
                 while s > 0 and ang[s - 1] > a:
                     ang[s] = ang[s - 1]
                     s -= 1
