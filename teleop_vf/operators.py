@@ -157,10 +157,7 @@ def laplace_beltrami(
         )
         certain = ~far & (2.0 * reach <= nb.distance[:, -1])
         done = np.ones(len(rows), dtype=bool) if last else certain
-        wd = w[done]
-        nz = wd > 0
-        r_local = np.broadcast_to(rows[done][:, None], wd.shape)
-        parts.append((r_local[nz], nb.index[done][nz], wd[nz]))
+        parts.append(_triplets(rows, np.ascontiguousarray(nb.index), w, done))
         area[rows[done]] = a[done]
         used[rows[done]] = clip_used[done]
         rows = rows[~done]
@@ -170,16 +167,7 @@ def laplace_beltrami(
             nb = Neighbors(neighbors.index[rows], neighbors.distance[rows])
         else:
             nb = knn_of(tree, points, rows, 2 * nb.k)
-    W = sp.csr_matrix(
-        (
-            np.concatenate([p[2] for p in parts]),
-            (np.concatenate([p[0] for p in parts]), np.concatenate([p[1] for p in parts])),
-        ),
-        shape=(n, n),
-    )
-    W = ((W + W.T) * 0.5).tocsr()
-    W.eliminate_zeros()
-    L = (sp.diags(np.asarray(W.sum(axis=1)).ravel()) - W).tocsr()
+    W, L = _symmetric_laplacian(n, *(np.concatenate([p[i] for p in parts]) for i in range(3)))
     is_open = ~np.isnan(used)
     direction = np.zeros((n, 3))
     u = np.where(is_open, used, 0.0)
@@ -187,6 +175,124 @@ def laplace_beltrami(
     return LaplaceBeltrami(
         L=L, mass=area, weights=W, open_boundary=is_open, open_direction=direction
     )
+
+
+def _symmetric_laplacian(
+    n: int, rows: np.ndarray, cols: np.ndarray, weights: np.ndarray
+) -> tuple[sp.csr_matrix, sp.csr_matrix]:
+    """W = (A + Aᵀ)/2 of the one-sided weights A (triplets) and L = diag(W·1) − W, as CSR with
+    sorted indices, built in one pass (no COO conversion, transpose or sum of matrices)."""
+    wp, wi, wd, lp, li, ld = _symmetric_csr(n, rows, cols, weights)
+    W = sp.csr_matrix((wd, wi, wp), shape=(n, n))
+    L = sp.csr_matrix((ld, li, lp), shape=(n, n))
+    W.has_sorted_indices = True
+    L.has_sorted_indices = True
+    return W, L
+
+
+@numba.njit(cache=True)
+def _triplets(rows, index, w, done):  # pragma: no cover - compiled
+    """(row, column, weight) of the positive weights of the finished rows."""
+    m, k = w.shape
+    count = 0
+    for i in range(m):
+        if done[i]:
+            for j in range(k):
+                if w[i, j] > 0:
+                    count += 1
+    r = np.empty(count, np.int64)
+    c = np.empty(count, np.int64)
+    v = np.empty(count)
+    t = 0
+    for i in range(m):
+        if done[i]:
+            for j in range(k):
+                if w[i, j] > 0:
+                    r[t] = rows[i]
+                    c[t] = index[i, j]
+                    v[t] = w[i, j]
+                    t += 1
+    return r, c, v
+
+
+@numba.njit(cache=True)
+def _symmetric_csr(n, rows, cols, vals):  # pragma: no cover - compiled
+    """CSR arrays of W = (A + Aᵀ)/2 and of L = diag(W·1) − W from the triplets of A: both
+    directions bucketed by row, each row sorted by column (insertion sort: rows are short) and
+    its duplicates summed."""
+    m = len(rows)
+    count = np.zeros(n + 1, np.int64)
+    for t in range(m):
+        count[rows[t] + 1] += 1
+        count[cols[t] + 1] += 1
+    for i in range(n):
+        count[i + 1] += count[i]
+    fill = count[:-1].copy()
+    ci = np.empty(2 * m, np.int64)
+    cv = np.empty(2 * m)
+    for t in range(m):
+        half = vals[t] * 0.5
+        a = fill[rows[t]]
+        ci[a] = cols[t]
+        cv[a] = half
+        fill[rows[t]] += 1
+        b = fill[cols[t]]
+        ci[b] = rows[t]
+        cv[b] = half
+        fill[cols[t]] += 1
+    wp = np.zeros(n + 1, np.int64)
+    wi = np.empty(2 * m, np.int64)
+    wd = np.empty(2 * m)
+    lp = np.zeros(n + 1, np.int64)
+    li = np.empty(2 * m + n, np.int64)
+    ld = np.empty(2 * m + n)
+    nw = 0
+    nl = 0
+    for i in range(n):
+        a = count[i]
+        b = count[i + 1]
+        for t in range(a + 1, b):  # insertion sort of the row by column
+            c = ci[t]
+            v = cv[t]
+            s = t
+            while s > a and ci[s - 1] > c:
+                ci[s] = ci[s - 1]
+                cv[s] = cv[s - 1]
+                s -= 1
+            ci[s] = c
+            cv[s] = v
+        start = nw
+        t = a
+        while t < b:  # sum the two halves of an edge given from both sides
+            c = ci[t]
+            v = cv[t]
+            t += 1
+            while t < b and ci[t] == c:
+                v = v + cv[t]
+                t += 1
+            wi[nw] = c
+            wd[nw] = v
+            nw += 1
+        total = 0.0
+        for t in range(start, nw):
+            total += wd[t]
+        placed = total == 0.0  # an isolated point: no diagonal entry either
+        for t in range(start, nw):
+            if not placed and wi[t] > i:
+                li[nl] = i
+                ld[nl] = total
+                nl += 1
+                placed = True
+            li[nl] = wi[t]
+            ld[nl] = -wd[t]
+            nl += 1
+        if not placed:
+            li[nl] = i
+            ld[nl] = total
+            nl += 1
+        wp[i + 1] = nw
+        lp[i + 1] = nl
+    return wp, wi[:nw].copy(), wd[:nw].copy(), lp, li[:nl].copy(), ld[:nl].copy()
 
 
 @numba.njit(cache=True)
