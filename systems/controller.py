@@ -103,10 +103,9 @@ class HybridForceMotionController(LeafSystem):
             posture=posture,
         )
         s = self.law.layout
-        # Offsets into the third state group (the law's state after q_d, v_d and τ_ff).
-        self._normal = slice(s.normal.start - 3 * n, s.normal.stop - 3 * n)
-        self._mode = s.mode - 3 * n
+        self._layout = s
         self._zero3 = np.zeros(3)
+        self._tip_and_axis = np.array([[0.0, 0.0], [0.0, 0.0], [0.0, 1.0]])
         self._zero_torque = np.zeros(plant.num_velocities())
 
         self._iiwa_state = self.DeclareVectorInputPort("iiwa_state", 2 * n)
@@ -115,11 +114,11 @@ class HybridForceMotionController(LeafSystem):
         self._surface_normal = self.DeclareVectorInputPort("surface_normal", 3)
         self._contact_force = self.DeclareVectorInputPort("contact_force", 3)
 
-        # Three state groups, so that the plant's two inputs are state output ports (computed in
-        # C++, no Python call per step): [q_d, v_d], τ_ff and the rest of the law's state.
+        # The law's flat state, and copies of its [q_d, v_d] and τ_ff, so that the plant's two
+        # inputs are state output ports (computed in C++, no Python call per step).
+        self._state = self.DeclareDiscreteState(s.size)
         self._desired = self.DeclareDiscreteState(2 * n)
         self._torque = self.DeclareDiscreteState(n)
-        self._state = self.DeclareDiscreteState(s.size - 3 * n)
         self.DeclareInitializationDiscreteUpdateEvent(self._initialize)
         self.DeclarePeriodicDiscreteUpdateEvent(time_step, 0.0, self._update)
 
@@ -155,7 +154,10 @@ class HybridForceMotionController(LeafSystem):
         """Tip position, tool axis, arm Jacobian (6 × n) and gravity compensation at q."""
         plant, context = self._plant, self._context
         plant.SetPositions(context, self._iiwa, q)
-        X_WT = self._frame.CalcPoseInWorld(context)
+        # The tip and the point one metre along the tool axis, in one call.
+        tip_and_axis = plant.CalcPointsPositions(
+            context, self._frame, self._tip_and_axis, self._world
+        )
         J = plant.CalcJacobianSpatialVelocity(
             context, JacobianWrtVariable.kV, self._frame, self._zero3, self._world, self._world
         )
@@ -166,8 +168,8 @@ class HybridForceMotionController(LeafSystem):
         if self._columns is not None:
             J = J[:, self._columns]
             tau = tau[self._columns]
-        R = X_WT.rotation().matrix()
-        return X_WT.translation(), R[:, 2], J, tau
+        p = tip_and_axis[:, 0]
+        return p, tip_and_axis[:, 1] - p, J, tau
 
     def _set_measured(self, context, velocities: bool = False) -> None:
         x = self._iiwa_state.Eval(context)
@@ -178,21 +180,11 @@ class HybridForceMotionController(LeafSystem):
 
     # -- events -------------------------------------------------------------------------------
 
-    def _law_state(self, context) -> np.ndarray:
-        """The law's flat state (:class:`teleop_vf.control.StateLayout`) from the three groups."""
-        return np.concatenate(
-            [
-                context.get_discrete_state(self._desired).get_value(),
-                context.get_discrete_state(self._torque).get_value(),
-                context.get_discrete_state(self._state).get_value(),
-            ]
-        )
-
     def _store(self, discrete_state, x: np.ndarray) -> None:
         n = self._n
+        discrete_state.set_value(self._state, x)
         discrete_state.set_value(self._desired, x[: 2 * n])
         discrete_state.set_value(self._torque, x[2 * n : 3 * n])
-        discrete_state.set_value(self._state, x[3 * n :])
 
     def _initialize(self, context, discrete_state) -> None:
         # Hold the measured configuration (inside the limits' margins).
@@ -201,9 +193,10 @@ class HybridForceMotionController(LeafSystem):
         self._store(discrete_state, self.law.initial_state(q, p, z, tau))
 
     def _update(self, context, discrete_state) -> None:
-        x = self._law_state(context)
+        x = context.get_discrete_state(self._state).get_value()
         p, z, J, tau = self._kinematics(x[: self._n])
-        x_next = self.law.step(
+        x_next = discrete_state.get_mutable_value(self._state)  # written in place
+        self.law.step(
             x,
             self._velocity_command.Eval(context),
             self._force_setpoint.Eval(context)[0],
@@ -213,8 +206,12 @@ class HybridForceMotionController(LeafSystem):
             z,
             J,
             tau,
+            out=x_next,
         )
-        self._store(discrete_state, x_next)
+        n = self._n
+        discrete_state.set_value(self._desired, x_next[: 2 * n])
+        if self._gravity:  # else τ_ff stays zero
+            discrete_state.set_value(self._torque, x_next[2 * n : 3 * n])
 
     # -- outputs ------------------------------------------------------------------------------
 
@@ -232,13 +229,13 @@ class HybridForceMotionController(LeafSystem):
         output.SetFromVector(V.translational())
 
     def CalcNormalForce(self, context, output: BasicVector) -> None:
-        n = context.get_discrete_state(self._state).get_value()[self._normal]
+        n = context.get_discrete_state(self._state).get_value()[self._layout.normal]
         f = self._contact_force.Eval(context)
         output.SetAtIndex(0, float(f[0] * n[0] + f[1] * n[1] + f[2] * n[2]))
 
     def CalcInContact(self, context, output: BasicVector) -> None:
         x = context.get_discrete_state(self._state).get_value()
-        output.SetAtIndex(0, float(x[self._mode] == CONTACT))
+        output.SetAtIndex(0, float(x[self._layout.mode] == CONTACT))
 
 
 class ContactForceSensor(LeafSystem):

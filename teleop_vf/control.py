@@ -224,6 +224,7 @@ class HybridForceMotionLaw:
         tool_axis: np.ndarray,
         J: np.ndarray,
         tau_ff: np.ndarray,
+        out: np.ndarray | None = None,
     ) -> np.ndarray:
         """The next state from the state ``x``, the inputs and the kinematics at x's q_d.
 
@@ -232,8 +233,9 @@ class HybridForceMotionLaw:
         evaluated at q_d; ``tau_ff`` (the gravity compensation at q_d) is stored for output.
         A zero or non-finite normal keeps the previous one; a non-finite velocity command or
         force setpoint commands zero. A negative ``force_setpoint`` retreats (module docstring).
+        The result is written into ``out`` (not ``x``) when given, else into a new array.
         """
-        x_next = np.empty(self.layout.size)
+        x_next = np.empty(self.layout.size) if out is None else out
         _law_step(
             np.asarray(x, np.float64),
             np.asarray(velocity_command, np.float64),
