@@ -19,7 +19,10 @@ from .regions import OpenBoundary, open_boundary
 
 #: Neighbours queried once per cloud and shared by normals, operator, gradient and boundary;
 #: the operator and the boundary test ask the tree for more only where these do not suffice.
-NEIGHBORS = 16
+#: More than the 16 each stage starts with: on random samples a quarter of the cells and a
+#: fifth of the gap tests need more than 16, and most of them are settled by 24 without a
+#: second query.
+NEIGHBORS = 24
 NORMAL_NEIGHBORS = 16
 OPERATOR_NEIGHBORS = 16
 GRADIENT_NEIGHBORS = 16
@@ -63,7 +66,8 @@ def build_surface(
     timings: dict[str, float] | None = None,
 ) -> Surface:
     """Neighbours, normals (toward ``viewpoint`` when known, else by propagation), spacing,
-    operators, open boundary and connected components of a cleaned cloud.
+    operators, open boundary and connected components of a cleaned cloud, all from one kNN
+    query on a grid of the points (:mod:`teleop_vf.neighbors`).
 
     ``timings``, when given, receives the seconds each step took (for benchmarks).
     """
