@@ -412,6 +412,11 @@ def _voronoi_cells(
     far_out = np.zeros(n, np.bool_)
     used = np.full(n, np.nan)
     cap = k + 2 + n_far
+    far_cos = np.empty(n_far)
+    far_sin = np.empty(n_far)
+    for f in range(n_far):
+        far_cos[f] = np.cos(2.0 * np.pi * f / n_far)
+        far_sin[f] = np.sin(2.0 * np.pi * f / n_far)
     chunk = 64
     for c in numba.prange((n + chunk - 1) // chunk):
         # Scratch buffers per chunk of rows, not per cell.
@@ -450,9 +455,8 @@ def _voronoi_cells(
             n_real = m
             far_radius = max(2.0 * rmax, 3.0 * s)
             for f in range(n_far):
-                phi = 2.0 * np.pi * f / n_far
-                qx[m] = np.cos(phi) / far_radius
-                qy[m] = np.sin(phi) / far_radius
+                qx[m] = far_cos[f] / far_radius
+                qy[m] = far_sin[f] / far_radius
                 tag[m] = -2
                 m += 1
             open_cell = clip[i]
