@@ -112,6 +112,7 @@ def laplace_beltrami(
     tree: Search | None = None,
     first: int | None = None,
     open_edge: np.ndarray | None = None,
+    frames: TangentFrames | None = None,
 ) -> LaplaceBeltrami:
     """The point-cloud Laplace–Beltrami operator from local Voronoi cells (see module docstring).
 
@@ -123,11 +124,11 @@ def laplace_beltrami(
     The cells of points on the scan's open edge (``open_edge``, e.g. from
     :func:`teleop_vf.regions.open_boundary`) are closed across their widest gap, as a mesh's
     boundary closes the dual cell of a boundary vertex; a cell that no candidate bounds in some
-    direction is open too.
+    direction is open too. ``frames``: the tangent bases of ``normals``, when already at hand.
     """
     points = np.asarray(points, dtype=np.float64)
     n, k = neighbors.index.shape
-    frames = tangent_frames(normals)
+    frames = tangent_frames(normals) if frames is None else frames
     spacing = np.mean(neighbors.distance[:, : min(6, k)], axis=1)
     spacing = np.where(spacing > 0, spacing, np.max(spacing))
     tree = search_index(points) if tree is None else tree
@@ -542,13 +543,19 @@ class TangentGradient:
 
 
 def tangent_gradient(
-    points: np.ndarray, normals: np.ndarray, neighbors: Neighbors, k: int = 8
+    points: np.ndarray,
+    normals: np.ndarray,
+    neighbors: Neighbors,
+    k: int = 8,
+    *,
+    frames: TangentFrames | None = None,
 ) -> TangentGradient:
-    """The least-squares tangent gradient over the ``k`` nearest neighbours of each point."""
+    """The least-squares tangent gradient over the ``k`` nearest neighbours of each point
+    (``frames``: the tangent bases of ``normals``, when already at hand)."""
     points = np.ascontiguousarray(points, dtype=np.float64)
     nb = neighbors.first(min(k, neighbors.k))
     n, kk = nb.index.shape
-    frames = tangent_frames(normals)
+    frames = tangent_frames(normals) if frames is None else frames
     data, row_sums = _gradient_coefficients(
         points,
         frames.e1,

@@ -211,6 +211,7 @@ def open_boundary(
     *,
     tree: Search | None = None,
     confirm_neighbors: int = 48,
+    frames: TangentFrames | None = None,
 ) -> OpenBoundary:
     """PCL's BoundaryEstimation criterion: a point is on the boundary when the neighbours
     projected to its tangent plane leave an angular gap wider than ``max_gap``.
@@ -221,10 +222,11 @@ def open_boundary(
     are checked again with ``confirm_neighbors`` from ``tree`` (when given); grid-like
     depth-camera clouds rarely need it. The check doubles the neighbours on the way (16, 32,
     48): more neighbours only split gaps, so a point cleared with fewer is cleared with all, and
-    only the few still flagged are asked for the full count.
+    only the few still flagged are asked for the full count. ``frames``: the tangent bases of
+    ``normals``, when already at hand.
     """
     points = np.ascontiguousarray(points, dtype=np.float64)
-    frames = tangent_frames(normals)
+    frames = tangent_frames(normals) if frames is None else frames
     rows = np.arange(len(points))
     mask, outward = _widest_gap(points, frames, rows, neighbors, max_gap)
     k = neighbors.k

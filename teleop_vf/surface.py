@@ -14,7 +14,13 @@ from scipy.spatial import cKDTree
 from .arrays import freeze_fields
 from .cloud import connected_components, estimate_normals, mean_spacing, surface_rank_check
 from .neighbors import Neighbors, Search, knn, search_index
-from .operators import LaplaceBeltrami, TangentGradient, laplace_beltrami, tangent_gradient
+from .operators import (
+    LaplaceBeltrami,
+    TangentGradient,
+    laplace_beltrami,
+    tangent_frames,
+    tangent_gradient,
+)
 from .regions import OpenBoundary, open_boundary
 
 #: Neighbours queried once per cloud and shared by normals, operator, gradient and boundary;
@@ -90,16 +96,17 @@ def build_surface(
             points, nb.first(min(NORMAL_NEIGHBORS, nb.k)), viewpoint=viewpoint
         )
     normals = np.ascontiguousarray(normals, dtype=np.float64)
+    frames = tangent_frames(normals)
     lap("normals")
-    op = laplace_beltrami(points, normals, nb, tree=search, first=OPERATOR_NEIGHBORS)
+    op = laplace_beltrami(points, normals, nb, tree=search, first=OPERATOR_NEIGHBORS, frames=frames)
     lap("Laplace–Beltrami")
     # The scan's open edge by PCL's criterion, and the cells the operator found open.
-    detected = open_boundary(points, normals, nb, tree=search)
+    detected = open_boundary(points, normals, nb, tree=search, frames=frames)
     on_edge = detected.mask | op.open_boundary
     outward = np.where(detected.mask[:, None], detected.outward, op.open_direction)
     edge = OpenBoundary(mask=on_edge, outward=outward)
     lap("open boundary")
-    grad = tangent_gradient(points, normals, nb, k=GRADIENT_NEIGHBORS)
+    grad = tangent_gradient(points, normals, nb, k=GRADIENT_NEIGHBORS, frames=frames)
     lap("gradient operator")
     ncomp, comp = connected_components(nb.first(min(OPERATOR_NEIGHBORS, nb.k)), len(points))
     lap("components")
