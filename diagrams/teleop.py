@@ -98,6 +98,19 @@ class TeleopScenario(Scenario):
     assist: list[AssistKnot] = dc.field(default_factory=list)
     #: How often the field computation looks for a finished field or a new cloud, s.
     field_check_period: float = 0.05
+    #: The fixture filter's period, s (0: the controller's ``control_period``). The operator's
+    #: commands arrive at 200 Hz at most (the zenoh poll) and the contact point moves a tenth
+    #: of a millimetre per millisecond, so the fixture may sample its field less often than the
+    #: 1 kHz force loop runs; its obstacle bounds are for its own period (the controller holds
+    #: each command until the next).
+    fixture_period: float = 0.0
+
+    def fixture_config(self) -> FixtureConfig:
+        """The fixture's constants at its period (:attr:`fixture_period`)."""
+        period = self.fixture_period or self.control_period
+        if not period > 0:
+            raise ValueError(f"fixture_period must not be negative, got {self.fixture_period}")
+        return self.fixture.config(period)
 
     def fixture_specs(self) -> dict:
         unknown = set(self.fixture_fields) - set(FIXTURE_ROLES)
@@ -181,7 +194,7 @@ def build_teleop(
     if not scenario.camera_enabled:
         raise ValueError("the teleoperation diagram needs the camera (camera_enabled: true)")
     specs = scenario.fixture_specs()
-    config = scenario.fixture.config(scenario.control_period)
+    config = scenario.fixture_config()
     builder = DiagramBuilder()
     station_diagram, handles = build_station(scenario, meshcat)
     station = builder.AddSystem(station_diagram)
