@@ -73,6 +73,7 @@ from .scenario import ScanToWorld, Scenario, scan_to_world
 
 __all__ = [
     "StationHandles",
+    "add_station_plant",
     "build_scripted_station",
     "build_station",
     "bunny_normal_lookup",
@@ -141,11 +142,12 @@ def solve_tool_ik(
     return result.GetSolution(ik.q())
 
 
-def build_station(
-    scenario: Scenario, meshcat: Meshcat | None = None
-) -> tuple[Diagram, StationHandles]:
-    """The station diagram for ``scenario`` (see the module docstring for its ports)."""
-    builder = DiagramBuilder()
+def add_station_plant(
+    scenario: Scenario, builder: DiagramBuilder
+) -> tuple[MultibodyPlant, SceneGraph, ModelInstanceIndex, ModelInstanceIndex, BodyIndex]:
+    """The station's finalised plant in ``builder``: the iiwa with its tool, the (painted) bunny
+    and the table, the joint PD gains, gravity compensation and the contact filter. Returns
+    (plant, scene_graph, iiwa, tool, bunny_body)."""
     plant, scene_graph = AddMultibodyPlant(scenario.plant_config, builder)
     iiwa, tool = add_iiwa_with_tool(plant)
     X_WB = scenario.bunny.X_WB()
@@ -173,6 +175,16 @@ def build_station(
         for body in (*plant.GetBodyIndices(iiwa), *plant.GetBodyIndices(tool)):
             for geometry in plant.GetVisualGeometriesForBody(plant.get_body(body)):
                 scene_graph.RemoveRole(plant.get_source_id(), geometry, Role.kPerception)
+    return plant, scene_graph, iiwa, tool, bunny_body
+
+
+def build_station(
+    scenario: Scenario, meshcat: Meshcat | None = None
+) -> tuple[Diagram, StationHandles]:
+    """The station diagram for ``scenario`` (see the module docstring for its ports)."""
+    builder = DiagramBuilder()
+    plant, scene_graph, iiwa, tool, bunny_body = add_station_plant(scenario, builder)
+    X_WB = scenario.bunny.X_WB()
 
     normals = bunny_normal_lookup(scenario)
     q0 = np.asarray(scenario.iiwa_positions, float)

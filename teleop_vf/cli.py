@@ -103,6 +103,32 @@ def _cmd_bench_link(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_bench_sim(args: argparse.Namespace) -> int:
+    if args.duration is not None and not args.duration > 0.5:
+        raise UsageError("--duration must exceed the 0.5 s warm-up")
+    for config in args.config or ():
+        if not Path(config).is_file():
+            raise UsageError(f"--config {config}: no such file")
+    from .diagrams.sim_bench import run_sim_bench
+
+    command = "teleop-vf bench-sim" + "".join(f" --config {c}" for c in args.config or ())
+    if args.duration is not None:
+        command += f" --duration {args.duration:g}"
+    if args.no_meshcat:
+        command += " --no-meshcat"
+    report = run_sim_bench(
+        args.config,
+        duration=args.duration,
+        meshcat=not args.no_meshcat,
+        progress=lambda line: print(line, file=sys.stderr, flush=True),
+    )
+    text = report.to_markdown(command)
+    print(text)
+    if args.out:
+        Path(args.out).write_text(text + "\n")
+    return 0
+
+
 def _cmd_demo(args: argparse.Namespace) -> int:
     out = Path(args.out)
     if out.exists() and not out.is_dir():
@@ -259,6 +285,21 @@ def build_parser() -> argparse.ArgumentParser:
     bl.add_argument("--seconds", type=float, default=10.0, help="how long to send commands")
     bl.add_argument("--flood", type=int, default=0, help="malformed messages per second")
     bl.set_defaults(run=_cmd_bench_link)
+
+    bs = sub.add_parser(
+        "bench-sim",
+        help="the loop at 1 ms / 1 kHz with camera and Meshcat: real time and time per stage",
+    )
+    bs.add_argument(
+        "--config",
+        action="append",
+        metavar="FILE",
+        help="scenario to run (repeatable; default: configs/bunny_{force,speed,guidance}.yaml)",
+    )
+    bs.add_argument("--duration", type=float, help="simulated seconds (default: the scenario's)")
+    bs.add_argument("--no-meshcat", action="store_true", help="no Meshcat server")
+    bs.add_argument("--out", help="also write the markdown table here")
+    bs.set_defaults(run=_cmd_bench_sim)
 
     d = sub.add_parser("demo", help="run the paper's experiments and write a report")
     d.add_argument("--out", default="out/demo", help="report folder (default out/demo)")

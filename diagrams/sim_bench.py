@@ -1,0 +1,320 @@
+"""``teleop-vf bench-sim``: the whole teleoperation loop at 1 ms / 1 kHz, timed stage by stage.
+
+Each scenario (``configs/bunny_force.yaml``, ``bunny_speed.yaml``, ``bunny_guidance.yaml`` by
+default) runs with a 1 ms SAP plant, the controller at 1 kHz, the camera capturing at 1 Hz (each
+capture computes a new field in the worker process) and Meshcat on and recording, as fast as it
+can. It reports the real-time factor of the whole run (the first field is computed on the loop,
+as in ``teleop-vf sim``) and after ``warm_up`` seconds, the tracking metrics, and the wall time
+per 1 ms step spent in each Python stage; what is left is Drake's own: the plant's step (SAP and
+the hydroelastic contact), SceneGraph, Meshcat's publishing, the logger and the events. A last
+row times the plant alone: the same plant, contact and PD, pressing still on the bunny at the
+scenario's start with a constant setpoint, and nothing else.
+
+The stages are timed by wrapping the systems' Python callbacks (each calc or event method of
+:data:`STAGES`) while the diagram is built; a wrapper costs well under a microsecond per call.
+"""
+
+from __future__ import annotations
+
+import contextlib
+import dataclasses as dc
+import functools
+import math
+import os
+import platform
+import time
+from collections.abc import Callable, Iterator, Sequence
+from pathlib import Path
+
+import numpy as np
+from pydrake.geometry import Meshcat, MeshcatParams
+from pydrake.systems.analysis import Simulator
+from pydrake.systems.framework import DiagramBuilder
+from pydrake.systems.primitives import ConstantVectorSource
+
+from teleop_vf.metrics import teleop_metrics
+from teleop_vf.systems import camera, controller, fields, fixture, visualization
+
+from .station import add_station_plant, bunny_normal_lookup, solve_tool_ik
+from .teleop import TeleopScenario, build_teleop, load_teleop_scenario, read_run_log
+
+__all__ = [
+    "BENCH_OVERRIDES",
+    "SCENARIOS",
+    "STAGES",
+    "SimBenchReport",
+    "SimBenchRow",
+    "plant_alone_step",
+    "run_sim_bench",
+]
+
+#: The scenarios benchmarked by default (in ``configs/``).
+SCENARIOS = ("bunny_force.yaml", "bunny_speed.yaml", "bunny_guidance.yaml")
+
+#: What every benchmarked scenario is run with: a 1 ms plant, the controller at 1 kHz and the
+#: camera at 1 Hz (the fixture keeps its scenario's ``fixture_period``).
+BENCH_OVERRIDES = "plant_config: {time_step: 0.001}\ncontrol_period: 0.001\ncloud: {period: 1.0}\n"
+
+#: Stage name → the (class, method names) whose Python time it counts.
+STAGES: dict[str, tuple[tuple[type, tuple[str, ...]], ...]] = {
+    "controller": (
+        (
+            controller.HybridForceMotionController,
+            (
+                "_update",
+                "CalcToolPose",
+                "CalcToolPosition",
+                "CalcToolVelocity",
+                "CalcNormalForce",
+                "CalcInContact",
+            ),
+        ),
+    ),
+    "contact sensor": ((controller.ContactForceSensor, ("CalcContactForce",)),),
+    "fixture": (
+        (
+            fixture.FixtureFilter,
+            (
+                "_update",
+                "CalcToolVelocityCommand",
+                "CalcForceSetpoint",
+                "CalcSurfaceNormal",
+                "CalcFixtureStatus",
+            ),
+        ),
+    ),
+    "camera & fields": (
+        (camera.CloudAcquisition, ("_take", "CalcPointCloud", "CalcCloudStamp")),
+        (fields.FieldComputation, ("_check", "_initialize", "CalcFixtureField")),
+    ),
+    "Meshcat views": (
+        (visualization.FixtureVisualizer, ("_draw",)),
+        (visualization.MeshcatFixtureControls, ("_poll", "CalcFixtureOverrides")),
+    ),
+}
+
+
+class _StageClock:
+    """Exclusive wall time per stage: a callback's time less that of the callbacks it calls
+    (an input's Eval may run another system's calc)."""
+
+    def __init__(self) -> None:
+        self.seconds: dict[str, float] = {name: 0.0 for name in STAGES}
+        self._inner: list[float] = []
+
+    def reset(self) -> None:
+        self.seconds = {name: 0.0 for name in STAGES}
+
+    def wrap(self, stage: str, method: Callable) -> Callable:
+        inner = self._inner
+
+        @functools.wraps(method)
+        def timed(*args, **kwargs):
+            inner.append(0.0)
+            start = time.perf_counter()
+            try:
+                return method(*args, **kwargs)
+            finally:
+                spent = time.perf_counter() - start
+                self.seconds[stage] += spent - inner.pop()
+                if inner:
+                    inner[-1] += spent
+
+        return timed
+
+    @contextlib.contextmanager
+    def installed(self) -> Iterator[None]:
+        """Wrap the stages' methods while systems are built (they bind them then)."""
+        saved = []
+        for stage, targets in STAGES.items():
+            for cls, names in targets:
+                for name in names:
+                    original = cls.__dict__[name]
+                    saved.append((cls, name, original))
+                    setattr(cls, name, self.wrap(stage, original))
+        try:
+            yield
+        finally:
+            for cls, name, original in saved:
+                setattr(cls, name, original)
+
+
+@dc.dataclass(frozen=True)
+class SimBenchRow:
+    """One scenario's run: metrics (see :func:`teleop_vf.metrics.teleop_metrics`) and the wall
+    time per control step (µs), in total and per stage of :data:`STAGES`, after the warm-up."""
+
+    scenario: str
+    realtime_factor: float
+    steady_realtime_factor: float
+    contact_fraction: float
+    force_rms_error_n: float
+    force_max_n: float
+    speed_rms_error_mps: float
+    obstacle_entries: int
+    step_us: float
+    stage_us: dict[str, float]
+
+    @property
+    def drake_us(self) -> float:
+        """What the Python stages leave of a step: Drake's own work."""
+        return self.step_us - sum(self.stage_us.values())
+
+
+@dc.dataclass(frozen=True)
+class SimBenchReport:
+    rows: list[SimBenchRow]
+    plant_alone_us: dict[str, float]
+    machine: str
+    load: tuple[float, float]  # 1-minute load average before and after
+
+    def to_markdown(self, command: str) -> str:
+        stages = list(STAGES)
+        head = (
+            "| scenario | real time (whole run / after warm-up) | contact | force RMS / max "
+            "| speed RMS | obstacle entries | µs per 1 ms step | "
+            + " | ".join(stages)
+            + " | Drake (plant, SceneGraph, Meshcat, logger, events) |"
+        )
+        lines = [
+            f"`{command}` on {self.machine}, load average {self.load[0]:.2f} before and "
+            f"{self.load[1]:.2f} after (other work on the machine slows the loop).",
+            "",
+            head,
+            "|" + "---|" * (8 + len(stages)),
+        ]
+        for r in self.rows:
+            cells = [
+                r.scenario,
+                f"{r.realtime_factor:.2f}× / {r.steady_realtime_factor:.2f}×",
+                f"{r.contact_fraction:.2f}",
+                f"{r.force_rms_error_n:.2f} / {r.force_max_n:.1f} N",
+                f"{1000 * r.speed_rms_error_mps:.1f} mm/s",
+                str(r.obstacle_entries),
+                f"{r.step_us:.0f}",
+                *(f"{r.stage_us[s]:.0f}" for s in stages),
+                f"{r.drake_us:.0f}",
+            ]
+            lines.append("| " + " | ".join(cells) + " |")
+        alone = ", ".join(f"{k} {v:.0f} µs" for k, v in self.plant_alone_us.items())
+        lines += [
+            "",
+            f"The plant alone, pressing still at each scenario's start: {alone} per step.",
+        ]
+        return "\n".join(lines)
+
+
+def _machine() -> str:
+    model = platform.processor() or platform.machine()
+    with contextlib.suppress(OSError):
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                model = line.split(":", 1)[1].strip()
+                break
+    return f"{os.cpu_count()} cores ({model}), Python {platform.python_version()}"
+
+
+def _load() -> float:
+    try:
+        return os.getloadavg()[0]
+    except OSError:
+        return math.nan
+
+
+def plant_alone_step(scenario: TeleopScenario, seconds: float = 2.0, press: float = 0.004) -> float:
+    """Wall µs per step of the scenario's plant alone: its PD holds the tool ``press`` metres
+    into the bunny at the surface point nearest ``tool_start`` (a constant setpoint, gravity
+    compensated by the plant), after 0.3 s to settle."""
+    builder = DiagramBuilder()
+    plant, _, iiwa, _, _ = add_station_plant(scenario, builder)
+    normals = bunny_normal_lookup(scenario)
+    start = np.asarray(scenario.tool_start or normals.vertices[0], float)
+    surface = normals.vertices[np.argmin(np.linalg.norm(normals.vertices - start, axis=1))]
+    n = normals(surface)
+    q_guess = np.asarray(scenario.iiwa_positions, float)
+    q_touch = solve_tool_ik(plant, surface + 0.0005 * n, n, q_guess)
+    q_press = solve_tool_ik(plant, surface - press * n, n, q_touch)
+    plant.SetDefaultPositions(iiwa, q_touch)
+    setpoint = builder.AddSystem(ConstantVectorSource(np.r_[q_press, np.zeros(len(q_press))]))
+    builder.Connect(setpoint.get_output_port(), plant.get_desired_state_input_port(iiwa))
+    torque = builder.AddSystem(ConstantVectorSource(np.zeros(len(q_press))))
+    builder.Connect(torque.get_output_port(), plant.get_actuation_input_port(iiwa))
+    simulator = Simulator(builder.Build())
+    simulator.Initialize()
+    simulator.AdvanceTo(0.3)
+    start_wall = time.perf_counter()
+    simulator.AdvanceTo(0.3 + seconds)
+    steps = seconds / scenario.plant_config.time_step
+    return 1e6 * (time.perf_counter() - start_wall) / steps
+
+
+def _run_one(
+    path: Path, duration: float | None, warm_up: float, meshcat: Meshcat | None
+) -> tuple[SimBenchRow, TeleopScenario]:
+    scenario = load_teleop_scenario(path, data=BENCH_OVERRIDES)
+    clock = _StageClock()
+    with clock.installed():
+        diagram, handles = build_teleop(scenario, "script", meshcat)
+    end = scenario.simulation_duration if duration is None else duration
+    if not end > warm_up:
+        raise ValueError(f"the run ({end} s) must be longer than the warm-up ({warm_up} s)")
+    simulator = Simulator(diagram)
+    simulator.set_target_realtime_rate(0.0)
+    try:
+        if meshcat is not None:
+            meshcat.Delete()
+            meshcat.StartRecording(frames_per_second=32.0, set_visualizations_while_recording=True)
+        simulator.Initialize()
+        start = time.perf_counter()
+        simulator.AdvanceTo(warm_up)  # the first field, numba's first calls
+        clock.reset()
+        steady = time.perf_counter()
+        simulator.AdvanceTo(end)
+        stop = time.perf_counter()
+    finally:
+        handles.close()
+        if meshcat is not None:
+            meshcat.StopRecording()
+    metrics = teleop_metrics(read_run_log(handles, simulator.get_context()), stop - start)
+    steps = (end - warm_up) / scenario.control_period
+    row = SimBenchRow(
+        scenario=path.name,
+        realtime_factor=metrics["realtime_factor"],
+        steady_realtime_factor=(end - warm_up) / (stop - steady),
+        contact_fraction=metrics["contact_fraction"],
+        force_rms_error_n=metrics["force_rms_error_n"],
+        force_max_n=metrics["force_max_n"],
+        speed_rms_error_mps=metrics["speed_rms_error_mps"],
+        obstacle_entries=metrics["obstacle_entries"],
+        step_us=1e6 * (stop - steady) / steps,
+        stage_us={k: 1e6 * v / steps for k, v in clock.seconds.items()},
+    )
+    return row, scenario
+
+
+def run_sim_bench(
+    configs: Sequence[str | Path] | None = None,
+    *,
+    duration: float | None = None,
+    warm_up: float = 0.5,
+    meshcat: bool = True,
+    progress: Callable[[str], None] | None = None,
+) -> SimBenchReport:
+    """Run each scenario (default: :data:`SCENARIOS` in the repository's ``configs/``) for
+    ``duration`` simulated seconds (default: its own) and time it; see the module docstring."""
+    if configs is None:
+        root = Path(__file__).resolve().parents[1] / "configs"
+        configs = [root / name for name in SCENARIOS]
+    viewer = Meshcat(MeshcatParams(port=0)) if meshcat else None
+    load_before = _load()
+    rows, alone = [], {}
+    for config in configs:
+        row, scenario = _run_one(Path(config), duration, warm_up, viewer)
+        rows.append(row)
+        alone[row.scenario] = plant_alone_step(scenario)
+        if progress is not None:
+            progress(
+                f"{row.scenario}: {row.realtime_factor:.2f}× real time, "
+                f"{row.step_us:.0f} µs per step"
+            )
+    return SimBenchReport(rows, alone, _machine(), (load_before, _load()))
