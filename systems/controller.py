@@ -21,9 +21,71 @@ from pydrake.multibody.tree import (
 )
 from pydrake.systems.framework import BasicVector, LeafSystem
 
-from teleop_vf.control import CONTACT, AdmittanceGains, HybridForceMotionLaw
+from teleop_vf.control import CONTACT, AdmittanceGains, HybridForceMotionLaw, SerialChain
 
-__all__ = ["ContactForceSensor", "HybridForceMotionController"]
+__all__ = ["ContactForceSensor", "HybridForceMotionController", "serial_chain"]
+
+
+def serial_chain(
+    plant: MultibodyPlant, frame: Frame, model_instance: ModelInstanceIndex
+) -> SerialChain | None:
+    """``frame``'s kinematics as a :class:`teleop_vf.control.SerialChain` in ``model_instance``'s
+    positions, when the plant's only moving joints are that instance's revolute joints and they
+    chain ``frame`` to the world (welds allowed), checked against the plant at random
+    configurations; else None."""
+    n = plant.num_positions()
+    if plant.num_velocities() != n or plant.num_positions(model_instance) != n:
+        return None
+    order = plant.GetPositionsFromArray(model_instance, np.arange(n, dtype=float)).astype(int)
+    rank = {int(start): i for i, start in enumerate(order)}
+    elements = []  # (fixed transform, axis, q index) from the tip down to the world
+    pending = frame.GetFixedPoseInBodyFrame().GetAsMatrix4()
+    body = frame.body()
+    child_of = {plant.get_joint(j).child_body().index(): j for j in plant.GetJointIndices()}
+    while body.index() != plant.world_body().index():
+        joint = plant.get_joint(child_of[body.index()])
+        X_MC = joint.frame_on_child().GetFixedPoseInBodyFrame().inverse().GetAsMatrix4()
+        X_PF = joint.frame_on_parent().GetFixedPoseInBodyFrame().GetAsMatrix4()
+        if joint.num_positions() == 0:
+            pending = X_PF @ joint.X_FM().GetAsMatrix4() @ X_MC @ pending
+        elif joint.type_name() == "revolute":
+            elements.append((X_MC @ pending, joint.revolute_axis(), rank[joint.position_start()]))
+            pending = X_PF
+        else:
+            return None
+        body = joint.parent_body()
+    if len(elements) != n:
+        return None
+    # Element k: the fixed part before joint k (base first), then its rotation.
+    fixed = [pending]
+    for k in range(n - 1, 0, -1):
+        fixed.append(elements[k][0])
+    chain = SerialChain(
+        fixed=np.array(fixed),
+        axes=np.array([e[1] for e in elements[::-1]], float),
+        q_index=np.array([e[2] for e in elements[::-1]], np.int64),
+        tip=elements[0][0],
+    )
+    context = plant.CreateDefaultContext()
+    world = plant.world_frame()
+    rng = np.random.default_rng(0)
+    low, high = plant.GetPositionLowerLimits(), plant.GetPositionUpperLimits()
+    for _ in range(5):
+        q = rng.uniform(np.maximum(low, -3.0), np.minimum(high, 3.0))
+        plant.SetPositions(context, model_instance, q)
+        J = np.empty((6, n))
+        p, z, _ = chain.kinematics(q, J)
+        X = frame.CalcPoseInWorld(context)
+        J_plant = plant.CalcJacobianSpatialVelocity(
+            context, JacobianWrtVariable.kV, frame, np.zeros(3), world, world
+        )[:, order]
+        if not (
+            np.allclose(p, X.translation(), atol=1e-9)
+            and np.allclose(z, X.rotation().matrix()[:, 2], atol=1e-9)
+            and np.allclose(J, J_plant, atol=1e-9)
+        ):
+            return None
+    return chain
 
 
 class HybridForceMotionController(LeafSystem):
@@ -107,6 +169,10 @@ class HybridForceMotionController(LeafSystem):
         self._zero3 = np.zeros(3)
         self._tip_and_axis = np.array([[0.0, 0.0], [0.0, 0.0], [0.0, 1.0]])
         self._zero_torque = np.zeros(plant.num_velocities())
+        # The arm's kinematics in one compiled call when the plant is a plain serial chain
+        # (Drake's three calls cost ~30 µs of each step inside the loop, this ~3 µs).
+        self._chain = serial_chain(plant, tool_frame, iiwa)
+        self._J = np.empty((6, n))
 
         self._iiwa_state = self.DeclareVectorInputPort("iiwa_state", 2 * n)
         self._velocity_command = self.DeclareVectorInputPort("tool_velocity_command", 3)
@@ -152,6 +218,9 @@ class HybridForceMotionController(LeafSystem):
 
     def _kinematics(self, q: np.ndarray):
         """Tip position, tool axis, arm Jacobian (6 × n) and gravity compensation at q."""
+        if self._chain is not None and not self._gravity:
+            p, z, J = self._chain.kinematics(q, self._J)
+            return p, z, J, self._zero_torque
         plant, context = self._plant, self._context
         plant.SetPositions(context, self._iiwa, q)
         # The tip and the point one metre along the tool axis, in one call.
@@ -220,6 +289,10 @@ class HybridForceMotionController(LeafSystem):
         output.set_value(self._frame.CalcPoseInWorld(self._measured))
 
     def CalcToolPosition(self, context, output: BasicVector) -> None:
+        if self._chain is not None:
+            p, _, _ = self._chain.kinematics(self._iiwa_state.Eval(context)[: self._n])
+            output.SetFromVector(p)
+            return
         self._set_measured(context)
         output.SetFromVector(self._frame.CalcPoseInWorld(self._measured).translation())
 

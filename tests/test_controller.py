@@ -434,3 +434,31 @@ def test_one_controller_step_in_contact_costs_well_under_250_microseconds(statio
     # Median of 7 (the machine is shared): GUIDE §3 budget 250 µs; measured ≈ 50 µs here.
     print(f"controller step in contact: {1e6 * np.median(costs):.0f} µs (median of 7 × 200)")
     assert np.median(costs) < 250e-6, f"{1e6 * np.median(costs):.0f} µs per step"
+
+
+@pytest.mark.drake
+def test_the_compiled_arm_kinematics_match_the_plants(station):
+    from pydrake.multibody.tree import JacobianWrtVariable
+
+    from teleop_vf.systems.controller import serial_chain
+
+    _, handles = station
+    plant, iiwa = handles.plant, handles.iiwa
+    tip = plant.GetFrameByName("tool_tip")
+    chain = serial_chain(plant, tip, iiwa)
+    assert chain is not None and handles.controller._chain is not None
+    context = plant.CreateDefaultContext()
+    world = plant.world_frame()
+    rng = np.random.default_rng(3)
+    for _ in range(20):
+        q = rng.uniform(-2.0, 2.0, 7)
+        plant.SetPositions(context, iiwa, q)
+        J = np.empty((6, 7))
+        p, z, _ = chain.kinematics(q, J)
+        X = tip.CalcPoseInWorld(context)
+        np.testing.assert_allclose(p, X.translation(), atol=1e-12)
+        np.testing.assert_allclose(z, X.rotation().matrix()[:, 2], atol=1e-12)
+        J_plant = plant.CalcJacobianSpatialVelocity(
+            context, JacobianWrtVariable.kV, tip, np.zeros(3), world, world
+        )
+        np.testing.assert_allclose(J, J_plant, atol=1e-12)
