@@ -37,9 +37,9 @@ from collections import OrderedDict
 from collections.abc import Callable
 from dataclasses import dataclass, field
 
+import numba
 import numpy as np
 import scipy.sparse as sp
-from scipy.sparse.csgraph import connected_components
 from scipy.sparse.linalg import splu
 
 from .operators import LaplaceBeltrami
@@ -148,7 +148,9 @@ class SuperLUFactor:
 
     backend = "superlu"
 
-    def __init__(self, matrix: sp.spmatrix) -> None:
+    def __init__(self, matrix: sp.spmatrix | LowerTriangle) -> None:
+        if isinstance(matrix, LowerTriangle):
+            matrix = matrix.full()
         self._lu = splu(
             sp.csc_matrix(matrix),
             permc_spec="MMD_AT_PLUS_A",
@@ -161,53 +163,102 @@ class SuperLUFactor:
         return self._lu.solve(rhs)
 
 
-class CholmodFactor:
-    """Supernodal Cholesky P A Pᵀ = L Lᵀ of a symmetric positive definite matrix by CHOLMOD (as
-    bundled by cvxopt), reading its lower triangle, with an AMD ordering P taken from
-    ``orderings`` when one is kept there for the same sparsity pattern (else computed, and kept).
-    Raises :class:`NotPositiveDefinite` if A is not positive definite."""
+@dataclass(frozen=True)
+class LowerTriangle:
+    """The lower triangle of a symmetric matrix of order ``n`` as triplets sorted by column
+    (CHOLMOD's input), and a digest of its sparsity pattern."""
 
-    backend = "cholmod"
+    n: int
+    values: np.ndarray
+    rows: np.ndarray
+    cols: np.ndarray
 
-    def __init__(self, matrix: sp.spmatrix, orderings: Orderings | None = None) -> None:
-        cv = _cvxopt()
-        if cv is None:
-            raise ImportError("the CHOLMOD backend needs cvxopt (pip install cvxopt)")
-        self._cv = cv
-        # Row i of a symmetric matrix is its column i: the CSR arrays read as CSC, and the
-        # lower triangle is where the (row) index is at least the column's.
+    @classmethod
+    def of(cls, matrix: sp.spmatrix) -> LowerTriangle:
+        """The lower triangle of a symmetric sparse matrix (row i of it is its column i)."""
         m = sp.csr_matrix(matrix)
         n = m.shape[0]
         cols = np.repeat(np.arange(n, dtype=np.int64), np.diff(m.indptr))
         rows = m.indices.astype(np.int64)
         lower = rows >= cols
-        rows, cols = rows[lower], cols[lower]
-        a = cv.spmatrix(m.data[lower], rows, cols, (n, n))
+        return cls(n, m.data[lower], rows[lower], cols[lower])
+
+    def pattern_key(self) -> tuple[int, int, str]:
+        """Order, entry count and a digest of the row and column indices."""
+        digest = hashlib.blake2b(digest_size=16)
+        digest.update(self.rows.astype(np.int32).tobytes())
+        digest.update(self.cols.astype(np.int32).tobytes())
+        return (self.n, len(self.rows), digest.hexdigest())
+
+    def full(self) -> sp.csc_matrix:
+        """The whole symmetric matrix."""
+        low = sp.csc_matrix((self.values, (self.rows, self.cols)), shape=(self.n, self.n))
+        return (low + sp.triu(low.T, k=1)).tocsc()
+
+
+class CholmodFactor:
+    """Supernodal Cholesky P A Pᵀ = L Lᵀ of a symmetric positive definite matrix by CHOLMOD (as
+    bundled by cvxopt), reading its lower triangle.
+
+    Matrices with one sparsity pattern share, through ``orderings``, the AMD ordering P *and* the
+    symbolic analysis (elimination tree, supernodes, the storage of L): only the numeric
+    factorization is per matrix. The shared factor holds the numbers of the matrix factored
+    last; a solve with another matrix of the pattern refactors it first (numeric only).
+    Raises :class:`NotPositiveDefinite` if A is not positive definite."""
+
+    backend = "cholmod"
+
+    def __init__(
+        self, matrix: sp.spmatrix | LowerTriangle, orderings: Orderings | None = None
+    ) -> None:
+        cv = _cvxopt()
+        if cv is None:
+            raise ImportError("the CHOLMOD backend needs cvxopt (pip install cvxopt)")
+        self._cv = cv
+        low = matrix if isinstance(matrix, LowerTriangle) else LowerTriangle.of(matrix)
+        n = low.n
+        self._a = a = cv.spmatrix(low.values, low.rows, low.cols, (n, n))
         orderings = orderings if orderings is not None else Orderings(capacity=0)
-        ordering = orderings.get((n, rows, cols), lambda: cv.amd.order(a, "L"))
-        with _CHOLMOD_LOCK:  # cvxopt's options are module-wide
-            saved = dict(cv.cholmod.options)
-            cv.cholmod.options.clear()
-            # Only the given ordering (no second AMD run); supernodal L Lᵀ.
-            cv.cholmod.options.update({"nmethods": 1, "supernodal": 2, "postorder": True})
+        self._shared = orderings.get(low.pattern_key(), lambda: cv.amd.order(a, "L"))
+        shared = self._shared
+        with shared.lock:
+            if shared.factor is None:
+                shared.factor = _analyse(cv, a, shared.ordering)
             try:
-                self._factor = cv.cholmod.symbolic(a, p=ordering)
-            finally:
-                cv.cholmod.options.clear()
-                cv.cholmod.options.update(saved)
-        try:
-            cv.cholmod.numeric(a, self._factor)
-        except ArithmeticError as error:
-            raise NotPositiveDefinite(
-                f"matrix of order {n} is not positive definite (CHOLMOD stopped at column "
-                f"{error.args[0] if error.args else '?'})"
-            ) from None
+                cv.cholmod.numeric(a, shared.factor)
+            except ArithmeticError as error:
+                shared.factor = shared.owner = None  # a fresh analysis for the next matrix
+                raise NotPositiveDefinite(
+                    f"matrix of order {n} is not positive definite (CHOLMOD stopped at column "
+                    f"{error.args[0] if error.args else '?'})"
+                ) from None
+            shared.owner = self
 
     def solve(self, rhs: np.ndarray) -> np.ndarray:
         """A⁻¹ rhs for rhs (n,) or (n, m)."""
         b = self._cv.matrix(np.asfortranarray(rhs.reshape(len(rhs), -1), dtype=np.float64))
-        self._cv.cholmod.solve(self._factor, b)
+        shared = self._shared
+        with shared.lock:
+            if shared.owner is not self:  # another matrix of the pattern was factored since
+                if shared.factor is None:
+                    shared.factor = _analyse(self._cv, self._a, shared.ordering)
+                self._cv.cholmod.numeric(self._a, shared.factor)
+                shared.owner = self
+            self._cv.cholmod.solve(shared.factor, b)
         return np.asarray(b).reshape(rhs.shape)
+
+
+def _analyse(cv: _CvxoptModules, a: object, ordering: object) -> object:
+    """CHOLMOD's symbolic supernodal analysis of ``a`` with the given ordering (no other)."""
+    with _CHOLMOD_LOCK:  # cvxopt's options are module-wide
+        saved = dict(cv.cholmod.options)
+        cv.cholmod.options.clear()
+        cv.cholmod.options.update({"nmethods": 1, "supernodal": 2, "postorder": True})
+        try:
+            return cv.cholmod.symbolic(a, p=ordering)
+        finally:
+            cv.cholmod.options.clear()
+            cv.cholmod.options.update(saved)
 
 
 class NotPositiveDefinite(ArithmeticError):
@@ -217,37 +268,42 @@ class NotPositiveDefinite(ArithmeticError):
 _CHOLMOD_LOCK = threading.Lock()
 
 
+class SharedAnalysis:
+    """What the matrices of one sparsity pattern share: the fill-reducing ordering, the symbolic
+    factor (None until the first numeric factorization) and the factor whose numbers it holds."""
+
+    def __init__(self, ordering: object) -> None:
+        self.ordering = ordering
+        self.factor: object | None = None
+        self.owner: object | None = None
+        self.lock = threading.RLock()
+
+
 class Orderings:
-    """Fill-reducing orderings by sparsity pattern, the ``capacity`` most recent ones: matrices
-    with the same pattern (the Laplace and heat systems on the same unknowns) share one."""
+    """Orderings and symbolic analyses by sparsity pattern, the ``capacity`` most recent ones:
+    matrices with the same pattern (the Laplace and heat systems on the same unknowns) share
+    one of each."""
 
     def __init__(self, capacity: int = 4) -> None:
         self.capacity = capacity
-        self._entries: OrderedDict[tuple, object] = OrderedDict()
+        self._entries: OrderedDict[tuple, SharedAnalysis] = OrderedDict()
         self._lock = threading.Lock()
 
-    def get(
-        self, pattern: tuple[int, np.ndarray, np.ndarray], compute: Callable[[], object]
-    ) -> object:
-        """The ordering kept for the pattern (order, row and column indices of the entries),
-        else ``compute()`` (then kept)."""
+    def get(self, key: tuple, compute: Callable[[], object]) -> SharedAnalysis:
+        """The analysis kept for the pattern ``key`` (see :meth:`LowerTriangle.pattern_key`),
+        else a new one with the ordering ``compute()`` (then kept)."""
         if self.capacity <= 0:
-            return compute()
-        n, rows, cols = pattern
-        digest = hashlib.blake2b(digest_size=16)
-        digest.update(np.ascontiguousarray(rows, dtype=np.int64).tobytes())
-        digest.update(np.ascontiguousarray(cols, dtype=np.int64).tobytes())
-        key = (n, digest.hexdigest())
+            return SharedAnalysis(compute())
         with self._lock:
             if key in self._entries:
                 self._entries.move_to_end(key)
                 return self._entries[key]
-        ordering = compute()
+        entry = SharedAnalysis(compute())
         with self._lock:
-            self._entries[key] = ordering
+            entry = self._entries.setdefault(key, entry)
             while len(self._entries) > self.capacity:
                 self._entries.popitem(last=False)
-        return ordering
+        return entry
 
     def __len__(self) -> int:
         return len(self._entries)
@@ -285,7 +341,9 @@ def cholmod_available() -> bool:
 
 
 def factor(
-    matrix: sp.spmatrix, backend: str | None = None, orderings: Orderings | None = None
+    matrix: sp.spmatrix | LowerTriangle,
+    backend: str | None = None,
+    orderings: Orderings | None = None,
 ) -> CholmodFactor | SuperLUFactor:
     """Factor a symmetric M-matrix (positive definite as the problems here pose it).
 
@@ -311,36 +369,138 @@ def build_solver(
 ) -> DiffusionSolver:
     """Factor the problem's reduced matrix (see module docstring); ``backend`` and ``orderings``
     as in :func:`factor`."""
-    domain, dirichlet = problem.domain, problem.dirichlet
+    domain = np.asarray(problem.domain, dtype=bool)
+    dirichlet = np.asarray(problem.dirichlet, dtype=bool)
     n = len(domain)
-    dom_idx = np.flatnonzero(domain)
-    lap = operator.restricted(domain)
-    mass = operator.mass[dom_idx]
-    a = lap if problem.time is None else (sp.diags(mass) + problem.time * lap).tocsr()
-
+    w = sp.csr_matrix(operator.weights)
+    indptr, indices = w.indptr.astype(np.int64), w.indices.astype(np.int64)
     unconstrained = np.zeros(n, dtype=bool)
-    local_free = ~dirichlet[dom_idx]
     if problem.time is None:
-        ncomp, comp = connected_components(lap, directed=False)  # the diagonal links nothing
-        has_dirichlet = np.zeros(ncomp, dtype=bool)
-        has_dirichlet[comp[~local_free]] = True
-        floating = ~has_dirichlet[comp]
-        unconstrained[dom_idx[floating]] = True
-        local_free &= ~floating
-    u_loc = np.flatnonzero(local_free)
-    d_loc = np.flatnonzero(~local_free & ~unconstrained[dom_idx])
-    rows = a[u_loc]
-    a_uu = rows[:, u_loc]
-    lu = factor(a_uu, backend, orderings) if len(u_loc) else None
+        # Steady: points in components without a Dirichlet point are not determined.
+        unconstrained = domain & ~_reached(indptr, indices, w.data, domain, dirichlet)
+    free = domain & ~dirichlet & ~unconstrained
+    unknown = np.flatnonzero(free)
+    known = np.flatnonzero(dirichlet)
+    low, coupling = _reduced_system(
+        indptr, indices, w.data, operator.mass, domain, unknown, known, problem.time
+    )
+    lu = factor(low, backend, orderings) if len(unknown) else None
     return DiffusionSolver(
         problem=problem,
-        unknown=dom_idx[u_loc],
-        known=dom_idx[d_loc],
-        coupling=rows[:, d_loc].tocsr(),
-        mass=mass[u_loc],
+        unknown=unknown,
+        known=known,
+        coupling=coupling,
+        mass=operator.mass[unknown],
         unconstrained=unconstrained,
         _lu=lu,
     )
+
+
+def _reduced_system(
+    indptr: np.ndarray,
+    indices: np.ndarray,
+    weights: np.ndarray,
+    mass: np.ndarray,
+    domain: np.ndarray,
+    unknown: np.ndarray,
+    known: np.ndarray,
+    time: float | None,
+) -> tuple[LowerTriangle, sp.csr_matrix]:
+    """A_UU (lower triangle) and A_UD of A = L_Ω (steady) or M + t L_Ω (heat step), L_Ω the
+    stiffness of the domain's subgraph (zero Neumann at its border), straight from the CSR
+    arrays of the weights: no restricted copy of the operator, no submatrix slicing."""
+    n = len(domain)
+    where_u = np.full(n, -1, dtype=np.int64)
+    where_u[unknown] = np.arange(len(unknown))
+    where_d = np.full(n, -1, dtype=np.int64)
+    where_d[known] = np.arange(len(known))
+    heat = time is not None
+    vals, rows, cols, c_ptr, c_idx, c_val = _assemble(
+        indptr,
+        indices,
+        weights,
+        mass,
+        domain,
+        unknown,
+        where_u,
+        where_d,
+        float(time) if heat else 1.0,
+        heat,
+    )
+    low = LowerTriangle(len(unknown), vals, rows, cols)
+    coupling = sp.csr_matrix((c_val, c_idx, c_ptr), shape=(len(unknown), len(known)))
+    return low, coupling
+
+
+@numba.njit(cache=True)
+def _assemble(
+    indptr, indices, weights, mass, domain, unknown, where_u, where_d, t, heat
+):  # pragma: no cover - compiled
+    """Row j of A for unknown point p: diagonal [m_p] + t Σ_{q∈Ω, q≠p} w_pq, off-diagonals
+    −t w_pq; those to unknowns q after p (the lower triangle, column j) and those to Dirichlet
+    points (the coupling A_UD, CSR)."""
+    nu = len(unknown)
+    cap = nu
+    for j in range(nu):
+        p = unknown[j]
+        cap += indptr[p + 1] - indptr[p]
+    vals = np.empty(cap)
+    rows = np.empty(cap, dtype=np.int64)
+    cols = np.empty(cap, dtype=np.int64)
+    c_ptr = np.zeros(nu + 1, dtype=np.int64)
+    c_idx = np.empty(cap, dtype=np.int64)
+    c_val = np.empty(cap)
+    m = 0
+    c = 0
+    for j in range(nu):
+        p = unknown[j]
+        diag_at = m
+        rows[m] = j
+        cols[m] = j
+        m += 1
+        total = 0.0
+        for e in range(indptr[p], indptr[p + 1]):
+            q = indices[e]
+            wq = weights[e]
+            if q == p or not domain[q] or wq == 0.0:
+                continue
+            total += wq
+            if where_u[q] > j:
+                vals[m] = -t * wq
+                rows[m] = where_u[q]
+                cols[m] = j
+                m += 1
+            elif where_d[q] >= 0:
+                c_idx[c] = where_d[q]
+                c_val[c] = -t * wq
+                c += 1
+        vals[diag_at] = t * total + (mass[p] if heat else 0.0)
+        c_ptr[j + 1] = c
+    return vals[:m], rows[:m], cols[:m], c_ptr, c_idx[:c], c_val[:c]
+
+
+@numba.njit(cache=True)
+def _reached(indptr, indices, weights, domain, seeds):  # pragma: no cover - compiled
+    """Domain points joined to a seed by edges of non-zero weight inside the domain (BFS)."""
+    n = len(domain)
+    seen = np.zeros(n, dtype=np.bool_)
+    stack = np.empty(n, dtype=np.int64)
+    top = 0
+    for p in range(n):
+        if seeds[p] and domain[p]:
+            seen[p] = True
+            stack[top] = p
+            top += 1
+    while top > 0:
+        top -= 1
+        p = stack[top]
+        for e in range(indptr[p], indptr[p + 1]):
+            q = indices[e]
+            if domain[q] and not seen[q] and weights[e] != 0.0:
+                seen[q] = True
+                stack[top] = q
+                top += 1
+    return seen
 
 
 class SolverCache:
