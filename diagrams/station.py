@@ -223,9 +223,9 @@ def build_station(
         camera, cloud = _add_camera(scenario, builder, plant, scene_graph, bunny_body)
 
     if meshcat is not None:
-        MeshcatVisualizer.AddToBuilder(
-            builder, scene_graph, meshcat, MeshcatVisualizerParams(role=Role.kIllustration)
-        )
+        # 32 Hz, the frame rate of the recording teleop's run makes (Drake's default is 64 Hz).
+        params = MeshcatVisualizerParams(role=Role.kIllustration, publish_period=1.0 / 32.0)
+        MeshcatVisualizer.AddToBuilder(builder, scene_graph, meshcat, params)
 
     for name in ("tool_velocity_command", "force_setpoint", "surface_normal"):
         builder.ExportInput(controller.GetInputPort(name), name)

@@ -65,6 +65,9 @@ STATUS_FIELDS = (
     "lift",
 )
 
+_REASON_CODE = {reason: float(i) for i, reason in enumerate(REASONS)}
+
+
 # Discrete state layout: velocity, force setpoint, normal, then the status.
 _V, _F, _N, _STATUS = slice(0, 3), 3, slice(4, 7), slice(7, 7 + len(STATUS_FIELDS))
 _SIZE = 7 + len(STATUS_FIELDS)
@@ -112,6 +115,7 @@ class FixtureFilter(LeafSystem):
         self._field = self.DeclareAbstractInputPort("fixture_field", AbstractValue.Make(None))
         self._overrides = self.DeclareVectorInputPort("fixture_overrides", len(OVERRIDE_FIELDS))
         self._configs: dict[tuple, FixtureConfig] = {}
+        self._by_bytes: dict[bytes, FixtureConfig] = {}
         initial = np.zeros(_SIZE)
         initial[_F] = self._config.default_force
         n = np.asarray(initial_normal, float)
@@ -136,24 +140,30 @@ class FixtureFilter(LeafSystem):
 
     def _overridden(self, overrides: np.ndarray) -> FixtureConfig:
         """The scenario's config with the switches of ``overrides`` (one per combination)."""
+        raw = overrides[1:].tobytes()
+        config = self._by_bytes.get(raw)
+        if config is not None:
+            return config
         key = tuple(None if math.isnan(v) else bool(v > 0.5) for v in overrides[1:].tolist())
         config = self._configs.get(key)
         if config is None:
             changes = {k: v for k, v in zip(_SWITCHES, key, strict=True) if v is not None}
             config = dataclasses.replace(self._config, **changes)
             self._configs[key] = config
+        if len(self._by_bytes) < 64:  # the sliders' values: a handful
+            self._by_bytes[raw] = config
         return config
 
     def _update(self, context, discrete_state) -> None:
-        old = context.get_discrete_state(self._state).get_value()
-        new = old.copy()
+        # (discrete_state holds the current state on entry: a step without a field keeps it.)
         field = self._field.Eval(context)
         if field is None:
-            discrete_state.set_value(self._state, new)
             return
+        old = context.get_discrete_state(self._state).get_value()
         command = self._command.Eval(context)
         sample = field.sample(self._tool_position.Eval(context))
-        assist = None if np.isnan(command[7]) else float(command[7])
+        alpha = float(command[7])
+        assist = None if math.isnan(alpha) else alpha
         config = self._config
         if self._overrides.HasValue(context):
             overrides = self._overrides.Eval(context)
@@ -170,22 +180,28 @@ class FixtureFilter(LeafSystem):
             last_force=float(old[_F]),
             lift=float(old[_S["lift"]]),
         )
+        # The normal's first-order filter, on floats.
+        k = self._normal_gain
+        m, n = old[_N].tolist(), sample.normal.tolist()
+        m = [a + k * (b - a) for a, b in zip(m, n, strict=True)]
+        norm = math.sqrt(m[0] * m[0] + m[1] * m[1] + m[2] * m[2])
+        inside = float(sample.in_obstacle)
+        new = discrete_state.get_mutable_value(self._state)
         new[_V] = out.velocity
         new[_F] = RETREAT_SETPOINT if out.retreat else out.force_setpoint
-        normal = old[_N] + self._normal_gain * (np.asarray(sample.normal) - old[_N])
-        new[_N] = normal / np.linalg.norm(normal)
-        new[_S["region"]] = field.region_names.index(out.region)
-        new[_S["hold"]] = float(out.hold)
-        new[_S["reason"]] = REASONS.index(out.reason)
-        new[_S["speed_setpoint"]] = out.speed_setpoint
-        new[_S["assist"]] = out.assist
-        new[_S["in_obstacle"]] = float(sample.in_obstacle)
-        new[_S["obstacle_steps"]] = old[_S["obstacle_steps"]] + float(sample.in_obstacle)
-        g = _S["guidance_x"]
-        new[g : g + 3] = out.guidance
-        new[_S["retreat"]] = float(out.retreat)
-        new[_S["lift"]] = out.lift
-        discrete_state.set_value(self._state, new)
+        new[_N] = (m[0] / norm, m[1] / norm, m[2] / norm)
+        new[_STATUS] = (
+            float(field.region_names.index(out.region)),
+            float(out.hold),
+            _REASON_CODE[out.reason],
+            out.speed_setpoint,
+            out.assist,
+            inside,
+            old[_S["obstacle_steps"]] + inside,
+            *out.guidance.tolist(),
+            float(out.retreat),
+            out.lift,
+        )
 
     def _get(self, context) -> np.ndarray:
         return context.get_discrete_state(self._state).get_value()

@@ -25,6 +25,7 @@ territory is the union of the obstacle points' Voronoi cells. Two layers keep th
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass
 
@@ -684,6 +685,25 @@ def _hold(
     )
 
 
+@functools.lru_cache(maxsize=64)
+def _law_params(config: FixtureConfig, guided: bool) -> np.ndarray:
+    """The compiled law's ``params`` for a config (built once: a config is frozen)."""
+    params = np.array(
+        [
+            config.default_speed,
+            config.max_speed,
+            config.obstacle_margin,
+            config.escape_speed,
+            config.control_period,
+            float(config.speed_regulation),
+            float(config.guidance and guided),
+            float(config.forbidden),
+        ]
+    )
+    params.setflags(write=False)
+    return params
+
+
 def filter_command(
     cmd_linear: np.ndarray,
     sample: FixtureSample,
@@ -741,18 +761,7 @@ def filter_command(
         finite = False
     if not finite:
         return _hold("non_finite", sample, config, last_force, lift)
-    params = np.array(
-        [
-            config.default_speed,
-            config.max_speed,
-            config.obstacle_margin,
-            config.escape_speed,
-            config.control_period,
-            float(config.speed_regulation),
-            float(config.guidance and sample.guided),
-            float(config.forbidden),
-        ]
-    )
+    params = _law_params(config, bool(sample.guided))
     out = np.empty(8)
     code = _law(
         cmd,
