@@ -217,9 +217,15 @@ class CholmodFactor:
         self._cv = cv
         low = matrix if isinstance(matrix, LowerTriangle) else LowerTriangle.of(matrix)
         n = low.n
-        self._a = a = cv.spmatrix(low.values, low.rows, low.cols, (n, n))
         orderings = orderings if orderings is not None else Orderings(capacity=0)
-        self._shared = orderings.get(low.pattern_key(), lambda: cv.amd.order(a, "L"))
+        built: list = []
+
+        def amd() -> object:
+            built.append(cv.spmatrix(low.values, low.rows, low.cols, (n, n)))
+            return cv.amd.order(built[0], "L")
+
+        self._shared = orderings.get(low.pattern_key(), amd)
+        self._a = a = self._shared.matrix(cv, low, built[0] if built else None)
         shared = self._shared
         with shared.lock:
             if shared.factor is None:
@@ -277,6 +283,25 @@ class SharedAnalysis:
         self.factor: object | None = None
         self.owner: object | None = None
         self.lock = threading.RLock()
+        self._template: object | None = None
+
+    def matrix(self, cv: _CvxoptModules, low: LowerTriangle, built: object | None = None) -> object:
+        """``low`` as a cvxopt matrix (``built``: when already converted). Where the triplets
+        are in cvxopt's storage order (by column, rows sorted), a copy of the pattern's first
+        matrix with the values replaced, which skips the triplet constructor's sort."""
+        template = self._template
+        if built is None and template is not None:
+            a = +template  # a copy
+            a.V = cv.matrix(low.values)
+            return a
+        a = (
+            built
+            if built is not None
+            else cv.spmatrix(low.values, low.rows, low.cols, (low.n, low.n))
+        )
+        if template is None and np.array_equal(np.asarray(a.I).ravel(), low.rows):
+            self._template = +a
+        return a
 
 
 class Orderings:
