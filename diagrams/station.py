@@ -179,9 +179,10 @@ def add_station_plant(
 
 
 def build_station(
-    scenario: Scenario, meshcat: Meshcat | None = None
+    scenario: Scenario, meshcat: Meshcat | None = None, *, cloud_colors: bool = True
 ) -> tuple[Diagram, StationHandles]:
-    """The station diagram for ``scenario`` (see the module docstring for its ports)."""
+    """The station diagram for ``scenario`` (see the module docstring for its ports);
+    ``cloud_colors`` false leaves the camera's cloud without colours (no colour render)."""
     builder = DiagramBuilder()
     plant, scene_graph, iiwa, tool, bunny_body = add_station_plant(scenario, builder)
     X_WB = scenario.bunny.X_WB()
@@ -220,7 +221,9 @@ def build_station(
 
     camera = cloud = None
     if scenario.camera_enabled:
-        camera, cloud = _add_camera(scenario, builder, plant, scene_graph, bunny_body)
+        camera, cloud = _add_camera(
+            scenario, builder, plant, scene_graph, bunny_body, colors=cloud_colors
+        )
 
     if meshcat is not None:
         # 32 Hz, the frame rate of the recording teleop's run makes (Drake's default is 64 Hz).
@@ -265,7 +268,7 @@ def build_station(
     return diagram, handles
 
 
-def _add_camera(scenario, builder, plant, scene_graph, bunny_body):
+def _add_camera(scenario, builder, plant, scene_graph, bunny_body, *, colors=True):
     config = scenario.camera
     if not (config.rgb and config.depth):
         raise ValueError("the station's camera needs rgb and depth images")
@@ -295,6 +298,7 @@ def _add_camera(scenario, builder, plant, scene_graph, bunny_body):
             core.sensor_pose_in_camera_body(),
             scenario.cloud,
             keep_labels=[int(bunny_body)] if segment else None,
+            colors=colors,
         ),
     )
     builder.Connect(camera.color_image_output_port(), cloud.GetInputPort("color_image"))

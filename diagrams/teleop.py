@@ -31,6 +31,7 @@ from pydrake.systems.primitives import Multiplexer, VectorLogSink
 from teleop_vf.control import CommandSchedule
 from teleop_vf.fixture import FixtureConfig
 from teleop_vf.metrics import RunLog, teleop_metrics, write_plots
+from teleop_vf.regions import ColorSelector
 from teleop_vf.systems.fields import FIXTURE_ROLES, FieldComputation
 from teleop_vf.systems.fixture import (
     STATUS_FIELDS,
@@ -196,7 +197,11 @@ def build_teleop(
     specs = scenario.fixture_specs()
     config = scenario.fixture_config()
     builder = DiagramBuilder()
-    station_diagram, handles = build_station(scenario, meshcat)
+    # The cloud's colours are rendered only for fields that select regions by colour.
+    colors = any(
+        isinstance(r.select, ColorSelector) for spec in specs.values() for r in spec.regions
+    )
+    station_diagram, handles = build_station(scenario, meshcat, cloud_colors=colors)
     station = builder.AddSystem(station_diagram)
     handles.station = station
     fields = builder.AddNamedSystem(

@@ -90,7 +90,9 @@ class CloudAcquisition(LeafSystem):
     the first).
 
     ``info`` are the depth camera's intrinsics and ``X_BD`` its pose in the sensor body; the
-    colour image must be pixel-aligned with the depth image (same intrinsics and pose).
+    colour image must be pixel-aligned with the depth image (same intrinsics and pose). With
+    ``colors`` false the cloud has no colours and the colour image is never asked for, so it is
+    not rendered (a 640 × 480 colour render costs ~30 ms, as much as depth and label together).
     """
 
     def __init__(
@@ -99,8 +101,10 @@ class CloudAcquisition(LeafSystem):
         X_BD: RigidTransform,
         config: CloudAcquisitionConfig | None = None,
         keep_labels: list[int] | None = None,
+        colors: bool = True,
     ) -> None:
         super().__init__()
+        self._colors = bool(colors)
         config = config or CloudAcquisitionConfig()
         if not config.period > 0:
             raise ValueError(f"the capture period must be positive, got {config.period}")
@@ -161,10 +165,9 @@ class CloudAcquisition(LeafSystem):
         """Render now and build the cloud (the noise of capture number ``stamp``)."""
         config = self._config
         depth = np.array(self._depth.Eval(context).data, dtype=np.float64).reshape(-1)
-        color = self._color.Eval(context).data
-        if depth.size != self._width * self._height or color.shape[:2] != (
-            self._height,
-            self._width,
+        color = self._color.Eval(context).data if self._colors else None
+        if depth.size != self._width * self._height or (
+            color is not None and color.shape[:2] != (self._height, self._width)
         ):
             raise ValueError("the colour and depth images do not match the camera intrinsics")
         keep = np.isfinite(depth) & (depth > 0)
@@ -177,10 +180,11 @@ class CloudAcquisition(LeafSystem):
             depth += rng.normal(0.0, config.depth_noise_std, depth.shape)
         X_WC = self._pose.Eval(context) @ self._X_BD
         points, pixels = back_project(depth, self._rays, X_WC)
-        colors = color.reshape(-1, color.shape[2])[pixels, :3]
+        colors = None if color is None else color.reshape(-1, color.shape[2])[pixels, :3]
         if self._crop is not None:
             inside = np.all((points >= self._crop[0]) & (points <= self._crop[1]), axis=1)
-            points, colors = points[inside], colors[inside]
+            points = points[inside]
+            colors = None if colors is None else colors[inside]
         cloud = PointCloud(points, colors, viewpoint=X_WC.translation())
         if config.voxel_size > 0 and len(cloud.points):
             cloud, _ = clean(cloud, voxel_size=config.voxel_size)
