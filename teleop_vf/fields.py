@@ -19,10 +19,12 @@ from __future__ import annotations
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+import numba
 import numpy as np
 
 from .arrays import freeze_fields
 from .diffusion import DiffusionProblem, SolverCache, heat_log_response
+from .operators import TangentGradient
 from .regions import Segmentation, boundary_of, conormal_toward, region_boundaries
 from .surface import Surface
 
@@ -39,6 +41,52 @@ def unit_vectors(v: np.ndarray, floor: float = 0.0) -> tuple[np.ndarray, np.ndar
     out = np.zeros_like(v)
     out[ok] = v[ok] / mag[ok, None]
     return out, mag
+
+
+def tangent_gradient_of(
+    gradient: TangentGradient, u: np.ndarray, domain: np.ndarray | None = None
+) -> np.ndarray:
+    """(N, 3) tangent gradient Σ_j c_ij (u_j − u_i) over neighbours j in ``domain`` (all if
+    None), as :meth:`TangentGradient.grad`, in one compiled pass: the x, y, z blocks of C share
+    their neighbour pattern, so each neighbour is read once for the three components."""
+    c = gradient.C
+    n = gradient.n
+    u = np.ascontiguousarray(u, dtype=np.float64)
+    inside = np.ones(n, dtype=np.bool_) if domain is None else np.ascontiguousarray(domain, bool)
+    m = c.indptr[n]
+    shared = (
+        c.nnz == 3 * m
+        and np.array_equal(c.indptr[n:] - m, c.indptr[: 2 * n + 1])
+        and np.array_equal(c.indices[:m], c.indices[m : 2 * m])
+        and np.array_equal(c.indices[:m], c.indices[2 * m :])
+    )
+    if not shared:
+        with np.errstate(all="ignore"):  # callers check for overflow
+            return gradient.grad(u) if domain is None else gradient.grad(u, domain=inside)
+    return _gradient(c.indptr[: n + 1], c.indices[:m], c.data.reshape(3, m), u, inside)
+
+
+@numba.njit(cache=True)
+def _gradient(indptr, indices, data, u, inside):  # pragma: no cover - compiled
+    """Point i: row i of each block (``data`` (3, nnz per block)) against the same neighbours."""
+    n = len(u)
+    out = np.empty((n, 3))
+    for i in range(n):
+        ui = u[i]
+        gx = 0.0
+        gy = 0.0
+        gz = 0.0
+        for e in range(indptr[i], indptr[i + 1]):
+            j = indices[e]
+            if inside[j]:
+                d = u[j] - ui
+                gx += data[0, e] * d
+                gy += data[1, e] * d
+                gz += data[2, e] * d
+        out[i, 0] = gx
+        out[i, 1] = gy
+        out[i, 2] = gz
+    return out
 
 
 @dataclass(frozen=True)
@@ -114,8 +162,7 @@ def behaviour_field(
         total = weights.sum(axis=1)
         value = np.divide(weights @ g, total, out=np.full(len(region), fallback), where=total > 0)
     value = np.where(inside, g_at, value)
-    with np.errstate(all="ignore"):  # overflow is reported below, as an error
-        gradient = surface.gradient.grad(value)
+    gradient = tangent_gradient_of(surface.gradient, value)
     if not (np.all(np.isfinite(value)) and np.all(np.isfinite(gradient))):
         raise FieldError("region values too large: the field or its gradient overflows float64")
     return BehaviourField(
@@ -187,7 +234,9 @@ def guidance_field(
         op, domain_t, target_border, target_border[:, None] * 1.0, time, cache=cache
     )[:, 0]
     reach_t = np.isfinite(log_t)
-    g_t = surface.gradient.grad(np.where(reach_t, log_t, 0.0), domain=domain_t & reach_t)
+    g_t = tangent_gradient_of(
+        surface.gradient, np.where(reach_t, log_t, 0.0), domain=domain_t & reach_t
+    )
 
     # Obstacle potential inside each obstacle: u = 1 on its border, u(·,0) = 0 inside.
     log_o = np.full(len(region), -np.inf)
@@ -198,7 +247,9 @@ def guidance_field(
                 op, obstacle, obstacle_border, obstacle_border[:, None] * 1.0, time, cache=cache
             )[:, 0]
     reach_o = np.isfinite(log_o)
-    g_o = surface.gradient.grad(np.where(reach_o, log_o, 0.0), domain=obstacle & reach_o)
+    g_o = tangent_gradient_of(
+        surface.gradient, np.where(reach_o, log_o, 0.0), domain=obstacle & reach_o
+    )
 
     raw = np.zeros_like(surface.points)
     raw[free] = g_t[free]
@@ -216,7 +267,7 @@ def guidance_field(
         target_potential=u_t,
         target_log_potential=log_t,
         obstacle_potential=np.exp(log_o),
-        gradient=surface.gradient.grad(u_t, domain=domain_t),
+        gradient=tangent_gradient_of(surface.gradient, u_t, domain=domain_t),
         flow=flow,
         strength=mag * surface.spacing,
         obstacle=obstacle,

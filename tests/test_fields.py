@@ -20,7 +20,13 @@ from helpers import (
 )
 
 from teleop_vf.cloud import PointCloud
-from teleop_vf.fields import FieldError, behaviour_field, guidance_field, unit_vectors
+from teleop_vf.fields import (
+    FieldError,
+    behaviour_field,
+    guidance_field,
+    tangent_gradient_of,
+    unit_vectors,
+)
 from teleop_vf.regions import BoxSelector, IndexSelector, SphereSelector, segment
 from teleop_vf.surface import build_surface
 
@@ -168,6 +174,17 @@ def test_unit_vectors_never_give_nan():
     d, mag = unit_vectors(v, floor=1e-20)
     assert np.allclose(d[0], [0.6, 0.8, 0.0]) and np.all(d[1:] == 0.0)
     assert np.allclose(mag, [5.0, 0.0, 1e-30]) and not np.isnan(d).any()
+
+
+def test_compiled_gradient_is_the_operators_gradient():
+    """The one-pass kernel gives TangentGradient.grad, on the whole cloud and in a sub-domain."""
+    cloud, surface = cached("sphere_2000", lambda: fibonacci_sphere(2000))
+    u = np.sin(3.0 * cloud.points[:, 0]) + cloud.points[:, 1] * cloud.points[:, 2]
+    domain = cloud.points[:, 2] > 0.2
+    g = surface.gradient
+    for where in (None, domain):
+        ref = g.grad(u) if where is None else g.grad(u, domain=where)
+        assert np.abs(tangent_gradient_of(g, u, where) - ref).max() <= 1e-12 * np.abs(ref).max()
 
 
 # ----------------------------------------------------------------------------------------------
