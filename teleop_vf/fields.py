@@ -16,11 +16,13 @@ Every result is a frozen value computed in full by its constructor function.
 
 from __future__ import annotations
 
+import weakref
 from collections.abc import Sequence
 from dataclasses import dataclass
 
 import numba
 import numpy as np
+import scipy.sparse as sp
 
 from .arrays import freeze_fields
 from .diffusion import DiffusionProblem, SolverCache, heat_log_response
@@ -54,16 +56,31 @@ def tangent_gradient_of(
     u = np.ascontiguousarray(u, dtype=np.float64)
     inside = np.ones(n, dtype=np.bool_) if domain is None else np.ascontiguousarray(domain, bool)
     m = c.indptr[n]
-    shared = (
+    if not _blocks_share_pattern(c, n):
+        with np.errstate(all="ignore"):  # callers check for overflow
+            return gradient.grad(u) if domain is None else gradient.grad(u, domain=inside)
+    return _gradient(c.indptr[: n + 1], c.indices[:m], c.data.reshape(3, m), u, inside)
+
+
+_SHARED_PATTERN: dict[int, tuple[weakref.ref, bool]] = {}
+
+
+def _blocks_share_pattern(c: sp.csr_matrix, n: int) -> bool:
+    """Whether the three (N-row) blocks of C have the same neighbours, checked once per C."""
+    seen = _SHARED_PATTERN.get(id(c))
+    if seen is not None and seen[0]() is c:
+        return seen[1]
+    m = c.indptr[n]
+    shared = bool(
         c.nnz == 3 * m
         and np.array_equal(c.indptr[n:] - m, c.indptr[: 2 * n + 1])
         and np.array_equal(c.indices[:m], c.indices[m : 2 * m])
         and np.array_equal(c.indices[:m], c.indices[2 * m :])
     )
-    if not shared:
-        with np.errstate(all="ignore"):  # callers check for overflow
-            return gradient.grad(u) if domain is None else gradient.grad(u, domain=inside)
-    return _gradient(c.indptr[: n + 1], c.indices[:m], c.data.reshape(3, m), u, inside)
+    for key in [k for k, (ref, _) in _SHARED_PATTERN.items() if ref() is None]:
+        del _SHARED_PATTERN[key]
+    _SHARED_PATTERN[id(c)] = (weakref.ref(c), shared)
+    return shared
 
 
 @numba.njit(cache=True)
@@ -251,17 +268,21 @@ def guidance_field(
         surface.gradient, np.where(reach_o, log_o, 0.0), domain=obstacle & reach_o
     )
 
-    raw = np.zeros_like(surface.points)
-    raw[free] = g_t[free]
-    raw[obstacle] = g_o[obstacle]
     # Zero Neumann made exact for the flow: on Ω0 no component toward an obstacle, and nowhere
     # a component off the scan's edge.
     toward_obstacle = conormal_toward(surface.points, surface.normals, op.weights, ~obstacle)
-    raw = _remove_outward(raw, toward_obstacle, free)
-    raw = _remove_outward(raw, surface.edge.outward, surface.edge.mask)
-    flow, mag = unit_vectors(raw, floor=1e-12 / surface.spacing)
     unreached = free & ~reach_t
-    flow[unreached | target] = 0.0
+    flow, mag = _flow(
+        g_t,
+        g_o,
+        free,
+        obstacle,
+        np.ascontiguousarray(toward_obstacle, dtype=np.float64),
+        np.ascontiguousarray(surface.edge.outward, dtype=np.float64),
+        np.ascontiguousarray(surface.edge.mask, dtype=np.bool_),
+        unreached | target,
+        1e-12 / surface.spacing,
+    )
     u_t = np.exp(log_t)
     return GuidanceField(
         target_potential=u_t,
@@ -277,13 +298,34 @@ def guidance_field(
     )
 
 
-def _remove_outward(v: np.ndarray, outward: np.ndarray, where: np.ndarray) -> np.ndarray:
-    """Remove the component of v along ``outward`` where it is positive (at ``where`` rows)."""
-    along = np.einsum("nc,nc->n", v, outward)
-    cut = where & (along > 0)
-    out = v.copy()
-    out[cut] -= along[cut, None] * outward[cut]
-    return out
+@numba.njit(cache=True)
+def _flow(g_t, g_o, free, obstacle, toward, outward, edge, still, floor):  # pragma: no cover
+    """Per point: the target gradient on Ω0, the obstacle gradient inside obstacles, without a
+    positive component toward an obstacle (on Ω0) or off the edge (each removed where positive),
+    then unit direction and magnitude as :func:`unit_vectors`; direction 0 where ``still``."""
+    n = len(free)
+    flow = np.zeros((n, 3))
+    mag = np.zeros(n)
+    v = np.empty(3)
+    for i in range(n):
+        if free[i]:
+            v[:] = g_t[i]
+            a = v[0] * toward[i, 0] + v[1] * toward[i, 1] + v[2] * toward[i, 2]
+            if a > 0:
+                v -= a * toward[i]
+        elif obstacle[i]:
+            v[:] = g_o[i]
+        else:
+            continue
+        if edge[i]:
+            a = v[0] * outward[i, 0] + v[1] * outward[i, 1] + v[2] * outward[i, 2]
+            if a > 0:
+                v -= a * outward[i]
+        m = np.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
+        mag[i] = m
+        if m > floor and not still[i]:
+            flow[i] = v / m
+    return flow, mag
 
 
 @dataclass(frozen=True)
