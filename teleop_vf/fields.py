@@ -306,25 +306,26 @@ def _flow(g_t, g_o, free, obstacle, toward, outward, edge, still, floor):  # pra
     n = len(free)
     flow = np.zeros((n, 3))
     mag = np.zeros(n)
-    v = np.empty(3)
     for i in range(n):
         if free[i]:
-            v[:] = g_t[i]
-            a = v[0] * toward[i, 0] + v[1] * toward[i, 1] + v[2] * toward[i, 2]
+            x, y, z = g_t[i, 0], g_t[i, 1], g_t[i, 2]
+            a = x * toward[i, 0] + y * toward[i, 1] + z * toward[i, 2]
             if a > 0:
-                v -= a * toward[i]
+                x, y, z = x - a * toward[i, 0], y - a * toward[i, 1], z - a * toward[i, 2]
         elif obstacle[i]:
-            v[:] = g_o[i]
+            x, y, z = g_o[i, 0], g_o[i, 1], g_o[i, 2]
         else:
             continue
         if edge[i]:
-            a = v[0] * outward[i, 0] + v[1] * outward[i, 1] + v[2] * outward[i, 2]
+            a = x * outward[i, 0] + y * outward[i, 1] + z * outward[i, 2]
             if a > 0:
-                v -= a * outward[i]
-        m = np.sqrt(v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
+                x, y, z = x - a * outward[i, 0], y - a * outward[i, 1], z - a * outward[i, 2]
+        m = np.sqrt(x * x + y * y + z * z)
         mag[i] = m
         if m > floor and not still[i]:
-            flow[i] = v / m
+            flow[i, 0] = x / m
+            flow[i, 1] = y / m
+            flow[i, 2] = z / m
     return flow, mag
 
 
