@@ -91,12 +91,14 @@ BUNNY_COLOR = (0.85, 0.78, 0.66, 1.0)
 # Bump when the conversion changes, so that stale cached OBJ files are not reused.
 _BUNNY_OBJ_VERSION = 2
 
-# In-plant joint PD gains, N·m/rad and N·m·s/rad: 4× the stiffness that first held the arm in
-# contact (GUIDE §3), with the damping ratio kept. A contact force that changes along the path
-# (friction, the facets' normals) deflects the arm by its compliance: with the softer gains the
-# tip lagged the setpoint by 1.2 ± 0.6 mm along the sweep and its speed wavered by 8 mm/s RMS
-# at 2–10 Hz; with these 3.3 mm/s, and the force error halves (0.15 → 0.07 N RMS).
-IIWA_KP = 4.0 * np.array([4000.0, 4000.0, 3000.0, 3000.0, 1500.0, 1000.0, 500.0])
+# In-plant joint PD gains, N·m/rad and N·m·s/rad: twice the stiffness that first held the arm
+# in contact (GUIDE §3), with the damping ratio kept. A contact force that changes along the
+# path (friction, the facets' normals) deflects the arm by its compliance: with the softer gains
+# the tip lagged the setpoint by 1.2 ± 0.6 mm along the sweep and its speed wavered by 8 mm/s
+# RMS at 2–10 Hz (the setpoint's own speed within 0.5 mm/s). Twice as stiff: 5.4 mm/s and a
+# force error of 0.11 N instead of 0.15 N; 4× gives 3.5 mm/s and 0.07 N, but SAP then takes
+# 20–35 % longer per step (the plant alone, sliding), which the 1 kHz loop cannot afford.
+IIWA_KP = 2.0 * np.array([4000.0, 4000.0, 3000.0, 3000.0, 1500.0, 1000.0, 500.0])
 IIWA_KD = 1.8 * np.sqrt(IIWA_KP * np.array([4.0, 4.0, 3.5, 3.5, 1.4, 1.2, 1.2]))
 
 

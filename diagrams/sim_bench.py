@@ -7,8 +7,8 @@ can. It reports the real-time factor of the whole run (the first field is comput
 as in ``teleop-vf sim``) and after ``warm_up`` seconds, the tracking metrics, and the wall time
 per 1 ms step spent in each Python stage; what is left is Drake's own: the plant's step (SAP and
 the hydroelastic contact), SceneGraph, Meshcat's publishing, the logger and the events. A last
-row times the plant alone: the same plant, contact and PD, pressing still on the bunny at the
-scenario's start with a constant setpoint, and nothing else.
+line times the plant alone: the same plant, contact and PD, its setpoint replaying the run's
+path over the bunny (:func:`plant_alone_step`), and nothing else.
 
 The stages are timed by wrapping the systems' Python callbacks (each calc or event method of
 :data:`STAGES`) while the diagram is built; a wrapper costs well under a microsecond per call.
@@ -30,9 +30,10 @@ import numpy as np
 from pydrake.geometry import Meshcat, MeshcatParams
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
-from pydrake.systems.primitives import ConstantVectorSource
+from pydrake.systems.primitives import ConstantVectorSource, TrajectorySource
+from pydrake.trajectories import PiecewisePolynomial
 
-from teleop_vf.metrics import teleop_metrics
+from teleop_vf.metrics import RunLog, teleop_metrics
 from teleop_vf.systems import camera, controller, fields, fixture, visualization
 
 from .station import add_station_plant, bunny_normal_lookup, solve_tool_ik
@@ -199,7 +200,8 @@ class SimBenchReport:
         alone = ", ".join(f"{k} {v:.0f} µs" for k, v in self.plant_alone_us.items())
         lines += [
             "",
-            f"The plant alone, pressing still at each scenario's start: {alone} per step.",
+            "The plant alone, its PD setpoint replaying each run's path 4 mm into the surface: "
+            f"{alone} per step.",
         ]
         return "\n".join(lines)
 
@@ -221,36 +223,50 @@ def _load() -> float:
         return math.nan
 
 
-def plant_alone_step(scenario: TeleopScenario, seconds: float = 2.0, press: float = 0.004) -> float:
-    """Wall µs per step of the scenario's plant alone: its PD holds the tool ``press`` metres
-    into the bunny at the surface point nearest ``tool_start`` (a constant setpoint, gravity
-    compensated by the plant), after 0.3 s to settle."""
+def plant_alone_step(
+    scenario: TeleopScenario,
+    times: np.ndarray,
+    path: np.ndarray,
+    begin: float,
+    press: float = 0.004,
+) -> float:
+    """Wall µs per step of the scenario's plant alone replaying a tool path (``path`` (K, 3) at
+    ``times`` (K,), e.g. a run's log): the PD setpoint follows, by inverse kinematics at each
+    knot, the bunny's surface point nearest the path, ``press`` metres in along the normal, with
+    the tool along the normal (gravity compensated by the plant). Timed from ``begin`` (s)."""
     builder = DiagramBuilder()
     plant, _, iiwa, _, _ = add_station_plant(scenario, builder)
     normals = bunny_normal_lookup(scenario)
-    start = np.asarray(scenario.tool_start or normals.vertices[0], float)
-    surface = normals.vertices[np.argmin(np.linalg.norm(normals.vertices - start, axis=1))]
-    n = normals(surface)
-    q_guess = np.asarray(scenario.iiwa_positions, float)
-    q_touch = solve_tool_ik(plant, surface + 0.0005 * n, n, q_guess)
-    q_press = solve_tool_ik(plant, surface - press * n, n, q_touch)
-    plant.SetDefaultPositions(iiwa, q_touch)
-    setpoint = builder.AddSystem(ConstantVectorSource(np.r_[q_press, np.zeros(len(q_press))]))
+    q = np.asarray(scenario.iiwa_positions, float)
+    knots = []
+    for p in path:
+        surface = normals.vertices[np.argmin(np.linalg.norm(normals.vertices - p, axis=1))]
+        n = normals(surface)
+        q = solve_tool_ik(plant, surface - press * n, n, q)
+        knots.append(q)
+    plant.SetDefaultPositions(iiwa, knots[0])
+    setpoint = builder.AddSystem(
+        TrajectorySource(
+            PiecewisePolynomial.FirstOrderHold(times, np.column_stack(knots)),
+            output_derivative_order=1,
+        )
+    )
     builder.Connect(setpoint.get_output_port(), plant.get_desired_state_input_port(iiwa))
-    torque = builder.AddSystem(ConstantVectorSource(np.zeros(len(q_press))))
+    torque = builder.AddSystem(ConstantVectorSource(np.zeros(len(q))))
     builder.Connect(torque.get_output_port(), plant.get_actuation_input_port(iiwa))
     simulator = Simulator(builder.Build())
     simulator.Initialize()
-    simulator.AdvanceTo(0.3)
+    end = float(times[-1])
+    simulator.AdvanceTo(begin)
     start_wall = time.perf_counter()
-    simulator.AdvanceTo(0.3 + seconds)
-    steps = seconds / scenario.plant_config.time_step
+    simulator.AdvanceTo(end)
+    steps = (end - begin) / scenario.plant_config.time_step
     return 1e6 * (time.perf_counter() - start_wall) / steps
 
 
 def _run_one(
     path: Path, duration: float | None, warm_up: float, meshcat: Meshcat | None
-) -> tuple[SimBenchRow, TeleopScenario]:
+) -> tuple[SimBenchRow, TeleopScenario, RunLog]:
     scenario = load_teleop_scenario(path, data=BENCH_OVERRIDES)
     clock = _StageClock()
     with clock.installed():
@@ -275,7 +291,8 @@ def _run_one(
         handles.close()
         if meshcat is not None:
             meshcat.StopRecording()
-    metrics = teleop_metrics(read_run_log(handles, simulator.get_context()), stop - start)
+    log = read_run_log(handles, simulator.get_context())
+    metrics = teleop_metrics(log, stop - start)
     steps = (end - warm_up) / scenario.control_period
     row = SimBenchRow(
         scenario=path.name,
@@ -289,7 +306,18 @@ def _run_one(
         step_us=1e6 * (stop - steady) / steps,
         stage_us={k: 1e6 * v / steps for k, v in clock.seconds.items()},
     )
-    return row, scenario
+    return row, scenario, log
+
+
+def _replay(scenario: TeleopScenario, log: RunLog, knot_period: float = 0.25) -> float:
+    """:func:`plant_alone_step` along the run's path in contact, a knot every ``knot_period``."""
+    contact = np.flatnonzero(np.asarray(log.in_contact) > 0.5)
+    if len(contact) < 2:
+        return math.nan
+    first, last = contact[0], contact[-1]
+    times = np.arange(0.0, log.time[last], knot_period)
+    rows = np.clip(np.searchsorted(log.time, times), first, last)
+    return plant_alone_step(scenario, times, log.tool_position[rows], begin=log.time[first] + 0.5)
 
 
 def run_sim_bench(
@@ -309,9 +337,9 @@ def run_sim_bench(
     load_before = _load()
     rows, alone = [], {}
     for config in configs:
-        row, scenario = _run_one(Path(config), duration, warm_up, viewer)
+        row, scenario, log = _run_one(Path(config), duration, warm_up, viewer)
         rows.append(row)
-        alone[row.scenario] = plant_alone_step(scenario)
+        alone[row.scenario] = _replay(scenario, log)
         if progress is not None:
             progress(
                 f"{row.scenario}: {row.realtime_factor:.2f}× real time, "

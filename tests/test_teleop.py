@@ -165,6 +165,45 @@ def test_sim_command_writes_the_metrics(tmp_path):
     assert metrics["sim_time_s"] == pytest.approx(2.0)
 
 
+def test_bench_sim_prints_a_table_of_real_time_and_stages(tmp_path):
+    out = tmp_path / "bench.md"
+    done = subprocess.run(
+        [
+            sys.executable,
+            "-m",
+            "teleop_vf",
+            "bench-sim",
+            "--config",
+            str(CONFIGS / "bunny_force.yaml"),
+            "--duration",
+            "1.5",
+            "--no-meshcat",
+            "--out",
+            str(out),
+        ],
+        capture_output=True,
+        text=True,
+        timeout=180,
+    )
+    assert done.returncode == 0, done.stderr
+    table = out.read_text()
+    assert table == done.stdout
+    row = next(line for line in table.splitlines() if line.startswith("| bunny_force.yaml"))
+    cells = [c.strip() for c in row.strip("|").split("|")]
+    header = next(line for line in table.splitlines() if line.startswith("| scenario"))
+    assert len(cells) == len(header.strip("|").split("|")) == 13
+    step, *stages, drake = (float(c) for c in cells[6:])
+    assert step > 0 and all(s >= 0 for s in stages)
+    assert sum(stages) + drake == pytest.approx(step, abs=len(stages) + 1)  # rounded cells
+    assert "The plant alone" in table and "µs per step" in table
+    bad = subprocess.run(
+        [sys.executable, "-m", "teleop_vf", "bench-sim", "--duration", "0.2"],
+        capture_output=True,
+        text=True,
+    )
+    assert bad.returncode == 2 and len(bad.stderr.strip().splitlines()) == 1
+
+
 @pytest.mark.parametrize(
     "text",
     [
