@@ -22,7 +22,7 @@ import statistics
 import sys
 import time
 from collections.abc import Callable, Sequence
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, field
 
 import numpy as np
 import scipy
@@ -101,6 +101,7 @@ class BenchRow:
     rss_growth_mib: float
     query_single_us: float = float("nan")
     query_batch_us: float = float("nan")
+    field_stages: dict[str, float] = field(default_factory=dict)
 
     @property
     def speedup(self) -> float:
@@ -141,7 +142,10 @@ class BenchReport:
                 "",
                 "Our stages, median seconds. Fields include their gradients; the `surface:` rows "
                 "re-run `build_surface`'s steps separately after the timed runs, so their sum "
-                "only approximates `surface`.",
+                "only approximates `surface`; the `fields:` rows split the three fields' time "
+                "of the timed runs by solver phase (reduced-system assembly, AMD ordering with "
+                "CHOLMOD's input, symbolic analysis, numeric factorization, solves) and the rest "
+                "(boundaries, right-hand sides, logarithms, gradients, flow).",
                 "",
                 *_stage_table(self.rows, _ours_stage_rows),
                 "",
@@ -198,7 +202,8 @@ def _ours_stage_rows(row: BenchRow) -> list[tuple[str, float]]:
     items = list(row.ours_stages.items())
     at = next(i for i, (name, _) in enumerate(items) if name == "surface") + 1
     parts = [(f"  surface: {name}", t) for name, t in row.surface_stages.items()]
-    return items[:at] + parts + items[at:]
+    solves = [(f"  fields: {name}", t) for name, t in row.field_stages.items()]
+    return items[:at] + parts + items[at:] + solves
 
 
 def _stage_table(
@@ -303,8 +308,13 @@ class _Stopwatch:
         self._last = now
 
 
-def _run_ours(cloud: PointCloud, regions: Sequence[tuple[str, SphereSelector]]) -> dict:
-    """Our whole pipeline; seconds per stage."""
+def _run_ours(
+    cloud: PointCloud,
+    regions: Sequence[tuple[str, SphereSelector]],
+    fields: dict[str, float] | None = None,
+) -> dict:
+    """Our whole pipeline; seconds per stage. ``fields`` receives the three fields' seconds by
+    solver phase (:data:`teleop_vf.diffusion.PHASES`) and the rest of their time."""
     watch = _Stopwatch()
     cleaned, _ = clean(cloud)
     watch.lap("clean")
@@ -319,6 +329,10 @@ def _run_ours(cloud: PointCloud, regions: Sequence[tuple[str, SphereSelector]]) 
     watch.lap("heat field")
     guidance_field(surface, seg, ["obstacle", "target"], cache=cache)
     watch.lap("guidance field")
+    if fields is not None:
+        total = sum(watch.stages[f"{name} field"] for name in ("laplace", "heat", "guidance"))
+        fields.update(cache.timings)
+        fields["rest"] = total - sum(cache.timings.values())
     return watch.stages
 
 
@@ -392,9 +406,10 @@ def _bench_size(
     cloud = bunny_cloud(n, seed=seed)
     seg = segment(cloud, regions)  # raises if a region is empty at this size
     sizes = (int(seg.mask(1).sum()), int(seg.mask(2).sum()))
-    ours, ref, parts = [], [], []
+    ours, ref, parts, solves = [], [], [], []
     for r in range(repeats):
-        ours.append(_run_ours(cloud, regions))
+        solves.append({})
+        ours.append(_run_ours(cloud, regions, solves[-1]))
         ref.append(_run_reference(cloud, regions))
         _say(
             progress,
@@ -425,6 +440,7 @@ def _bench_size(
         rss_growth_mib=rss_after - rss_before,
         query_single_us=single_us,
         query_batch_us=batch_us,
+        field_stages=_median_stages(solves),
     )
 
 

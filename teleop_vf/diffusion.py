@@ -32,6 +32,7 @@ from __future__ import annotations
 import hashlib
 import os
 import threading
+import time
 import weakref
 from collections import OrderedDict
 from collections.abc import Callable
@@ -50,6 +51,11 @@ RELIABLE_FLOOR = 1e-200
 BACKEND_ENV = "TELEOP_VF_SOLVER"
 #: "auto": CHOLMOD where it is installed and the matrix is positive definite, else SuperLU.
 BACKENDS = ("auto", "cholmod", "superlu")
+#: Phases of a diffusion solve timed by a :class:`SolverCache` (``timings``): the reduced system
+#: from the weights, the AMD ordering with CHOLMOD's input matrix and CHOLMOD's symbolic analysis
+#: (once per pattern), the
+#: numeric factorization (per matrix; SuperLU's whole factorization) and the solves.
+PHASES = ("assembly", "ordering", "symbolic", "numeric", "solve")
 
 
 class DiffusionError(ValueError):
@@ -224,14 +230,19 @@ class CholmodFactor:
             built.append(cv.spmatrix(low.values, low.rows, low.cols, (n, n)))
             return cv.amd.order(built[0], "L")
 
+        start = time.perf_counter()
         self._shared = orderings.get(low.pattern_key(), amd)
         self._a = a = self._shared.matrix(cv, low, built[0] if built else None)
+        self._timings = orderings
+        start = orderings.spent("ordering", start)
         shared = self._shared
         with shared.lock:
             if shared.factor is None:
                 shared.factor = _analyse(cv, a, shared.ordering)
+                start = orderings.spent("symbolic", start)
             try:
                 cv.cholmod.numeric(a, shared.factor)
+                orderings.spent("numeric", start)
             except ArithmeticError as error:
                 shared.factor = shared.owner = None  # a fresh analysis for the next matrix
                 raise NotPositiveDefinite(
@@ -242,6 +253,7 @@ class CholmodFactor:
 
     def solve(self, rhs: np.ndarray) -> np.ndarray:
         """A⁻¹ rhs for rhs (n,) or (n, m)."""
+        start = time.perf_counter()
         b = self._cv.matrix(np.asfortranarray(rhs.reshape(len(rhs), -1), dtype=np.float64))
         shared = self._shared
         with shared.lock:
@@ -250,8 +262,11 @@ class CholmodFactor:
                     shared.factor = _analyse(self._cv, self._a, shared.ordering)
                 self._cv.cholmod.numeric(self._a, shared.factor)
                 shared.owner = self
+                start = self._timings.spent("numeric", start)
             self._cv.cholmod.solve(shared.factor, b)
-        return np.asarray(b).reshape(rhs.shape)
+        out = np.asarray(b).reshape(rhs.shape)
+        self._timings.spent("solve", start)
+        return out
 
 
 def _analyse(cv: _CvxoptModules, a: object, ordering: object) -> object:
@@ -313,6 +328,14 @@ class Orderings:
         self.capacity = capacity
         self._entries: OrderedDict[tuple, SharedAnalysis] = OrderedDict()
         self._lock = threading.Lock()
+        #: Seconds spent per phase by the systems of these patterns (see :data:`PHASES`).
+        self.timings: dict[str, float] = dict.fromkeys(PHASES, 0.0)
+
+    def spent(self, phase: str, since: float) -> float:
+        """Add the seconds from ``since`` to ``phase``; returns the present time."""
+        now = time.perf_counter()
+        self.timings[phase] += now - since
+        return now
 
     def get(self, key: tuple, compute: Callable[[], object]) -> SharedAnalysis:
         """The analysis kept for the pattern ``key`` (see :meth:`LowerTriangle.pattern_key`),
@@ -394,6 +417,7 @@ def build_solver(
 ) -> DiffusionSolver:
     """Factor the problem's reduced matrix (see module docstring); ``backend`` and ``orderings``
     as in :func:`factor`."""
+    start = time.perf_counter()
     domain = np.asarray(problem.domain, dtype=bool)
     dirichlet = np.asarray(problem.dirichlet, dtype=bool)
     n = len(domain)
@@ -409,7 +433,11 @@ def build_solver(
     low, coupling = _reduced_system(
         indptr, indices, w.data, operator.mass, domain, unknown, known, problem.time
     )
+    orderings = orderings if orderings is not None else Orderings(capacity=0)
+    start = orderings.spent("assembly", start)
     lu = factor(low, backend, orderings) if len(unknown) else None
+    if lu is not None and lu.backend == "superlu":
+        orderings.spent("numeric", start)
     return DiffusionSolver(
         problem=problem,
         unknown=unknown,
@@ -545,6 +573,12 @@ class SolverCache:
         self.orderings = Orderings()
         self.hits = 0
         self.misses = 0
+
+    @property
+    def timings(self) -> dict[str, float]:
+        """Seconds spent per phase (:data:`PHASES`) by the systems built through this cache (the
+        solves of SuperLU factors are not counted)."""
+        return self.orderings.timings
 
     def get(self, operator: LaplaceBeltrami, problem: DiffusionProblem) -> DiffusionSolver:
         key = (id(operator), *problem.key())

@@ -12,6 +12,7 @@ import pytest
 from teleop_vf import anchor
 from teleop_vf.bench import BenchReport, bench_regions, run_bench, sphere_errors, sphere_points
 from teleop_vf.data import bunny_cloud
+from teleop_vf.diffusion import PHASES
 from teleop_vf.surface import build_surface
 
 COLUMNS = (
@@ -39,6 +40,10 @@ def test_report_has_positive_times_and_finite_errors(report: BenchReport) -> Non
     assert all(t >= 0 for t in row.reference_stages.values())
     assert all(t >= 0 for t in row.surface_stages.values())
     assert np.isclose(sum(row.ours_stages.values()), row.ours_s)
+    # The fields' time by solver phase, and what is not solving: together the three fields.
+    assert set(row.field_stages) == {*PHASES, "rest"}
+    assert all(row.field_stages[phase] >= 0 for phase in PHASES)
+    assert "fields: numeric" in report.to_markdown()
     errors = [row.sphere_max_ours, row.sphere_max_ref, row.sphere_rms_ours, row.sphere_rms_ref]
     assert np.all(np.isfinite(errors)) and min(errors) > 0
     assert min(row.region_sizes) > 0
