@@ -178,6 +178,7 @@ class LowerTriangle:
     values: np.ndarray
     rows: np.ndarray
     cols: np.ndarray
+    key: tuple | None = None  # the pattern's key when known without reading the indices
 
     @classmethod
     def of(cls, matrix: sp.spmatrix) -> LowerTriangle:
@@ -190,7 +191,9 @@ class LowerTriangle:
         return cls(n, m.data[lower], rows[lower], cols[lower])
 
     def pattern_key(self) -> tuple[int, int, str]:
-        """Order, entry count and a digest of the row and column indices."""
+        """Order, entry count and a digest of the row and column indices (or ``key``)."""
+        if self.key is not None:
+            return self.key
         digest = hashlib.blake2b(digest_size=16)
         digest.update(self.rows.astype(np.int32).tobytes())
         digest.update(self.cols.astype(np.int32).tobytes())
@@ -421,8 +424,8 @@ def build_solver(
     domain = np.asarray(problem.domain, dtype=bool)
     dirichlet = np.asarray(problem.dirichlet, dtype=bool)
     n = len(domain)
-    w = sp.csr_matrix(operator.weights)
-    indptr, indices = w.indptr.astype(np.int64), w.indices.astype(np.int64)
+    w = operator.weights if sp.isspmatrix_csr(operator.weights) else sp.csr_matrix(operator.weights)
+    indptr, indices = w.indptr, w.indices
     unconstrained = np.zeros(n, dtype=bool)
     if problem.time is None:
         # Steady: points in components without a Dirichlet point are not determined.
@@ -430,9 +433,7 @@ def build_solver(
     free = domain & ~dirichlet & ~unconstrained
     unknown = np.flatnonzero(free)
     known = np.flatnonzero(dirichlet)
-    low, coupling = _reduced_system(
-        indptr, indices, w.data, operator.mass, domain, unknown, known, problem.time
-    )
+    low, coupling = _reduced_system(w, operator.mass, domain, unknown, known, problem.time)
     orderings = orderings if orderings is not None else Orderings(capacity=0)
     start = orderings.spent("assembly", start)
     lu = factor(low, backend, orderings) if len(unknown) else None
@@ -450,9 +451,7 @@ def build_solver(
 
 
 def _reduced_system(
-    indptr: np.ndarray,
-    indices: np.ndarray,
-    weights: np.ndarray,
+    weights_matrix: sp.csr_matrix,
     mass: np.ndarray,
     domain: np.ndarray,
     unknown: np.ndarray,
@@ -469,9 +468,9 @@ def _reduced_system(
     where_d[known] = np.arange(len(known))
     heat = time is not None
     vals, rows, cols, c_ptr, c_idx, c_val = _assemble(
-        indptr,
-        indices,
-        weights,
+        weights_matrix.indptr,
+        weights_matrix.indices,
+        weights_matrix.data,
         mass,
         domain,
         unknown,
@@ -480,9 +479,31 @@ def _reduced_system(
         float(time) if heat else 1.0,
         heat,
     )
-    low = LowerTriangle(len(unknown), vals, rows, cols)
+    # The pattern is that of the weights' non-zero entries among the unknowns: a digest of the
+    # weights' pattern (once per operator) and of the unknown set identifies it.
+    digest = hashlib.blake2b(np.packbits(where_u >= 0).tobytes(), digest_size=16)
+    key = (len(unknown), len(rows), _weights_digest(weights_matrix), digest.hexdigest())
+    low = LowerTriangle(len(unknown), vals, rows, cols, key)
     coupling = sp.csr_matrix((c_val, c_idx, c_ptr), shape=(len(unknown), len(known)))
     return low, coupling
+
+
+_WEIGHT_DIGESTS: OrderedDict[int, tuple[weakref.ref, str]] = OrderedDict()
+
+
+def _weights_digest(weights: sp.csr_matrix) -> str:
+    """A digest of the pattern of the non-zero weights, remembered per weights matrix (an
+    operator's weights do not change, as :class:`SolverCache` assumes too)."""
+    seen = _WEIGHT_DIGESTS.get(id(weights))
+    if seen is not None and seen[0]() is weights:
+        return seen[1]
+    digest = hashlib.blake2b(digest_size=16)
+    for part in (weights.indptr, weights.indices, np.packbits(weights.data == 0)):
+        digest.update(np.ascontiguousarray(part).tobytes())
+    _WEIGHT_DIGESTS[id(weights)] = (weakref.ref(weights), digest.hexdigest())
+    while len(_WEIGHT_DIGESTS) > 8:
+        _WEIGHT_DIGESTS.popitem(last=False)
+    return digest.hexdigest()
 
 
 @numba.njit(cache=True)
