@@ -4,13 +4,14 @@
 # sweeps along the back (world −y) across Ω1, Ω0 and Ω2 while the fixture sets the force.
 # World coordinates (z up, metres); field specs in the raw scan's (see diagrams/scenario.py).
 simulation_duration: 6.0
-# A 2 ms plant and a 500 Hz controller and fixture: the same force tracking as 1 ms / 1 kHz
-# (diagrams/station.py) with room for real time (about 1.5x instead of 1.0x on 2 cores).
+# A 1 ms SAP plant and the controller at 1 kHz; the fixture filter samples its field every
+# 4 ms (the operator's commands arrive at 200 Hz at most). `teleop-vf bench-sim` times it.
 plant_config:
-  time_step: 0.002
+  time_step: 0.001
   discrete_contact_approximation: sap
   contact_model: hydroelastic_with_fallback
-control_period: 0.002
+control_period: 0.001
+fixture_period: 0.004
 iiwa_positions: [0.0, 0.1, 0.0, -1.2, 0.0, 1.6, 0.0]
 tool_start: [0.63, 0.062, 0.19]
 bunny: {x: 0.6, y: 0.0, yaw_deg: 90.0, scale: 1.8}

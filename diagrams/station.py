@@ -25,11 +25,12 @@ tool's gravity itself (gravity is off for them, :func:`compensate_gravity`, as t
 joint controllers compensate it); the controller's feed-forward torque (zero) goes to its
 actuation input.
 
-Speed (pydrake 1.51.1, 2 shared cores, the scripted sweep of ``configs/station_test.yaml``):
-about 1.7× real time without the camera and 1.3× with it capturing at 1 Hz
-(``camera_sees_robot: false`` removes the arm's per-step render-engine pose updates: 1.45×);
-a 2 ms plant with a 500 Hz controller (``plant_config: {time_step: 0.002}``,
-``control_period: 0.002``) gives about 3.5× with the same force tracking.
+Speed (pydrake 1.51.1, 2 shared cores): the bunny scenarios' whole loop (a 1 ms SAP plant, the
+controller at 1 kHz, the fixture every 4 ms, the camera at 1 Hz, Meshcat) runs at about 1.3–2×
+real time depending on the machine's other load (``teleop-vf bench-sim``, README); the plant's
+own step (SAP and the hydroelastic contact while sliding) takes 200–330 µs of each 1 ms.
+``camera_sees_robot: false`` spares the render engine the arm's per-step pose updates (about
+100 µs a step).
 """
 
 from __future__ import annotations
