@@ -345,7 +345,12 @@ class ContactForceSensor(LeafSystem):
         self._results = self.DeclareAbstractInputPort(
             "contact_results", AbstractValue.Make(ContactResults())
         )
-        self.DeclareVectorOutputPort("contact_force", 3, self.CalcContactForce)
+        self.DeclareVectorOutputPort(
+            "contact_force",
+            3,
+            self.CalcContactForce,
+            prerequisites_of_calc={self._results.ticket()},
+        )
 
     def CalcContactForce(self, context, output: BasicVector) -> None:
         results = self._results.Eval(context)
