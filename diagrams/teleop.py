@@ -8,8 +8,9 @@ scenario's script (:class:`ScriptedOperator`) or a zenoh link (:class:`ZenohComm
 
 A :class:`TeleopScenario` is a station :class:`Scenario` with the fixture's fields by role
 (``fixture_fields: {force: {spec: ..., frame: scan}, speed: ..., guidance: ...}``), the fixture's
-constants (``fixture``) and the script's assistance timeline (``assist``); see
-``configs/bunny_force.yaml``.
+constants (``fixture``) and period (``fixture_period``, by default the controller's) and the
+script's assistance timeline (``assist``); see ``configs/bunny_force.yaml``. The camera's cloud
+carries colours only when a field selects regions by colour (else no colour image is rendered).
 """
 
 import dataclasses as dc
