@@ -154,6 +154,12 @@ class LoopbackStation:
                 meshcat.StopRecording()
                 meshcat.PublishRecording()
                 html = meshcat.StaticHtml()
+        except BaseException:
+            if self.operator.busy:  # end the job, so the operator can take the next one
+                self.operator.stop()
+                with contextlib.suppress(RuntimeError):
+                    self.operator.finish(timeout=10.0)
+            raise
         finally:
             handles.close()
         log = read_run_log(handles, context)

@@ -212,6 +212,11 @@ class RemoteOperator:
         return self._done is not None
 
     @property
+    def busy(self) -> bool:
+        """Whether a job was started and its report not yet taken."""
+        return self._busy
+
+    @property
     def alive(self) -> bool:
         return self._process.is_alive()
 
