@@ -6,7 +6,7 @@ that opens its own zenoh session, declares its liveliness token and plays *jobs*
 parent, one at a time:
 
 - :class:`ScriptJob` plays an operator script (:func:`teleop_vf.operator_tools.play_script`)
-  once the station reports contact;
+  once the station has been in contact for a moment of its own clock;
 - :class:`PushJob` is a closed-loop operator: at ``rate_hz`` it reads the station's newest
   ``state``; it holds still (deadman held, zero velocity, no assistance) until the station
   reports contact, then commands ``speed`` toward a point (``toward``; e.g. an obstacle it is
@@ -35,13 +35,15 @@ __all__ = ["JobReport", "PushJob", "RemoteOperator", "ScriptJob"]
 
 @dataclass(frozen=True)
 class ScriptJob:
-    """Play ``script`` in real time, once the station reports contact (holding still, deadman
-    held, for at most ``settle`` s until then), as an operator watching the station would: a
-    script is a sweep over the surface, and a station slower than real time is still
-    approaching when the wall clock says the sweep begins."""
+    """Play ``script`` in real time once the station has reported contact for ``steady``
+    seconds of its own clock (holding still, deadman held, for at most ``settle`` wall seconds
+    until then), as an operator watching the station would: a script is a sweep over the
+    surface, and a station slower than real time is still approaching, or still settling from
+    the touch, when the wall clock says the sweep begins."""
 
     script: Script
-    settle: float = 5.0
+    settle: float = 30.0
+    steady: float = 0.5
 
 
 @dataclass(frozen=True)
@@ -69,15 +71,22 @@ class JobReport:
     error: str | None = None
 
 
-def _settle(link: OperatorLink, settle: float, rate_hz: float, stop) -> int:
-    """Hold still with the deadman held until the station reports contact (or ``settle`` s)."""
+def _settle(link: OperatorLink, settle: float, rate_hz: float, stop, steady: float) -> int:
+    """Hold still with the deadman held until the station has reported contact for ``steady``
+    seconds of its own clock (the state's ``t``: a station slower than real time settles in
+    more wall time), or ``settle`` wall seconds have passed."""
     period = 1.0 / rate_hz
     start = time.monotonic()
     sent = 0
+    since = None
     while not stop.is_set() and time.monotonic() - start < settle:
         state = link.latest_state()
         if state is not None and state.get("contact"):
-            break
+            since = state["t"] if since is None else since
+            if state["t"] - since >= steady:
+                break
+        else:
+            since = None
         link.send((0.0, 0.0, 0.0), enable=True)
         sent += 1
         stop.wait(max(0.0, start + sent * period - time.monotonic()))
@@ -125,7 +134,7 @@ def _serve(options: SessionOptions, station: str, operator: str, jobs, reports, 
                     if not link.wait_for_station(10.0):
                         raise TimeoutError(f"station {station!r} did not appear within 10 s")
                     if isinstance(job, ScriptJob):
-                        sent = _settle(link, job.settle, job.script.rate_hz, stop)
+                        sent = _settle(link, job.settle, job.script.rate_hz, stop, job.steady)
                         sent += play_script(link, job.script).sent
                     else:
                         sent = _push(link, job, stop) + 1

@@ -198,3 +198,48 @@ def test_recorded_guidance_run_over_zenoh_reaches_the_target() -> None:
     assert outcome.contact_fraction >= 0.99
     assert run.metrics["sim_time_s"] < 12.0  # stopped at the target, not at the time limit
     assert run.html is not None and "<html" in run.html[:2000].lower()
+
+
+def test_a_script_waits_for_steady_contact_on_the_station_clock() -> None:
+    """The sweep starts only after the station has been in contact for ``steady`` seconds of
+    its own clock: a slow station (here 0.1× real time) settles in more wall time."""
+    pytest.importorskip("zenoh")
+    from teleop_vf.operator_tools import Script, ScriptStep
+    from teleop_vf.remote_operator import ScriptJob
+
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    keys = Keys("settletest")
+    state = {
+        "seq_applied": -1,
+        "tool_position": [0.0, 0.0, 0.0],
+        "tool_velocity": [0.0, 0.0, 0.0],
+        "normal_force": 5.0,
+        "force_setpoint": 5.0,
+        "speed_setpoint": 0.0,
+        "region": "free",
+        "guidance": [0.0, 0.0, 0.0],
+        "hold": False,
+        "hold_reason": None,
+    }
+    sweep = Script((ScriptStep(5.0, (0.02, 0.0, 0.0)),), 50.0)
+    with open_session(SessionOptions(listen=(endpoint,))) as session:
+        link = StationLink(session, keys)
+        with RemoteOperator(SessionOptions(connect=(endpoint,), lease_ms=1000), "settletest") as op:
+            op.start(ScriptJob(sweep, steady=0.5))
+            wall0 = time.monotonic()
+            first_move = None  # station time of the first sweeping command
+            while first_move is None and time.monotonic() - wall0 < 20.0:
+                wall = time.monotonic() - wall0
+                t = 0.1 * wall  # the station's clock, at 0.1× real time
+                contact = wall > 1.0  # touches after 1 s of wall time (0.1 s of its own)
+                link.publish_state({**state, "t": t, "contact": contact})
+                command, _ = link.poll(time.monotonic())
+                if command is not None and any(command.linear):
+                    first_move = t
+                time.sleep(0.02)
+            op.stop()
+            op.finish()
+        link.close()
+    assert first_move is not None
+    # Contact from t = 0.1 s; steady for 0.5 s of station time: not before t = 0.6 s (6 s wall).
+    assert first_move >= 0.6 - 0.01
