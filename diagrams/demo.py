@@ -26,7 +26,7 @@ import numpy as np
 
 from teleop_vf.demo import config_path, field_experiments, machine
 from teleop_vf.figures import paths_figure
-from teleop_vf.metrics import write_plots
+from teleop_vf.metrics import json_ready, write_plots
 from teleop_vf.remote_operator import ScriptJob, push_toward
 from teleop_vf.report import demo_report, summary_table, targets
 
@@ -38,7 +38,7 @@ from .experiments import (
     reached_target,
     sweep_script,
 )
-from .teleop import load_teleop_scenario
+from .teleop import TeleopScenario, load_teleop_scenario
 
 __all__ = ["DemoSizes", "run_demo"]
 
@@ -61,22 +61,9 @@ class DemoSizes:
         return cls(starts=3, crossing=2, guidance_timeout=16.0, sweep=4.5)
 
 
-def _json_safe(value):
-    if isinstance(value, dict):
-        return {k: _json_safe(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_json_safe(v) for v in value]
-    if isinstance(value, (np.floating, float)):
-        v = float(value)
-        return v if math.isfinite(v) else None
-    if isinstance(value, np.integer):
-        return int(value)
-    if isinstance(value, np.bool_):
-        return bool(value)
-    return value
-
-
-def _sweep(station: LoopbackStation, name: str, duration: float | None, log) -> SessionRun:
+def _sweep(
+    station: LoopbackStation, name: str, duration: float | None, log
+) -> tuple[SessionRun, TeleopScenario]:
     scenario = load_teleop_scenario(config_path(name))
     if duration is not None:
         scenario.simulation_duration = duration
@@ -91,70 +78,70 @@ def _sweep(station: LoopbackStation, name: str, duration: float | None, log) -> 
     )
     if run.report.error:
         raise RuntimeError(f"the operator failed: {run.report.error}")
-    return run
+    return run, scenario
 
 
 def _guidance(
-    station: LoopbackStation, sizes: DemoSizes, meshcat, log
+    station: LoopbackStation, scenario: TeleopScenario, sizes: DemoSizes, meshcat, log
 ) -> tuple[dict, list[SessionRun], list[dict]]:
-    scenario = load_teleop_scenario(config_path("bunny_guidance.yaml"))
     spec = scenario.fixture_specs()["guidance"]
     goals = [r.name for r in spec.regions if r.role == "target"]
     until = reached_target(goals)
     push = 0.5 * scenario.fixture.default_speed
     runs, rows = [], []
-    start = np.asarray(scenario.tool_start, float)
-    starts: list[tuple[np.ndarray, bool]] = [(start, True)]  # the scenario's own: behind it
-    k = 0
-    while k < len(starts):
-        tool_start, crossing = starts[k]
+
+    def run_from(tool_start: np.ndarray, crossing: bool, alpha: float, toward) -> None:
+        s = dc.replace(scenario, tool_start=[float(v) for v in tool_start])
+        job = push_toward(
+            toward, 0.0 if alpha == 1.0 else push, alpha, duration=sizes.guidance_timeout + 10.0
+        )
+        record = meshcat is not None and not runs
+        run = station.run(
+            s, job, sizes.guidance_timeout, until=until, meshcat=meshcat, record=record
+        )
+        if run.report.error:
+            raise RuntimeError(f"the operator failed: {run.report.error}")
+        if run.field is None:
+            raise RuntimeError("a guidance run computed no field")
+        o = guidance_outcome(run, goals)
+        runs.append(run)
+        rows.append(
+            {
+                "start": [float(v) for v in tool_start],
+                "alpha": alpha,
+                "crossing": bool(crossing),
+                "reached": o.reached,
+                "obstacle_entries": o.obstacle_entries,
+                "contact_fraction": o.contact_fraction,
+                "time_to_target_s": o.time_to_target_s,
+                "force_rms_error_n": run.metrics["force_rms_error_n"],
+                "force_max_n": run.metrics["force_max_n"],
+                "sim_time_s": run.metrics["sim_time_s"],
+                "wall_time_s": run.wall,
+                "path": o.path,
+            }
+        )
+        log(
+            f"[robot] guidance {len(rows)}/{2 * sizes.starts}: α = {alpha:.1f}, "
+            f"{'behind the obstacle' if crossing else 'elsewhere'}, "
+            f"{'reached' if o.reached else 'NOT reached'} in {o.time_to_target_s:.2f} s, "
+            f"obstacle steps {o.obstacle_entries}, contact {o.contact_fraction:.3f}"
+        )
+
+    # The scenario's own start (behind the obstacle) first: its field gives the other starts
+    # and the obstacle the operator pushes toward.
+    first = np.asarray(scenario.tool_start, float)
+    run_from(first, True, 1.0, (0.0, 0.0, 0.0))
+    field = runs[0].field
+    obstacle = tuple(field.obstacle_points.mean(axis=0))
+    run_from(first, True, 0.5, obstacle)
+    more, flags = choose_guidance_starts(
+        scenario, field, goals, sizes.starts - 1, sizes.crossing - 1, LIFT
+    )
+    starts = [(first, True), *((p, bool(f)) for p, f in zip(more, flags))]
+    for tool_start, crossing in starts[1:]:
         for alpha in (1.0, 0.5):
-            s = dc.replace(scenario, tool_start=[float(v) for v in tool_start])
-            speed = 0.0 if alpha == 1.0 else push
-            toward = (0.0, 0.0, 0.0)
-            if runs and runs[0].field is not None:
-                toward = tuple(runs[0].field.obstacle_points.mean(axis=0))
-            elif alpha < 1.0:
-                raise RuntimeError("the first guidance run computed no field")
-            job = push_toward(toward, speed, alpha, duration=sizes.guidance_timeout + 10.0)
-            record = meshcat is not None and not runs
-            run = station.run(
-                s, job, sizes.guidance_timeout, until=until, meshcat=meshcat, record=record
-            )
-            if run.report.error:
-                raise RuntimeError(f"the operator failed: {run.report.error}")
-            o = guidance_outcome(run, goals)
-            runs.append(run)
-            rows.append(
-                {
-                    "start": [float(v) for v in tool_start],
-                    "alpha": alpha,
-                    "crossing": bool(crossing),
-                    "reached": o.reached,
-                    "obstacle_entries": o.obstacle_entries,
-                    "contact_fraction": o.contact_fraction,
-                    "time_to_target_s": o.time_to_target_s,
-                    "force_rms_error_n": run.metrics["force_rms_error_n"],
-                    "force_max_n": run.metrics["force_max_n"],
-                    "sim_time_s": run.metrics["sim_time_s"],
-                    "wall_time_s": run.wall,
-                    "path": o.path,
-                }
-            )
-            log(
-                f"[robot] guidance {len(rows)}/{2 * sizes.starts}: α = {alpha:.1f}, "
-                f"{'behind the obstacle' if crossing else 'elsewhere'}, "
-                f"{'reached' if o.reached else 'NOT reached'} in {o.time_to_target_s:.2f} s, "
-                f"obstacle steps {o.obstacle_entries}, contact {o.contact_fraction:.3f}"
-            )
-        if k == 0:
-            if runs[0].field is None:
-                raise RuntimeError("the first guidance run computed no field")
-            more, flags = choose_guidance_starts(
-                scenario, runs[0].field, goals, sizes.starts - 1, sizes.crossing - 1, LIFT
-            )
-            starts += [(p, bool(f)) for p, f in zip(more, flags)]
-        k += 1
+            run_from(tool_start, crossing, alpha, obstacle)
     times = [r["time_to_target_s"] for r in rows if r["reached"]]
     contact = [r["contact_fraction"] for r in rows]
     summary = {
@@ -196,11 +183,12 @@ def run_demo(
     log(f"[field] done in {time.perf_counter() - t0:.1f} s")
     with LoopbackStation() as station:
         log(f"[robot] station on {station.endpoint}, operator process connected")
-        force = _sweep(station, "bunny_force.yaml", sizes.sweep, log)
-        speed = _sweep(station, "bunny_speed.yaml", sizes.sweep, log)
-        guide, guide_runs, rows = _guidance(station, sizes, meshcat, log)
+        force, force_scenario = _sweep(station, "bunny_force.yaml", sizes.sweep, log)
+        speed, _ = _sweep(station, "bunny_speed.yaml", sizes.sweep, log)
+        guidance_scenario = load_teleop_scenario(config_path("bunny_guidance.yaml"))
+        guide, guide_runs, rows = _guidance(station, guidance_scenario, sizes, meshcat, log)
         endpoint = station.endpoint
-    force_spec = load_teleop_scenario(config_path("bunny_force.yaml")).fixture_specs()["force"]
+    force_spec = force_scenario.fixture_specs()["force"]
     fm, sm = force.metrics, speed.metrics
     metrics["exp1"].update(
         {
@@ -240,7 +228,7 @@ def run_demo(
     panels = [
         (f"(a) α = {a:.1f}", [r["path"] for r in rows if r["alpha"] == a]) for a in (1.0, 0.5)
     ]
-    camera = load_teleop_scenario(config_path("bunny_guidance.yaml")).camera
+    camera = guidance_scenario.camera
     viewpoint = np.asarray(camera.X_PB.GetDeterministicValue().translation())
     paths_figure(
         out / "robot_paths.png",
@@ -257,7 +245,7 @@ def run_demo(
     metrics["seconds"] = time.perf_counter() - t0
     metrics["machine"] = machine()
     metrics["targets_met"] = all(t.met for t in targets(metrics))
-    (out / "metrics.json").write_text(json.dumps(_json_safe(metrics), indent=2) + "\n")
+    (out / "metrics.json").write_text(json.dumps(json_ready(metrics), indent=2) + "\n")
     (out / "report.md").write_text(demo_report(metrics, figures))
     log("")
     log(summary_table(metrics))

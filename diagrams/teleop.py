@@ -31,7 +31,7 @@ from pydrake.systems.primitives import Multiplexer, VectorLogSink
 
 from teleop_vf.control import CommandSchedule
 from teleop_vf.fixture import FixtureConfig
-from teleop_vf.metrics import RunLog, teleop_metrics, write_plots
+from teleop_vf.metrics import RunLog, json_ready, teleop_metrics, write_plots
 from teleop_vf.regions import ColorSelector
 from teleop_vf.systems.fields import FIXTURE_ROLES, FieldComputation
 from teleop_vf.systems.fixture import (
@@ -433,16 +433,9 @@ def run(
     if report_dir is not None:
         folder = Path(report_dir)
         folder.mkdir(parents=True, exist_ok=True)
-        (folder / "metrics.json").write_text(json.dumps(_json_safe(metrics), indent=2) + "\n")
+        (folder / "metrics.json").write_text(json.dumps(json_ready(metrics), indent=2) + "\n")
         np.savez_compressed(folder / "log.npz", **dc.asdict(run_log))
         write_plots(run_log, folder)
         if meshcat is not None:
             (folder / "meshcat.html").write_text(meshcat.StaticHtml())
     return metrics
-
-
-def _json_safe(metrics: dict) -> dict:
-    return {
-        k: (None if isinstance(v, float) and not math.isfinite(v) else v)
-        for k, v in metrics.items()
-    }

@@ -13,7 +13,7 @@ from pathlib import Path
 
 import numpy as np
 
-from .agents import integrate_flow
+from .agents import AgentRun, farthest_point_sample, integrate_flow
 from .baseline import euclidean_behaviour, euclidean_flow, off_surface_share, surface_slope
 from .data import load_bunny_mesh, synthetic_partial_view
 from .figures import baseline_figure, figure_one
@@ -35,34 +35,35 @@ def config_path(name: str) -> Path:
 
 
 def _starts(result: FieldResult, count: int, seed: int) -> np.ndarray:
-    """Free points spread over the visible surface (farthest-point sampling, seeded)."""
+    """Free points spread over the visible surface: a seeded random one, then farthest-point
+    sampling from it."""
     free = np.flatnonzero(result.segmentation.region == 0)
-    rng = np.random.default_rng(seed)
     pts = result.surface.points
-    chosen = [int(rng.choice(free))]
-    d = np.linalg.norm(pts[free] - pts[chosen[0]], axis=1)
-    for _ in range(count - 1):
-        i = int(free[np.argmax(d)])
-        chosen.append(i)
-        d = np.minimum(d, np.linalg.norm(pts[free] - pts[i], axis=1))
-    return pts[chosen]
+    first = int(np.random.default_rng(seed).choice(free))
+    rest = free[farthest_point_sample(pts[free], count - 1, initial=pts[[first]])]
+    return pts[np.concatenate([[first], rest])]
 
 
-def _guidance_run(result: FieldResult, count: int, seed: int) -> dict:
-    q = FieldQuery.from_result(result)
-    roles = result.spec.roles
-    targets = [i + 1 for i, r in enumerate(roles) if r == "target"]
-    obstacles = [i + 1 for i, r in enumerate(roles) if r == "obstacle"]
+def _role_ids(result: FieldResult, role: str) -> np.ndarray:
+    return np.array([i + 1 for i, r in enumerate(result.spec.roles) if r == role])
+
+
+def _agents(result: FieldResult, query: FieldQuery, count: int, seed: int) -> AgentRun:
+    """``count`` agents from :func:`_starts` along ``query``'s flow, half a spacing a step."""
     h = result.surface.spacing
     extent = float(np.ptp(result.surface.points, axis=0).max())
-    run = integrate_flow(
-        q,
+    return integrate_flow(
+        query,
         _starts(result, count, seed),
-        targets=np.array(targets),
-        obstacles=np.array(obstacles),
+        targets=_role_ids(result, "target"),
+        obstacles=_role_ids(result, "obstacle"),
         step=0.5 * h,
         max_steps=int(6 * extent / (0.5 * h)),
     )
+
+
+def _guidance_run(result: FieldResult, count: int, seed: int) -> dict:
+    run = _agents(result, FieldQuery.from_result(result), count, seed)
     return {
         "run": run,
         "success_rate": run.success_rate,
@@ -181,22 +182,11 @@ def _euclidean_run(result: FieldResult, count: int, seed: int) -> dict:
     """Agents from the same starts on the straight-line guidance of the Euclidean baseline."""
     s = result.surface
     region = result.segmentation.region
-    roles = result.spec.roles
-    targets = np.array([i + 1 for i, r in enumerate(roles) if r == "target"])
-    obstacles = np.array([i + 1 for i, r in enumerate(roles) if r == "obstacle"])
-    flow = euclidean_flow(s.points, region, targets)
+    flow = euclidean_flow(s.points, region, _role_ids(result, "target"))
     q = FieldQuery(
         s.points, s.normals, region, np.zeros(len(region)), np.zeros_like(flow), s.spacing, flow
     )
-    extent = float(np.ptp(s.points, axis=0).max())
-    run = integrate_flow(
-        q,
-        _starts(result, count, seed),
-        targets=targets,
-        obstacles=obstacles,
-        step=0.5 * s.spacing,
-        max_steps=int(6 * extent / (0.5 * s.spacing)),
-    )
+    run = _agents(result, q, count, seed)
     return {
         "run": run,
         "success_rate": run.success_rate,

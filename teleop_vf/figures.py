@@ -57,10 +57,7 @@ def figure_one(
 ) -> Path:
     """The paper's Figure 1: (a) regions and boundaries, (b) a behaviour field, (c) the flow
     with agent paths (steps, m, 3)."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+    plt = _setup()
 
     basis = _view_basis(points, viewpoint)
     xy, depth = _project(points, basis)
@@ -68,8 +65,7 @@ def figure_one(
     fig, axes = plt.subplots(1, 3, figsize=(15, 5.2), constrained_layout=True)
 
     ax = axes[0]
-    colors = np.array(REGION_COLORS)[np.minimum(region, len(REGION_COLORS) - 1)]
-    ax.scatter(xy[order, 0], xy[order, 1], c=colors[order], s=3, linewidths=0)
+    _regions(ax, xy, order, region, alpha=1.0)
     b = order[boundary[order]]
     ax.scatter(xy[b, 0], xy[b, 1], c="#1a237e", s=4, linewidths=0)
     for r, name in enumerate(["Ω0 free", *names]):
@@ -84,9 +80,7 @@ def figure_one(
     _axes(ax, f"(b) diffused {value_label}")
 
     ax = axes[2]
-    fr = region if flow_region is None else flow_region
-    colors = np.array(REGION_COLORS)[np.minimum(fr, len(REGION_COLORS) - 1)]
-    ax.scatter(xy[order, 0], xy[order, 1], c=colors[order], s=3, linewidths=0, alpha=0.6)
+    _regions(ax, xy, order, region if flow_region is None else flow_region)
     facing = (points @ basis[2]) >= np.median(depth) - 10
     pick = np.flatnonzero(facing)[:: max(1, len(points) // 700)]
     fxy = flow[pick] @ basis[:2].T
@@ -103,10 +97,7 @@ def figure_one(
         color="#37474f",
     )
     if paths is not None and len(paths):
-        for a in range(paths.shape[1]):
-            pxy, _ = _project(paths[:, a], basis)
-            ax.plot(pxy[:, 0], pxy[:, 1], color="black", lw=1.0)
-            ax.plot(pxy[0, 0], pxy[0, 1], "o", color="black", ms=3)
+        _paths(ax, list(np.swapaxes(paths, 0, 1)), basis, "black")
     _axes(ax, "(c) guidance flow and agent paths")
     p = Path(path)
     fig.savefig(p, dpi=110)

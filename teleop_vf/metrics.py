@@ -6,12 +6,13 @@ the arrays of :class:`RunLog` and :func:`write_plots` draws them.
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
-__all__ = ["METRIC_KEYS", "RunLog", "teleop_metrics", "write_plots"]
+__all__ = ["METRIC_KEYS", "RunLog", "json_ready", "teleop_metrics", "write_plots"]
 
 #: The keys every :func:`teleop_metrics` result has.
 METRIC_KEYS = (
@@ -59,6 +60,23 @@ class RunLog:
         norm = np.linalg.norm(n, axis=1, keepdims=True)
         n = np.divide(n, norm, out=np.zeros_like(n), where=norm > 0)
         return np.linalg.norm(v - np.einsum("kc,kc->k", v, n)[:, None] * n, axis=1)
+
+
+def json_ready(value):
+    """``value`` (nested dicts, lists, numbers) with numpy scalars as Python numbers and
+    non-finite floats as None, which strict JSON has no literal for."""
+    if isinstance(value, dict):
+        return {k: json_ready(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [json_ready(v) for v in value]
+    if isinstance(value, np.bool_):
+        return bool(value)
+    if isinstance(value, np.integer):
+        return int(value)
+    if isinstance(value, (float, np.floating)):
+        v = float(value)
+        return v if math.isfinite(v) else None
+    return value
 
 
 def _rms(x: np.ndarray) -> float:

@@ -72,9 +72,9 @@ class JobReport:
 
 
 def _settle(link: OperatorLink, settle: float, rate_hz: float, stop, steady: float) -> int:
-    """Hold still with the deadman held until the station has reported contact for ``steady``
-    seconds of its own clock (the state's ``t``: a station slower than real time settles in
-    more wall time), or ``settle`` wall seconds have passed."""
+    """Hold still (deadman held, zero velocity, no assistance) until the station has reported
+    contact for ``steady`` seconds of its own clock (the state's ``t``: a station slower than
+    real time settles in more wall time), or ``settle`` wall seconds have passed."""
     period = 1.0 / rate_hz
     start = time.monotonic()
     sent = 0
@@ -87,38 +87,31 @@ def _settle(link: OperatorLink, settle: float, rate_hz: float, stop, steady: flo
                 break
         else:
             since = None
-        link.send((0.0, 0.0, 0.0), enable=True)
+        link.send((0.0, 0.0, 0.0), enable=True, assist=0.0)
         sent += 1
         stop.wait(max(0.0, start + sent * period - time.monotonic()))
     return sent
 
 
 def _push(link: OperatorLink, job: PushJob, stop) -> int:
-    period = 1.0 / job.rate_hz
     start = time.monotonic()
-    sent = 0
+    sent = _settle(link, min(job.settle, job.duration), job.rate_hz, stop, steady=0.0)
+    period = 1.0 / job.rate_hz
+    begin, pushed = time.monotonic(), 0
     goal = [float(v) for v in job.toward]
-    settled = False
     while not stop.is_set() and time.monotonic() - start < job.duration:
         linear = (0.0, 0.0, 0.0)
         state = link.latest_state()
-        if not settled:
-            settled = bool(state and state.get("contact")) or (
-                time.monotonic() - start >= job.settle
-            )
-        if not settled:
-            link.send(linear, enable=True, assist=0.0)
-        elif job.speed > 0 and state is not None:
+        if job.speed > 0 and state is not None:
             p = state["tool_position"]
             d = [goal[i] - float(p[i]) for i in range(3)]
             norm = math.sqrt(sum(x * x for x in d))
             if norm > 1e-9:
                 linear = tuple(job.speed * x / norm for x in d)
-        if settled:
-            link.send(linear, enable=True, assist=job.assist)
-        sent += 1
-        stop.wait(max(0.0, start + sent * period - time.monotonic()))
-    return sent
+        link.send(linear, enable=True, assist=job.assist)
+        pushed += 1
+        stop.wait(max(0.0, begin + pushed * period - time.monotonic()))
+    return sent + pushed
 
 
 def _serve(options: SessionOptions, station: str, operator: str, jobs, reports, stop) -> None:

@@ -118,6 +118,24 @@ def test_targets_pass_and_each_miss_is_named() -> None:
 # ---------------------------------------------------------------------------- zenoh
 
 
+def station_state(t: float, *, contact: bool) -> dict:
+    """A valid station ``state`` message at station time ``t``, the tool at the origin."""
+    return {
+        "t": t,
+        "seq_applied": -1,
+        "tool_position": [0.0, 0.0, 0.0],
+        "tool_velocity": [0.0, 0.0, 0.0],
+        "contact": contact,
+        "normal_force": 5.0,
+        "force_setpoint": 5.0,
+        "speed_setpoint": 0.0,
+        "region": "free",
+        "guidance": [0.0, 0.0, 0.0],
+        "hold": False,
+        "hold_reason": None,
+    }
+
+
 def test_remote_operator_pushes_toward_a_point_over_zenoh() -> None:
     pytest.importorskip("zenoh")
     endpoint = f"tcp/127.0.0.1:{free_port()}"
@@ -130,22 +148,7 @@ def test_remote_operator_pushes_toward_a_point_over_zenoh() -> None:
             t = 0.0
             while len(commands) < 10 and time.monotonic() < deadline:
                 t += 0.01
-                link.publish_state(
-                    {
-                        "t": t,
-                        "seq_applied": -1,
-                        "tool_position": [0.0, 0.0, 0.0],
-                        "tool_velocity": [0.0, 0.0, 0.0],
-                        "contact": True,
-                        "normal_force": 5.0,
-                        "force_setpoint": 5.0,
-                        "speed_setpoint": 0.0,
-                        "region": "free",
-                        "guidance": [0.0, 0.0, 0.0],
-                        "hold": False,
-                        "hold_reason": None,
-                    }
-                )
+                link.publish_state(station_state(t, contact=True))
                 command, _ = link.poll(time.monotonic())
                 if command is not None and command.seq not in {c.seq for c in commands}:
                     commands.append(command)
@@ -209,18 +212,6 @@ def test_a_script_waits_for_steady_contact_on_the_station_clock() -> None:
 
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     keys = Keys("settletest")
-    state = {
-        "seq_applied": -1,
-        "tool_position": [0.0, 0.0, 0.0],
-        "tool_velocity": [0.0, 0.0, 0.0],
-        "normal_force": 5.0,
-        "force_setpoint": 5.0,
-        "speed_setpoint": 0.0,
-        "region": "free",
-        "guidance": [0.0, 0.0, 0.0],
-        "hold": False,
-        "hold_reason": None,
-    }
     sweep = Script((ScriptStep(5.0, (0.02, 0.0, 0.0)),), 50.0)
     with open_session(SessionOptions(listen=(endpoint,))) as session:
         link = StationLink(session, keys)
@@ -232,7 +223,7 @@ def test_a_script_waits_for_steady_contact_on_the_station_clock() -> None:
                 wall = time.monotonic() - wall0
                 t = 0.1 * wall  # the station's clock, at 0.1× real time
                 contact = wall > 1.0  # touches after 1 s of wall time (0.1 s of its own)
-                link.publish_state({**state, "t": t, "contact": contact})
+                link.publish_state(station_state(t, contact=contact))
                 command, _ = link.poll(time.monotonic())
                 if command is not None and any(command.linear):
                     first_move = t
