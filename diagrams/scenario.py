@@ -34,7 +34,13 @@ from pydrake.systems.sensors import CameraConfig
 
 from teleop_vf.cloud import PointCloud
 from teleop_vf.control import AdmittanceGains, CommandSchedule
-from teleop_vf.regions import BoxSelector, ColorSelector, SphereSelector, chromaticity
+from teleop_vf.regions import (
+    BoxSelector,
+    ColorSelector,
+    CreaseSelector,
+    SphereSelector,
+    chromaticity,
+)
 from teleop_vf.spec import CleaningSpec, FieldSpec, load_spec
 from teleop_vf.systems.camera import CloudAcquisitionConfig
 
@@ -395,7 +401,8 @@ def scan_to_world(bunny: BunnyPlacement) -> ScanToWorld:
 def field_spec_in_world(spec: FieldSpec, transform: ScanToWorld) -> FieldSpec:
     """``spec`` with its geometry mapped through ``transform``: sphere centres and radii, boxes
     (the rotation must map axes to axes, as for yaws in multiples of 90°), the viewpoint and the
-    voxel size. Label, colour and index selectors are unchanged."""
+    voxel size, and a crease selector's lengths (its tip radius, tolerance and margin: a scan
+    spec's lengths are the scan's). Label, colour and index selectors are unchanged."""
     regions = []
     for region in spec.regions:
         select = region.select
@@ -411,6 +418,9 @@ def field_spec_in_world(spec: FieldSpec, transform: ScanToWorld) -> FieldSpec:
                 )
             corners = transform(np.array([select.min, select.max]))
             select = BoxSelector(tuple(corners.min(axis=0)), tuple(corners.max(axis=0)))
+        elif isinstance(select, CreaseSelector):
+            k = transform.scale
+            select = CreaseSelector(k * select.tip_radius, k * select.tolerance, k * select.margin)
         regions.append(dc.replace(region, select=select))
     cleaning = spec.cleaning
     if cleaning.voxel_size is not None:

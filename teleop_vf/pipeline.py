@@ -84,7 +84,7 @@ def compute_field(
     )
     viewpoint = spec.viewpoint if spec.viewpoint is not None else cleaned.viewpoint
     surface = build_surface(cleaned.points, viewpoint=viewpoint, name=name)
-    seg = segment(cleaned, [(r.name, r.select) for r in spec.regions])
+    seg = segment(cleaned, [(r.name, r.select) for r in spec.regions], normals=surface.normals)
     cache = cache if cache is not None else SolverCache()
     behaviour = guidance = distance = None
     if spec.field == "distance":

@@ -15,8 +15,9 @@ import numpy as np
 import scipy.sparse as sp
 
 from .arrays import freeze_fields
-from .cloud import PointCloud
-from .neighbors import Neighbors, Search, knn_of
+from .cloud import PointCloud, estimate_normals
+from .creases import crease_mask
+from .neighbors import Neighbors, Search, knn, knn_of
 from .operators import OPEN_GAP_ANGLE, TangentFrames, pseudo_angle, tangent_frames
 
 
@@ -117,7 +118,50 @@ class IndexSelector:
         return m
 
 
-Selector = LabelSelector | ColorSelector | SphereSelector | BoxSelector | IndexSelector
+#: Neighbours of the normals a :class:`CreaseSelector` estimates when none are given (as the
+#: surface's own normals use).
+_CREASE_NORMAL_NEIGHBORS = 16
+
+
+@dataclass(frozen=True)
+class CreaseSelector:
+    """Points a spherical tool tip of ``tip_radius`` cannot rest on: concave creases tighter
+    than the tip, where another point lies more than ``tolerance`` inside the tip's resting
+    sphere, widened by ``margin`` (see :func:`teleop_vf.creases.crease_mask`; lengths in the
+    cloud's units).
+
+    It needs the surface's outward normals: :func:`segment` passes the ones the fields use;
+    without them they are estimated, facing the cloud's viewpoint (or oriented by propagation).
+    In a segmentation it takes only the points no other region selects, and it may be empty (a
+    cloud without such creases).
+    """
+
+    tip_radius: float
+    tolerance: float = 0.001
+    margin: float = 0.0
+
+    def mask(self, cloud: PointCloud, normals: np.ndarray | None = None) -> np.ndarray:
+        points = np.asarray(cloud.points, dtype=np.float64)
+        if len(points) < 3:
+            return np.zeros(len(points), dtype=bool)
+        if normals is None:
+            nb = knn(points, min(_CREASE_NORMAL_NEIGHBORS, len(points) - 1))
+            normals = estimate_normals(points, nb, viewpoint=cloud.viewpoint)
+        try:
+            return crease_mask(
+                points,
+                normals,
+                self.tip_radius,
+                tolerance=self.tolerance,
+                margin=self.margin,
+            )
+        except ValueError as e:
+            raise RegionError(f"select by crease: {e}") from None
+
+
+Selector = (
+    LabelSelector | ColorSelector | SphereSelector | BoxSelector | IndexSelector | CreaseSelector
+)
 
 
 @dataclass(frozen=True)
@@ -145,13 +189,27 @@ class Segmentation:
         return "free" if r == 0 else self.names[r - 1]
 
 
-def segment(cloud: PointCloud, regions: Sequence[tuple[str, Selector]]) -> Segmentation:
+def segment(
+    cloud: PointCloud,
+    regions: Sequence[tuple[str, Selector]],
+    *,
+    normals: np.ndarray | None = None,
+) -> Segmentation:
     """Select each named region; unselected points form Ω0. Empty or overlapping selections are
-    errors, since a point cannot carry two behaviours."""
+    errors, since a point cannot carry two behaviours.
+
+    Crease regions (:class:`CreaseSelector`, given the cloud's outward ``normals`` when known)
+    are derived from the geometry rather than chosen, so they yield: each takes only the points
+    no other region selects (a region the user placed in a crease keeps its points), and may be
+    empty."""
     n = len(cloud)
+    names = [name for name, _ in regions]
+    if len(set(names)) != len(names):
+        raise RegionError("region names must be unique")
     region = np.zeros(n, dtype=np.int64)
-    names: list[str] = []
-    for r, (name, selector) in enumerate(regions, start=1):
+    chosen = [(r, name, s) for r, (name, s) in enumerate(regions, 1) if not _derived(s)]
+    derived = [(r, name, s) for r, (name, s) in enumerate(regions, 1) if _derived(s)]
+    for r, name, selector in chosen:
         m = np.asarray(selector.mask(cloud), dtype=bool)
         count = int(m.sum())
         if count == 0:
@@ -163,10 +221,15 @@ def segment(cloud: PointCloud, regions: Sequence[tuple[str, Selector]]) -> Segme
                 f"regions '{other}' and '{name}' overlap in {int(clash.sum())} points"
             )
         region[m] = r
-        names.append(name)
-    if len(set(names)) != len(names):
-        raise RegionError("region names must be unique")
+    for r, _, selector in derived:
+        m = np.asarray(selector.mask(cloud, normals), dtype=bool)
+        region[m & (region == 0)] = r
     return Segmentation(region=region, names=tuple(names))
+
+
+def _derived(selector: Selector) -> bool:
+    """Whether a selector's region is derived from the geometry (and yields to the others)."""
+    return isinstance(selector, CreaseSelector)
 
 
 def region_boundaries(region: np.ndarray, adjacency: sp.spmatrix) -> np.ndarray:

@@ -6,6 +6,7 @@ naming the offending entry.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import re
 from collections.abc import Mapping
@@ -19,6 +20,7 @@ from .regions import (
     COLOR_SPACES,
     BoxSelector,
     ColorSelector,
+    CreaseSelector,
     IndexSelector,
     LabelSelector,
     Selector,
@@ -100,7 +102,7 @@ def _selector(sel: Any, where: str) -> Selector:
     keys = set(sel) - {"tol", "space"}
     if len(keys) != 1:
         raise SpecError(
-            f"{where}.select needs exactly one of label, color, sphere, box, indices; got "
+            f"{where}.select needs exactly one of label, color, sphere, box, indices, crease; got "
             f"{sorted(sel)}"
         )
     (kind,) = keys
@@ -136,9 +138,43 @@ def _selector(sel: Any, where: str) -> Selector:
         ):
             raise SpecError(f"{where}.select.indices must be a list of integers")
         return IndexSelector(tuple(arg))
+    if kind == "crease":
+        return _crease(arg, f"{where}.select.crease")
     raise SpecError(
-        f"{where}.select: unknown selector '{kind}' (use label, color, sphere, box or indices)"
+        f"{where}.select: unknown selector '{kind}' (use label, color, sphere, box, indices or "
+        "crease)"
     )
+
+
+def _crease(arg: Any, where: str) -> CreaseSelector:
+    """``{tip_radius: r, tolerance: t, margin: m}``: r > 0, 0 ≤ t < r, m ≥ 0."""
+    if not isinstance(arg, Mapping) or "tip_radius" not in arg:
+        raise SpecError(f"{where} must be {{tip_radius: r, tolerance: t, margin: m}}")
+    extra = set(arg) - {"tip_radius", "tolerance", "margin"}
+    if extra:
+        raise SpecError(
+            f"{where}: unknown key(s) {', '.join(sorted(map(str, extra)))} (use tip_radius, "
+            "tolerance, margin)"
+        )
+    radius = _number(arg["tip_radius"], f"{where}.tip_radius", positive=True)
+    tolerance = _number(arg.get("tolerance", 0.001), f"{where}.tolerance")
+    margin = _number(arg.get("margin", 0.0), f"{where}.margin")
+    if not 0 <= tolerance < radius:
+        raise SpecError(f"{where}.tolerance must be in [0, tip_radius), got {tolerance!r}")
+    if margin < 0:
+        raise SpecError(f"{where}.margin must not be negative, got {margin!r}")
+    return CreaseSelector(radius, tolerance, margin)
+
+
+def with_region(spec: FieldSpec, region: RegionSpec) -> FieldSpec:
+    """``spec`` with ``region`` appended (its name must be new, its behaviour fit the field)."""
+    if region.name in {r.name for r in spec.regions}:
+        raise SpecError(f"region '{region.name}' is already in the spec")
+    if spec.field == "guidance" and region.role not in ROLES:
+        raise SpecError(f"region '{region.name}': guidance needs role obstacle or target")
+    if spec.field in ("laplace", "heat") and region.value is None:
+        raise SpecError(f"region '{region.name}': a {spec.field} field needs a value per region")
+    return dataclasses.replace(spec, regions=(*spec.regions, region))
 
 
 def parse_spec(data: Any) -> FieldSpec:

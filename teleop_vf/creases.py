@@ -1,0 +1,108 @@
+"""Where a spherical tool tip cannot rest on a cloud: concave creases tighter than the tip.
+
+A sphere of radius r resting on the surface at point p (outward unit normal n) has its centre
+at c = p + r·n. Where the surface folds more tightly than r, that sphere reaches through the
+surface elsewhere: other cloud points lie inside it. A tip led there touches both sides at
+once, and a force regulated along one normal is not regulated along the other (on the bunny's
+head–back crease such contacts measured impacts of 150–250 N). :func:`tip_penetration` measures
+how deep the nearest other point lies inside each resting sphere; :func:`crease_mask` marks the
+points where that depth exceeds a tolerance, widened by a margin, so that a fixture can treat
+them as a forbidden region and keep the tip off them.
+
+The test is exact on a clean surface: on a plane or a convex surface no point lies inside a
+resting sphere; inside a cylinder of radius R every point does when R < r and none when
+R ≥ r; in a V-groove of opening angle θ the points within r/tan(θ/2) of the apex do. A camera's
+cloud has depth noise of the order of a millimetre, which reads as penetration wherever a point
+lies a little below its neighbours; the tip does not resolve it, so the points are first
+moved along their normals onto their neighbours' mean plane (one smoothing step at the scale of
+the spacing) before the spheres are placed.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+from scipy.spatial import cKDTree
+
+from .neighbors import knn
+
+#: Neighbours of the smoothing step (:func:`smooth_along_normals`).
+SMOOTHING_NEIGHBORS = 8
+
+
+def _check(points: np.ndarray, normals: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    p = np.ascontiguousarray(points, dtype=np.float64)
+    n = np.ascontiguousarray(normals, dtype=np.float64)
+    if p.ndim != 2 or p.shape[1] != 3 or n.shape != p.shape:
+        raise ValueError(f"points and normals must both be (N, 3), got {p.shape} and {n.shape}")
+    if not (np.isfinite(p).all() and np.isfinite(n).all()):
+        raise ValueError("points and normals must be finite")
+    return p, n
+
+
+def _positive(value: float, name: str, *, zero: bool = False) -> float:
+    v = float(value)
+    if not math.isfinite(v) or v < 0 or (v == 0 and not zero):
+        raise ValueError(f"{name} must be {'non-negative' if zero else 'positive'}, got {value!r}")
+    return v
+
+
+def smooth_along_normals(
+    points: np.ndarray, normals: np.ndarray, k: int = SMOOTHING_NEIGHBORS
+) -> np.ndarray:
+    """Each point moved along its unit normal onto the mean plane of its ``k`` nearest
+    neighbours: p + mean_j((p_j − p)·n) n. Removes depth noise at the spacing's scale and
+    leaves planes unchanged (tangential positions are kept, so the sampling does not drift)."""
+    p, n = _check(points, normals)
+    if k < 1 or len(p) < 2:
+        return p.copy()
+    nb = knn(p, min(k, len(p) - 1))
+    offset = np.einsum("nkc,nc->n", p[nb.index] - p[:, None, :], n) / nb.k
+    return p + offset[:, None] * n
+
+
+def tip_penetration(
+    points: np.ndarray,
+    normals: np.ndarray,
+    tip_radius: float,
+    *,
+    smoothing: int = SMOOTHING_NEIGHBORS,
+) -> np.ndarray:
+    """(N,) how deep (m) the nearest other cloud point lies inside the sphere of ``tip_radius``
+    resting on the surface at each point (centre p + r·n, ``normals`` unit and outward, toward
+    the side the tool comes from): r − min_q |q − c|, in [0, r] (the point itself lies on its
+    sphere). ``smoothing`` neighbours for :func:`smooth_along_normals` first (0: none)."""
+    r = _positive(tip_radius, "tip_radius")
+    p, n = _check(points, normals)
+    if len(p) == 0:
+        return np.zeros(0)
+    p = smooth_along_normals(p, n, smoothing) if smoothing > 0 else p
+    distance, _ = cKDTree(p).query(p + r * n, k=1, workers=-1)
+    return np.clip(r - distance, 0.0, r)
+
+
+def crease_mask(
+    points: np.ndarray,
+    normals: np.ndarray,
+    tip_radius: float,
+    *,
+    tolerance: float = 0.001,
+    margin: float = 0.0,
+    smoothing: int = SMOOTHING_NEIGHBORS,
+) -> np.ndarray:
+    """(N,) bool: the points a tip of ``tip_radius`` cannot rest on — where another point lies
+    more than ``tolerance`` inside its resting sphere (:func:`tip_penetration`) — and every
+    point within ``margin`` (m, straight-line) of one, so that an approaching tip is stopped
+    before it touches the far side. All lengths in the cloud's units."""
+    tol = _positive(tolerance, "tolerance", zero=True)
+    grow = _positive(margin, "margin", zero=True)
+    r = _positive(tip_radius, "tip_radius")
+    if tol >= r:
+        raise ValueError(f"tolerance ({tol:g}) must be smaller than tip_radius ({r:g})")
+    p, n = _check(points, normals)
+    core = tip_penetration(p, n, r, smoothing=smoothing) > tol
+    if grow == 0.0 or not core.any():
+        return core
+    distance, _ = cKDTree(p[core]).query(p, k=1, distance_upper_bound=grow * (1 + 1e-12))
+    return distance <= grow * (1 + 1e-12)
