@@ -32,14 +32,15 @@ from pydrake.systems.primitives import Multiplexer, VectorLogSink
 from teleop_vf.control import CommandSchedule
 from teleop_vf.fixture import FixtureConfig
 from teleop_vf.metrics import RunLog, json_ready, teleop_metrics, write_plots
-from teleop_vf.regions import ColorSelector
-from teleop_vf.systems.fields import FIXTURE_ROLES, FieldComputation
+from teleop_vf.regions import ColorSelector, CreaseSelector
+from teleop_vf.systems.fields import CREASE_REGION, FIXTURE_ROLES, FieldComputation
 from teleop_vf.systems.fixture import (
     STATUS_FIELDS,
     FixtureFilter,
     ScriptedOperator,
 )
 
+from .models import TOOL_TIP_RADIUS
 from .scenario import FieldSource, Scenario
 from .station import StationHandles, build_station
 
@@ -56,11 +57,29 @@ __all__ = [
 ]
 
 
+#: The crease guard's defaults (see FixtureParams), measured on the camera's view of the bunny
+#: (1 mm depth noise, 3.6 mm spacing). A probe 1.5× the tip: the tip's compliant contact spreads
+#: over a concavity whose radius is near its own (on the back of the bunny's head, where a 1 cm
+#: sphere fits within 0.4 mm, the surface's normal turns 44–65° within the contact), and that
+#: contact bounced at 0–205 N.
+CREASE_PROBE_FACTOR = 1.5
+CREASE_TOLERANCE = 0.0005
+CREASE_MARGIN = 0.005
+
+
 @dc.dataclass
 class FixtureParams:
     """The constants of :class:`teleop_vf.fixture.FixtureConfig` (its control period is the
     scenario's ``control_period``). ``on_hold``: "hold" (stand still in contact) or "retreat"
-    (lift off ``retreat_distance`` m along the normal at ``retreat_speed`` m/s, then stay)."""
+    (lift off ``retreat_distance`` m along the normal at ``retreat_speed`` m/s, then stay).
+
+    ``crease_guard`` (default on) forbids the creases the tool's tip cannot follow, found on
+    every cloud (:class:`teleop_vf.regions.CreaseSelector`): the points where a probe sphere of
+    ``crease_radius`` (m; 1.5× the tip's radius) resting on the surface holds another point
+    deeper than ``crease_tolerance``, and those within ``crease_margin`` of them. With a
+    guidance field they are an obstacle region of it, named ``crease``, so the flow goes
+    around; otherwise they are forbidden in the fixture. A region of the scenario's specs keeps
+    its points."""
 
     default_force: float = 10.0
     max_force: float = 30.0
@@ -76,9 +95,27 @@ class FixtureParams:
     on_hold: str = "hold"
     retreat_distance: float = 0.03
     retreat_speed: float = 0.02
+    crease_guard: bool = True
+    crease_radius: float = CREASE_PROBE_FACTOR * TOOL_TIP_RADIUS
+    crease_tolerance: float = CREASE_TOLERANCE
+    crease_margin: float = CREASE_MARGIN
 
     def config(self, control_period: float) -> FixtureConfig:
-        return FixtureConfig(control_period=control_period, **dc.asdict(self))
+        law = {k: v for k, v in dc.asdict(self).items() if not k.startswith("crease_")}
+        return FixtureConfig(control_period=control_period, **law)
+
+    def crease(self) -> CreaseSelector | None:
+        """The crease guard's selector (world metres), or None when it is off."""
+        if not self.crease_guard:
+            return None
+        r, tol, margin = self.crease_radius, self.crease_tolerance, self.crease_margin
+        if not (math.isfinite(r) and r > 0):
+            raise ValueError(f"fixture.crease_radius must be positive, got {r!r}")
+        if not (math.isfinite(tol) and 0 <= tol < r):
+            raise ValueError(f"fixture.crease_tolerance must be in [0, crease_radius), got {tol!r}")
+        if not (math.isfinite(margin) and margin >= 0):
+            raise ValueError(f"fixture.crease_margin must not be negative, got {margin!r}")
+        return CreaseSelector(r, tol, margin)
 
 
 @dc.dataclass
@@ -122,7 +159,15 @@ class TeleopScenario(Scenario):
             )
         if not self.fixture_fields:
             raise ValueError("fixture_fields: the scenario names no field")
-        return {role: source.load(self.bunny) for role, source in self.fixture_fields.items()}
+        specs = {role: source.load(self.bunny) for role, source in self.fixture_fields.items()}
+        if self.fixture.crease_guard:
+            for role, spec in specs.items():
+                if CREASE_REGION in {r.name for r in spec.regions}:
+                    raise ValueError(
+                        f"fixture_fields.{role}: region name '{CREASE_REGION}' is the crease "
+                        "guard's (rename it, or set fixture.crease_guard: false)"
+                    )
+        return specs
 
 
 def load_teleop_scenario(filename: str | Path | None = None, *, data: str | None = None):
@@ -208,7 +253,10 @@ def build_teleop(
     fields = builder.AddNamedSystem(
         "field_computation",
         FieldComputation(
-            specs, check_period=scenario.field_check_period, asynchronous=asynchronous
+            specs,
+            check_period=scenario.field_check_period,
+            asynchronous=asynchronous,
+            crease=scenario.fixture.crease(),
         ),
     )
     try:

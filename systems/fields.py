@@ -22,23 +22,46 @@ from pydrake.systems.framework import LeafSystem
 from teleop_vf.cloud import PointCloud
 from teleop_vf.fixture import FixtureField
 from teleop_vf.pipeline import compute_field
-from teleop_vf.spec import FieldSpec
+from teleop_vf.regions import CreaseSelector
+from teleop_vf.spec import FieldSpec, RegionSpec, with_region
 
-__all__ = ["FIXTURE_ROLES", "FieldComputation", "fixture_field_from_cloud"]
+__all__ = ["CREASE_REGION", "FIXTURE_ROLES", "FieldComputation", "fixture_field_from_cloud"]
 
 log = logging.getLogger(__name__)
 
 #: The roles a field plays in a fixture (the keyword arguments of FixtureField.from_results).
 FIXTURE_ROLES = ("force", "speed", "guidance")
+#: The name of the region of creases the tool tip cannot follow (see fixture_field_from_cloud).
+CREASE_REGION = "crease"
 
 
 def fixture_field_from_cloud(
-    cloud: PointCloud, specs: Mapping[str, FieldSpec], reach: float = 0.02
+    cloud: PointCloud,
+    specs: Mapping[str, FieldSpec],
+    reach: float = 0.02,
+    crease: CreaseSelector | None = None,
 ) -> FixtureField:
     """Compute every spec of ``specs`` (role → world-frame spec) on ``cloud`` and bundle them.
-    Runs in the worker process too: it must stay picklable by reference (module level)."""
+    Runs in the worker process too: it must stay picklable by reference (module level).
+
+    ``crease`` keeps the tool off the creases its tip cannot follow: with a guidance field they
+    are one more obstacle region of it, :data:`CREASE_REGION` (so the flow goes around them);
+    without, the same points are forbidden in the fixture
+    (:meth:`FixtureField.from_results`). Either way a region of the specs keeps its points."""
+    specs = dict(specs)
+    guided = "guidance" in specs
+    if crease is not None and guided:
+        specs["guidance"] = with_region(
+            specs["guidance"], RegionSpec(CREASE_REGION, crease, role="obstacle")
+        )
     results = {role: compute_field(cloud, spec, name=role) for role, spec in specs.items()}
-    return FixtureField.from_results(reach=reach, **results)
+    forbidden = None
+    if crease is not None and not guided:
+        base = results["force"] if "force" in results else results["speed"]
+        forbidden = crease.mask(base.cloud, base.surface.normals)
+    return FixtureField.from_results(
+        reach=reach, forbidden=forbidden, forbidden_name=CREASE_REGION, **results
+    )
 
 
 def _warm_up() -> None:  # starts the worker (and its imports) while the simulation initialises
@@ -83,7 +106,9 @@ class FieldComputation(LeafSystem):
     capture's number, 0 before the first); output ``fixture_field`` (abstract
     :class:`FixtureField`, or None until the first field exists).
 
-    ``specs`` maps fixture roles (:data:`FIXTURE_ROLES`) to world-frame field specs.
+    ``specs`` maps fixture roles (:data:`FIXTURE_ROLES`) to world-frame field specs;
+    ``crease`` (a :class:`CreaseSelector`, world metres) makes every field keep the tool off the
+    creases its tip cannot follow (see :func:`fixture_field_from_cloud`).
 
     The first field. An initialisation event computes it synchronously when the cloud on the
     input already holds points. The station's camera captures in its own initialisation event,
@@ -112,6 +137,7 @@ class FieldComputation(LeafSystem):
         check_period: float = 0.05,
         asynchronous: bool = True,
         reach: float = 0.02,
+        crease: CreaseSelector | None = None,
     ) -> None:
         super().__init__()
         unknown = set(specs) - set(FIXTURE_ROLES)
@@ -124,6 +150,7 @@ class FieldComputation(LeafSystem):
         self.latest: FixtureField | None = None
         self._specs = dict(specs)
         self._reach = float(reach)
+        self._crease = crease
         self._executor: cf.Executor | None = None
         self._future: cf.Future | None = None
         self._pending_stamp = 0
@@ -153,7 +180,9 @@ class FieldComputation(LeafSystem):
 
     def _compute_now(self, context, state) -> None:
         stamp = int(self._stamp.Eval(context)[0])
-        field = fixture_field_from_cloud(self._cloud.Eval(context), self._specs, self._reach)
+        field = fixture_field_from_cloud(
+            self._cloud.Eval(context), self._specs, self._reach, self._crease
+        )
         self.computations += 1
         self.latest = field
         state.get_mutable_abstract_state(self._field).set_value(_Held(field, stamp))
@@ -197,12 +226,12 @@ class FieldComputation(LeafSystem):
         self._pending_stamp = stamp
         try:
             self._future = self._executor.submit(
-                fixture_field_from_cloud, cloud, self._specs, self._reach
+                fixture_field_from_cloud, cloud, self._specs, self._reach, self._crease
             )
         except cf.process.BrokenProcessPool as e:
             self._fall_back_to_thread(e)
             self._future = self._executor.submit(
-                fixture_field_from_cloud, cloud, self._specs, self._reach
+                fixture_field_from_cloud, cloud, self._specs, self._reach, self._crease
             )
 
     def _fall_back_to_thread(self, error: BaseException) -> None:

@@ -36,6 +36,7 @@ from scipy.spatial import cKDTree
 from .arrays import freeze_fields
 from .pipeline import FieldResult
 from .query import FieldQuery
+from .regions import boundary_of
 
 #: Non-obstacle points per obstacle point that the clearance compares it with.
 CLEARANCE_FREE = 4
@@ -272,11 +273,18 @@ class FixtureField:
         speed: FieldResult | None = None,
         guidance: FieldResult | None = None,
         reach: float = 0.02,
+        forbidden: np.ndarray | None = None,
+        forbidden_name: str = "crease",
     ) -> FixtureField:
         """Bundle computed fields (each optional, at least one): ``force`` and ``speed`` with a
         behaviour field (N, m/s), ``guidance`` with a guidance field. Facets are computed for
         contact points whose clearance may be below ``reach`` (m); farther away a sample
-        carries one looser facet."""
+        carries one looser facet.
+
+        ``forbidden`` (bool, one per point of the base cloud) adds obstacle points without a
+        guidance field, e.g. the creases a tool tip cannot follow (:class:`CreaseSelector`):
+        those not in another field's region form a region of their own, ``forbidden_name``,
+        and the obstacle constraints keep the tool out of it like any obstacle."""
         for name, r, kind in (
             ("force", force, "behaviour"),
             ("speed", speed, "behaviour"),
@@ -301,6 +309,20 @@ class FixtureField:
                 take = (code == 0) & (region > 0)
                 code[take] = region[take] + len(names) - 1
                 names.extend(r.segmentation.names)
+        obstacle = np.zeros(n, dtype=bool)
+        if guidance is not None:
+            obstacle = np.asarray(guidance.guidance.obstacle, dtype=bool).copy()
+        if forbidden is not None:
+            extra = np.asarray(forbidden, dtype=bool)
+            if extra.shape != (n,):
+                raise ValueError(f"forbidden must be one bool per point ({n}), got {extra.shape}")
+            extra = extra & (code == 0)
+            if extra.any():
+                if forbidden_name in names:
+                    raise ValueError(f"forbidden_name '{forbidden_name}' is already a region")
+                code[extra] = len(names)
+                names.append(forbidden_name)
+                obstacle |= extra
         zeros3 = np.zeros((n, 3))
         flow = None if guidance is None else guidance.flow
         query = FieldQuery(points, normals, code, values.get("force", np.zeros(n)), zeros3, h, flow)
@@ -308,16 +330,17 @@ class FixtureField:
         if speed is not None:
             speed_query = FieldQuery(points, normals, code, values["speed"], zeros3, h)
 
-        obstacle = np.zeros(n, dtype=bool)
-        if guidance is not None:
-            obstacle = np.asarray(guidance.guidance.obstacle, dtype=bool)
         inside, outside = np.flatnonzero(obstacle), np.flatnonzero(~obstacle)
         border = inside
-        if guidance is not None and (obstacle & guidance.boundary).any():
+        if forbidden is not None:
+            edge = boundary_of(obstacle.astype(np.int64), 1, base.surface.operator.weights)
+            if (obstacle & edge).any():
+                border = np.flatnonzero(obstacle & edge)
+        elif guidance is not None and (obstacle & guidance.boundary).any():
             border = np.flatnonzero(obstacle & guidance.boundary)
         gap, toward = np.full(n, np.inf), np.zeros((n, 3))
         free_of = np.zeros((0, CLEARANCE_FREE), dtype=np.int64)
-        if len(inside):  # a guidance field has a target: some points are not obstacles
+        if len(inside) and len(outside):
             k = min(CLEARANCE_FREE, len(outside))
             _, j = cKDTree(points[outside]).query(points[inside], k=k, workers=-1)
             free_of = outside[np.asarray(j).reshape(len(inside), k)]
