@@ -446,9 +446,39 @@ def write_cloud_ply(
 
 
 def _unique_rows_first(rows: np.ndarray) -> np.ndarray:
-    """Indices of the first occurrence of each distinct row, in input order."""
-    _, first = np.unique(rows, axis=0, return_index=True)
-    return np.sort(first)
+    """Indices of the first occurrence of each distinct row of finite (N, 3) coordinates, in
+    input order: one pass over an open-addressing hash table of the rows' bit patterns (−0.0
+    taken as 0.0), linear in N where a sort of the rows is N log N."""
+    bits = (np.ascontiguousarray(rows, dtype=np.float64) + 0.0).view(np.int64)
+    return np.flatnonzero(_first_of_rows(bits))
+
+
+@numba.njit(cache=True)
+def _first_of_rows(bits):  # pragma: no cover - compiled
+    """Whether each row of ``bits`` (N, 3) is the first with its value."""
+    n = bits.shape[0]
+    size = 1
+    while size < 2 * n:
+        size *= 2
+    table = np.full(size, -1, np.int64)
+    mask = np.uint64(size - 1)
+    first = np.zeros(n, np.bool_)
+    for i in range(n):
+        h = np.uint64(0x9E3779B97F4A7C15)
+        for c in range(3):
+            h = (h ^ np.uint64(bits[i, c])) * np.uint64(0xBF58476D1CE4E5B9)
+            h ^= h >> np.uint64(31)
+        slot = h & mask
+        while True:
+            j = table[slot]
+            if j < 0:
+                table[slot] = i
+                first[i] = True
+                break
+            if bits[j, 0] == bits[i, 0] and bits[j, 1] == bits[i, 1] and bits[j, 2] == bits[i, 2]:
+                break
+            slot = (slot + np.uint64(1)) & mask
+    return first
 
 
 def _voxel_groups(points: np.ndarray, voxel_size: float) -> tuple[np.ndarray, int]:
@@ -771,7 +801,7 @@ def _orient_by_propagation(
     normals = np.ascontiguousarray(normals, dtype=np.float64)
     index = np.ascontiguousarray(neighbors.index, dtype=np.int64)
     weight, flip = _edge_weights(points, normals, index)
-    sign, component, count = _kruskal_signs(index, flip, np.argsort(weight, axis=None))
+    sign, component, count = _kruskal_signs(index, flip, _bucket_order(weight.ravel(), 1 << 16))
     normals = normals * sign[:, None]
     # Per component, the global sign that makes most normals point away from its centroid.
     sizes = np.bincount(component, minlength=count).astype(np.float64)
@@ -818,6 +848,32 @@ def _edge_weights(points, normals, index):  # pragma: no cover - compiled
             weight[i, j] = 1.0 - min(abs(dot), 1.0) + leaving + 1e-6
             flip[i, j] = dot < 0
     return weight, flip
+
+
+@numba.njit(cache=True)
+def _bucket_order(weight, buckets):  # pragma: no cover - compiled
+    """Indices of ``weight`` (finite, ≥ 0) in increasing order to within 1/``buckets`` of its
+    range: a counting sort, linear where an exact sort is N log N — Kruskal's forest needs no
+    finer order to propagate signs along the smoothest edges."""
+    n = len(weight)
+    hi = 0.0
+    for e in range(n):
+        hi = max(hi, weight[e])
+    scale = (buckets - 1) / hi if hi > 0 else 0.0
+    key = np.empty(n, np.int64)
+    start = np.zeros(buckets + 1, np.int64)
+    for e in range(n):
+        b = int(weight[e] * scale)
+        key[e] = b
+        start[b + 1] += 1
+    for b in range(buckets):
+        start[b + 1] += start[b]
+    order = np.empty(n, np.int64)
+    for e in range(n):
+        b = key[e]
+        order[start[b]] = e
+        start[b] += 1
+    return order
 
 
 @numba.njit(cache=True)

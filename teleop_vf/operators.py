@@ -182,8 +182,12 @@ def _symmetric_laplacian(
     n: int, rows: np.ndarray, cols: np.ndarray, weights: np.ndarray
 ) -> tuple[sp.csr_matrix, sp.csr_matrix]:
     """W = (A + Aᵀ)/2 of the one-sided weights A (triplets) and L = diag(W·1) − W, as CSR with
-    sorted indices, built in one pass (no COO conversion, transpose or sum of matrices)."""
-    wp, wi, wd, lp, li, ld = _symmetric_csr(n, rows, cols, weights)
+    sorted indices: A and Aᵀ bucketed by row (Aᵀ comes out sorted), then each row of W merged
+    from the two on all cores (no COO conversion or sum of matrices)."""
+    ap, ai, av, tp = _rows_of(n, rows, cols, weights)
+    _sort_rows(ap, ai, av)
+    ti, tv = _transpose(n, ap, ai, av, tp)
+    wp, wi, wd, lp, li, ld = _merge_halves(n, ap, ai, av, tp, ti, tv)
     W = sp.csr_matrix((wd, wi, wp), shape=(n, n))
     L = sp.csr_matrix((ld, li, lp), shape=(n, n))
     W.has_sorted_indices = True
@@ -217,83 +221,125 @@ def _triplets(rows, index, w, done):  # pragma: no cover - compiled
 
 
 @numba.njit(cache=True)
-def _symmetric_csr(n, rows, cols, vals):  # pragma: no cover - compiled
-    """CSR arrays of W = (A + Aᵀ)/2 and of L = diag(W·1) − W from the triplets of A: both
-    directions bucketed by row, each row sorted by column (insertion sort: rows are short) and
-    its duplicates summed."""
+def _rows_of(n, rows, cols, vals):  # pragma: no cover - compiled
+    """CSR arrays of A from its triplets (rows not yet sorted), and the row starts of Aᵀ."""
     m = len(rows)
-    count = np.zeros(n + 1, np.int64)
+    ap = np.zeros(n + 1, np.int64)
+    tp = np.zeros(n + 1, np.int64)
     for t in range(m):
-        count[rows[t] + 1] += 1
-        count[cols[t] + 1] += 1
+        ap[rows[t] + 1] += 1
+        tp[cols[t] + 1] += 1
     for i in range(n):
-        count[i + 1] += count[i]
-    fill = count[:-1].copy()
-    ci = np.empty(2 * m, np.int64)
-    cv = np.empty(2 * m)
+        ap[i + 1] += ap[i]
+        tp[i + 1] += tp[i]
+    ai = np.empty(m, np.int64)
+    av = np.empty(m)
+    fill = ap[:-1].copy()
     for t in range(m):
-        half = vals[t] * 0.5
         a = fill[rows[t]]
-        ci[a] = cols[t]
-        cv[a] = half
+        ai[a] = cols[t]
+        av[a] = vals[t]
         fill[rows[t]] += 1
-        b = fill[cols[t]]
-        ci[b] = rows[t]
-        cv[b] = half
-        fill[cols[t]] += 1
-    wp = np.zeros(n + 1, np.int64)
-    wi = np.empty(2 * m, np.int64)
-    wd = np.empty(2 * m)
-    lp = np.zeros(n + 1, np.int64)
-    li = np.empty(2 * m + n, np.int64)
-    ld = np.empty(2 * m + n)
-    nw = 0
-    nl = 0
-    for i in range(n):
-        a = count[i]
-        b = count[i + 1]
-        for t in range(a + 1, b):  # insertion sort of the row by column
-            c = ci[t]
-            v = cv[t]
+    return ap, ai, av, tp
+
+
+@numba.njit(cache=True, parallel=True)
+def _sort_rows(ap, ai, av):  # pragma: no cover - compiled
+    """Each CSR row sorted by column in place (insertion sort: rows are short)."""
+    for i in numba.prange(len(ap) - 1):
+        a = ap[i]
+        for t in range(a + 1, ap[i + 1]):
+            c = ai[t]
+            v = av[t]
             s = t
-            while s > a and ci[s - 1] > c:
-                ci[s] = ci[s - 1]
-                cv[s] = cv[s - 1]
+            while s > a and ai[s - 1] > c:
+                ai[s] = ai[s - 1]
+                av[s] = av[s - 1]
                 s -= 1
-            ci[s] = c
-            cv[s] = v
-        start = nw
-        t = a
-        while t < b:  # sum the two halves of an edge given from both sides
-            c = ci[t]
-            v = cv[t]
-            t += 1
-            while t < b and ci[t] == c:
-                v = v + cv[t]
-                t += 1
-            wi[nw] = c
-            wd[nw] = v
-            nw += 1
+            ai[s] = c
+            av[s] = v
+
+
+@numba.njit(cache=True)
+def _transpose(n, ap, ai, av, tp):  # pragma: no cover - compiled
+    """Columns and values of Aᵀ (row starts ``tp``); scanning A by row sorts each Aᵀ row."""
+    ti = np.empty(len(ai), np.int64)
+    tv = np.empty(len(ai))
+    fill = tp[:-1].copy()
+    for i in range(n):
+        for t in range(ap[i], ap[i + 1]):
+            c = ai[t]
+            f = fill[c]
+            ti[f] = i
+            tv[f] = av[t]
+            fill[c] += 1
+    return ti, tv
+
+
+@numba.njit(cache=True, parallel=True)
+def _merge_halves(n, ap, ai, av, tp, ti, tv):  # pragma: no cover - compiled
+    """CSR arrays of W = (A + Aᵀ)/2 and of L = diag(W·1) − W, each row the merge of the sorted
+    rows of A and Aᵀ (an edge given from both sides summed). A point without weights (isolated)
+    gets no diagonal entry either."""
+    wp = np.zeros(n + 1, np.int64)
+    for i in numba.prange(n):
+        a, b, c, d = ap[i], ap[i + 1], tp[i], tp[i + 1]
+        count = 0
+        while a < b or c < d:
+            if c >= d or (a < b and ai[a] < ti[c]):
+                a += 1
+            elif a >= b or ti[c] < ai[a]:
+                c += 1
+            else:
+                a += 1
+                c += 1
+            count += 1
+        wp[i + 1] = count
+    lp = np.zeros(n + 1, np.int64)
+    for i in range(n):
+        lp[i + 1] = lp[i] + wp[i + 1] + (1 if wp[i + 1] > 0 else 0)
+        wp[i + 1] += wp[i]
+    wi = np.empty(wp[n], np.int64)
+    wd = np.empty(wp[n])
+    li = np.empty(lp[n], np.int64)
+    ld = np.empty(lp[n])
+    for i in numba.prange(n):
+        a, b, c, d = ap[i], ap[i + 1], tp[i], tp[i + 1]
+        o = wp[i]
         total = 0.0
-        for t in range(start, nw):
-            total += wd[t]
-        placed = total == 0.0  # an isolated point: no diagonal entry either
-        for t in range(start, nw):
+        while a < b or c < d:
+            if c >= d or (a < b and ai[a] < ti[c]):
+                col = ai[a]
+                v = 0.5 * av[a]
+                a += 1
+            elif a >= b or ti[c] < ai[a]:
+                col = ti[c]
+                v = 0.5 * tv[c]
+                c += 1
+            else:
+                col = ai[a]
+                v = 0.5 * (av[a] + tv[c])
+                a += 1
+                c += 1
+            wi[o] = col
+            wd[o] = v
+            total += v
+            o += 1
+        q = lp[i]
+        placed = o == wp[i]  # no weights: no diagonal entry
+        for t in range(wp[i], o):
             if not placed and wi[t] > i:
-                li[nl] = i
-                ld[nl] = total
-                nl += 1
+                li[q] = i
+                ld[q] = total
+                q += 1
                 placed = True
-            li[nl] = wi[t]
-            ld[nl] = -wd[t]
-            nl += 1
+            li[q] = wi[t]
+            ld[q] = -wd[t]
+            q += 1
         if not placed:
-            li[nl] = i
-            ld[nl] = total
-            nl += 1
-        wp[i + 1] = nw
-        lp[i + 1] = nl
-    return wp, wi[:nw].copy(), wd[:nw].copy(), lp, li[:nl].copy(), ld[:nl].copy()
+            li[q] = i
+            ld[q] = total
+    return wp, wi, wd, lp, li, ld
 
 
 @numba.njit(cache=True)
