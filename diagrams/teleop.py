@@ -62,7 +62,7 @@ __all__ = [
 #: over a concavity whose radius is near its own (on the back of the bunny's head, where a 1 cm
 #: sphere fits within 0.4 mm, the surface's normal turns 44–65° within the contact), and that
 #: contact bounced at 0–205 N.
-CREASE_PROBE_FACTOR = 1.5
+CREASE_PROBE_FACTOR = 2.0
 CREASE_TOLERANCE = 0.0005
 CREASE_MARGIN = 0.005
 
