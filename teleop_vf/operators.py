@@ -609,9 +609,11 @@ def tangent_gradient(
         np.ascontiguousarray(nb.index),
         np.ascontiguousarray(nb.distance),
     )
-    # Rows of the three blocks share the neighbour pattern: build the CSR arrays directly.
-    indices = np.tile(nb.index.ravel(), 3)
-    indptr = np.arange(0, 3 * n * kk + 1, kk)
+    # Rows of the three blocks share the neighbour pattern: build the CSR arrays directly, with
+    # the 32-bit indices scipy would otherwise convert them to (a copy of 3·N·k entries).
+    index_type = np.int32 if 3 * n * kk < 2**31 else np.int64
+    indices = np.tile(nb.index.astype(index_type).ravel(), 3)
+    indptr = np.arange(0, 3 * n * kk + 1, kk, dtype=index_type)
     C = sp.csr_matrix((data.ravel(), indices, indptr), shape=(3 * n, n))
     return TangentGradient(C=C, row_sums=row_sums.ravel())
 
