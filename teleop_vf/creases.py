@@ -105,4 +105,4 @@ def crease_mask(
     if grow == 0.0 or not core.any():
         return core
     distance, _ = cKDTree(p[core]).query(p, k=1, distance_upper_bound=grow * (1 + 1e-12))
-    return distance <= grow * (1 + 1e-12)
+    return core | (distance <= grow)

@@ -348,6 +348,7 @@ def test_scenario_fixture_params_mirror_the_fixture_config():
     from teleop_vf.fixture import FixtureConfig
 
     config = {f.name: f.default for f in dc.fields(FixtureConfig) if f.name != "control_period"}
-    params = {f.name: f.default for f in dc.fields(FixtureParams)}
+    # The crease guard's fields are the field computation's, not the control law's.
+    params = {f.name: f.default for f in dc.fields(FixtureParams) if f.name[:7] != "crease_"}
     assert params == config
     assert FixtureParams().config(0.002) == FixtureConfig(control_period=0.002)
