@@ -286,10 +286,11 @@ def smooth_way(
     max_turn_deg: float = 30.0,
 ) -> np.ndarray:
     """Whether the flow's way from each point to the target (agents integrated on the field)
-    turns the surface normal by at most ``max_turn_deg`` over any ``span`` (m) of path. A
-    sphere tip of radius r cannot follow a concave crease much tighter than r: it touches both
-    sides, and the force along the second side is not regulated (the crease between the
-    bunny's head and back measured up to 250 N)."""
+    reaches it and turns the surface normal by at most ``max_turn_deg`` over any ``span`` (m)
+    of path. The fixture's crease guard keeps the tool off creases its tip cannot follow (an
+    obstacle of the field, which the agents go around); a start it cuts off from the target
+    (the bunny's head, behind the head–back crease) has no way there, and a way that turns
+    sharply asks the arm to follow the surface where it bends most."""
     q = field.query
     step = 0.5 * q.spacing
     run = integrate_flow(
