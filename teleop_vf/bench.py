@@ -22,6 +22,7 @@ import statistics
 import sys
 import time
 from collections.abc import Callable, Sequence
+from concurrent.futures import ThreadPoolExecutor
 from dataclasses import asdict, dataclass, field
 
 import numpy as np
@@ -60,6 +61,8 @@ REGION_RADIUS = 0.12
 VALUES = (5.0, 20.0)
 #: Cap boundaries of the sphere test (polar angle from +z).
 CAP_HOT, CAP_COLD = np.radians(30.0), np.radians(120.0)
+#: Threads the three fields of a cloud are computed on: one per core, at most one per field.
+FIELD_THREADS = max(1, min(3, os.cpu_count() or 1))
 #: Size of the untimed warm-up run (smaller if every benchmark size is smaller).
 WARMUP_POINTS = 2000
 
@@ -140,12 +143,15 @@ class BenchReport:
                 "",
                 *_main_table(self.rows),
                 "",
-                "Our stages, median seconds. Fields include their gradients; the `surface:` rows "
-                "re-run `build_surface`'s steps separately after the timed runs, so their sum "
-                "only approximates `surface`; the `fields:` rows split the three fields' time "
-                "of the timed runs by solver phase (reduced-system assembly, AMD ordering with "
-                "CHOLMOD's input, symbolic analysis, numeric factorization, solves) and the rest "
-                "(boundaries, right-hand sides, logarithms, gradients, flow).",
+                "Our stages, median seconds. `fields` is the wall time of the three fields "
+                f"(Laplace and heat behaviour fields, guidance), computed at once on {FIELD_THREADS} "
+                "threads, gradients included; the `surface:` rows re-run `build_surface`'s steps "
+                "separately after the timed runs, so their sum only approximates `surface`; the "
+                "`fields:` rows are seconds summed over the threads: each field's own time, then "
+                "their time by solver phase (reduced-system assembly, CHOLMOD's analysis — AMD "
+                "ordering and symbolic factorization, once for the systems that share unknowns —, "
+                "numeric factorization, solves) and the rest (boundaries, right-hand sides, "
+                "logarithms, gradients, flow).",
                 "",
                 *_stage_table(self.rows, _ours_stage_rows),
                 "",
@@ -313,8 +319,10 @@ def _run_ours(
     regions: Sequence[tuple[str, SphereSelector]],
     fields: dict[str, float] | None = None,
 ) -> dict:
-    """Our whole pipeline; seconds per stage. ``fields`` receives the three fields' seconds by
-    solver phase (:data:`teleop_vf.diffusion.PHASES`) and the rest of their time."""
+    """Our whole pipeline; seconds per stage. The three fields of the cloud are computed at once
+    on :data:`FIELD_THREADS` threads (CHOLMOD releases the GIL), as a station computes the
+    fields of a new cloud. ``fields`` receives, summed over the threads, each field's own time
+    and their time by solver phase (:data:`teleop_vf.diffusion.PHASES`) and the rest."""
     watch = _Stopwatch()
     cleaned, _ = clean(cloud)
     watch.lap("clean")
@@ -323,16 +331,26 @@ def _run_ours(
     seg = segment(cleaned, regions)
     cache = SolverCache()
     watch.lap("segment")
-    behaviour_field(surface, seg, VALUES, method="laplace", cache=cache)
-    watch.lap("laplace field")
-    behaviour_field(surface, seg, VALUES, method="heat", cache=cache)
-    watch.lap("heat field")
-    guidance_field(surface, seg, ["obstacle", "target"], cache=cache)
-    watch.lap("guidance field")
+    jobs = {
+        "laplace": lambda: behaviour_field(surface, seg, VALUES, method="laplace", cache=cache),
+        "heat": lambda: behaviour_field(surface, seg, VALUES, method="heat", cache=cache),
+        "guidance": lambda: guidance_field(surface, seg, ["obstacle", "target"], cache=cache),
+    }
+    own: dict[str, float] = {}
+
+    def timed(name: str, job: Callable[[], object]) -> None:
+        start = time.perf_counter()
+        job()
+        own[name] = time.perf_counter() - start
+
+    with ThreadPoolExecutor(FIELD_THREADS) as pool:
+        for future in [pool.submit(timed, name, job) for name, job in jobs.items()]:
+            future.result()
+    watch.lap("fields")
     if fields is not None:
-        total = sum(watch.stages[f"{name} field"] for name in ("laplace", "heat", "guidance"))
+        fields.update({f"{name} field": t for name, t in own.items()})
         fields.update(cache.timings)
-        fields["rest"] = total - sum(cache.timings.values())
+        fields["rest"] = sum(own.values()) - sum(cache.timings.values())
     return watch.stages
 
 

@@ -13,11 +13,13 @@ A_UU u_U = b_U − A_UD g_D. Overwriting rows of L with identity rows does not i
 heat step, where M is left untouched.
 
 Backends: A_UU is symmetric positive definite (a Dirichlet point in every component for the
-steady problem, M > 0 for a heat step), so it is factored by CHOLMOD's supernodal Cholesky (from
-``cvxopt``, 2–4× faster than SuperLU per field on these matrices) with SuperLU as the fallback where
-cvxopt is not installed or a matrix is not positive definite; ``TELEOP_VF_SOLVER=superlu`` (or the
-``backend`` argument) forces SuperLU. Problems of one :class:`SolverCache` whose unknowns are the
-same points (the Laplace and heat fields and the target potential) share one ordering.
+steady problem, M > 0 for a heat step), so it is factored by CHOLMOD's supernodal Cholesky (the
+library bundled by ``cvxopt``, called through :mod:`teleop_vf.cholmod` so that the fields of one
+cloud factor on several cores at once; 2–4× faster than SuperLU per field on these matrices) with
+SuperLU as the fallback where cvxopt is not installed or a matrix is not positive definite;
+``TELEOP_VF_SOLVER=superlu`` (or the ``backend`` argument) forces SuperLU. Problems of one
+:class:`SolverCache` whose unknowns are the same points (the Laplace and heat fields and the
+target potential) share one analysis, from whichever thread gets there first.
 
 Relative accuracy: all weights are non-negative, so A_UU is an M-matrix; its Cholesky factor, and
 its LU factors without pivoting, keep that sign structure (non-positive off-diagonals: each entry
@@ -43,6 +45,8 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.linalg import splu
 
+from . import cholmod
+from .cholmod import NotPositiveDefinite
 from .operators import LaplaceBeltrami
 
 #: Values below this are recomputed by continuation (far above the float64 underflow, 2.2e-308).
@@ -52,10 +56,9 @@ BACKEND_ENV = "TELEOP_VF_SOLVER"
 #: "auto": CHOLMOD where it is installed and the matrix is positive definite, else SuperLU.
 BACKENDS = ("auto", "cholmod", "superlu")
 #: Phases of a diffusion solve timed by a :class:`SolverCache` (``timings``): the reduced system
-#: from the weights, the AMD ordering with CHOLMOD's input matrix and CHOLMOD's symbolic analysis
-#: (once per pattern), the
-#: numeric factorization (per matrix; SuperLU's whole factorization) and the solves.
-PHASES = ("assembly", "ordering", "symbolic", "numeric", "solve")
+#: from the weights, CHOLMOD's analysis (AMD ordering and symbolic factorization, once per
+#: pattern), the numeric factorization (per matrix; SuperLU's whole factorization) and the solves.
+PHASES = ("assembly", "analysis", "numeric", "solve")
 
 
 class DiffusionError(ValueError):
@@ -184,6 +187,8 @@ class LowerTriangle:
     def of(cls, matrix: sp.spmatrix) -> LowerTriangle:
         """The lower triangle of a symmetric sparse matrix (row i of it is its column i)."""
         m = sp.csr_matrix(matrix)
+        if not m.has_sorted_indices:
+            m = m.sorted_indices()
         n = m.shape[0]
         cols = np.repeat(np.arange(n, dtype=np.int64), np.diff(m.indptr))
         rows = m.indices.astype(np.int64)
@@ -199,6 +204,10 @@ class LowerTriangle:
         digest.update(self.cols.astype(np.int32).tobytes())
         return (self.n, len(self.rows), digest.hexdigest())
 
+    def indptr(self) -> np.ndarray:
+        """Column starts of the triplets (they are sorted by column): the CSC form's indptr."""
+        return np.concatenate(([0], np.cumsum(np.bincount(self.cols, minlength=self.n))))
+
     def full(self) -> sp.csc_matrix:
         """The whole symmetric matrix."""
         low = sp.csc_matrix((self.values, (self.rows, self.cols)), shape=(self.n, self.n))
@@ -206,13 +215,12 @@ class LowerTriangle:
 
 
 class CholmodFactor:
-    """Supernodal Cholesky P A Pᵀ = L Lᵀ of a symmetric positive definite matrix by CHOLMOD (as
-    bundled by cvxopt), reading its lower triangle.
+    """Supernodal Cholesky P A Pᵀ = L Lᵀ of a symmetric positive definite matrix by CHOLMOD
+    (:mod:`teleop_vf.cholmod`: the library cvxopt bundles, called without holding the GIL),
+    reading its lower triangle.
 
-    Matrices with one sparsity pattern share, through ``orderings``, the AMD ordering P *and* the
-    symbolic analysis (elimination tree, supernodes, the storage of L): only the numeric
-    factorization is per matrix. The shared factor holds the numbers of the matrix factored
-    last; a solve with another matrix of the pattern refactors it first (numeric only).
+    Matrices with one sparsity pattern share, through ``orderings``, CHOLMOD's analysis (the AMD
+    ordering P and the supernodal structure of L); each matrix has its own numeric factor.
     Raises :class:`NotPositiveDefinite` if A is not positive definite."""
 
     backend = "cholmod"
@@ -220,161 +228,95 @@ class CholmodFactor:
     def __init__(
         self, matrix: sp.spmatrix | LowerTriangle, orderings: Orderings | None = None
     ) -> None:
-        cv = _cvxopt()
-        if cv is None:
+        if not cholmod.available():
             raise ImportError("the CHOLMOD backend needs cvxopt (pip install cvxopt)")
-        self._cv = cv
         low = matrix if isinstance(matrix, LowerTriangle) else LowerTriangle.of(matrix)
-        n = low.n
         orderings = orderings if orderings is not None else Orderings(capacity=0)
-        built: list = []
-
-        def amd() -> object:
-            built.append(cv.spmatrix(low.values, low.rows, low.cols, (n, n)))
-            return cv.amd.order(built[0], "L")
-
-        start = time.perf_counter()
-        self._shared = orderings.get(low.pattern_key(), amd)
-        self._a = a = self._shared.matrix(cv, low, built[0] if built else None)
         self._timings = orderings
-        start = orderings.spent("ordering", start)
-        shared = self._shared
-        with shared.lock:
-            if shared.factor is None:
-                shared.factor = _analyse(cv, a, shared.ordering)
-                start = orderings.spent("symbolic", start)
-            try:
-                cv.cholmod.numeric(a, shared.factor)
-                orderings.spent("numeric", start)
-            except ArithmeticError as error:
-                shared.factor = shared.owner = None  # a fresh analysis for the next matrix
-                raise NotPositiveDefinite(
-                    f"matrix of order {n} is not positive definite (CHOLMOD stopped at column "
-                    f"{error.args[0] if error.args else '?'})"
-                ) from None
-            shared.owner = self
+        indptr = low.indptr()
+        start = time.perf_counter()
+        symbolic = orderings.get(
+            low.pattern_key(), lambda: cholmod.Symbolic(low.n, indptr, low.rows)
+        )
+        start = orderings.spent("analysis", start)
+        self._factor = cholmod.Factor(symbolic, indptr, low.rows, low.values)
+        orderings.spent("numeric", start)
 
     def solve(self, rhs: np.ndarray) -> np.ndarray:
         """A⁻¹ rhs for rhs (n,) or (n, m)."""
         start = time.perf_counter()
-        b = self._cv.matrix(np.asfortranarray(rhs.reshape(len(rhs), -1), dtype=np.float64))
-        shared = self._shared
-        with shared.lock:
-            if shared.owner is not self:  # another matrix of the pattern was factored since
-                if shared.factor is None:
-                    shared.factor = _analyse(self._cv, self._a, shared.ordering)
-                self._cv.cholmod.numeric(self._a, shared.factor)
-                shared.owner = self
-                start = self._timings.spent("numeric", start)
-            self._cv.cholmod.solve(shared.factor, b)
-        out = np.asarray(b).reshape(rhs.shape)
+        out = self._factor.solve(rhs)
         self._timings.spent("solve", start)
         return out
 
 
-def _analyse(cv: _CvxoptModules, a: object, ordering: object) -> object:
-    """CHOLMOD's symbolic supernodal analysis of ``a`` with the given ordering (no other)."""
-    with _CHOLMOD_LOCK:  # cvxopt's options are module-wide
-        saved = dict(cv.cholmod.options)
-        cv.cholmod.options.clear()
-        cv.cholmod.options.update({"nmethods": 1, "supernodal": 2, "postorder": True})
-        try:
-            return cv.cholmod.symbolic(a, p=ordering)
-        finally:
-            cv.cholmod.options.clear()
-            cv.cholmod.options.update(saved)
+class _Pending:
+    """An analysis that one thread is computing and others may wait for."""
 
+    def __init__(self) -> None:
+        self._done = threading.Event()
+        self._value: object | None = None
+        self._error: BaseException | None = None
 
-class NotPositiveDefinite(ArithmeticError):
-    """CHOLMOD found a matrix that is not positive definite."""
+    def set(self, value: object | None, error: BaseException | None = None) -> None:
+        self._value, self._error = value, error
+        self._done.set()
 
-
-_CHOLMOD_LOCK = threading.Lock()
-
-
-class SharedAnalysis:
-    """What the matrices of one sparsity pattern share: the fill-reducing ordering, the symbolic
-    factor (None until the first numeric factorization) and the factor whose numbers it holds."""
-
-    def __init__(self, ordering: object) -> None:
-        self.ordering = ordering
-        self.factor: object | None = None
-        self.owner: object | None = None
-        self.lock = threading.RLock()
-        self._template: object | None = None
-
-    def matrix(self, cv: _CvxoptModules, low: LowerTriangle, built: object | None = None) -> object:
-        """``low`` as a cvxopt matrix (``built``: when already converted). Where the triplets
-        are in cvxopt's storage order (by column, rows sorted), a copy of the pattern's first
-        matrix with the values replaced, which skips the triplet constructor's sort."""
-        template = self._template
-        if built is None and template is not None:
-            a = +template  # a copy
-            a.V = cv.matrix(low.values)
-            return a
-        a = (
-            built
-            if built is not None
-            else cv.spmatrix(low.values, low.rows, low.cols, (low.n, low.n))
-        )
-        if template is None and np.array_equal(np.asarray(a.I).ravel(), low.rows):
-            self._template = +a
-        return a
+    def wait(self) -> object:
+        self._done.wait()
+        if self._error is not None:
+            raise self._error
+        return self._value
 
 
 class Orderings:
-    """Orderings and symbolic analyses by sparsity pattern, the ``capacity`` most recent ones:
-    matrices with the same pattern (the Laplace and heat systems on the same unknowns) share
-    one of each."""
+    """CHOLMOD's analyses (ordering and symbolic factor) by sparsity pattern, the ``capacity``
+    most recent ones: matrices with the same pattern (the Laplace and heat systems on the same
+    unknowns) share one. Safe across threads: a pattern is analysed once, by the first thread
+    that asks; the others wait for it."""
 
     def __init__(self, capacity: int = 4) -> None:
         self.capacity = capacity
-        self._entries: OrderedDict[tuple, SharedAnalysis] = OrderedDict()
+        self._entries: OrderedDict[tuple, _Pending] = OrderedDict()
         self._lock = threading.Lock()
-        #: Seconds spent per phase by the systems of these patterns (see :data:`PHASES`).
+        #: Seconds spent per phase by the systems of these patterns (see :data:`PHASES`),
+        #: summed over the threads that built them.
         self.timings: dict[str, float] = dict.fromkeys(PHASES, 0.0)
 
     def spent(self, phase: str, since: float) -> float:
         """Add the seconds from ``since`` to ``phase``; returns the present time."""
         now = time.perf_counter()
-        self.timings[phase] += now - since
+        with self._lock:
+            self.timings[phase] += now - since
         return now
 
-    def get(self, key: tuple, compute: Callable[[], object]) -> SharedAnalysis:
+    def get(self, key: tuple, compute: Callable[[], object]) -> object:
         """The analysis kept for the pattern ``key`` (see :meth:`LowerTriangle.pattern_key`),
-        else a new one with the ordering ``compute()`` (then kept)."""
+        else ``compute()`` (then kept)."""
         if self.capacity <= 0:
-            return SharedAnalysis(compute())
+            return compute()
         with self._lock:
-            if key in self._entries:
+            entry = self._entries.get(key)
+            mine = entry is None
+            if mine:
+                entry = self._entries[key] = _Pending()
+            else:
                 self._entries.move_to_end(key)
-                return self._entries[key]
-        entry = SharedAnalysis(compute())
-        with self._lock:
-            entry = self._entries.setdefault(key, entry)
-            while len(self._entries) > self.capacity:
-                self._entries.popitem(last=False)
-        return entry
+        if mine:
+            try:
+                entry.set(compute())
+            except BaseException as error:
+                with self._lock:
+                    self._entries.pop(key, None)
+                entry.set(None, error)
+                raise
+            with self._lock:
+                while len(self._entries) > self.capacity:
+                    self._entries.popitem(last=False)
+        return entry.wait()
 
     def __len__(self) -> int:
         return len(self._entries)
-
-
-def _cvxopt():
-    """cvxopt's modules used here (a namespace), or None where cvxopt is not installed."""
-    try:
-        from cvxopt import amd, cholmod, matrix, spmatrix
-    except ImportError:
-        return None
-    return _CvxoptModules(amd, cholmod, matrix, spmatrix)
-
-
-@dataclass(frozen=True)
-class _CvxoptModules:
-    amd: object
-    cholmod: object
-    matrix: object
-    spmatrix: object
 
 
 def resolve_backend(backend: str | None = None) -> str:
@@ -387,8 +329,8 @@ def resolve_backend(backend: str | None = None) -> str:
 
 
 def cholmod_available() -> bool:
-    """Whether the CHOLMOD backend can be used (cvxopt is installed)."""
-    return _cvxopt() is not None
+    """Whether the CHOLMOD backend can be used (cvxopt, which bundles it, is installed)."""
+    return cholmod.available()
 
 
 def factor(

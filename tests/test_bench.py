@@ -40,8 +40,10 @@ def test_report_has_positive_times_and_finite_errors(report: BenchReport) -> Non
     assert all(t >= 0 for t in row.reference_stages.values())
     assert all(t >= 0 for t in row.surface_stages.values())
     assert np.isclose(sum(row.ours_stages.values()), row.ours_s)
-    # The fields' time by solver phase, and what is not solving: together the three fields.
-    assert set(row.field_stages) == {*PHASES, "rest"}
+    # Each field's own time, and the same time by solver phase and what is not solving.
+    fields = {f"{name} field" for name in ("laplace", "heat", "guidance")}
+    assert set(row.field_stages) == {*fields, *PHASES, "rest"}
+    assert row.field_stages["rest"] >= 0  # the phases happen within the fields' own time
     assert all(row.field_stages[phase] >= 0 for phase in PHASES)
     assert "fields: numeric" in report.to_markdown()
     errors = [row.sphere_max_ours, row.sphere_max_ref, row.sphere_rms_ours, row.sphere_rms_ref]
