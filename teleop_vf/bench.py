@@ -61,8 +61,9 @@ REGION_RADIUS = 0.12
 VALUES = (5.0, 20.0)
 #: Cap boundaries of the sphere test (polar angle from +z).
 CAP_HOT, CAP_COLD = np.radians(30.0), np.radians(120.0)
-#: Threads the three fields of a cloud are computed on: one per core, at most one per field.
-FIELD_THREADS = max(1, min(3, os.cpu_count() or 1))
+#: Threads the three fields of a cloud are computed on: one per field, even on two cores (a
+#: field waiting for the shared analysis or inside CHOLMOD holds no core and no GIL).
+FIELD_THREADS = 3
 #: Size of the untimed warm-up run (smaller if every benchmark size is smaller).
 WARMUP_POINTS = 2000
 
