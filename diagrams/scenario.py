@@ -420,7 +420,9 @@ def field_spec_in_world(spec: FieldSpec, transform: ScanToWorld) -> FieldSpec:
             select = BoxSelector(tuple(corners.min(axis=0)), tuple(corners.max(axis=0)))
         elif isinstance(select, CreaseSelector):
             k = transform.scale
-            select = CreaseSelector(k * select.tip_radius, k * select.tolerance, k * select.margin)
+            select = CreaseSelector(
+                k * select.tip_radius, k * select.tolerance, k * select.margin, k * select.clearance
+            )
         regions.append(dc.replace(region, select=select))
     cleaning = spec.cleaning
     if cleaning.voxel_size is not None:

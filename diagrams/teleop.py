@@ -65,6 +65,11 @@ __all__ = [
 CREASE_PROBE_FACTOR = 2.0
 CREASE_TOLERANCE = 0.0005
 CREASE_MARGIN = 0.005
+#: Free room the guard leaves around the specs' regions: the tool tip's radius, so that a tool
+#: resting at a region's edge (guidance stops it just inside its target) keeps a region or free
+#: points as its nearest from one noisy cloud to the next. Without it, a guidance run that saw a
+#: fourth cloud counted 18–21 control steps "in the crease" while resting in the target.
+CREASE_CLEARANCE = TOOL_TIP_RADIUS
 
 
 @dc.dataclass
@@ -76,7 +81,8 @@ class FixtureParams:
     ``crease_guard`` (default on) forbids the creases the tool's tip cannot follow, found on
     every cloud (:class:`teleop_vf.regions.CreaseSelector`): the points where a probe sphere of
     ``crease_radius`` (m; 1.5× the tip's radius) resting on the surface holds another point
-    deeper than ``crease_tolerance``, and those within ``crease_margin`` of them. With a
+    deeper than ``crease_tolerance``, and those within ``crease_margin`` of them, but none
+    within ``crease_clearance`` of a region of the scenario's specs. With a
     guidance field they are an obstacle region of it, named ``crease``, so the flow goes
     around; otherwise they are forbidden in the fixture. A region of the scenario's specs keeps
     its points."""
@@ -99,6 +105,7 @@ class FixtureParams:
     crease_radius: float = CREASE_PROBE_FACTOR * TOOL_TIP_RADIUS
     crease_tolerance: float = CREASE_TOLERANCE
     crease_margin: float = CREASE_MARGIN
+    crease_clearance: float = CREASE_CLEARANCE
 
     def config(self, control_period: float) -> FixtureConfig:
         law = {k: v for k, v in dc.asdict(self).items() if not k.startswith("crease_")}
@@ -109,13 +116,16 @@ class FixtureParams:
         if not self.crease_guard:
             return None
         r, tol, margin = self.crease_radius, self.crease_tolerance, self.crease_margin
+        clearance = self.crease_clearance
         if not (math.isfinite(r) and r > 0):
             raise ValueError(f"fixture.crease_radius must be positive, got {r!r}")
         if not (math.isfinite(tol) and 0 <= tol < r):
             raise ValueError(f"fixture.crease_tolerance must be in [0, crease_radius), got {tol!r}")
         if not (math.isfinite(margin) and margin >= 0):
             raise ValueError(f"fixture.crease_margin must not be negative, got {margin!r}")
-        return CreaseSelector(r, tol, margin)
+        if not (math.isfinite(clearance) and clearance >= 0):
+            raise ValueError(f"fixture.crease_clearance must not be negative, got {clearance!r}")
+        return CreaseSelector(r, tol, margin, clearance)
 
 
 @dc.dataclass

@@ -23,7 +23,13 @@ from pydrake.systems.sensors import (
 
 from teleop_vf.cloud import PointCloud, clean
 
-__all__ = ["Capture", "CloudAcquisition", "CloudAcquisitionConfig", "back_project"]
+__all__ = [
+    "Capture",
+    "CloudAcquisition",
+    "CloudAcquisitionConfig",
+    "back_project",
+    "keep_occluded",
+]
 
 
 @dataclass
@@ -40,6 +46,11 @@ class CloudAcquisitionConfig:
     voxel_size: float = 0.0
     #: Keep only pixels of the scene's object (the bunny), by the camera's label image.
     segment_by_label: bool = True
+    #: Where another body (the robot) now hides pixels of the object that an earlier capture
+    #: saw, keep that view of them (needs ``segment_by_label``; the camera must not have moved):
+    #: the scene is static, the robot is not, and a tool that hides the surface under itself
+    #: must not punch a hole into the field there.
+    keep_occluded: bool = True
     #: Optional world-frame crop box (both empty: no crop), m.
     crop_min: list[float] = field(default_factory=list)
     crop_max: list[float] = field(default_factory=list)
@@ -47,10 +58,28 @@ class CloudAcquisitionConfig:
 
 @dataclass(frozen=True)
 class Capture:
-    """One capture: the cloud and its number (0 before the first capture)."""
+    """One capture: the cloud and its number (0 before the first capture), and the object's
+    noise-free depth (H·W, NaN off the object) and colours as this capture saw them or kept
+    them, with the camera pose, for the next capture's occlusions."""
 
     cloud: PointCloud
     stamp: int
+    surface_depth: np.ndarray | None = None
+    surface_color: np.ndarray | None = None
+    X_WC: RigidTransform | None = None
+
+
+def keep_occluded(
+    depth: np.ndarray,
+    on_object: np.ndarray,
+    previous_depth: np.ndarray,
+    gap: float = 0.002,
+) -> np.ndarray:
+    """Pixels (H·W,) bool where the object, seen before at ``previous_depth`` (NaN: not seen),
+    is now hidden: not on the object (``on_object`` false) and something lies in front of where
+    it was, nearer by more than ``gap`` (m)."""
+    with np.errstate(invalid="ignore"):
+        return ~on_object & np.isfinite(previous_depth) & (depth < previous_depth - gap)
 
 
 def pixel_rays(info: CameraInfo) -> np.ndarray:
@@ -157,12 +186,17 @@ class CloudAcquisition(LeafSystem):
         )
 
     def _take(self, context, state) -> None:
-        stamp = context.get_abstract_state(self._capture).get_value().stamp + 1
-        cloud = self.capture(context, stamp)
-        state.get_mutable_abstract_state(self._capture).set_value(Capture(cloud, stamp))
+        previous = context.get_abstract_state(self._capture).get_value()
+        capture = self.take(context, previous.stamp + 1, previous)
+        state.get_mutable_abstract_state(self._capture).set_value(capture)
 
     def capture(self, context, stamp: int = 1) -> PointCloud:
         """Render now and build the cloud (the noise of capture number ``stamp``)."""
+        return self.take(context, stamp).cloud
+
+    def take(self, context, stamp: int = 1, previous: Capture | None = None) -> Capture:
+        """:meth:`capture`, and with the ``previous`` capture, object pixels that another body
+        now hides keep their earlier view (:attr:`CloudAcquisitionConfig.keep_occluded`)."""
         config = self._config
         depth = np.array(self._depth.Eval(context).data, dtype=np.float64).reshape(-1)
         color = self._color.Eval(context).data if self._colors else None
@@ -170,17 +204,31 @@ class CloudAcquisition(LeafSystem):
             color is not None and color.shape[:2] != (self._height, self._width)
         ):
             raise ValueError("the colour and depth images do not match the camera intrinsics")
+        color = None if color is None else color.reshape(-1, color.shape[2])[:, :3].copy()
         keep = np.isfinite(depth) & (depth > 0)
         if self._label is not None:
             labels = self._label.Eval(context).data.reshape(-1)
             keep &= np.isin(labels, self._keep_labels)
+        X_WC = self._pose.Eval(context) @ self._X_BD
+        if (
+            config.keep_occluded
+            and self._label is not None
+            and previous is not None
+            and previous.surface_depth is not None
+            and previous.X_WC.IsNearlyEqualTo(X_WC, 1e-9)
+        ):
+            hidden = keep_occluded(depth, keep, previous.surface_depth)
+            depth[hidden] = previous.surface_depth[hidden]
+            if color is not None and previous.surface_color is not None:
+                color[hidden] = previous.surface_color[hidden]
+            keep |= hidden
         depth = np.where(keep, depth, np.nan)
+        surface_depth = depth.copy()
         if config.depth_noise_std > 0:
             rng = np.random.default_rng((config.seed, stamp))
             depth += rng.normal(0.0, config.depth_noise_std, depth.shape)
-        X_WC = self._pose.Eval(context) @ self._X_BD
         points, pixels = back_project(depth, self._rays, X_WC)
-        colors = None if color is None else color.reshape(-1, color.shape[2])[pixels, :3]
+        colors = None if color is None else color[pixels]
         if self._crop is not None:
             inside = np.all((points >= self._crop[0]) & (points <= self._crop[1]), axis=1)
             points = points[inside]
@@ -188,7 +236,7 @@ class CloudAcquisition(LeafSystem):
         cloud = PointCloud(points, colors, viewpoint=X_WC.translation())
         if config.voxel_size > 0 and len(cloud.points):
             cloud, _ = clean(cloud, voxel_size=config.voxel_size)
-        return cloud
+        return Capture(cloud, stamp, surface_depth, color, X_WC)
 
     def CalcPointCloud(self, context, output: AbstractValue) -> None:
         output.set_value(context.get_abstract_state(self._capture).get_value().cloud)

@@ -60,7 +60,11 @@ def fixture_field_from_cloud(
         base = results["force"] if "force" in results else results["speed"]
         forbidden = crease.mask(base.cloud, base.surface.normals)
     return FixtureField.from_results(
-        reach=reach, forbidden=forbidden, forbidden_name=CREASE_REGION, **results
+        reach=reach,
+        forbidden=forbidden,
+        forbidden_name=CREASE_REGION,
+        forbidden_clearance=0.0 if crease is None else crease.clearance,
+        **results,
     )
 
 

@@ -275,6 +275,7 @@ class FixtureField:
         reach: float = 0.02,
         forbidden: np.ndarray | None = None,
         forbidden_name: str = "crease",
+        forbidden_clearance: float = 0.0,
     ) -> FixtureField:
         """Bundle computed fields (each optional, at least one): ``force`` and ``speed`` with a
         behaviour field (N, m/s), ``guidance`` with a guidance field. Facets are computed for
@@ -283,8 +284,9 @@ class FixtureField:
 
         ``forbidden`` (bool, one per point of the base cloud) adds obstacle points without a
         guidance field, e.g. the creases a tool tip cannot follow (:class:`CreaseSelector`):
-        those not in another field's region form a region of their own, ``forbidden_name``,
-        and the obstacle constraints keep the tool out of it like any obstacle."""
+        those not in another field's region, nor within ``forbidden_clearance`` (m) of one (see
+        :class:`CreaseSelector`), form a region of their own, ``forbidden_name``, and the
+        obstacle constraints keep the tool out of it like any obstacle."""
         for name, r, kind in (
             ("force", force, "behaviour"),
             ("speed", speed, "behaviour"),
@@ -317,6 +319,11 @@ class FixtureField:
             if extra.shape != (n,):
                 raise ValueError(f"forbidden must be one bool per point ({n}), got {extra.shape}")
             extra = extra & (code == 0)
+            if forbidden_clearance > 0 and extra.any() and (code > 0).any():
+                gap, _ = cKDTree(points[code > 0]).query(
+                    points[extra], k=1, distance_upper_bound=forbidden_clearance
+                )
+                extra[np.flatnonzero(extra)[gap <= forbidden_clearance]] = False
             if extra.any():
                 if forbidden_name in names:
                     raise ValueError(f"forbidden_name '{forbidden_name}' is already a region")

@@ -13,6 +13,7 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 import scipy.sparse as sp
+from scipy.spatial import cKDTree
 
 from .arrays import freeze_fields
 from .cloud import PointCloud, estimate_normals
@@ -132,13 +133,17 @@ class CreaseSelector:
 
     It needs the surface's outward normals: :func:`segment` passes the ones the fields use;
     without them they are estimated, facing the cloud's viewpoint (or oriented by propagation).
-    In a segmentation it takes only the points no other region selects, and it may be empty (a
-    cloud without such creases).
+    In a segmentation it takes only the points no other region selects, and none within
+    ``clearance`` of them, and it may be empty (a cloud without such creases). The clearance
+    lets a tool rest at a region's edge (where guidance stops it inside a target): without
+    it, the nearest cloud point to the contact changes from the region to the crease and back
+    from one noisy cloud to the next.
     """
 
     tip_radius: float
     tolerance: float = 0.001
     margin: float = 0.0
+    clearance: float = 0.0
 
     def mask(self, cloud: PointCloud, normals: np.ndarray | None = None) -> np.ndarray:
         points = np.asarray(cloud.points, dtype=np.float64)
@@ -200,8 +205,8 @@ def segment(
 
     Crease regions (:class:`CreaseSelector`, given the cloud's outward ``normals`` when known)
     are derived from the geometry rather than chosen, so they yield: each takes only the points
-    no other region selects (a region the user placed in a crease keeps its points), and may be
-    empty."""
+    no other region selects (a region the user placed in a crease keeps its points), none within
+    its ``clearance`` of one, and may be empty."""
     n = len(cloud)
     names = [name for name, _ in regions]
     if len(set(names)) != len(names):
@@ -221,9 +226,15 @@ def segment(
                 f"regions '{other}' and '{name}' overlap in {int(clash.sum())} points"
             )
         region[m] = r
+    chosen_points = cloud.points[region > 0]
     for r, _, selector in derived:
-        m = np.asarray(selector.mask(cloud, normals), dtype=bool)
-        region[m & (region == 0)] = r
+        m = np.asarray(selector.mask(cloud, normals), dtype=bool) & (region == 0)
+        if selector.clearance > 0 and len(chosen_points) and m.any():
+            gap, _ = cKDTree(chosen_points).query(
+                cloud.points[m], k=1, distance_upper_bound=selector.clearance
+            )
+            m[np.flatnonzero(m)[gap <= selector.clearance]] = False
+        region[m] = r
     return Segmentation(region=region, names=tuple(names))
 
 

@@ -147,14 +147,14 @@ def _selector(sel: Any, where: str) -> Selector:
 
 
 def _crease(arg: Any, where: str) -> CreaseSelector:
-    """``{tip_radius: r, tolerance: t, margin: m}``: r > 0, 0 ≤ t < r, m ≥ 0."""
+    """``{tip_radius: r, tolerance: t, margin: m, clearance: c}``: r > 0, 0 ≤ t < r, m, c ≥ 0."""
     if not isinstance(arg, Mapping) or "tip_radius" not in arg:
-        raise SpecError(f"{where} must be {{tip_radius: r, tolerance: t, margin: m}}")
-    extra = set(arg) - {"tip_radius", "tolerance", "margin"}
+        raise SpecError(f"{where} must be {{tip_radius: r, tolerance: t, margin: m, clearance: c}}")
+    extra = set(arg) - {"tip_radius", "tolerance", "margin", "clearance"}
     if extra:
         raise SpecError(
             f"{where}: unknown key(s) {', '.join(sorted(map(str, extra)))} (use tip_radius, "
-            "tolerance, margin)"
+            "tolerance, margin, clearance)"
         )
     radius = _number(arg["tip_radius"], f"{where}.tip_radius", positive=True)
     tolerance = _number(arg.get("tolerance", 0.001), f"{where}.tolerance")
@@ -163,7 +163,10 @@ def _crease(arg: Any, where: str) -> CreaseSelector:
         raise SpecError(f"{where}.tolerance must be in [0, tip_radius), got {tolerance!r}")
     if margin < 0:
         raise SpecError(f"{where}.margin must not be negative, got {margin!r}")
-    return CreaseSelector(radius, tolerance, margin)
+    clearance = _number(arg.get("clearance", 0.0), f"{where}.clearance")
+    if clearance < 0:
+        raise SpecError(f"{where}.clearance must not be negative, got {clearance!r}")
+    return CreaseSelector(radius, tolerance, margin, clearance)
 
 
 def with_region(spec: FieldSpec, region: RegionSpec) -> FieldSpec:

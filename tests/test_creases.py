@@ -244,13 +244,20 @@ def test_the_spec_reads_a_crease_selector():
         _guidance(
             {
                 "name": "c",
-                "select": {"crease": {"tip_radius": 0.01, "tolerance": 0.0005, "margin": 0.004}},
+                "select": {
+                    "crease": {
+                        "tip_radius": 0.01,
+                        "tolerance": 0.0005,
+                        "margin": 0.004,
+                        "clearance": 0.006,
+                    }
+                },
                 "role": "obstacle",
             },
             {"name": "t", "select": {"indices": [0]}, "role": "target"},
         )
     )
-    assert spec.regions[0].select == CreaseSelector(0.01, 0.0005, 0.004)
+    assert spec.regions[0].select == CreaseSelector(0.01, 0.0005, 0.004, 0.006)
 
 
 @pytest.mark.parametrize(
@@ -263,6 +270,7 @@ def test_the_spec_reads_a_crease_selector():
         ({"tip_radius": 0.01, "tolerance": 0.02}, ["tolerance", "tip_radius"]),
         ({"tip_radius": 0.01, "tolerance": -0.001}, ["tolerance"]),
         ({"tip_radius": 0.01, "margin": -0.001}, ["margin", "negative"]),
+        ({"tip_radius": 0.01, "clearance": -0.001}, ["clearance", "negative"]),
         ({"tip_radius": 0.01, "radius": 0.01}, ["unknown", "radius"]),
     ],
 )
@@ -290,6 +298,17 @@ def test_a_crease_region_yields_to_the_other_regions_and_may_be_empty():
     assert spot.sum() == near_apex.mask(cloud).sum()  # the user's region keeps its points
     assert crease.any() and not (crease & spot).any()
     assert crease[(s < 0.5 * R_TIP) & ~spot].all()
+    # With a clearance, no crease point lies within it of the user's region.
+    clear = segment(
+        cloud,
+        [("crease", CreaseSelector(R_TIP, 0.0005, clearance=0.003)), ("spot", near_apex)],
+        normals=n,
+    )
+    assert np.array_equal(clear.mask(2), spot)
+    gap = np.linalg.norm(p[clear.mask(1)][:, None] - p[spot][None], axis=2).min(axis=1)
+    assert gap.min() > 0.003 and clear.mask(1).sum() < crease.sum()
+    kept = crease & (np.linalg.norm(p[:, None] - p[spot][None], axis=2).min(axis=1) > 0.003)
+    assert np.array_equal(clear.mask(1), kept)
     flat, up = _plane()
     seg = segment(
         PointCloud(flat),
@@ -401,6 +420,15 @@ def test_a_forbidden_mask_makes_an_obstacle_region_of_its_own():
     assert float(cmd.velocity @ sample.obstacle_direction) <= 1e-12
     with pytest.raises(ValueError, match="forbidden"):
         FixtureField.from_results(force=result, forbidden=forbidden[:-1])
+    # A clearance keeps the forbidden points that far from the regions of the fields.
+    regions = pts[result.segmentation.region > 0]
+    gap = np.linalg.norm(pts[:, None] - regions[None], axis=2).min(axis=1)
+    clearance = float(np.median(gap[field.obstacle])) + 0.001  # between grid distances
+    cleared = FixtureField.from_results(
+        force=result, forbidden=forbidden, forbidden_clearance=clearance
+    )
+    assert np.array_equal(cleared.obstacle, field.obstacle & (gap > clearance))
+    assert 0 < cleared.obstacle.sum() < field.obstacle.sum()
 
 
 # ------------------------------------------------------------------------------------------
@@ -413,12 +441,13 @@ def test_the_guard_parameters_are_checked_and_a_scan_spec_scales_its_crease():
     from teleop_vf.diagrams.scenario import BunnyPlacement, field_spec_in_world, scan_to_world
     from teleop_vf.diagrams.teleop import FixtureParams
 
-    assert FixtureParams().crease() == CreaseSelector(0.02, 0.0005, 0.005)
+    assert FixtureParams().crease() == CreaseSelector(0.02, 0.0005, 0.005, 0.01)
     assert FixtureParams(crease_guard=False).crease() is None
     for bad, word in (
         ({"crease_radius": 0.0}, "crease_radius"),
         ({"crease_tolerance": 0.03}, "crease_tolerance"),
         ({"crease_margin": -1.0}, "crease_margin"),
+        ({"crease_clearance": -1.0}, "crease_clearance"),
     ):
         with pytest.raises(ValueError, match=word):
             FixtureParams(**bad).crease()
@@ -426,14 +455,14 @@ def test_the_guard_parameters_are_checked_and_a_scan_spec_scales_its_crease():
         _guidance(
             {
                 "name": "c",
-                "select": {"crease": {"tip_radius": 0.01, "tolerance": 0.001}},
+                "select": {"crease": {"tip_radius": 0.01, "tolerance": 0.001, "clearance": 0.003}},
                 "role": "obstacle",
             },
             {"name": "t", "select": {"indices": [0]}, "role": "target"},
         )
     )
     world = field_spec_in_world(spec, scan_to_world(BunnyPlacement(scale=2.0)))
-    assert world.regions[0].select == CreaseSelector(0.02, 0.002, 0.0)
+    assert world.regions[0].select == CreaseSelector(0.02, 0.002, 0.0, 0.006)
 
 
 #: A tool start on the bunny's head (world, m), 15 mm above the camera's cloud along its
