@@ -530,3 +530,40 @@ def test_meshcat_shows_the_station():
     # The painted bunny: its rest and one part per region of field_force.yaml.
     for part in ("bunny_visual", "bunny_visual_soft", "bunny_visual_firm"):
         assert meshcat.HasPath(f"/drake/visualizer/bunny/bunny/bunny/{part}"), part
+
+
+def test_the_camera_keeps_its_view_of_the_object_where_the_robot_comes_to_hide_it():
+    """A robot pixel in front of where the object was seen keeps the object's earlier depth and
+    colour; a pixel where something lies behind it, or a moved camera, keeps nothing."""
+    from pydrake.math import RigidTransform, RollPitchYaw
+    from pydrake.systems.sensors import ImageDepth32F, ImageLabel16I, ImageRgba8U
+
+    from teleop_vf.systems.camera import CloudAcquisitionConfig
+
+    for keep in (True, False):
+        config = CloudAcquisitionConfig(keep_occluded=keep)
+        system, context, *_ = fixed_cloud_acquisition(config, keep_labels=[7])
+        first = system.take(context, 1)
+        depth, color, label = ImageDepth32F(8, 6), ImageRgba8U(8, 6), ImageLabel16I(8, 6)
+        depth.mutable_data[:] = 1.0
+        depth.mutable_data[:, 0] = np.inf
+        color.mutable_data[:] = [10, 20, 30, 255]
+        label.mutable_data[:] = 7
+        label.mutable_data[0] = 3
+        label.mutable_data[2:4, 2:5] = 3  # the robot, in front of the object
+        depth.mutable_data[2:4, 2:5] = 0.5
+        color.mutable_data[2:4, 2:5] = [200, 0, 0, 255]
+        label.mutable_data[5, 6] = 3  # something behind where the object was: not hidden
+        depth.mutable_data[5, 6] = 2.0
+        system.GetInputPort("depth_image").FixValue(context, depth)
+        system.GetInputPort("color_image").FixValue(context, color)
+        system.GetInputPort("label_image").FixValue(context, label)
+        second = system.take(context, 2, first)
+        assert len(first.cloud) == 5 * 7
+        assert len(second.cloud) == (5 * 7 - 1 if keep else 5 * 7 - 7)
+        if keep:
+            np.testing.assert_allclose(second.cloud.points[:, 2], 0.0, atol=1e-6)
+            assert not (second.cloud.colors == [200, 0, 0]).all(axis=1).any()
+        moved = RigidTransform(RollPitchYaw(np.pi, 0, 0), [0.1, 0.25, 1.0])
+        system.GetInputPort("camera_pose").FixValue(context, moved)
+        assert len(system.take(context, 3, first).cloud) == 5 * 7 - 7
