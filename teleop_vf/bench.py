@@ -260,7 +260,8 @@ def _load() -> float:
 def _solver() -> str:
     """Which backend our fields' factorizations use (see :mod:`teleop_vf.diffusion`)."""
     if resolve_backend() != "superlu" and cholmod_available():
-        return f"CHOLMOD supernodal Cholesky (cvxopt {importlib.metadata.version('cvxopt')})"
+        version = importlib.metadata.version("cvxopt")
+        return f"CHOLMOD supernodal Cholesky (bundled with cvxopt {version}, through ctypes)"
     return f"SuperLU (scipy {scipy.__version__})"
 
 
