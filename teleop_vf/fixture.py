@@ -261,6 +261,10 @@ class FixtureField:
     obstacle_gap: np.ndarray  # (N,)
     obstacle_toward: np.ndarray  # (N, 3)
     reach: float
+    #: The obstacle points bucketed in a uniform grid (they are stored cell by cell):
+    #: [origin x, y, z, cell, cells along x, y, z] and each cell's first point (C + 1,).
+    obstacle_grid: np.ndarray  # (7,)
+    obstacle_cell_start: np.ndarray  # (C + 1,)
 
     def __post_init__(self) -> None:
         freeze_fields(self)
@@ -360,6 +364,10 @@ class FixtureField:
             d -= np.einsum("nc,nc->n", d, normals)[:, None] * normals
             norm = np.linalg.norm(d, axis=1, keepdims=True)
             toward = np.divide(d, norm, out=np.zeros_like(d), where=norm > 0)
+        # Cells of 8 spacings: the facet search reaches about twice the 7th facet's offset,
+        # a few cm; on the bunny's 2,313 obstacle points (creases included) a search took
+        # 10.6 µs against 32 µs visiting every point, and 24–100 µs with cells of 2–4 spacings.
+        grid, start, by_cell = _buckets(points[inside], 8.0 * h)
         return cls(
             query=query,
             speed_query=speed_query,
@@ -367,12 +375,14 @@ class FixtureField:
             has_force=force is not None,
             has_guidance=guidance is not None,
             obstacle=obstacle,
-            obstacle_points=points[inside],
+            obstacle_points=points[inside][by_cell],
             obstacle_border=points[border],
-            obstacle_free_points=points[free_of],
+            obstacle_free_points=points[free_of][by_cell],
             obstacle_gap=gap,
             obstacle_toward=toward,
             reach=float(reach),
+            obstacle_grid=grid,
+            obstacle_cell_start=start,
         )
 
     @property
@@ -438,7 +448,15 @@ class FixtureField:
             return np.concatenate([[coarse], self.obstacle_toward[i]])[None], coarse
         k = min(OBSTACLE_FACETS, len(self.obstacle_points))
         out = np.empty((k + 1, 4))
-        _facet_kernel(y, p, self.obstacle_points, self.obstacle_free_points, out)
+        _facet_kernel(
+            y,
+            p,
+            self.obstacle_points,
+            self.obstacle_free_points,
+            self.obstacle_grid,
+            self.obstacle_cell_start,
+            out,
+        )
         np.maximum(out[:, 0], 0.0, out=out[:, 0])
         return out[:k], float(out[k, 0])
 
@@ -469,34 +487,88 @@ def _smooth_kernel(y, border, tau, offset, out):  # pragma: no cover
     out[0] = r_min - tau * np.log(total) - offset
 
 
+def _buckets(points: np.ndarray, cell: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """A uniform grid of ``points`` (cells of side ``cell``, at most about 2·10⁵ of them):
+    [origin, cell, dims] (7,), each cell's first point in cell order (C + 1,), and the order
+    that stores the points cell by cell."""
+    if len(points) == 0:
+        return (
+            np.array([0.0, 0.0, 0.0, 1.0, 1.0, 1.0, 1.0]),
+            np.zeros(2, np.int64),
+            np.zeros(0, np.int64),
+        )
+    lo = points.min(axis=0)
+    extent = points.max(axis=0) - lo
+    cell = max(float(cell), float(extent.max()) / 64.0, 1e-12)
+    dims = np.floor(extent / cell).astype(np.int64) + 1
+    ijk = np.minimum(((points - lo) / cell).astype(np.int64), dims - 1)
+    code = (ijk[:, 2] * dims[1] + ijk[:, 1]) * dims[0] + ijk[:, 0]
+    order = np.argsort(code, kind="stable")
+    start = np.zeros(int(np.prod(dims)) + 1, np.int64)
+    np.cumsum(np.bincount(code, minlength=int(np.prod(dims))), out=start[1:])
+    return np.concatenate([lo, [cell], dims.astype(np.float64)]), start, order
+
+
 @numba.njit(cache=True)
-def _facet_kernel(y, p, obstacle_points, free_points, out):  # pragma: no cover
+def _facet_kernel(y, p, obstacle_points, free_points, grid, start, out):  # pragma: no cover
     """The len(out) nearest facets (b, u) over obstacle points, nearest first, into out (rows
-    beyond the obstacle count get b = inf); see :meth:`FixtureField.sample`."""
+    beyond the obstacle count get b = inf); see :meth:`FixtureField.sample`. The points are
+    visited cell by cell in shells around y's cell (``grid``, ``start``: see
+    :func:`_buckets`) until the next shell lies beyond the pruning distance, which no point
+    nearer than it can beat."""
     r_p = np.sqrt((y[0] - p[0]) ** 2 + (y[1] - p[1]) ** 2 + (y[2] - p[2]) ** 2)
-    k = out.shape[0]
-    m = free_points.shape[1]
     out[:, 0] = np.inf
     out[:, 1:] = 0.0
-    prune2 = np.inf
-    q = np.empty(3)
-    u = np.empty(3)
-    for i in range(len(obstacle_points)):
+    bound = np.array([np.inf])  # the pruning distance², shared with _facet_cells
+    q, u = np.empty(3), np.empty(3)  # scratch
+    cell = grid[3]
+    nx, ny, nz = int(grid[4]), int(grid[5]), int(grid[6])
+    hx = min(max(int(np.floor((y[0] - grid[0]) / cell)), 0), nx - 1)
+    hy = min(max(int(np.floor((y[1] - grid[1]) / cell)), 0), ny - 1)
+    hz = min(max(int(np.floor((y[2] - grid[2]) / cell)), 0), nz - 1)
+    for shell in range(max(nx, ny, nz)):
+        # A point in this shell is at least (shell − 1) cells from y along some axis.
+        if shell > 1 and ((shell - 1) * cell) ** 2 >= bound[0]:
+            break
+        x0, x1 = max(hx - shell, 0), min(hx + shell, nx - 1)
+        for iz in range(max(hz - shell, 0), min(hz + shell, nz - 1) + 1):
+            for iy in range(max(hy - shell, 0), min(hy + shell, ny - 1) + 1):
+                row = (iz * ny + iy) * nx
+                if abs(iz - hz) == shell or abs(iy - hy) == shell:
+                    a, b = start[row + x0], start[row + x1 + 1]  # a whole row of the shell
+                    _facet_cells(y, p, r_p, obstacle_points, free_points, a, b, bound, q, u, out)
+                    continue
+                for ix in (hx - shell, hx + shell):
+                    if 0 <= ix < nx and (shell > 0 or ix == hx - shell):
+                        a, b = start[row + ix], start[row + ix + 1]
+                        _facet_cells(
+                            y, p, r_p, obstacle_points, free_points, a, b, bound, q, u, out
+                        )
+
+
+@numba.njit(cache=True)
+def _facet_cells(
+    y, p, r_p, obstacle_points, free_points, a, b, bound, q, u, out
+):  # pragma: no cover
+    """Offer the obstacle points a…b−1 to the nearest facets in out (see _facet_kernel)."""
+    m = free_points.shape[1]
+    k = out.shape[0]
+    for i in range(a, b):
         o = obstacle_points[i]
         r2 = (y[0] - o[0]) ** 2 + (y[1] - o[1]) ** 2 + (y[2] - o[2]) ** 2
-        if r2 >= prune2:
+        if r2 >= bound[0]:
             continue
         top = -np.inf
         for j in range(m + 1):
-            for a in range(3):
-                q[a] = free_points[i, j, a] if j < m else p[a]
+            for c in range(3):
+                q[c] = free_points[i, j, c] if j < m else p[c]
             yq2 = (y[0] - q[0]) ** 2 + (y[1] - q[1]) ** 2 + (y[2] - q[2]) ** 2
             oq = np.sqrt((o[0] - q[0]) ** 2 + (o[1] - q[1]) ** 2 + (o[2] - q[2]) ** 2)
-            b = (r2 - yq2) / (2.0 * oq)
-            if b > top:
-                top = b
-                for a in range(3):
-                    u[a] = (o[a] - q[a]) / oq
+            f = (r2 - yq2) / (2.0 * oq)
+            if f > top:
+                top = f
+                for c in range(3):
+                    u[c] = (o[c] - q[c]) / oq
         if top >= out[k - 1, 0]:
             continue
         r = k - 1  # insertion into the sorted rows
@@ -506,7 +578,7 @@ def _facet_kernel(y, p, obstacle_points, free_points, out):  # pragma: no cover
         out[r, 0] = top
         out[r, 1:] = u
         lim = max(2.0 * out[k - 1, 0] + r_p, 0.0)
-        prune2 = lim * lim
+        bound[0] = lim * lim
 
 
 # Reason codes of the compiled law, in the order of REASONS.

@@ -299,6 +299,30 @@ def test_facets_and_free_radius_hold_the_whole_obstacle_territory(plane):
         assert s.obstacle_facets[0, 0] <= true  # the nearest facet is a lower bound
 
 
+@pytest.mark.parametrize("name", ["plane", "dome"])
+def test_facets_found_cell_by_cell_are_those_of_every_obstacle_point(name, request):
+    """The facet search visits the obstacle points in shells of grid cells around the point
+    and stops where pruning allows: the same facets as visiting every point (one cell)."""
+    from teleop_vf.fixture import _buckets, _facet_kernel
+
+    scene = request.getfixturevalue(name)
+    f = scene.fixture
+    assert f.obstacle_grid[4:].prod() > 1  # more than one cell
+    one_grid, one_start, _ = _buckets(f.obstacle_points, 1e3)
+    rng = np.random.default_rng(3)
+    starts = _starts(scene, 60, seed=9, near=0.03)
+    for x in starts + rng.normal(0.0, 0.002, starts.shape):
+        i = f.query.at(x).index
+        if f.obstacle[i]:
+            continue
+        p = f.query.points[i]
+        a, b = np.empty((7, 4)), np.empty((7, 4))
+        args = (f.obstacle_points, f.obstacle_free_points)
+        _facet_kernel(x, p, *args, f.obstacle_grid, f.obstacle_cell_start, a)
+        _facet_kernel(x, p, *args, one_grid, one_start, b)
+        np.testing.assert_array_equal(a[:, 0], b[:, 0])
+
+
 def test_far_from_the_obstacle_the_backstop_is_coarse_but_a_lower_bound(plane):
     scene = plane
     x = np.array([0.02, 0.02, 0.0])
