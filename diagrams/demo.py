@@ -36,6 +36,7 @@ from .experiments import (
     choose_guidance_starts,
     guidance_outcome,
     reached_target,
+    scenario_obstacle_points,
     sweep_script,
 )
 from .teleop import TeleopScenario, load_teleop_scenario
@@ -133,7 +134,7 @@ def _guidance(
     first = np.asarray(scenario.tool_start, float)
     run_from(first, True, 1.0, (0.0, 0.0, 0.0))
     field = runs[0].field
-    obstacle = tuple(field.obstacle_points.mean(axis=0))
+    obstacle = tuple(scenario_obstacle_points(field).mean(axis=0))
     run_from(first, True, 0.5, obstacle)
     more, flags = choose_guidance_starts(
         scenario, field, goals, sizes.starts - 1, sizes.crossing - 1, LIFT

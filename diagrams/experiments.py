@@ -34,6 +34,7 @@ from teleop_vf.metrics import RunLog, teleop_metrics
 from teleop_vf.operator_tools import Script, ScriptStep
 from teleop_vf.protocol import Keys
 from teleop_vf.remote_operator import JobReport, PushJob, RemoteOperator, ScriptJob
+from teleop_vf.systems.fields import CREASE_REGION
 
 from .models import TOOL_TIP_RADIUS, add_iiwa_with_tool
 from .station import bunny_normal_lookup, solve_tool_ik
@@ -204,6 +205,14 @@ def _codes(names: Sequence[str], wanted: Sequence[str]) -> np.ndarray:
     return np.array([i for i, name in enumerate(names) if name in set(wanted)], dtype=int)
 
 
+def scenario_obstacle_points(field: FixtureField) -> np.ndarray:
+    """The obstacle points of the scenario's own regions, without the crease guard's: what
+    "behind the obstacle" and "toward the obstacle" refer to in experiment 2."""
+    code = field.query.region
+    own = field.obstacle & ~np.isin(code, _codes(field.region_names, [CREASE_REGION]))
+    return field.query.points[own]
+
+
 def guidance_starts(
     field: FixtureField,
     targets: Sequence[str],
@@ -242,7 +251,9 @@ def guidance_starts(
     idx = np.flatnonzero(ok)
     if len(idx) == 0:
         raise ValueError("no free point qualifies as a start")
-    cross = straight_line_crosses(p[idx], p[target][j[idx]], field.obstacle_points, 1.5 * q.spacing)
+    cross = straight_line_crosses(
+        p[idx], p[target][j[idx]], scenario_obstacle_points(field), 1.5 * q.spacing
+    )
     first = farthest_point_sample(p[idx[cross]], min(crossing, int(cross.sum())))
     chosen = list(idx[cross][first])
     rest = farthest_point_sample(p[idx], count, initial=p[chosen] if chosen else None)

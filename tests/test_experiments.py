@@ -181,6 +181,7 @@ def test_recorded_guidance_run_over_zenoh_reaches_the_target() -> None:
         LoopbackStation,
         guidance_outcome,
         reached_target,
+        scenario_obstacle_points,
     )
     from teleop_vf.diagrams.teleop import load_teleop_scenario
 
@@ -201,6 +202,13 @@ def test_recorded_guidance_run_over_zenoh_reaches_the_target() -> None:
     assert outcome.contact_fraction >= 0.99
     assert run.metrics["sim_time_s"] < 12.0  # stopped at the target, not at the time limit
     assert run.html is not None and "<html" in run.html[:2000].lower()
+    # The scenario's obstacle, not the crease guard's regions, is what the experiment's
+    # "behind the obstacle" and the operator's push refer to.
+    field = run.field
+    own = scenario_obstacle_points(field)
+    hole = field.query.points[field.query.region == field.region_names.index("hole")]
+    assert "crease" in field.region_names and len(own) < len(field.obstacle_points)
+    assert {tuple(p) for p in own} == {tuple(p) for p in hole}
 
 
 def test_a_script_waits_for_steady_contact_on_the_station_clock() -> None:
