@@ -58,10 +58,10 @@ __all__ = [
 
 
 #: The crease guard's defaults (see FixtureParams), measured on the camera's view of the bunny
-#: (1 mm depth noise, 3.6 mm spacing). A probe 1.5× the tip: the tip's compliant contact spreads
-#: over a concavity whose radius is near its own (on the back of the bunny's head, where a 1 cm
-#: sphere fits within 0.4 mm, the surface's normal turns 44–65° within the contact), and that
-#: contact bounced at 0–205 N.
+#: (1 mm depth noise, 3.6 mm spacing). A probe twice the tip: the tip's compliant contact
+#: spreads over a concavity whose radius is near its own (on the back of the bunny's head, where
+#: a 1 cm sphere fits within 0.4 mm, the surface's normal turns 44–65° within the contact), and
+#: that contact bounced at 0–205 N; a probe 1.5× the tip still let it bounce to 138 N.
 CREASE_PROBE_FACTOR = 2.0
 CREASE_TOLERANCE = 0.0005
 CREASE_MARGIN = 0.005
@@ -80,7 +80,7 @@ class FixtureParams:
 
     ``crease_guard`` (default on) forbids the creases the tool's tip cannot follow, found on
     every cloud (:class:`teleop_vf.regions.CreaseSelector`): the points where a probe sphere of
-    ``crease_radius`` (m; 1.5× the tip's radius) resting on the surface holds another point
+    ``crease_radius`` (m; twice the tip's radius) resting on the surface holds another point
     deeper than ``crease_tolerance``, and those within ``crease_margin`` of them, but none
     within ``crease_clearance`` of a region of the scenario's specs. With a
     guidance field they are an obstacle region of it, named ``crease``, so the flow goes
