@@ -7,8 +7,13 @@ or any other source to drive:
 - inputs ``tool_velocity_command`` (3, m/s, world), ``force_setpoint`` (1, N),
   ``surface_normal`` (3, world);
 - outputs ``iiwa_state``, ``iiwa_desired_state``, ``tool_pose``, ``tool_position``,
-  ``tool_velocity``, ``normal_force``, ``contact_force``, ``in_contact``, ``query_object`` and,
-  with the camera, ``point_cloud`` and ``cloud_stamp``.
+  ``tool_velocity``, ``normal_force``, ``contact_force``, ``contact_force_sensed``,
+  ``in_contact``, ``query_object`` and, with the camera, ``point_cloud`` and ``cloud_stamp``.
+
+The controller senses contact as the iiwa does, through its joint torques (the plant's
+generalized contact forces of the arm, turned into the force on the tool): ``contact_force``.
+``contact_force_sensed`` is the same force summed from the plant's contact results, the
+check.
 
 :func:`build_scripted_station` wraps it with a :class:`ScriptedCommandSource` that plays the
 scenario's operator script with the bunny mesh's normals.
@@ -204,6 +209,7 @@ def build_station(
             scenario.controller,
             scenario.control_period,
             gravity_feedforward=False,  # compensate_gravity
+            contact_input="joint_torques",
         ),
     )
     builder.Connect(plant.get_state_output_port(iiwa), controller.GetInputPort("iiwa_state"))
@@ -218,7 +224,13 @@ def build_station(
         ContactForceSensor(plant, list(plant.GetBodyIndices(tool)), [bunny_body]),
     )
     builder.Connect(plant.get_contact_results_output_port(), sensor.get_input_port(0))
-    builder.Connect(sensor.get_output_port(0), controller.GetInputPort("contact_force"))
+    # The controller senses contact as the iiwa does, through its joint torques: a C++ port,
+    # where the contact-results sensor costs a Python call (45-62 µs) every step. The sensor
+    # stays as an independent check (exported, evaluated only when asked).
+    builder.Connect(
+        plant.get_generalized_contact_forces_output_port(iiwa),
+        controller.GetInputPort("contact_joint_torques"),
+    )
 
     camera = cloud = None
     if scenario.camera_enabled:
@@ -243,7 +255,8 @@ def build_station(
         "in_contact",
     ):
         builder.ExportOutput(controller.GetOutputPort(name), name)
-    builder.ExportOutput(sensor.get_output_port(0), "contact_force")
+    builder.ExportOutput(controller.GetOutputPort("contact_force"), "contact_force")
+    builder.ExportOutput(sensor.get_output_port(0), "contact_force_sensed")
     builder.ExportOutput(scene_graph.get_query_output_port(), "query_object")
     if cloud is not None:
         builder.ExportOutput(cloud.GetOutputPort("point_cloud"), "point_cloud")

@@ -21,7 +21,13 @@ from pydrake.multibody.tree import (
 )
 from pydrake.systems.framework import BasicVector, LeafSystem
 
-from teleop_vf.control import CONTACT, AdmittanceGains, HybridForceMotionLaw, SerialChain
+from teleop_vf.control import (
+    CONTACT,
+    AdmittanceGains,
+    HybridForceMotionLaw,
+    SerialChain,
+    tool_force_from_joint_torques,
+)
 
 __all__ = ["ContactForceSensor", "HybridForceMotionController", "serial_chain"]
 
@@ -98,7 +104,11 @@ class HybridForceMotionController(LeafSystem):
         :data:`teleop_vf.control.RETREAT_SETPOINT`): lift off along the outward part of the
         velocity command, never approaching nor pressing (see :mod:`teleop_vf.control`).
       - ``surface_normal`` (3): outward surface normal at the contact point, world.
-      - ``contact_force`` (3): measured force on the tool from the surface, world, N.
+      - ``contact_force`` (3): measured force on the tool from the surface, world, N; or,
+        with ``contact_input="joint_torques"``, ``contact_joint_torques`` (n): the arm's joint
+        torques due to contact (the plant's generalized contact forces of ``iiwa``), from
+        which each step recovers that force (:func:`teleop_vf.control.tool_force_from_joint_torques`,
+        at the measured q), as a torque-sensing arm does.
 
     Output ports:
       - ``iiwa_desired_state`` (2n): [q_d, v_d] for the plant's joint PD.
@@ -107,6 +117,8 @@ class HybridForceMotionController(LeafSystem):
         measured pose and tip velocity of ``tool_frame``.
       - ``normal_force`` (1): measured force along the (filtered) normal, N; positive presses.
       - ``in_contact`` (1): 1 while regulating force, 0 while approaching or retreating.
+      - with ``contact_input="joint_torques"``, ``contact_force`` (3): the force recovered at
+        the last step (a state output: no Python call when read).
 
     ``plant`` is the simulated plant; only its kinematics and gravity are used, in two scratch
     contexts of the controller's own (so one simulation at a time may use a controller).
@@ -125,8 +137,12 @@ class HybridForceMotionController(LeafSystem):
         gains: AdmittanceGains | None = None,
         time_step: float = 1e-3,
         gravity_feedforward: bool = True,
+        contact_input: str = "force",
     ) -> None:
         super().__init__()
+        if contact_input not in ("force", "joint_torques"):
+            raise ValueError(f"contact_input must be force or joint_torques, got {contact_input!r}")
+        self._from_torques = contact_input == "joint_torques"
         self._gravity = bool(gravity_feedforward)
         self._plant = plant
         self._iiwa = iiwa
@@ -178,7 +194,12 @@ class HybridForceMotionController(LeafSystem):
         self._velocity_command = self.DeclareVectorInputPort("tool_velocity_command", 3)
         self._force_setpoint = self.DeclareVectorInputPort("force_setpoint", 1)
         self._surface_normal = self.DeclareVectorInputPort("surface_normal", 3)
-        self._contact_force = self.DeclareVectorInputPort("contact_force", 3)
+        if self._from_torques:
+            self._contact_torques = self.DeclareVectorInputPort("contact_joint_torques", n)
+            self._force = self.DeclareDiscreteState(3)
+            self._J_measured = np.empty((6, n))
+        else:
+            self._contact_force = self.DeclareVectorInputPort("contact_force", 3)
 
         # The law's flat state, and copies of its [q_d, v_d] and τ_ff, so that the plant's two
         # inputs are state output ports (computed in C++, no Python call per step).
@@ -204,15 +225,22 @@ class HybridForceMotionController(LeafSystem):
         self.DeclareVectorOutputPort(
             "tool_velocity", 3, self.CalcToolVelocity, prerequisites_of_calc=measured
         )
+        force_ticket = (
+            self.discrete_state_ticket(self._force)
+            if self._from_torques
+            else self._contact_force.ticket()
+        )
         self.DeclareVectorOutputPort(
             "normal_force",
             1,
             self.CalcNormalForce,
-            prerequisites_of_calc=state_only | {self._contact_force.ticket()},
+            prerequisites_of_calc=state_only | {force_ticket},
         )
         self.DeclareVectorOutputPort(
             "in_contact", 1, self.CalcInContact, prerequisites_of_calc=state_only
         )
+        if self._from_torques:
+            self.DeclareStateOutputPort("contact_force", self._force)
 
     # -- kinematics ---------------------------------------------------------------------------
 
@@ -261,16 +289,37 @@ class HybridForceMotionController(LeafSystem):
         p, z, _, tau = self._kinematics(q)
         self._store(discrete_state, self.law.initial_state(q, p, z, tau))
 
+    def _measured_force(self, context, discrete_state) -> np.ndarray:
+        """The contact force on the tool from the joint torques, at the measured q (stored)."""
+        q = self._iiwa_state.Eval(context)[: self._n]
+        if self._chain is not None:
+            _, _, J = self._chain.kinematics(q, self._J_measured)
+        else:
+            self._plant.SetPositions(self._measured, self._iiwa, q)
+            J = self._plant.CalcJacobianSpatialVelocity(
+                self._measured, JacobianWrtVariable.kV, self._frame, self._zero3, self._world,
+                self._world,
+            )  # fmt: skip
+            J = J if self._columns is None else J[:, self._columns]
+        f = tool_force_from_joint_torques(J, self._contact_torques.Eval(context))
+        discrete_state.set_value(self._force, f)
+        return f
+
     def _update(self, context, discrete_state) -> None:
         x = context.get_discrete_state(self._state).get_value()
         p, z, J, tau = self._kinematics(x[: self._n])
+        force = (
+            self._measured_force(context, discrete_state)
+            if self._from_torques
+            else self._contact_force.Eval(context)
+        )
         x_next = discrete_state.get_mutable_value(self._state)  # written in place
         self.law.step(
             x,
             self._velocity_command.Eval(context),
             self._force_setpoint.Eval(context)[0],
             self._surface_normal.Eval(context),
-            self._contact_force.Eval(context),
+            force,
             p,
             z,
             J,
@@ -303,7 +352,11 @@ class HybridForceMotionController(LeafSystem):
 
     def CalcNormalForce(self, context, output: BasicVector) -> None:
         n = context.get_discrete_state(self._state).get_value()[self._layout.normal]
-        f = self._contact_force.Eval(context)
+        f = (
+            context.get_discrete_state(self._force).get_value()
+            if self._from_torques
+            else self._contact_force.Eval(context)
+        )
         output.SetAtIndex(0, float(f[0] * n[0] + f[1] * n[1] + f[2] * n[2]))
 
     def CalcInContact(self, context, output: BasicVector) -> None:

@@ -47,6 +47,7 @@ __all__ = [
     "StateLayout",
     "SurfaceNormalLookup",
     "smoothed_vertex_normals",
+    "tool_force_from_joint_torques",
 ]
 
 #: Values of the mode entry of the state.
@@ -565,6 +566,29 @@ def _chain_kinematics(q, fixed, axes, q_index, tip, p, z, J):  # pragma: no cove
 
 # ----------------------------------------------------------------------------------------------
 # Driving the controller without a fixture: mesh normals and a timed script
+
+
+def tool_force_from_joint_torques(J: np.ndarray, tau: np.ndarray) -> np.ndarray:
+    """The force (3, world) on the tool that joint torques ``tau`` (n) balance, J (6 × n, rows
+    angular then translational) the tool frame's spatial-velocity Jacobian: the translational
+    part of the least-squares wrench w with Jᵀ w = τ, w = (J Jᵀ)⁻¹ J τ. With contact on the tool
+    alone, τ = Jᵀ w exactly (the force part does not depend on where on the tool it acts), so
+    this is the force a wrist sensor would read, from what a torque-sensing arm such as the
+    iiwa measures at its joints."""
+    out = np.empty(3)
+    _tool_force(np.asarray(J, np.float64), np.asarray(tau, np.float64), out)
+    return out
+
+
+@numba.njit(cache=True)
+def _tool_force(J, tau, out):  # pragma: no cover
+    """:func:`tool_force_from_joint_torques` into ``out``."""
+    A = J @ J.T
+    b = J @ tau
+    w = np.linalg.solve(A, b)
+    out[0] = w[3]
+    out[1] = w[4]
+    out[2] = w[5]
 
 
 def smoothed_vertex_normals(vertices: np.ndarray, faces: np.ndarray, radius: float) -> np.ndarray:

@@ -391,7 +391,7 @@ def test_controller_and_sensor_ports_are_named_for_what_flows(station):
         "tool_velocity_command": 3,
         "force_setpoint": 1,
         "surface_normal": 3,
-        "contact_force": 3,
+        "contact_joint_torques": 7,
     }
     outputs = [
         controller.get_output_port(i).get_name() for i in range(controller.num_output_ports())
@@ -404,10 +404,34 @@ def test_controller_and_sensor_ports_are_named_for_what_flows(station):
         "tool_velocity",
         "normal_force",
         "in_contact",
+        "contact_force",
     ]
     assert sensor.get_input_port(0).get_name() == "contact_results"
     assert sensor.get_output_port(0).get_name() == "contact_force"
     assert controller.GetUniquePeriodicDiscreteUpdateAttribute().period_sec() == 1e-3
+
+
+@pytest.mark.drake
+def test_the_force_from_the_joint_torques_is_the_contact_force_on_the_tool(station):
+    """While the tool presses on the bunny, the force the controller recovers from the arm's
+    joint torques is the one the contact results sum, to a few mN."""
+    from pydrake.systems.analysis import Simulator
+
+    diagram, handles = station
+    simulator = Simulator(diagram)
+    simulator.Initialize()
+    context = simulator.get_mutable_context()
+    pressed = 0
+    for t in np.arange(0.6, 2.01, 0.2):
+        simulator.AdvanceTo(float(t))
+        c = handles.controller.GetMyContextFromRoot(context)
+        s = handles.contact_sensor.GetMyContextFromRoot(context)
+        recovered = handles.controller.GetOutputPort("contact_force").Eval(c)
+        summed = handles.contact_sensor.get_output_port(0).Eval(s)
+        if np.linalg.norm(summed) > 1.0:
+            pressed += 1
+            assert np.linalg.norm(recovered - summed) <= 0.005 + 1e-3 * np.linalg.norm(summed)
+    assert pressed >= 5, "the tool should press on the bunny in this window"
 
 
 @pytest.mark.drake
