@@ -23,12 +23,16 @@ from __future__ import annotations
 import math
 
 import numpy as np
+import scipy.sparse as sp
+from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from .neighbors import knn
 
 #: Neighbours of the smoothing step (:func:`smooth_along_normals`).
 SMOOTHING_NEIGHBORS = 8
+#: Fewer points than this joined together are noise, not a crease (:func:`_without_specks`).
+MIN_CREASE_POINTS = 4
 
 
 def _check(points: np.ndarray, normals: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -92,17 +96,43 @@ def crease_mask(
     smoothing: int = SMOOTHING_NEIGHBORS,
 ) -> np.ndarray:
     """(N,) bool: the points a tip of ``tip_radius`` cannot rest on — where another point lies
-    more than ``tolerance`` inside its resting sphere (:func:`tip_penetration`) — and every
-    point within ``margin`` (m, straight-line) of one, so that an approaching tip is stopped
-    before it touches the far side. All lengths in the cloud's units."""
+    more than ``tolerance`` inside its resting sphere (:func:`tip_penetration`), in groups of
+    at least :data:`MIN_CREASE_POINTS` (fewer are depth noise) — and every point within
+    ``margin`` (m, straight-line) of one, so that an approaching tip is stopped before it
+    touches the far side. All lengths in the cloud's units."""
     tol = _positive(tolerance, "tolerance", zero=True)
     grow = _positive(margin, "margin", zero=True)
     r = _positive(tip_radius, "tip_radius")
     if tol >= r:
         raise ValueError(f"tolerance ({tol:g}) must be smaller than tip_radius ({r:g})")
     p, n = _check(points, normals)
-    core = tip_penetration(p, n, r, smoothing=smoothing) > tol
+    core = _without_specks(p, tip_penetration(p, n, r, smoothing=smoothing) > tol)
     if grow == 0.0 or not core.any():
         return core
     distance, _ = cKDTree(p[core]).query(p, k=1, distance_upper_bound=grow * (1 + 1e-12))
     return core | (distance <= grow)
+
+
+def _without_specks(points: np.ndarray, core: np.ndarray) -> np.ndarray:
+    """``core`` less its specks: groups of fewer than :data:`MIN_CREASE_POINTS` points joined
+    by nearest-neighbour links (:data:`SMOOTHING_NEIGHBORS`). A crease the tip cannot follow
+    is a band of points; a point just past the tolerance among others just below it is depth
+    noise, which comes and goes from one cloud to the next (on the camera's view of the bunny,
+    about 20 such single points per cloud, each widened by the margin into a blob that could
+    appear in front of a moving tool)."""
+    m = int(core.sum())
+    if m == 0 or MIN_CREASE_POINTS <= 1 or len(points) < 2:
+        return core
+    nb = knn(points, min(SMOOTHING_NEIGHBORS, len(points) - 1))
+    rows = np.repeat(np.arange(len(points)), nb.k)
+    cols = nb.index.ravel()
+    both = core[rows] & core[cols]
+    where = np.cumsum(core) - 1  # index among the core points
+    graph = sp.coo_matrix(
+        (np.ones(int(both.sum())), (where[rows[both]], where[cols[both]])), shape=(m, m)
+    )
+    _, label = connected_components(graph, directed=False)
+    big = np.bincount(label)[label] >= MIN_CREASE_POINTS
+    out = core.copy()
+    out[np.flatnonzero(core)[~big]] = False
+    return out

@@ -491,3 +491,20 @@ def test_guided_from_the_head_the_force_stays_under_its_limit():
     # It touched (the approach ends above the contact threshold) and never pressed too hard.
     assert metrics["force_max_n"] > scenario.controller.contact_threshold, metrics
     assert metrics["force_max_n"] < scenario.fixture.max_force, metrics
+
+
+def test_isolated_points_past_the_tolerance_are_noise_not_a_crease():
+    """A point or two just past the tolerance is depth noise and is dropped; a band of them
+    is a crease and is kept whole (before the margin widens it)."""
+    from teleop_vf.creases import MIN_CREASE_POINTS, _without_specks
+
+    p, _ = _plane(n=30)
+    core = np.zeros(len(p), dtype=bool)
+    specks = [5 * 30 + 5, 5 * 30 + 6, 20 * 30 + 22]  # a pair and a single point
+    core[specks] = True
+    band = np.abs(p[:, 1] - 0.01) < 0.001  # a row of points across the patch
+    core |= band
+    kept = _without_specks(p, core)
+    assert np.array_equal(kept, band)
+    assert band.sum() >= MIN_CREASE_POINTS
+    assert not _without_specks(p, np.zeros(len(p), dtype=bool)).any()
