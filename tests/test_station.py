@@ -289,11 +289,25 @@ def test_colour_segmentation_refuses_unpainted_regions_and_close_colours():
 # Cloud acquisition, on synthetic images
 
 
+def floor_images():
+    """Depth, colour and label images (8 × 6) of a floor 1 m away: the left column is
+    background, the top row carries label 3, the rest label 7."""
+    from pydrake.systems.sensors import ImageDepth32F, ImageLabel16I, ImageRgba8U
+
+    depth, color, label = ImageDepth32F(8, 6), ImageRgba8U(8, 6), ImageLabel16I(8, 6)
+    depth.mutable_data[:] = 1.0
+    depth.mutable_data[:, 0] = np.inf
+    color.mutable_data[:] = [10, 20, 30, 255]
+    label.mutable_data[:] = 7
+    label.mutable_data[0] = 3
+    return depth, color, label
+
+
 def fixed_cloud_acquisition(config, keep_labels=None):
-    """A CloudAcquisition on an 8 × 6 camera 1 m above a floor, looking straight down; the
-    left column is background, the top row carries label 3, the rest label 7."""
+    """A CloudAcquisition on an 8 × 6 camera 1 m above a floor, looking straight down
+    (:func:`floor_images`)."""
     from pydrake.math import RigidTransform, RollPitchYaw
-    from pydrake.systems.sensors import CameraInfo, ImageDepth32F, ImageLabel16I, ImageRgba8U
+    from pydrake.systems.sensors import CameraInfo
 
     from teleop_vf.systems.camera import CloudAcquisition
 
@@ -301,12 +315,7 @@ def fixed_cloud_acquisition(config, keep_labels=None):
     X_WB = RigidTransform(RollPitchYaw(np.pi, 0, 0), [0.1, 0.2, 1.0])
     system = CloudAcquisition(info, RigidTransform(), config, keep_labels)
     context = system.CreateDefaultContext()
-    depth, color, label = ImageDepth32F(8, 6), ImageRgba8U(8, 6), ImageLabel16I(8, 6)
-    depth.mutable_data[:] = 1.0
-    depth.mutable_data[:, 0] = np.inf
-    color.mutable_data[:] = [10, 20, 30, 255]
-    label.mutable_data[:] = 7
-    label.mutable_data[0] = 3
+    depth, color, label = floor_images()
     system.GetInputPort("depth_image").FixValue(context, depth)
     system.GetInputPort("color_image").FixValue(context, color)
     system.GetInputPort("camera_pose").FixValue(context, X_WB)
@@ -536,7 +545,6 @@ def test_the_camera_keeps_its_view_of_the_object_where_the_robot_comes_to_hide_i
     """A robot pixel in front of where the object was seen keeps the object's earlier depth and
     colour; a pixel where something lies behind it, or a moved camera, keeps nothing."""
     from pydrake.math import RigidTransform, RollPitchYaw
-    from pydrake.systems.sensors import ImageDepth32F, ImageLabel16I, ImageRgba8U
 
     from teleop_vf.systems.camera import CloudAcquisitionConfig
 
@@ -544,12 +552,7 @@ def test_the_camera_keeps_its_view_of_the_object_where_the_robot_comes_to_hide_i
         config = CloudAcquisitionConfig(keep_occluded=keep)
         system, context, *_ = fixed_cloud_acquisition(config, keep_labels=[7])
         first = system.take(context, 1)
-        depth, color, label = ImageDepth32F(8, 6), ImageRgba8U(8, 6), ImageLabel16I(8, 6)
-        depth.mutable_data[:] = 1.0
-        depth.mutable_data[:, 0] = np.inf
-        color.mutable_data[:] = [10, 20, 30, 255]
-        label.mutable_data[:] = 7
-        label.mutable_data[0] = 3
+        depth, color, label = floor_images()
         label.mutable_data[2:4, 2:5] = 3  # the robot, in front of the object
         depth.mutable_data[2:4, 2:5] = 0.5
         color.mutable_data[2:4, 2:5] = [200, 0, 0, 255]
