@@ -36,7 +36,7 @@ from scipy.spatial import cKDTree
 from .arrays import freeze_fields
 from .pipeline import FieldResult
 from .query import FieldQuery
-from .regions import boundary_of
+from .regions import boundary_of, clear_of
 
 #: Non-obstacle points per obstacle point that the clearance compares it with.
 CLEARANCE_FREE = 4
@@ -322,12 +322,7 @@ class FixtureField:
             extra = np.asarray(forbidden, dtype=bool)
             if extra.shape != (n,):
                 raise ValueError(f"forbidden must be one bool per point ({n}), got {extra.shape}")
-            extra = extra & (code == 0)
-            if forbidden_clearance > 0 and extra.any() and (code > 0).any():
-                gap, _ = cKDTree(points[code > 0]).query(
-                    points[extra], k=1, distance_upper_bound=forbidden_clearance
-                )
-                extra[np.flatnonzero(extra)[gap <= forbidden_clearance]] = False
+            extra = clear_of(points, extra & (code == 0), code > 0, forbidden_clearance)
             if extra.any():
                 if forbidden_name in names:
                     raise ValueError(f"forbidden_name '{forbidden_name}' is already a region")

@@ -226,16 +226,25 @@ def segment(
                 f"regions '{other}' and '{name}' overlap in {int(clash.sum())} points"
             )
         region[m] = r
-    chosen_points = cloud.points[region > 0]
+    chosen = region > 0
     for r, _, selector in derived:
-        m = np.asarray(selector.mask(cloud, normals), dtype=bool) & (region == 0)
-        if selector.clearance > 0 and len(chosen_points) and m.any():
-            gap, _ = cKDTree(chosen_points).query(
-                cloud.points[m], k=1, distance_upper_bound=selector.clearance
-            )
-            m[np.flatnonzero(m)[gap <= selector.clearance]] = False
-        region[m] = r
+        m = np.asarray(selector.mask(cloud, normals), dtype=bool) & ~chosen
+        region[clear_of(cloud.points, m, chosen, selector.clearance)] = r
     return Segmentation(region=region, names=tuple(names))
+
+
+def clear_of(
+    points: np.ndarray, mask: np.ndarray, others: np.ndarray, clearance: float
+) -> np.ndarray:
+    """``mask`` less its points within ``clearance`` of a point of ``others`` (both bool, N):
+    how a derived region (the creases) leaves room around the regions a user chose."""
+    mask = np.asarray(mask, dtype=bool)
+    if not (clearance > 0 and mask.any() and np.any(others)):
+        return mask
+    gap, _ = cKDTree(points[others]).query(points[mask], k=1, distance_upper_bound=clearance)
+    out = mask.copy()
+    out[np.flatnonzero(mask)[gap <= clearance]] = False
+    return out
 
 
 def _derived(selector: Selector) -> bool:
