@@ -35,7 +35,7 @@ from scipy.spatial import cKDTree
 
 from .arrays import freeze_fields
 from .pipeline import FieldResult
-from .query import FieldQuery
+from .query import FieldQuery, _build_grid, _Grid
 from .regions import boundary_of, clear_of
 
 #: Non-obstacle points per obstacle point that the clearance compares it with.
@@ -261,10 +261,9 @@ class FixtureField:
     obstacle_gap: np.ndarray  # (N,)
     obstacle_toward: np.ndarray  # (N, 3)
     reach: float
-    #: The obstacle points bucketed in a uniform grid (they are stored cell by cell):
-    #: [origin x, y, z, cell, cells along x, y, z] and each cell's first point (C + 1,).
-    obstacle_grid: np.ndarray  # (7,)
-    obstacle_cell_start: np.ndarray  # (C + 1,)
+    #: The obstacle points' uniform grid (:func:`teleop_vf.query._build_grid`); the obstacle
+    #: points and their free points are stored in its cell order.
+    obstacle_grid: _Grid
 
     def __post_init__(self) -> None:
         freeze_fields(self)
@@ -359,10 +358,12 @@ class FixtureField:
             d -= np.einsum("nc,nc->n", d, normals)[:, None] * normals
             norm = np.linalg.norm(d, axis=1, keepdims=True)
             toward = np.divide(d, norm, out=np.zeros_like(d), where=norm > 0)
-        # Cells of 8 spacings: the facet search reaches about twice the 7th facet's offset,
-        # a few cm; on the bunny's 2,313 obstacle points (creases included) a search took
-        # 10.6 µs against 32 µs visiting every point, and 24–100 µs with cells of 2–4 spacings.
-        grid, start, by_cell = _buckets(points[inside], 8.0 * h)
+        # Cells of at least 8 spacings: the facet search reaches about twice the 7th facet's
+        # offset, a few cm; on the bunny's 2,313 obstacle points (creases included) a search
+        # took 10.6 µs against 32 µs visiting every point, 24–100 µs with cells of 2–4 spacings.
+        # (Without obstacles the grid is never searched: one point stands in for them.)
+        grid = _build_grid(points[inside] if len(inside) else points[:1], 4.0 * h)
+        by_cell = grid.order if len(inside) else np.zeros(0, np.int64)
         return cls(
             query=query,
             speed_query=speed_query,
@@ -377,7 +378,6 @@ class FixtureField:
             obstacle_toward=toward,
             reach=float(reach),
             obstacle_grid=grid,
-            obstacle_cell_start=start,
         )
 
     @property
@@ -448,8 +448,10 @@ class FixtureField:
             p,
             self.obstacle_points,
             self.obstacle_free_points,
-            self.obstacle_grid,
-            self.obstacle_cell_start,
+            self.obstacle_grid.origin,
+            self.obstacle_grid.cell,
+            self.obstacle_grid.dims,
+            self.obstacle_grid.start,
             out,
         )
         np.maximum(out[:, 0], 0.0, out=out[:, 0])
@@ -482,60 +484,40 @@ def _smooth_kernel(y, border, tau, offset, out):  # pragma: no cover
     out[0] = r_min - tau * np.log(total) - offset
 
 
-def _buckets(points: np.ndarray, cell: float) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """A uniform grid of ``points`` (cells of side ``cell``, at most about 2·10⁵ of them):
-    [origin, cell, dims] (7,), each cell's first point in cell order (C + 1,), and the order
-    that stores the points cell by cell."""
-    if len(points) == 0:
-        return (
-            np.array([0.0, 0.0, 0.0, 1.0, 1.0, 1.0, 1.0]),
-            np.zeros(2, np.int64),
-            np.zeros(0, np.int64),
-        )
-    lo = points.min(axis=0)
-    extent = points.max(axis=0) - lo
-    cell = max(float(cell), float(extent.max()) / 64.0, 1e-12)
-    dims = np.floor(extent / cell).astype(np.int64) + 1
-    ijk = np.minimum(((points - lo) / cell).astype(np.int64), dims - 1)
-    code = (ijk[:, 2] * dims[1] + ijk[:, 1]) * dims[0] + ijk[:, 0]
-    order = np.argsort(code, kind="stable")
-    start = np.zeros(int(np.prod(dims)) + 1, np.int64)
-    np.cumsum(np.bincount(code, minlength=int(np.prod(dims))), out=start[1:])
-    return np.concatenate([lo, [cell], dims.astype(np.float64)]), start, order
-
-
 @numba.njit(cache=True)
-def _facet_kernel(y, p, obstacle_points, free_points, grid, start, out):  # pragma: no cover
+def _facet_kernel(
+    y, p, obstacle_points, free_points, origin, cell, dims, start, out
+):  # pragma: no cover
     """The len(out) nearest facets (b, u) over obstacle points, nearest first, into out (rows
-    beyond the obstacle count get b = inf); see :meth:`FixtureField.sample`. The points are
-    visited cell by cell in shells around y's cell (``grid``, ``start``: see
-    :func:`_buckets`) until the next shell lies beyond the pruning distance, which no point
-    nearer than it can beat."""
+    beyond the obstacle count get b = inf); see :meth:`FixtureField.sample`. The points,
+    stored in the cell order of a :func:`teleop_vf.query._build_grid` grid (``origin``,
+    ``cell``, ``dims``, ``start``; rows of cells along z are contiguous), are visited cell by
+    cell in shells around y's cell until the next shell lies beyond the pruning distance,
+    which no point nearer than it can beat."""
     r_p = np.sqrt((y[0] - p[0]) ** 2 + (y[1] - p[1]) ** 2 + (y[2] - p[2]) ** 2)
     out[:, 0] = np.inf
     out[:, 1:] = 0.0
     bound = np.array([np.inf])  # the pruning distance², shared with _facet_cells
     q, u = np.empty(3), np.empty(3)  # scratch
-    cell = grid[3]
-    nx, ny, nz = int(grid[4]), int(grid[5]), int(grid[6])
-    hx = min(max(int(np.floor((y[0] - grid[0]) / cell)), 0), nx - 1)
-    hy = min(max(int(np.floor((y[1] - grid[1]) / cell)), 0), ny - 1)
-    hz = min(max(int(np.floor((y[2] - grid[2]) / cell)), 0), nz - 1)
+    nx, ny, nz = dims[0], dims[1], dims[2]
+    hx = min(max(int(np.floor((y[0] - origin[0]) / cell)), 0), nx - 1)
+    hy = min(max(int(np.floor((y[1] - origin[1]) / cell)), 0), ny - 1)
+    hz = min(max(int(np.floor((y[2] - origin[2]) / cell)), 0), nz - 1)
     for shell in range(max(nx, ny, nz)):
         # A point in this shell is at least (shell − 1) cells from y along some axis.
         if shell > 1 and ((shell - 1) * cell) ** 2 >= bound[0]:
             break
-        x0, x1 = max(hx - shell, 0), min(hx + shell, nx - 1)
-        for iz in range(max(hz - shell, 0), min(hz + shell, nz - 1) + 1):
+        z0, z1 = max(hz - shell, 0), min(hz + shell, nz - 1)
+        for ix in range(max(hx - shell, 0), min(hx + shell, nx - 1) + 1):
             for iy in range(max(hy - shell, 0), min(hy + shell, ny - 1) + 1):
-                row = (iz * ny + iy) * nx
-                if abs(iz - hz) == shell or abs(iy - hy) == shell:
-                    a, b = start[row + x0], start[row + x1 + 1]  # a whole row of the shell
+                row = (ix * ny + iy) * nz
+                if abs(ix - hx) == shell or abs(iy - hy) == shell:
+                    a, b = start[row + z0], start[row + z1 + 1]  # a whole row of the shell
                     _facet_cells(y, p, r_p, obstacle_points, free_points, a, b, bound, q, u, out)
                     continue
-                for ix in (hx - shell, hx + shell):
-                    if 0 <= ix < nx and (shell > 0 or ix == hx - shell):
-                        a, b = start[row + ix], start[row + ix + 1]
+                for iz in (hz - shell, hz + shell):
+                    if 0 <= iz < nz and (shell > 0 or iz == hz - shell):
+                        a, b = start[row + iz], start[row + iz + 1]
                         _facet_cells(
                             y, p, r_p, obstacle_points, free_points, a, b, bound, q, u, out
                         )

@@ -303,12 +303,16 @@ def test_facets_and_free_radius_hold_the_whole_obstacle_territory(plane):
 def test_facets_found_cell_by_cell_are_those_of_every_obstacle_point(name, request):
     """The facet search visits the obstacle points in shells of grid cells around the point
     and stops where pruning allows: the same facets as visiting every point (one cell)."""
-    from teleop_vf.fixture import _buckets, _facet_kernel
+    from teleop_vf.fixture import _facet_kernel
+    from teleop_vf.query import _build_grid
 
     scene = request.getfixturevalue(name)
     f = scene.fixture
-    assert f.obstacle_grid[4:].prod() > 1  # more than one cell
-    one_grid, one_start, _ = _buckets(f.obstacle_points, 1e3)
+    assert np.count_nonzero(np.diff(f.obstacle_grid.start)) > 1  # more than one cell
+    one = _build_grid(f.obstacle_points, 1e3)
+    assert np.count_nonzero(np.diff(one.start)) == 1 and np.array_equal(
+        one.order, np.arange(len(one.order))
+    )
     rng = np.random.default_rng(3)
     starts = _starts(scene, 60, seed=9, near=0.03)
     for x in starts + rng.normal(0.0, 0.002, starts.shape):
@@ -318,8 +322,9 @@ def test_facets_found_cell_by_cell_are_those_of_every_obstacle_point(name, reque
         p = f.query.points[i]
         a, b = np.empty((7, 4)), np.empty((7, 4))
         args = (f.obstacle_points, f.obstacle_free_points)
-        _facet_kernel(x, p, *args, f.obstacle_grid, f.obstacle_cell_start, a)
-        _facet_kernel(x, p, *args, one_grid, one_start, b)
+        g = f.obstacle_grid
+        _facet_kernel(x, p, *args, g.origin, g.cell, g.dims, g.start, a)
+        _facet_kernel(x, p, *args, one.origin, one.cell, one.dims, one.start, b)
         np.testing.assert_array_equal(a[:, 0], b[:, 0])
 
 
