@@ -419,6 +419,17 @@ def _cell(qx, qy, tag, m, r, w_out, ang, order, px, py, pt, hull, vx, vy):  # pr
 
 
 @numba.njit(cache=True, inline="always")
+def in_tangent_plane(points, e1, e2, i, q):  # pragma: no cover - compiled
+    """Coordinates (x, y) of points[q] − points[i] in point i's tangent basis (e1, e2)."""
+    dx = points[q, 0] - points[i, 0]
+    dy = points[q, 1] - points[i, 1]
+    dz = points[q, 2] - points[i, 2]
+    x = dx * e1[i, 0] + dy * e1[i, 1] + dz * e1[i, 2]
+    y = dx * e2[i, 0] + dy * e2[i, 1] + dz * e2[i, 2]
+    return x, y
+
+
+@numba.njit(cache=True, inline="always")
 def pseudo_angle(x, y):  # pragma: no cover - compiled
     """A number in [0, 4) increasing with the angle of (x, y) from +x (the "diamond angle"):
     sorts directions as the angle does, without an arctangent."""
@@ -486,11 +497,7 @@ def _voronoi_cells(
             rmax = 0.0
             for j in range(k):
                 q = index[i, j]
-                dx = points[q, 0] - points[p, 0]
-                dy = points[q, 1] - points[p, 1]
-                dz = points[q, 2] - points[p, 2]
-                x = dx * e1[p, 0] + dy * e1[p, 1] + dz * e1[p, 2]
-                y = dx * e2[p, 0] + dy * e2[p, 1] + dz * e2[p, 2]
+                x, y = in_tangent_plane(points, e1, e2, p, q)
                 r2 = x * x + y * y
                 r[j] = np.sqrt(r2)
                 if r2 > 1e-12 * s * s:
@@ -643,11 +650,7 @@ def _gradient_coefficients(points, e1, e2, index, distance):  # pragma: no cover
         ayy = 0.0
         for j in range(k):
             q = index[i, j]
-            dx = points[q, 0] - points[i, 0]
-            dy = points[q, 1] - points[i, 1]
-            dz = points[q, 2] - points[i, 2]
-            xj = dx * e1[i, 0] + dy * e1[i, 1] + dz * e1[i, 2]
-            yj = dx * e2[i, 0] + dy * e2[i, 1] + dz * e2[i, 2]
+            xj, yj = in_tangent_plane(points, e1, e2, i, q)
             wj = np.exp(-(xj * xj + yj * yj) / (2.0 * s2))
             x[j] = xj
             y[j] = yj

@@ -19,7 +19,13 @@ from .arrays import freeze_fields
 from .cloud import PointCloud, estimate_normals
 from .creases import crease_mask
 from .neighbors import Neighbors, Search, knn, knn_of
-from .operators import OPEN_GAP_ANGLE, TangentFrames, pseudo_angle, tangent_frames
+from .operators import (
+    OPEN_GAP_ANGLE,
+    TangentFrames,
+    in_tangent_plane,
+    pseudo_angle,
+    tangent_frames,
+)
 
 
 class RegionError(ValueError):
@@ -367,11 +373,7 @@ def _gap_kernel(points, e1, e2, rows, index, max_gap):  # pragma: no cover - com
             degenerate = False
             for j in range(k):
                 p = index[q, j]
-                dx = points[p, 0] - points[i, 0]
-                dy = points[p, 1] - points[i, 1]
-                dz = points[p, 2] - points[i, 2]
-                xj = dx * e1[i, 0] + dy * e1[i, 1] + dz * e1[i, 2]
-                yj = dx * e2[i, 0] + dy * e2[i, 1] + dz * e2[i, 2]
+                xj, yj = in_tangent_plane(points, e1, e2, i, p)
                 degenerate |= xj == 0.0 and yj == 0.0
                 a = pseudo_angle(xj, yj)
                 s = j  # insertion sort: k is small
