@@ -32,16 +32,16 @@ from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
 from pydrake.multibody.plant import MultibodyPlantConfig
 from pydrake.systems.sensors import CameraConfig
 
-from teleop_vf.cloud import PointCloud
 from teleop_vf.control import AdmittanceGains, CommandSchedule
-from teleop_vf.regions import (
+from teleop_vf.field.cloud import PointCloud
+from teleop_vf.field.regions import (
     BoxSelector,
     ColorSelector,
     CreaseSelector,
     SphereSelector,
     chromaticity,
 )
-from teleop_vf.spec import CleaningSpec, FieldSpec, load_spec
+from teleop_vf.field.spec import CleaningSpec, FieldSpec, load_spec
 from teleop_vf.systems.camera import CloudAcquisitionConfig
 
 from .models import BUNNY_COLOR, BUNNY_SCALE

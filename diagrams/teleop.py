@@ -30,9 +30,9 @@ from pydrake.systems.framework import Diagram, DiagramBuilder
 from pydrake.systems.primitives import Multiplexer, VectorLogSink
 
 from teleop_vf.control import CommandSchedule
+from teleop_vf.field.regions import ColorSelector, CreaseSelector
 from teleop_vf.fixture import FixtureConfig
 from teleop_vf.metrics import RunLog, json_ready, teleop_metrics, write_plots
-from teleop_vf.regions import ColorSelector, CreaseSelector
 from teleop_vf.systems.fields import CREASE_REGION, FIXTURE_ROLES, FieldComputation
 from teleop_vf.systems.fixture import (
     STATUS_FIELDS,
@@ -79,7 +79,7 @@ class FixtureParams:
     (lift off ``retreat_distance`` m along the normal at ``retreat_speed`` m/s, then stay).
 
     ``crease_guard`` (default on) forbids the creases the tool's tip cannot follow, found on
-    every cloud (:class:`teleop_vf.regions.CreaseSelector`): the points where a probe sphere of
+    every cloud (:class:`teleop_vf.field.regions.CreaseSelector`): the points where a probe sphere of
     ``crease_radius`` (m; twice the tip's radius) resting on the surface holds another point
     deeper than ``crease_tolerance``, and those within ``crease_margin`` of them, but none
     within ``crease_clearance`` of a region of the scenario's specs. With a

@@ -1,7 +1,7 @@
 """Point clouds from the simulated RGB-D camera.
 
 :class:`CloudAcquisition` turns an ``RgbdSensor``'s colour, depth (and optionally label) images
-into a coloured world-frame :class:`teleop_vf.cloud.PointCloud`: it back-projects every pixel with
+into a coloured world-frame :class:`teleop_vf.field.cloud.PointCloud`: it back-projects every pixel with
 the camera intrinsics (vectorised numpy), drops the background (non-finite depth), keeps only the
 pixels of the wanted bodies (label image) and inside an optional crop box, adds seeded Gaussian
 depth noise and optionally averages voxels. A 640 × 480 render costs about 40 ms, so it captures
@@ -21,7 +21,7 @@ from pydrake.systems.sensors import (
     ImageRgba8U,
 )
 
-from teleop_vf.cloud import PointCloud, clean
+from teleop_vf.field.cloud import PointCloud, clean
 
 __all__ = [
     "Capture",
@@ -114,7 +114,7 @@ class CloudAcquisition(LeafSystem):
     (RigidTransform X_WB of the sensor body, e.g. the RgbdSensor's ``body_pose_in_world``) and,
     when ``keep_labels`` is given, ``label_image`` (ImageLabel16I).
 
-    Output ports: ``point_cloud`` (abstract :class:`teleop_vf.cloud.PointCloud`, with the
+    Output ports: ``point_cloud`` (abstract :class:`teleop_vf.field.cloud.PointCloud`, with the
     camera's position as viewpoint) and ``cloud_stamp`` (1: the number of the capture, 0 before
     the first).
 

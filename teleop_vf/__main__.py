@@ -1,3 +1,3 @@
-from .cli import main
+from teleop_vf.cli import main
 
 raise SystemExit(main())

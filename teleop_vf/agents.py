@@ -10,8 +10,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from .arrays import freeze_fields
-from .query import FieldQuery
+from teleop_vf.arrays import freeze_fields
+from teleop_vf.field.query import FieldQuery
 
 
 @dataclass(frozen=True)

@@ -8,7 +8,7 @@ a PCL-style open boundary (angular gap > π/2 among the 20 nearest), robust_lapl
 each backward-Euler heat step, t = h² with h the authors' mean edge length (mean distance to the
 2 nearest). Dirichlet values are imposed by elimination and the operator is restricted to each
 field's domain (zero Neumann at its border), so the equations are those of
-:mod:`teleop_vf.fields`; only the tools differ.
+:mod:`teleop_vf.field.scalar_fields`; only the tools differ.
 
 Three traps of the original code are not reproduced, since they change results, not cost: the
 boundary test keeps the wrap-around gap, never counts a point as its own neighbour and uses a

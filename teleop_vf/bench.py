@@ -29,17 +29,17 @@ import numpy as np
 import scipy
 import scipy.sparse as sp
 
-from . import anchor
-from .cloud import (
+from teleop_vf import anchor
+from teleop_vf.data import bunny_cloud, load_bunny_mesh
+from teleop_vf.field.cloud import (
     PointCloud,
     clean,
 )
-from .data import bunny_cloud, load_bunny_mesh
-from .diffusion import SolverCache, cholmod_available, resolve_backend
-from .fields import behaviour_field, guidance_field
-from .query import FieldQuery
-from .regions import SphereSelector, segment
-from .surface import (
+from teleop_vf.field.diffusion import SolverCache, cholmod_available, resolve_backend
+from teleop_vf.field.query import FieldQuery
+from teleop_vf.field.regions import SphereSelector, segment
+from teleop_vf.field.scalar_fields import behaviour_field, guidance_field
+from teleop_vf.field.surface import (
     build_surface,
 )
 
@@ -258,7 +258,7 @@ def _load() -> float:
 
 
 def _solver() -> str:
-    """Which backend our fields' factorizations use (see :mod:`teleop_vf.diffusion`)."""
+    """Which backend our fields' factorizations use (see :mod:`teleop_vf.field.diffusion`)."""
     if resolve_backend() != "superlu" and cholmod_available():
         version = importlib.metadata.version("cvxopt")
         return f"CHOLMOD supernodal Cholesky (bundled with cvxopt {version}, through ctypes)"
@@ -324,7 +324,7 @@ def _run_ours(
     """Our whole pipeline; seconds per stage. The three fields of the cloud are computed at once
     on :data:`FIELD_THREADS` threads (CHOLMOD releases the GIL), as a station computes the
     fields of a new cloud. ``fields`` receives, summed over the threads, each field's own time
-    and their time by solver phase (:data:`teleop_vf.diffusion.PHASES`) and the rest."""
+    and their time by solver phase (:data:`teleop_vf.field.diffusion.PHASES`) and the rest."""
     watch = _Stopwatch()
     cleaned, _ = clean(cloud)
     watch.lap("clean")
@@ -357,7 +357,7 @@ def _run_ours(
 
 
 def _surface_breakdown(points: np.ndarray) -> dict[str, float]:
-    """The steps of :func:`teleop_vf.surface.build_surface`, timed by the function itself."""
+    """The steps of :func:`teleop_vf.field.surface.build_surface`, timed by the function itself."""
     timings: dict[str, float] = {}
     build_surface(points, timings=timings)
     return timings

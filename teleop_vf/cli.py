@@ -22,12 +22,12 @@ class _Parser(argparse.ArgumentParser):
 
 
 def _input_errors() -> tuple[type[BaseException], ...]:
-    from .cloud import CloudError
-    from .data import DataError
-    from .diffusion import DiffusionError
-    from .fields import FieldError
-    from .regions import RegionError
-    from .spec import SpecError
+    from teleop_vf.data import DataError
+    from teleop_vf.field.cloud import CloudError
+    from teleop_vf.field.diffusion import DiffusionError
+    from teleop_vf.field.regions import RegionError
+    from teleop_vf.field.scalar_fields import FieldError
+    from teleop_vf.field.spec import SpecError
 
     return (CloudError, DataError, DiffusionError, FieldError, RegionError, SpecError)
 
@@ -35,9 +35,9 @@ def _input_errors() -> tuple[type[BaseException], ...]:
 def _cmd_field(args: argparse.Namespace) -> int:
     import time
 
-    from .cloud import read_cloud
-    from .pipeline import compute_field, write_result
-    from .spec import load_spec
+    from teleop_vf.field.cloud import read_cloud
+    from teleop_vf.field.pipeline import compute_field, write_result
+    from teleop_vf.field.spec import load_spec
 
     out = Path(args.out)
     if out.suffix.lower() not in (".npz", ".ply"):
@@ -74,7 +74,7 @@ def _cmd_field(args: argparse.Namespace) -> int:
 
 
 def _cmd_bench(args: argparse.Namespace) -> int:
-    from .bench import run_bench
+    from teleop_vf.bench import run_bench
 
     sizes = tuple(int(s) for s in args.sizes)
     if any(s < 100 for s in sizes):
@@ -92,7 +92,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 
 
 def _cmd_bench_link(args: argparse.Namespace) -> int:
-    from .link_bench import run_link_bench
+    from teleop_vf.link_bench import run_link_bench
 
     if not Path(args.config).is_file():
         raise UsageError(f"--config {args.config}: no such file")
@@ -109,7 +109,7 @@ def _cmd_bench_sim(args: argparse.Namespace) -> int:
     for config in args.config or ():
         if not Path(config).is_file():
             raise UsageError(f"--config {config}: no such file")
-    from .diagrams.sim_bench import run_sim_bench
+    from teleop_vf.diagrams.sim_bench import run_sim_bench
 
     command = "teleop-vf bench-sim" + "".join(f" --config {c}" for c in args.config or ())
     if args.duration is not None:
@@ -133,7 +133,7 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     out = Path(args.out)
     if out.exists() and not out.is_dir():
         raise UsageError(f"--out {out}: not a folder")
-    from .diagrams.demo import run_demo
+    from teleop_vf.diagrams.demo import run_demo
 
     meshcat = None
     if not args.no_meshcat:
@@ -164,7 +164,7 @@ def _cmd_sim(args: argparse.Namespace) -> int:
         raise UsageError(f"--operator {operator}: use script, script:FILE or zenoh")
     if not Path(args.config).is_file():
         raise UsageError(f"--config {args.config}: no such file")
-    from .diagrams.teleop import build_teleop, load_teleop_scenario, run
+    from teleop_vf.diagrams.teleop import build_teleop, load_teleop_scenario, run
 
     try:
         scenario = load_teleop_scenario(args.config)
@@ -179,7 +179,7 @@ def _cmd_sim(args: argparse.Namespace) -> int:
         print(f"Meshcat: {meshcat.web_url()}", flush=True)
     script = None
     if operator.startswith("script:"):
-        from .operator_tools import load_script
+        from teleop_vf.operator_tools import load_script
 
         try:
             script = load_script(operator.split(":", 1)[1])
@@ -225,8 +225,8 @@ def _cmd_sim(args: argparse.Namespace) -> int:
         }
 
     if operator == "zenoh":
-        from .link import DEFAULT_ENDPOINT, SessionOptions, StationLink, open_session
-        from .protocol import Keys
+        from teleop_vf.link import DEFAULT_ENDPOINT, SessionOptions, StationLink, open_session
+        from teleop_vf.protocol import Keys
 
         try:
             keys = Keys(args.station) if args.station else Keys()
@@ -333,7 +333,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.set_defaults(run=_cmd_sim)
 
     try:
-        from .operator_tools import add_operator_commands
+        from teleop_vf.operator_tools import add_operator_commands
     except ImportError:
         pass
     else:

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
-from teleop_vf.cloud import PointCloud, read_cloud
+from teleop_vf.field.cloud import PointCloud, read_cloud
 
 __all__ = [
     "DataError",

@@ -33,10 +33,10 @@ import numba
 import numpy as np
 from scipy.spatial import cKDTree
 
-from .arrays import freeze_fields
-from .pipeline import FieldResult
-from .query import FieldQuery, _build_grid, _Grid
-from .regions import boundary_of, clear_of
+from teleop_vf.arrays import freeze_fields
+from teleop_vf.field.pipeline import FieldResult
+from teleop_vf.field.query import FieldQuery, _build_grid, _Grid
+from teleop_vf.field.regions import boundary_of, clear_of
 
 #: Non-obstacle points per obstacle point that the clearance compares it with.
 CLEARANCE_FREE = 4
@@ -261,7 +261,7 @@ class FixtureField:
     obstacle_gap: np.ndarray  # (N,)
     obstacle_toward: np.ndarray  # (N, 3)
     reach: float
-    #: The obstacle points' uniform grid (:func:`teleop_vf.query._build_grid`); the obstacle
+    #: The obstacle points' uniform grid (:func:`teleop_vf.field.query._build_grid`); the obstacle
     #: points and their free points are stored in its cell order.
     obstacle_grid: _Grid
 
@@ -490,7 +490,7 @@ def _facet_kernel(
 ):  # pragma: no cover
     """The len(out) nearest facets (b, u) over obstacle points, nearest first, into out (rows
     beyond the obstacle count get b = inf); see :meth:`FixtureField.sample`. The points,
-    stored in the cell order of a :func:`teleop_vf.query._build_grid` grid (``origin``,
+    stored in the cell order of a :func:`teleop_vf.field.query._build_grid` grid (``origin``,
     ``cell``, ``dims``, ``start``; rows of cells along z are contiguous), are visited cell by
     cell in shells around y's cell until the next shell lies beyond the pruning distance,
     which no point nearer than it can beat."""

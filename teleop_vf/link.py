@@ -41,7 +41,7 @@ from typing import Any
 
 import zenoh
 
-from .protocol import (
+from teleop_vf.protocol import (
     MAX_PAYLOAD,
     Command,
     CommandGate,

@@ -16,8 +16,8 @@ import threading
 import time
 from dataclasses import dataclass
 
-from .link import OperatorLink, SessionOptions, free_port, open_session
-from .protocol import Keys
+from teleop_vf.link import OperatorLink, SessionOptions, free_port, open_session
+from teleop_vf.protocol import Keys
 
 
 @dataclass(frozen=True)

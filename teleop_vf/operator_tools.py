@@ -48,7 +48,7 @@ from typing import Any, TextIO
 
 import yaml
 
-from .link import (
+from teleop_vf.link import (
     DEFAULT_ENDPOINT,
     LinkError,
     OperatorLink,
@@ -56,7 +56,7 @@ from .link import (
     StationClient,
     open_session,
 )
-from .protocol import FRAMES, Frame, Keys, Vec3, check_name
+from teleop_vf.protocol import FRAMES, Frame, Keys, Vec3, check_name
 
 __all__ = [
     "DEFAULT_CONNECT",

@@ -26,9 +26,9 @@ import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 
-from .link import OperatorLink, SessionOptions, open_session
-from .operator_tools import Script, play_script
-from .protocol import Keys
+from teleop_vf.link import OperatorLink, SessionOptions, open_session
+from teleop_vf.operator_tools import Script, play_script
+from teleop_vf.protocol import Keys
 
 __all__ = ["JobReport", "PushJob", "RemoteOperator", "ScriptJob"]
 

@@ -12,8 +12,8 @@ import pytest
 from teleop_vf import anchor
 from teleop_vf.bench import BenchReport, bench_regions, run_bench, sphere_errors, sphere_points
 from teleop_vf.data import bunny_cloud
-from teleop_vf.diffusion import PHASES
-from teleop_vf.surface import build_surface
+from teleop_vf.field.diffusion import PHASES
+from teleop_vf.field.surface import build_surface
 
 COLUMNS = (
     "points",

@@ -12,12 +12,12 @@ import pytest
 import scipy.sparse as sp
 from helpers import random_sphere
 
-from teleop_vf import cholmod
-from teleop_vf.cloud import PointCloud
-from teleop_vf.diffusion import Orderings, SolverCache
-from teleop_vf.fields import behaviour_field, guidance_field
-from teleop_vf.regions import SphereSelector, segment
-from teleop_vf.surface import build_surface
+from teleop_vf.field import cholmod
+from teleop_vf.field.cloud import PointCloud
+from teleop_vf.field.diffusion import Orderings, SolverCache
+from teleop_vf.field.regions import SphereSelector, segment
+from teleop_vf.field.scalar_fields import behaviour_field, guidance_field
+from teleop_vf.field.surface import build_surface
 
 pytestmark = pytest.mark.skipif(not cholmod.available(), reason="cvxopt is a dependency")
 

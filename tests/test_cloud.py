@@ -9,7 +9,7 @@ from plyfile import PlyData, PlyElement
 from scipy import sparse
 from scipy.sparse import csgraph
 
-from teleop_vf.cloud import (
+from teleop_vf.field.cloud import (
     CloudError,
     PointCloud,
     clean,
@@ -21,8 +21,8 @@ from teleop_vf.cloud import (
     surface_rank_check,
     write_cloud_ply,
 )
-from teleop_vf.cloud import _kruskal_signs as kruskal_signs
-from teleop_vf.neighbors import knn
+from teleop_vf.field.cloud import _kruskal_signs as kruskal_signs
+from teleop_vf.field.neighbors import knn
 
 RNG = np.random.default_rng(12345)
 
@@ -637,7 +637,7 @@ def _shaded(rgb, brightness: np.ndarray) -> np.ndarray:
 
 
 def test_chroma_colour_selection_ignores_shading_where_rgb_distance_does_not():
-    from teleop_vf.regions import CHROMA_MIN_SUM, ColorSelector, chromaticity
+    from teleop_vf.field.regions import CHROMA_MIN_SUM, ColorSelector, chromaticity
 
     brightness = np.linspace(0.2, 1.0, 9)
     red, beige = (220, 40, 40), (217, 199, 168)
@@ -659,8 +659,8 @@ def test_chroma_colour_selection_ignores_shading_where_rgb_distance_does_not():
 
 
 def test_spec_reads_the_colour_space_and_a_regions_paint_colour():
-    from teleop_vf.regions import ColorSelector, SphereSelector
-    from teleop_vf.spec import SpecError, parse_spec
+    from teleop_vf.field.regions import ColorSelector, SphereSelector
+    from teleop_vf.field.spec import SpecError, parse_spec
 
     def spec(select, **region):
         return {"regions": [{"name": "a", "select": select, "value": 1.0, **region}]}

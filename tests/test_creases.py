@@ -1,4 +1,4 @@
-"""Creases a spherical tool tip cannot follow (teleop_vf.creases), their spec selector, the
+"""Creases a spherical tool tip cannot follow (teleop_vf.field.creases), their spec selector, the
 fixture's forbidden region, and the station's crease guard on the bunny.
 
 The analytic shapes: a plane and a convex sphere have no crease at any tip radius; the inside
@@ -16,10 +16,10 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from teleop_vf.cloud import PointCloud
-from teleop_vf.creases import crease_mask, smooth_along_normals, tip_penetration
-from teleop_vf.regions import CreaseSelector, RegionError, SphereSelector, segment
-from teleop_vf.spec import RegionSpec, SpecError, parse_spec, with_region
+from teleop_vf.field.cloud import PointCloud
+from teleop_vf.field.creases import crease_mask, smooth_along_normals, tip_penetration
+from teleop_vf.field.regions import CreaseSelector, RegionError, SphereSelector, segment
+from teleop_vf.field.spec import RegionSpec, SpecError, parse_spec, with_region
 
 R_TIP = 0.01
 
@@ -346,8 +346,8 @@ def test_with_region_appends_and_refuses_a_clash():
 def test_a_guidance_field_goes_around_a_crease_obstacle():
     """A V-groove with the target on one side: the crease is an obstacle of the field, its
     flow never points into it, and the fixture's obstacle holds it."""
+    from teleop_vf.field.pipeline import compute_field
     from teleop_vf.fixture import FixtureField
-    from teleop_vf.pipeline import compute_field
 
     p, _, _ = _v_groove(90.0, half_width=0.05, spacing=0.002)
     cloud = PointCloud(p, viewpoint=np.array([0.0, 0.0, 1.0]))
@@ -377,8 +377,8 @@ def test_a_guidance_field_goes_around_a_crease_obstacle():
 
 
 def test_a_forbidden_mask_makes_an_obstacle_region_of_its_own():
+    from teleop_vf.field.pipeline import compute_field
     from teleop_vf.fixture import FixtureConfig, FixtureField, filter_command
-    from teleop_vf.pipeline import compute_field
 
     p, _, _ = _v_groove(90.0, half_width=0.05, spacing=0.002)
     cloud = PointCloud(p, viewpoint=np.array([0.0, 0.0, 1.0]))
@@ -496,7 +496,7 @@ def test_guided_from_the_head_the_force_stays_under_its_limit():
 def test_isolated_points_past_the_tolerance_are_noise_not_a_crease():
     """A point or two just past the tolerance is depth noise and is dropped; a band of them
     is a crease and is kept whole (before the margin widens it)."""
-    from teleop_vf.creases import MIN_CREASE_POINTS, _without_specks
+    from teleop_vf.field.creases import MIN_CREASE_POINTS, _without_specks
 
     p, _ = _plane(n=30)
     core = np.zeros(len(p), dtype=bool)

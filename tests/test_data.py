@@ -9,7 +9,6 @@ import numpy as np
 import open3d as o3d
 import pytest
 
-from teleop_vf.cloud import connected_components, estimate_normals, mean_spacing
 from teleop_vf.data import (
     bunny_cloud,
     bunny_scan_path,
@@ -17,7 +16,8 @@ from teleop_vf.data import (
     sample_surface,
     synthetic_partial_view,
 )
-from teleop_vf.neighbors import knn
+from teleop_vf.field.cloud import connected_components, estimate_normals, mean_spacing
+from teleop_vf.field.neighbors import knn
 
 
 def _unit_sphere_mesh() -> tuple[np.ndarray, np.ndarray]:

@@ -27,7 +27,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.special import k0
 
-from teleop_vf.diffusion import (
+from teleop_vf.field.diffusion import (
     BACKEND_ENV,
     DiffusionError,
     DiffusionProblem,
@@ -38,7 +38,7 @@ from teleop_vf.diffusion import (
     factor,
     heat_log_response,
 )
-from teleop_vf.surface import build_surface
+from teleop_vf.field.surface import build_surface
 
 _CACHE: dict[str, tuple] = {}
 

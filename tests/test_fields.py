@@ -19,16 +19,16 @@ from helpers import (
     two_patches,
 )
 
-from teleop_vf.cloud import PointCloud
-from teleop_vf.fields import (
+from teleop_vf.field.cloud import PointCloud
+from teleop_vf.field.regions import BoxSelector, IndexSelector, SphereSelector, segment
+from teleop_vf.field.scalar_fields import (
     FieldError,
     behaviour_field,
     guidance_field,
     tangent_gradient_of,
     unit_vectors,
 )
-from teleop_vf.regions import BoxSelector, IndexSelector, SphereSelector, segment
-from teleop_vf.surface import build_surface
+from teleop_vf.field.surface import build_surface
 
 _CACHE: dict[str, tuple] = {}
 
@@ -408,8 +408,8 @@ def test_geodesic_distance_on_the_sphere_is_the_polar_angle(n):
     heat method with t = h² is accurate to about a percent of the distances involved (Crane et
     al. 2013 report mean errors near 1 % on meshes); measured here: max 0.026 / 0.017 and RMS
     0.012 / 0.010 at 3k / 12k points, for distances up to π. Bounds: max ≤ 1 %, RMS ≤ 0.5 % of π."""
-    from teleop_vf.fields import geodesic_distance
-    from teleop_vf.surface import build_surface
+    from teleop_vf.field.scalar_fields import geodesic_distance
+    from teleop_vf.field.surface import build_surface
 
     p = _fibonacci_sphere(n)
     surface = build_surface(p, normals=p)
@@ -428,8 +428,8 @@ def test_geodesic_distance_on_the_sphere_is_the_polar_angle(n):
 
 
 def test_geodesic_distance_is_infinite_where_unreachable():
-    from teleop_vf.fields import geodesic_distance
-    from teleop_vf.surface import build_surface
+    from teleop_vf.field.scalar_fields import geodesic_distance
+    from teleop_vf.field.surface import build_surface
 
     a = _fibonacci_sphere(800)
     p = np.vstack([a, a + np.array([5.0, 0.0, 0.0])])

@@ -7,7 +7,7 @@ import pytest
 from helpers import fibonacci_sphere, planar_grid, random_plane, random_sphere
 from scipy.spatial import cKDTree
 
-from teleop_vf.neighbors import PointGrid, knn, knn_of, point_grid, search_index
+from teleop_vf.field.neighbors import PointGrid, knn, knn_of, point_grid, search_index
 
 
 def _reference(points: np.ndarray, rows: np.ndarray, k: int) -> tuple[np.ndarray, np.ndarray]:

@@ -23,7 +23,7 @@ from helpers import (
 )
 from scipy.spatial import ConvexHull, Delaunay, Voronoi
 
-from teleop_vf.surface import Surface, build_surface
+from teleop_vf.field.surface import Surface, build_surface
 
 _SURFACES: dict[str, tuple[Cloud, Surface]] = {}
 

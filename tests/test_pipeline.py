@@ -11,9 +11,9 @@ import numpy as np
 import pytest
 
 from teleop_vf.data import load_bunny_mesh, synthetic_partial_view
-from teleop_vf.pipeline import FieldResult, compute_field, result_arrays, write_result
-from teleop_vf.query import FieldQuery
-from teleop_vf.spec import load_spec
+from teleop_vf.field.pipeline import FieldResult, compute_field, result_arrays, write_result
+from teleop_vf.field.query import FieldQuery
+from teleop_vf.field.spec import load_spec
 
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"
 VIEWPOINT = [-0.05, 0.32, 0.42]

@@ -15,7 +15,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 from scipy.spatial import cKDTree
 
-from teleop_vf.query import QUERY_NEIGHBORS, FieldQuery, SurfaceSample
+from teleop_vf.field.query import QUERY_NEIGHBORS, FieldQuery, SurfaceSample
 
 A = np.array([0.7, -1.3, 0.4])  # the linear field f(p) = A·p + B
 B = 2.0

@@ -11,14 +11,21 @@ from pathlib import Path
 
 import pytest
 
-from teleop_vf.regions import (
+from teleop_vf.field.regions import (
     BoxSelector,
     ColorSelector,
     IndexSelector,
     LabelSelector,
     SphereSelector,
 )
-from teleop_vf.spec import CleaningSpec, FieldSpec, RegionSpec, SpecError, load_spec, parse_spec
+from teleop_vf.field.spec import (
+    CleaningSpec,
+    FieldSpec,
+    RegionSpec,
+    SpecError,
+    load_spec,
+    parse_spec,
+)
 
 CONFIGS = Path(__file__).resolve().parents[1] / "configs"
 

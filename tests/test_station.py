@@ -21,7 +21,6 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import LogVectorOutput
 
-from teleop_vf.cloud import PointCloud, clean
 from teleop_vf.data import load_bunny_mesh, sample_surface
 from teleop_vf.diagrams.models import bunny_mesh
 from teleop_vf.diagrams.scenario import (
@@ -36,8 +35,15 @@ from teleop_vf.diagrams.scenario import (
 )
 from teleop_vf.diagrams.station import build_scripted_station, build_station
 from teleop_vf.diagrams.teleop import load_teleop_scenario
-from teleop_vf.regions import BoxSelector, ColorSelector, LabelSelector, SphereSelector, segment
-from teleop_vf.spec import FieldSpec, RegionSpec, load_spec
+from teleop_vf.field.cloud import PointCloud, clean
+from teleop_vf.field.regions import (
+    BoxSelector,
+    ColorSelector,
+    LabelSelector,
+    SphereSelector,
+    segment,
+)
+from teleop_vf.field.spec import FieldSpec, RegionSpec, load_spec
 
 pytestmark = pytest.mark.drake
 

@@ -42,8 +42,8 @@ def test_diagram_builds_from_each_scenario(name):
 
 
 def test_fixture_field_pickles_for_the_worker_process():
-    from teleop_vf.cloud import PointCloud
-    from teleop_vf.spec import load_spec
+    from teleop_vf.field.cloud import PointCloud
+    from teleop_vf.field.spec import load_spec
     from teleop_vf.systems.fields import fixture_field_from_cloud
 
     teleop = _teleop()

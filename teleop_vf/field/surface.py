@@ -11,17 +11,22 @@ from functools import cached_property
 import numpy as np
 from scipy.spatial import cKDTree
 
-from .arrays import freeze_fields
-from .cloud import connected_components, estimate_normals, mean_spacing, surface_rank_check
-from .neighbors import Neighbors, Search, knn, search_index
-from .operators import (
+from teleop_vf.arrays import freeze_fields
+from teleop_vf.field.cloud import (
+    connected_components,
+    estimate_normals,
+    mean_spacing,
+    surface_rank_check,
+)
+from teleop_vf.field.neighbors import Neighbors, Search, knn, search_index
+from teleop_vf.field.operators import (
     LaplaceBeltrami,
     TangentGradient,
     laplace_beltrami,
     tangent_frames,
     tangent_gradient,
 )
-from .regions import OpenBoundary, open_boundary
+from teleop_vf.field.regions import OpenBoundary, open_boundary
 
 #: Neighbours queried once per cloud and shared by normals, operator, gradient and boundary;
 #: the operator and the boundary test ask the tree for more only where these do not suffice.
@@ -73,7 +78,7 @@ def build_surface(
 ) -> Surface:
     """Neighbours, normals (toward ``viewpoint`` when known, else by propagation), spacing,
     operators, open boundary and connected components of a cleaned cloud, all from one kNN
-    query on a grid of the points (:mod:`teleop_vf.neighbors`).
+    query on a grid of the points (:mod:`teleop_vf.field.neighbors`).
 
     ``timings``, when given, receives the seconds each step took (for benchmarks).
     """

@@ -27,7 +27,7 @@ import scipy.sparse as sp
 from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
-from .neighbors import knn
+from teleop_vf.field.neighbors import knn
 
 #: Neighbours of the smoothing step (:func:`smooth_along_normals`).
 SMOOTHING_NEIGHBORS = 8

@@ -15,11 +15,11 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.spatial import cKDTree
 
-from .arrays import freeze_fields
-from .cloud import PointCloud, estimate_normals
-from .creases import crease_mask
-from .neighbors import Neighbors, Search, knn, knn_of
-from .operators import (
+from teleop_vf.arrays import freeze_fields
+from teleop_vf.field.cloud import PointCloud, estimate_normals
+from teleop_vf.field.creases import crease_mask
+from teleop_vf.field.neighbors import Neighbors, Search, knn, knn_of
+from teleop_vf.field.operators import (
     OPEN_GAP_ANGLE,
     TangentFrames,
     in_tangent_plane,
@@ -134,7 +134,7 @@ _CREASE_NORMAL_NEIGHBORS = 16
 class CreaseSelector:
     """Points a spherical tool tip of ``tip_radius`` cannot rest on: concave creases tighter
     than the tip, where another point lies more than ``tolerance`` inside the tip's resting
-    sphere, widened by ``margin`` (see :func:`teleop_vf.creases.crease_mask`; lengths in the
+    sphere, widened by ``margin`` (see :func:`teleop_vf.field.creases.crease_mask`; lengths in the
     cloud's units).
 
     It needs the surface's outward normals: :func:`segment` passes the ones the fields use;

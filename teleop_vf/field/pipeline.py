@@ -11,10 +11,11 @@ from pathlib import Path
 
 import numpy as np
 
-from .arrays import freeze_fields
-from .cloud import CloudError, PointCloud, clean, write_cloud_ply
-from .diffusion import SolverCache
-from .fields import (
+from teleop_vf.arrays import freeze_fields
+from teleop_vf.field.cloud import CloudError, PointCloud, clean, write_cloud_ply
+from teleop_vf.field.diffusion import SolverCache
+from teleop_vf.field.regions import Segmentation, region_boundaries, segment
+from teleop_vf.field.scalar_fields import (
     BehaviourField,
     GeodesicDistance,
     GuidanceField,
@@ -22,9 +23,8 @@ from .fields import (
     geodesic_distance,
     guidance_field,
 )
-from .regions import Segmentation, region_boundaries, segment
-from .spec import FieldSpec
-from .surface import Surface, build_surface
+from teleop_vf.field.spec import FieldSpec
+from teleop_vf.field.surface import Surface, build_surface
 
 
 @dataclass(frozen=True)

@@ -14,7 +14,7 @@ import numba
 import numpy as np
 from scipy.spatial import cKDTree
 
-from .arrays import freeze_fields
+from teleop_vf.arrays import freeze_fields
 
 # OpenMP first: thread-safe, and present wherever the numerical wheels run (libgomp); the TBB
 # layer is tried only after it, so an old system TBB does not warn on every start. Set here, as

@@ -14,7 +14,7 @@ heat step, where M is left untouched.
 
 Backends: A_UU is symmetric positive definite (a Dirichlet point in every component for the
 steady problem, M > 0 for a heat step), so it is factored by CHOLMOD's supernodal Cholesky (the
-library bundled by ``cvxopt``, called through :mod:`teleop_vf.cholmod` so that the fields of one
+library bundled by ``cvxopt``, called through :mod:`teleop_vf.field.cholmod` so that the fields of one
 cloud factor on several cores at once; 2–4× faster than SuperLU per field on these matrices) with
 SuperLU as the fallback where cvxopt is not installed or a matrix is not positive definite;
 ``TELEOP_VF_SOLVER=superlu`` (or the ``backend`` argument) forces SuperLU. Problems of one
@@ -45,9 +45,9 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.linalg import splu
 
-from . import cholmod
-from .cholmod import NotPositiveDefinite
-from .operators import LaplaceBeltrami
+from teleop_vf.field import cholmod
+from teleop_vf.field.cholmod import NotPositiveDefinite
+from teleop_vf.field.operators import LaplaceBeltrami
 
 #: Values below this are recomputed by continuation (far above the float64 underflow, 2.2e-308).
 RELIABLE_FLOOR = 1e-200
@@ -216,7 +216,7 @@ class LowerTriangle:
 
 class CholmodFactor:
     """Supernodal Cholesky P A Pᵀ = L Lᵀ of a symmetric positive definite matrix by CHOLMOD
-    (:mod:`teleop_vf.cholmod`: the library cvxopt bundles, called without holding the GIL),
+    (:mod:`teleop_vf.field.cholmod`: the library cvxopt bundles, called without holding the GIL),
     reading its lower triangle.
 
     Matrices with one sparsity pattern share, through ``orderings``, CHOLMOD's analysis (the AMD

@@ -15,7 +15,7 @@ from pathlib import Path
 import numba
 import numpy as np
 
-from teleop_vf.neighbors import Neighbors, knn
+from teleop_vf.field.neighbors import Neighbors, knn
 
 __all__ = [
     "CloudError",

@@ -16,7 +16,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 if TYPE_CHECKING:
-    from .pipeline import FieldResult
+    from teleop_vf.field.pipeline import FieldResult
 
 #: Neighbours interpolated per query.
 QUERY_NEIGHBORS = 4
@@ -168,7 +168,7 @@ class FieldQuery:
 
     @classmethod
     def from_result(cls, result: FieldResult) -> FieldQuery:
-        """The query of a :class:`teleop_vf.pipeline.FieldResult`."""
+        """The query of a :class:`teleop_vf.field.pipeline.FieldResult`."""
         return cls(
             result.surface.points,
             result.surface.normals,

@@ -16,7 +16,7 @@ from typing import Any
 
 import yaml
 
-from .regions import (
+from teleop_vf.field.regions import (
     COLOR_SPACES,
     BoxSelector,
     ColorSelector,

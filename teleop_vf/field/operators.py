@@ -31,8 +31,8 @@ import numba
 import numpy as np
 import scipy.sparse as sp
 
-from .arrays import freeze_fields
-from .neighbors import Neighbors, Search, knn_of, search_index
+from teleop_vf.arrays import freeze_fields
+from teleop_vf.field.neighbors import Neighbors, Search, knn_of, search_index
 
 #: A gap between consecutive neighbours (by angle in the tangent plane) wider than this marks the
 #: scan's open boundary (PCL BoundaryEstimation's default criterion).
@@ -122,7 +122,7 @@ def laplace_beltrami(
     ``neighbors``, then twice as many again (queried from ``tree``, a grid or kd-tree of the points).
 
     The cells of points on the scan's open edge (``open_edge``, e.g. from
-    :func:`teleop_vf.regions.open_boundary`) are closed across their widest gap, as a mesh's
+    :func:`teleop_vf.field.regions.open_boundary`) are closed across their widest gap, as a mesh's
     boundary closes the dual cell of a boundary vertex; a cell that no candidate bounds in some
     direction is open too. ``frames``: the tangent bases of ``normals``, when already at hand.
     """

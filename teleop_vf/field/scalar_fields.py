@@ -24,11 +24,11 @@ import numba
 import numpy as np
 import scipy.sparse as sp
 
-from .arrays import freeze_fields
-from .diffusion import DiffusionProblem, SolverCache, heat_log_response
-from .operators import TangentGradient
-from .regions import Segmentation, boundary_of, conormal_toward, region_boundaries
-from .surface import Surface
+from teleop_vf.arrays import freeze_fields
+from teleop_vf.field.diffusion import DiffusionProblem, SolverCache, heat_log_response
+from teleop_vf.field.operators import TangentGradient
+from teleop_vf.field.regions import Segmentation, boundary_of, conormal_toward, region_boundaries
+from teleop_vf.field.surface import Surface
 
 
 class FieldError(ValueError):
