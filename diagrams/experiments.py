@@ -28,7 +28,7 @@ from pydrake.systems.analysis import Simulator
 from scipy.spatial import cKDTree
 
 from teleop_vf.agents import farthest_point_sample, integrate_flow
-from teleop_vf.fixture import FixtureField
+from teleop_vf.control.fixture import FixtureField
 from teleop_vf.link import SessionOptions, StationLink, free_port, open_session
 from teleop_vf.metrics import RunLog, teleop_metrics
 from teleop_vf.operator_tools import Script, ScriptStep

@@ -3,7 +3,7 @@
 A :class:`Scenario` is a dataclass read from YAML with pydrake's ``yaml_load_typed`` (see
 :func:`load_scenario` and ``configs/station_test.yaml``); it embeds Drake's own config structs
 (``MultibodyPlantConfig``, ``CameraConfig``, ``DrakeLcmParams``) and ours
-(:class:`teleop_vf.control.AdmittanceGains`,
+(:class:`teleop_vf.control.admittance.AdmittanceGains`,
 :class:`teleop_vf.systems.camera.CloudAcquisitionConfig`).
 
 Coordinates. Everything in a scenario is in the world frame W (z up, metres; the iiwa's base at
@@ -32,7 +32,7 @@ from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
 from pydrake.multibody.plant import MultibodyPlantConfig
 from pydrake.systems.sensors import CameraConfig
 
-from teleop_vf.control import AdmittanceGains, CommandSchedule
+from teleop_vf.control.admittance import AdmittanceGains, CommandSchedule
 from teleop_vf.field.cloud import PointCloud
 from teleop_vf.field.regions import (
     BoxSelector,

@@ -29,9 +29,9 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import Diagram, DiagramBuilder
 from pydrake.systems.primitives import Multiplexer, VectorLogSink
 
-from teleop_vf.control import CommandSchedule
+from teleop_vf.control.admittance import CommandSchedule
+from teleop_vf.control.fixture import FixtureConfig
 from teleop_vf.field.regions import ColorSelector, CreaseSelector
-from teleop_vf.fixture import FixtureConfig
 from teleop_vf.metrics import RunLog, json_ready, teleop_metrics, write_plots
 from teleop_vf.systems.fields import CREASE_REGION, FIXTURE_ROLES, FieldComputation
 from teleop_vf.systems.fixture import (
@@ -74,7 +74,7 @@ CREASE_CLEARANCE = TOOL_TIP_RADIUS
 
 @dc.dataclass
 class FixtureParams:
-    """The constants of :class:`teleop_vf.fixture.FixtureConfig` (its control period is the
+    """The constants of :class:`teleop_vf.control.fixture.FixtureConfig` (its control period is the
     scenario's ``control_period``). ``on_hold``: "hold" (stand still in contact) or "retreat"
     (lift off ``retreat_distance`` m along the normal at ``retreat_speed`` m/s, then stay).
 

@@ -1,6 +1,6 @@
 """The iiwa's hybrid force/motion controller and the tool's contact-force sensor.
 
-:class:`HybridForceMotionController` runs :class:`teleop_vf.control.HybridForceMotionLaw` in a
+:class:`HybridForceMotionController` runs :class:`teleop_vf.control.admittance.HybridForceMotionLaw` in a
 periodic discrete update (1 kHz by default) and drives the plant's in-plant joint PD
 (``iiwa_desired_state``) with gravity feed-forward on the actuation input
 (``iiwa_feedforward_torque``). :class:`ContactForceSensor` sums the contact forces on the tool from
@@ -21,7 +21,7 @@ from pydrake.multibody.tree import (
 )
 from pydrake.systems.framework import BasicVector, LeafSystem
 
-from teleop_vf.control import (
+from teleop_vf.control.admittance import (
     CONTACT,
     AdmittanceGains,
     HybridForceMotionLaw,
@@ -35,7 +35,7 @@ __all__ = ["ContactForceSensor", "HybridForceMotionController", "serial_chain"]
 def serial_chain(
     plant: MultibodyPlant, frame: Frame, model_instance: ModelInstanceIndex
 ) -> SerialChain | None:
-    """``frame``'s kinematics as a :class:`teleop_vf.control.SerialChain` in ``model_instance``'s
+    """``frame``'s kinematics as a :class:`teleop_vf.control.admittance.SerialChain` in ``model_instance``'s
     positions, when the plant's only moving joints are that instance's revolute joints and they
     chain ``frame`` to the world (welds allowed), checked against the plant at random
     configurations; else None."""
@@ -101,13 +101,13 @@ class HybridForceMotionController(LeafSystem):
       - ``iiwa_state`` (2n): measured [q, v] of the arm.
       - ``tool_velocity_command`` (3): tangential tool-tip velocity, world, m/s.
       - ``force_setpoint`` (1): normal force to hold, N; negative (e.g.
-        :data:`teleop_vf.control.RETREAT_SETPOINT`): lift off along the outward part of the
-        velocity command, never approaching nor pressing (see :mod:`teleop_vf.control`).
+        :data:`teleop_vf.control.admittance.RETREAT_SETPOINT`): lift off along the outward part of the
+        velocity command, never approaching nor pressing (see :mod:`teleop_vf.control.admittance`).
       - ``surface_normal`` (3): outward surface normal at the contact point, world.
       - ``contact_force`` (3): measured force on the tool from the surface, world, N; or,
         with ``contact_input="joint_torques"``, ``contact_joint_torques`` (n): the arm's joint
         torques due to contact (the plant's generalized contact forces of ``iiwa``), from
-        which each step recovers that force (:func:`teleop_vf.control.tool_force_from_joint_torques`,
+        which each step recovers that force (:func:`teleop_vf.control.admittance.tool_force_from_joint_torques`,
         at the measured q), as a torque-sensing arm does.
 
     Output ports:

@@ -1,7 +1,7 @@
 """Fixture fields from the camera's clouds, computed off the control loop.
 
 :class:`FieldComputation` turns each new :class:`teleop_vf.field.cloud.PointCloud` into a
-:class:`teleop_vf.fixture.FixtureField` (the force, speed and guidance fields of the scenario,
+:class:`teleop_vf.control.fixture.FixtureField` (the force, speed and guidance fields of the scenario,
 each by :func:`teleop_vf.field.pipeline.compute_field`) and holds the newest one on its
 ``fixture_field`` output.
 """
@@ -19,11 +19,11 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import LeafSystem
 
+from teleop_vf.control.fixture import FixtureField
 from teleop_vf.field.cloud import PointCloud
 from teleop_vf.field.pipeline import compute_field
 from teleop_vf.field.regions import CreaseSelector
 from teleop_vf.field.spec import FieldSpec, RegionSpec, with_region
-from teleop_vf.fixture import FixtureField
 
 __all__ = ["CREASE_REGION", "FIXTURE_ROLES", "FieldComputation", "fixture_field_from_cloud"]
 

@@ -1,7 +1,7 @@
 """The virtual fixture between the operator and the controller.
 
-:class:`FixtureFilter` samples the current :class:`teleop_vf.fixture.FixtureField` at the tool's
-position and passes the operator's command through :func:`teleop_vf.fixture.filter_command`
+:class:`FixtureFilter` samples the current :class:`teleop_vf.control.fixture.FixtureField` at the tool's
+position and passes the operator's command through :func:`teleop_vf.control.fixture.filter_command`
 once per control period.
 """
 
@@ -16,8 +16,8 @@ from pydrake.systems.framework import BasicVector, Diagram, DiagramBuilder, Leaf
 from pydrake.systems.primitives import TrajectorySource
 from pydrake.trajectories import PiecewisePolynomial
 
-from teleop_vf.control import RETREAT_SETPOINT, CommandSchedule
-from teleop_vf.fixture import REASONS, FixtureConfig, filter_command
+from teleop_vf.control.admittance import RETREAT_SETPOINT, CommandSchedule
+from teleop_vf.control.fixture import REASONS, FixtureConfig, filter_command
 
 __all__ = [
     "OPERATOR_COMMAND_SIZE",
@@ -34,7 +34,7 @@ OPERATOR_COMMAND_SIZE = 8
 
 #: The entries of the ``fixture_overrides`` input, in order: ``assist``, a guidance weight α
 #: that replaces the operator's (clipped to [0, 1]; NaN or negative: the operator's own, else
-#: the scenario's), and the fixture's switches (:class:`teleop_vf.fixture.FixtureConfig`):
+#: the scenario's), and the fixture's switches (:class:`teleop_vf.control.fixture.FixtureConfig`):
 #: above 0.5 on, else off, NaN the scenario's.
 OVERRIDE_FIELDS = ("assist", "force_regulation", "speed_regulation", "guidance", "forbidden")
 _SWITCHES = OVERRIDE_FIELDS[1:]
@@ -47,7 +47,7 @@ def no_overrides() -> np.ndarray:
 
 #: The entries of the ``fixture_status`` output, in order. ``region`` is the index of the region
 #: name in the field's ``region_names`` (0 free, −1 before the first field); ``reason`` the index
-#: in :data:`teleop_vf.fixture.REASONS` (−1: no field yet); ``obstacle_steps`` counts the control
+#: in :data:`teleop_vf.control.fixture.REASONS` (−1: no field yet); ``obstacle_steps`` counts the control
 #: steps so far with the contact point inside an obstacle; ``retreat`` (0/1) marks a hold that
 #: lifts off and ``lift`` (m) how far it has lifted so far.
 STATUS_FIELDS = (
@@ -85,7 +85,7 @@ class FixtureFilter(LeafSystem):
 
     Output ports (held between updates, so one period of delay and no algebraic loop):
       - ``tool_velocity_command`` (3, m/s, world), ``force_setpoint`` (1, N;
-        :data:`teleop_vf.control.RETREAT_SETPOINT` during a retreat hold, which the controller
+        :data:`teleop_vf.control.admittance.RETREAT_SETPOINT` during a retreat hold, which the controller
         takes as "lift off along the command"), ``surface_normal`` (3, the cloud's normal at the
         contact point) for the controller;
       - ``fixture_status`` (:data:`STATUS_FIELDS`).

@@ -1,16 +1,16 @@
 """A scripted operator: timed tangential twists, a force-setpoint profile and mesh normals.
 
 :class:`ScriptedCommandSource` drives the controller's command inputs before (or instead of) the
-fixture filter: the velocity and force come from a :class:`teleop_vf.control.CommandSchedule`, the
+fixture filter: the velocity and force come from a :class:`teleop_vf.control.admittance.CommandSchedule`, the
 surface normal from the nearest vertex of the known object mesh
-(:class:`teleop_vf.control.SurfaceNormalLookup`).
+(:class:`teleop_vf.control.admittance.SurfaceNormalLookup`).
 """
 
 from __future__ import annotations
 
 from pydrake.systems.framework import BasicVector, LeafSystem
 
-from teleop_vf.control import CommandSchedule, SurfaceNormalLookup
+from teleop_vf.control.admittance import CommandSchedule, SurfaceNormalLookup
 
 __all__ = ["ScriptedCommandSource"]
 

@@ -18,7 +18,7 @@ from pydrake.perception import BaseField, Fields
 from pydrake.perception import PointCloud as DrakePointCloud
 from pydrake.systems.framework import BasicVector, LeafSystem
 
-from teleop_vf.fixture import FixtureConfig
+from teleop_vf.control.fixture import FixtureConfig
 from teleop_vf.systems.fixture import OVERRIDE_FIELDS
 
 __all__ = ["FixtureVisualizer", "MeshcatFixtureControls", "field_colors"]

@@ -16,7 +16,7 @@ from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform
 from pydrake.systems.framework import BasicVector, LeafSystem
 
-from teleop_vf.fixture import REASONS
+from teleop_vf.control.fixture import REASONS
 from teleop_vf.link import StationLink
 from teleop_vf.systems.fixture import OPERATOR_COMMAND_SIZE, STATUS_FIELDS
 

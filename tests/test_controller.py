@@ -14,7 +14,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from teleop_vf.control import (
+from teleop_vf.control.admittance import (
     APPROACH,
     CONTACT,
     RETREAT,

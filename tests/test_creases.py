@@ -346,8 +346,8 @@ def test_with_region_appends_and_refuses_a_clash():
 def test_a_guidance_field_goes_around_a_crease_obstacle():
     """A V-groove with the target on one side: the crease is an obstacle of the field, its
     flow never points into it, and the fixture's obstacle holds it."""
+    from teleop_vf.control.fixture import FixtureField
     from teleop_vf.field.pipeline import compute_field
-    from teleop_vf.fixture import FixtureField
 
     p, _, _ = _v_groove(90.0, half_width=0.05, spacing=0.002)
     cloud = PointCloud(p, viewpoint=np.array([0.0, 0.0, 1.0]))
@@ -377,8 +377,8 @@ def test_a_guidance_field_goes_around_a_crease_obstacle():
 
 
 def test_a_forbidden_mask_makes_an_obstacle_region_of_its_own():
+    from teleop_vf.control.fixture import FixtureConfig, FixtureField, filter_command
     from teleop_vf.field.pipeline import compute_field
-    from teleop_vf.fixture import FixtureConfig, FixtureField, filter_command
 
     p, _, _ = _v_groove(90.0, half_width=0.05, spacing=0.002)
     cloud = PointCloud(p, viewpoint=np.array([0.0, 0.0, 1.0]))

@@ -15,12 +15,7 @@ from helpers import hemisphere, jittered_grid
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
-from teleop_vf.field.cloud import PointCloud
-from teleop_vf.field.pipeline import FieldResult, compute_field
-from teleop_vf.field.query import FieldQuery
-from teleop_vf.field.regions import SphereSelector
-from teleop_vf.field.spec import CleaningSpec, FieldSpec, RegionSpec
-from teleop_vf.fixture import (
+from teleop_vf.control.fixture import (
     REASONS,
     FilteredCommand,
     FixtureConfig,
@@ -28,6 +23,11 @@ from teleop_vf.fixture import (
     FixtureSample,
     filter_command,
 )
+from teleop_vf.field.cloud import PointCloud
+from teleop_vf.field.pipeline import FieldResult, compute_field
+from teleop_vf.field.query import FieldQuery
+from teleop_vf.field.regions import SphereSelector
+from teleop_vf.field.spec import CleaningSpec, FieldSpec, RegionSpec
 
 FORCES = {"soft": 5.0, "firm": 20.0}
 SPEEDS = {"soft": 0.02, "firm": 0.08}
@@ -303,8 +303,8 @@ def test_facets_and_free_radius_hold_the_whole_obstacle_territory(plane):
 def test_facets_found_cell_by_cell_are_those_of_every_obstacle_point(name, request):
     """The facet search visits the obstacle points in shells of grid cells around the point
     and stops where pruning allows: the same facets as visiting every point (one cell)."""
+    from teleop_vf.control.fixture import _facet_kernel
     from teleop_vf.field.query import _build_grid
-    from teleop_vf.fixture import _facet_kernel
 
     scene = request.getfixturevalue(name)
     f = scene.fixture

@@ -344,8 +344,8 @@ def test_scenario_fixture_params_mirror_the_fixture_config():
     dataclass; FixtureConfig is frozen and validated): same fields and defaults, no drift."""
     import dataclasses as dc
 
+    from teleop_vf.control.fixture import FixtureConfig
     from teleop_vf.diagrams.teleop import FixtureParams
-    from teleop_vf.fixture import FixtureConfig
 
     config = {f.name: f.default for f in dc.fields(FixtureConfig) if f.name != "control_period"}
     # The crease guard's fields are the field computation's, not the control law's.
