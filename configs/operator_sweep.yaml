@@ -1,6 +1,6 @@
 # A scripted operator for `teleop-vf operator script configs/operator_sweep.yaml`: settle in
 # contact, sweep 7 cm along the bunny's back (world +y, towards the tail) with half assistance,
-# pause, come back with full assistance, then let go. Format: see teleop_vf/operator_tools.py.
+# pause, come back with full assistance, then let go. Format: see teleop_vf/link/operator_tools.py.
 rate_hz: 50
 steps:
   - {duration: 1.0, linear: [0.0, 0.0, 0.0], enable: true, assist: 0.5}    # settle at the setpoint

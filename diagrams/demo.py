@@ -26,8 +26,8 @@ import numpy as np
 
 from teleop_vf.demo import config_path, field_experiments, machine
 from teleop_vf.figures import paths_figure
+from teleop_vf.link.remote_operator import ScriptJob, push_toward
 from teleop_vf.metrics import json_ready, write_plots
-from teleop_vf.remote_operator import ScriptJob, push_toward
 from teleop_vf.report import demo_report, summary_table, targets
 
 from .experiments import (

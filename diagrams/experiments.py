@@ -1,8 +1,8 @@
 """The paper's experiments on the simulated station, commanded over zenoh on loopback.
 
 :class:`LoopbackStation` opens the station's zenoh session (listening on a free loopback port)
-and a :class:`teleop_vf.remote_operator.RemoteOperator` process connected to it: every run
-builds the teleoperation diagram with a fresh :class:`teleop_vf.link.StationLink`, starts one
+and a :class:`teleop_vf.link.remote_operator.RemoteOperator` process connected to it: every run
+builds the teleoperation diagram with a fresh :class:`teleop_vf.link.station_link.StationLink`, starts one
 operator job (a script or a closed-loop push) and simulates until its time is up or a stop
 condition holds — the real link, with its watchdog, gate and state stream, end to end.
 
@@ -29,11 +29,11 @@ from scipy.spatial import cKDTree
 
 from teleop_vf.agents import farthest_point_sample, integrate_flow
 from teleop_vf.control.fixture import FixtureField
-from teleop_vf.link import SessionOptions, StationLink, free_port, open_session
+from teleop_vf.link.operator_tools import Script, ScriptStep
+from teleop_vf.link.protocol import Keys
+from teleop_vf.link.remote_operator import JobReport, PushJob, RemoteOperator, ScriptJob
+from teleop_vf.link.station_link import SessionOptions, StationLink, free_port, open_session
 from teleop_vf.metrics import RunLog, teleop_metrics
-from teleop_vf.operator_tools import Script, ScriptStep
-from teleop_vf.protocol import Keys
-from teleop_vf.remote_operator import JobReport, PushJob, RemoteOperator, ScriptJob
 from teleop_vf.systems.fields import CREASE_REGION
 
 from .models import TOOL_TIP_RADIUS, add_iiwa_with_tool

@@ -1,6 +1,6 @@
 """The station's zenoh link inside the simulation.
 
-:class:`ZenohCommandSource` polls a :class:`teleop_vf.link.StationLink` in a periodic event and
+:class:`ZenohCommandSource` polls a :class:`teleop_vf.link.station_link.StationLink` in a periodic event and
 holds the admitted command on the fixture's ``operator_command`` port; :class:`StatePublisher`
 publishes the station's state, feedback and diagnostics. Both run on the simulation's thread:
 pydrake keeps the GIL inside ``AdvanceTo``, so the link reads ring channels with ``try_recv``
@@ -17,7 +17,7 @@ from pydrake.math import RigidTransform
 from pydrake.systems.framework import BasicVector, LeafSystem
 
 from teleop_vf.control.fixture import REASONS
-from teleop_vf.link import StationLink
+from teleop_vf.link.station_link import StationLink
 from teleop_vf.systems.fixture import OPERATOR_COMMAND_SIZE, STATUS_FIELDS
 
 __all__ = ["StatePublisher", "ZenohCommandSource"]

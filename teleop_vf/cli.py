@@ -179,7 +179,7 @@ def _cmd_sim(args: argparse.Namespace) -> int:
         print(f"Meshcat: {meshcat.web_url()}", flush=True)
     script = None
     if operator.startswith("script:"):
-        from teleop_vf.operator_tools import load_script
+        from teleop_vf.link.operator_tools import load_script
 
         try:
             script = load_script(operator.split(":", 1)[1])
@@ -225,8 +225,13 @@ def _cmd_sim(args: argparse.Namespace) -> int:
         }
 
     if operator == "zenoh":
-        from teleop_vf.link import DEFAULT_ENDPOINT, SessionOptions, StationLink, open_session
-        from teleop_vf.protocol import Keys
+        from teleop_vf.link.protocol import Keys
+        from teleop_vf.link.station_link import (
+            DEFAULT_ENDPOINT,
+            SessionOptions,
+            StationLink,
+            open_session,
+        )
 
         try:
             keys = Keys(args.station) if args.station else Keys()
@@ -333,7 +338,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.set_defaults(run=_cmd_sim)
 
     try:
-        from teleop_vf.operator_tools import add_operator_commands
+        from teleop_vf.link.operator_tools import add_operator_commands
     except ImportError:
         pass
     else:

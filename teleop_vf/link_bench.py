@@ -16,8 +16,8 @@ import threading
 import time
 from dataclasses import dataclass
 
-from teleop_vf.link import OperatorLink, SessionOptions, free_port, open_session
-from teleop_vf.protocol import Keys
+from teleop_vf.link.protocol import Keys
+from teleop_vf.link.station_link import OperatorLink, SessionOptions, free_port, open_session
 
 
 @dataclass(frozen=True)

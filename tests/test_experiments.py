@@ -13,9 +13,9 @@ from hypothesis import strategies as st
 
 from teleop_vf.agents import farthest_point_sample
 from teleop_vf.baseline import euclidean_behaviour, euclidean_flow, off_surface_share
-from teleop_vf.link import SessionOptions, StationLink, free_port, open_session
-from teleop_vf.protocol import Keys
-from teleop_vf.remote_operator import RemoteOperator, push_toward
+from teleop_vf.link.protocol import Keys
+from teleop_vf.link.remote_operator import RemoteOperator, push_toward
+from teleop_vf.link.station_link import SessionOptions, StationLink, free_port, open_session
 from teleop_vf.report import metric, summary_table, targets
 
 # ---------------------------------------------------------------------------- pure parts
@@ -215,8 +215,8 @@ def test_a_script_waits_for_steady_contact_on_the_station_clock() -> None:
     """The sweep starts only after the station has been in contact for ``steady`` seconds of
     its own clock: a slow station (here 0.1× real time) settles in more wall time."""
     pytest.importorskip("zenoh")
-    from teleop_vf.operator_tools import Script, ScriptStep
-    from teleop_vf.remote_operator import ScriptJob
+    from teleop_vf.link.operator_tools import Script, ScriptStep
+    from teleop_vf.link.remote_operator import ScriptJob
 
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     keys = Keys("settletest")

@@ -22,11 +22,17 @@ from typing import Any
 
 import pytest
 
-from teleop_vf.link import free_port
+from teleop_vf.link.station_link import free_port
 
 zenoh = pytest.importorskip("zenoh")
 
-from teleop_vf.link import (  # noqa: E402
+from teleop_vf.link.protocol import (  # noqa: E402
+    Command,
+    Keys,
+    encode_command,
+    encode_twist_cdr,
+)
+from teleop_vf.link.station_link import (  # noqa: E402
     LinkError,
     OperatorLink,
     SessionOptions,
@@ -35,12 +41,6 @@ from teleop_vf.link import (  # noqa: E402
     check_endpoint,
     make_config,
     open_session,
-)
-from teleop_vf.protocol import (  # noqa: E402
-    Command,
-    Keys,
-    encode_command,
-    encode_twist_cdr,
 )
 
 STATE = {
@@ -409,7 +409,7 @@ def test_closed_operator_session_holds_with_operator_lost(
 FROZEN_OPERATOR = textwrap.dedent(
     """
     import sys, time
-    from teleop_vf.link import OperatorLink, SessionOptions, open_session
+    from teleop_vf.link.station_link import OperatorLink, SessionOptions, open_session
     with open_session(SessionOptions(connect=(sys.argv[1],), lease_ms=1000)) as s:
         with OperatorLink(s, operator="frozen") as op:
             while True:
@@ -505,7 +505,7 @@ def test_station_without_field_replies_unavailable(endpoint: str, station_sessio
 PROBE_OPERATOR = textwrap.dedent(
     """
     import random, sys, time
-    from teleop_vf.link import OperatorLink, SessionOptions, open_session
+    from teleop_vf.link.station_link import OperatorLink, SessionOptions, open_session
     with open_session(SessionOptions(connect=(sys.argv[1],), lease_ms=1000)) as s:
         with OperatorLink(s, operator="probe") as op:
             assert op.wait_for_station(5.0)

@@ -17,8 +17,7 @@ from typing import Any
 import pytest
 import yaml
 
-from teleop_vf.link import free_port
-from teleop_vf.operator_tools import (
+from teleop_vf.link.operator_tools import (
     KeyboardState,
     Script,
     ScriptStep,
@@ -33,6 +32,7 @@ from teleop_vf.operator_tools import (
     play_script,
     status_lines,
 )
+from teleop_vf.link.station_link import free_port
 
 ROOT = Path(__file__).resolve().parents[1]
 SWEEP = ROOT / "configs" / "operator_sweep.yaml"
@@ -288,8 +288,8 @@ def test_keyboard_keeps_sending_disabled_commands_once_off() -> None:
 @contextmanager
 def serving_station(endpoint: str, name: str = "sim") -> Iterator[Any]:
     """A StationLink on ``endpoint`` polled at 1 kHz, publishing state at 50 Hz and diag at 5 Hz."""
-    from teleop_vf.link import SessionOptions, StationLink, open_session
-    from teleop_vf.protocol import Keys
+    from teleop_vf.link.protocol import Keys
+    from teleop_vf.link.station_link import SessionOptions, StationLink, open_session
 
     stop = threading.Event()
     with open_session(SessionOptions(listen=(endpoint,))) as session:
@@ -412,7 +412,7 @@ def test_monitor_once_against_a_station(capsys: pytest.CaptureFixture[str]) -> N
 def test_monitor_loop_prints_lines_until_stopped() -> None:
     import io
 
-    from teleop_vf.link import SessionOptions, StationClient, open_session
+    from teleop_vf.link.station_link import SessionOptions, StationClient, open_session
 
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     out = io.StringIO()
@@ -444,7 +444,7 @@ def test_monitor_and_script_in_subprocesses(tmp_path: Path) -> None:
     script = tmp_path / "sweep.yaml"
     script.write_text("rate_hz: 40\nsteps:\n  - {duration: 0.5, linear: [0.0, 0.025, 0.0]}\n")
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-    cmd = [sys.executable, "-m", "teleop_vf.operator_tools"]
+    cmd = [sys.executable, "-m", "teleop_vf.link.operator_tools"]
     with serving_station(endpoint, "lab") as station:
         mon = subprocess.run(
             [*cmd, "monitor", "--once", "--station", "lab", "--connect", endpoint],

@@ -11,7 +11,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from teleop_vf.protocol import (
+from teleop_vf.link.protocol import (
     FRAMES,
     HOLD_REASONS,
     MAX_PAYLOAD,

@@ -48,7 +48,8 @@ from typing import Any, TextIO
 
 import yaml
 
-from teleop_vf.link import (
+from teleop_vf.link.protocol import FRAMES, Frame, Keys, Vec3, check_name
+from teleop_vf.link.station_link import (
     DEFAULT_ENDPOINT,
     LinkError,
     OperatorLink,
@@ -56,7 +57,6 @@ from teleop_vf.link import (
     StationClient,
     open_session,
 )
-from teleop_vf.protocol import FRAMES, Frame, Keys, Vec3, check_name
 
 __all__ = [
     "DEFAULT_CONNECT",
@@ -668,7 +668,7 @@ def add_operator_commands(subparsers: Any) -> None:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """``python -m teleop_vf.operator_tools operator|monitor ...`` (the CLI's subcommands)."""
+    """``python -m teleop_vf.link.operator_tools operator|monitor ...`` (the CLI's subcommands)."""
     parser = argparse.ArgumentParser(prog="teleop-vf")
     add_operator_commands(parser.add_subparsers(dest="command", required=True))
     args = parser.parse_args(argv)

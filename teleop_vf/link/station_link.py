@@ -4,7 +4,7 @@
   endpoints, an optional json5 configuration file (routers, TLS, access control) and a few
   overrides. Multicast scouting is off by default: peers meet through explicit endpoints.
 - :class:`StationLink` is the station's end: it receives commands, admits them through a
-  :class:`~teleop_vf.protocol.CommandGate`, watches operator liveliness, publishes state, feedback
+  :class:`~teleop_vf.link.protocol.CommandGate`, watches operator liveliness, publishes state, feedback
   and diagnostics and answers the ``config`` and ``field`` queries.
 - :class:`StationClient` (observe only) and :class:`OperatorLink` (also commands) are the other end.
 
@@ -41,7 +41,7 @@ from typing import Any
 
 import zenoh
 
-from teleop_vf.protocol import (
+from teleop_vf.link.protocol import (
     MAX_PAYLOAD,
     Command,
     CommandGate,
