@@ -125,7 +125,7 @@ def bunny_mesh(scale: float) -> tuple[np.ndarray, np.ndarray]:
     box and standing on z = 0; unused vertices and degenerate triangles removed. Vertices (V, 3)
     in metres and triangles (F, 3), wound counter-clockwise seen from outside.
     """
-    from teleop_vf.data import load_bunny_mesh
+    from teleop_vf.experiments.data import load_bunny_mesh
 
     vertices, faces = load_bunny_mesh()
     faces = faces[

@@ -381,7 +381,7 @@ def scan_to_world(bunny: BunnyPlacement) -> ScanToWorld:
     """The transform from the raw scan's coordinates to the world for the bunny's placement,
     matching :func:`teleop_vf.diagrams.models.bunny_mesh` (turned z-up, scaled, centred in x
     and y on its bounding box, base on z = 0) placed at ``bunny.X_WB()``."""
-    from teleop_vf.data import load_bunny_mesh
+    from teleop_vf.experiments.data import load_bunny_mesh
 
     vertices, faces = load_bunny_mesh()
     faces = faces[

@@ -33,7 +33,7 @@ from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import ConstantVectorSource, TrajectorySource
 from pydrake.trajectories import PiecewisePolynomial
 
-from teleop_vf.metrics import RunLog, teleop_metrics
+from teleop_vf.experiments.metrics import RunLog, teleop_metrics
 from teleop_vf.systems import camera, controller, fields, fixture, visualization
 
 from .station import add_station_plant, bunny_normal_lookup, solve_tool_ik
@@ -142,7 +142,7 @@ class _StageClock:
 
 @dc.dataclass(frozen=True)
 class SimBenchRow:
-    """One scenario's run: metrics (see :func:`teleop_vf.metrics.teleop_metrics`) and the wall
+    """One scenario's run: metrics (see :func:`teleop_vf.experiments.metrics.teleop_metrics`) and the wall
     time per control step (µs), in total and per stage of :data:`STAGES`, after the warm-up."""
 
     scenario: str

@@ -31,8 +31,8 @@ from pydrake.systems.primitives import Multiplexer, VectorLogSink
 
 from teleop_vf.control.admittance import CommandSchedule
 from teleop_vf.control.fixture import FixtureConfig
+from teleop_vf.experiments.metrics import RunLog, json_ready, teleop_metrics, write_plots
 from teleop_vf.field.regions import ColorSelector, CreaseSelector
-from teleop_vf.metrics import RunLog, json_ready, teleop_metrics, write_plots
 from teleop_vf.systems.fields import CREASE_REGION, FIXTURE_ROLES, FieldComputation
 from teleop_vf.systems.fixture import (
     STATUS_FIELDS,

@@ -22,7 +22,7 @@ class _Parser(argparse.ArgumentParser):
 
 
 def _input_errors() -> tuple[type[BaseException], ...]:
-    from teleop_vf.data import DataError
+    from teleop_vf.experiments.data import DataError
     from teleop_vf.field.cloud import CloudError
     from teleop_vf.field.diffusion import DiffusionError
     from teleop_vf.field.regions import RegionError
@@ -74,7 +74,7 @@ def _cmd_field(args: argparse.Namespace) -> int:
 
 
 def _cmd_bench(args: argparse.Namespace) -> int:
-    from teleop_vf.bench import run_bench
+    from teleop_vf.experiments.bench import run_bench
 
     sizes = tuple(int(s) for s in args.sizes)
     if any(s < 100 for s in sizes):
@@ -92,7 +92,7 @@ def _cmd_bench(args: argparse.Namespace) -> int:
 
 
 def _cmd_bench_link(args: argparse.Namespace) -> int:
-    from teleop_vf.link_bench import run_link_bench
+    from teleop_vf.experiments.link_bench import run_link_bench
 
     if not Path(args.config).is_file():
         raise UsageError(f"--config {args.config}: no such file")

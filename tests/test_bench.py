@@ -9,9 +9,15 @@ import sys
 import numpy as np
 import pytest
 
-from teleop_vf import anchor
-from teleop_vf.bench import BenchReport, bench_regions, run_bench, sphere_errors, sphere_points
-from teleop_vf.data import bunny_cloud
+from teleop_vf.experiments import reference as anchor
+from teleop_vf.experiments.bench import (
+    BenchReport,
+    bench_regions,
+    run_bench,
+    sphere_errors,
+    sphere_points,
+)
+from teleop_vf.experiments.data import bunny_cloud
 from teleop_vf.field.diffusion import PHASES
 from teleop_vf.field.surface import build_surface
 
@@ -98,7 +104,7 @@ def test_missing_reference_package_is_a_clear_error(monkeypatch: pytest.MonkeyPa
 def test_bench_does_not_import_pydrake() -> None:
     code = (
         "import sys\n"
-        "from teleop_vf.bench import run_bench\n"
+        "from teleop_vf.experiments.bench import run_bench\n"
         "run_bench(sizes=(500,), repeats=1).to_markdown()\n"
         "print('pydrake' in sys.modules)\n"
     )

@@ -22,7 +22,7 @@ import yaml
 from plyfile import PlyData, PlyElement
 from scipy.spatial import cKDTree
 
-from teleop_vf.data import bunny_scan_path
+from teleop_vf.experiments.data import bunny_scan_path
 
 ROOT = Path(__file__).resolve().parents[1]
 CONFIGS = ROOT / "configs"

@@ -9,7 +9,7 @@ import numpy as np
 import open3d as o3d
 import pytest
 
-from teleop_vf.data import (
+from teleop_vf.experiments.data import (
     bunny_cloud,
     bunny_scan_path,
     load_bunny_mesh,
@@ -42,7 +42,7 @@ def test_bunny_scan_is_shipped_with_8171_points():
 def test_loading_the_bunny_does_not_import_pydrake_or_manipulation():
     code = (
         "import sys\n"
-        "from teleop_vf.data import bunny_cloud, load_bunny_mesh\n"
+        "from teleop_vf.experiments.data import bunny_cloud, load_bunny_mesh\n"
         "assert len(bunny_cloud()) == 8171\n"
         "assert load_bunny_mesh()[1].shape == (16301, 3)\n"
         "print(sorted(m for m in sys.modules if m.split('.')[0] in ('pydrake', 'manipulation')))\n"

@@ -6,7 +6,7 @@ import json
 import subprocess
 import sys
 
-from teleop_vf.report import metric
+from teleop_vf.experiments.report import metric
 
 #: The keys the demo's metrics.json promises (issue: the paper's experiments, reproducible).
 KEYS = [

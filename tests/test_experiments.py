@@ -11,12 +11,12 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from teleop_vf.agents import farthest_point_sample
-from teleop_vf.baseline import euclidean_behaviour, euclidean_flow, off_surface_share
+from teleop_vf.experiments.agents import farthest_point_sample
+from teleop_vf.experiments.baseline import euclidean_behaviour, euclidean_flow, off_surface_share
+from teleop_vf.experiments.report import metric, summary_table, targets
 from teleop_vf.link.protocol import Keys
 from teleop_vf.link.remote_operator import RemoteOperator, push_toward
 from teleop_vf.link.station_link import SessionOptions, StationLink, free_port, open_session
-from teleop_vf.report import metric, summary_table, targets
 
 # ---------------------------------------------------------------------------- pure parts
 
@@ -176,7 +176,6 @@ def test_recorded_guidance_run_over_zenoh_reaches_the_target() -> None:
     pytest.importorskip("pydrake")
     from pydrake.geometry import Meshcat
 
-    from teleop_vf.demo import config_path
     from teleop_vf.diagrams.experiments import (
         LoopbackStation,
         guidance_outcome,
@@ -184,6 +183,7 @@ def test_recorded_guidance_run_over_zenoh_reaches_the_target() -> None:
         scenario_obstacle_points,
     )
     from teleop_vf.diagrams.teleop import load_teleop_scenario
+    from teleop_vf.experiments.field_experiments import config_path
 
     scenario = load_teleop_scenario(config_path("bunny_guidance.yaml"))
     meshcat = Meshcat()

@@ -10,7 +10,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from teleop_vf.data import load_bunny_mesh, synthetic_partial_view
+from teleop_vf.experiments.data import load_bunny_mesh, synthetic_partial_view
 from teleop_vf.field.pipeline import FieldResult, compute_field, result_arrays, write_result
 from teleop_vf.field.query import FieldQuery
 from teleop_vf.field.spec import load_spec

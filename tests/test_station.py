@@ -21,7 +21,6 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import DiagramBuilder
 from pydrake.systems.primitives import LogVectorOutput
 
-from teleop_vf.data import load_bunny_mesh, sample_surface
 from teleop_vf.diagrams.models import bunny_mesh
 from teleop_vf.diagrams.scenario import (
     PAINT_PALETTE,
@@ -35,6 +34,7 @@ from teleop_vf.diagrams.scenario import (
 )
 from teleop_vf.diagrams.station import build_scripted_station, build_station
 from teleop_vf.diagrams.teleop import load_teleop_scenario
+from teleop_vf.experiments.data import load_bunny_mesh, sample_surface
 from teleop_vf.field.cloud import PointCloud, clean
 from teleop_vf.field.regions import (
     BoxSelector,

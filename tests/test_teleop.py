@@ -15,7 +15,7 @@ from teleop_vf.link.station_link import free_port
 
 pytest.importorskip("pydrake")
 
-from teleop_vf.metrics import METRIC_KEYS
+from teleop_vf.experiments.metrics import METRIC_KEYS
 
 pytestmark = pytest.mark.drake
 

@@ -13,13 +13,18 @@ from pathlib import Path
 
 import numpy as np
 
-from teleop_vf.agents import AgentRun, farthest_point_sample, integrate_flow
-from teleop_vf.baseline import euclidean_behaviour, euclidean_flow, off_surface_share, surface_slope
-from teleop_vf.data import load_bunny_mesh, synthetic_partial_view
+from teleop_vf.experiments.agents import AgentRun, farthest_point_sample, integrate_flow
+from teleop_vf.experiments.baseline import (
+    euclidean_behaviour,
+    euclidean_flow,
+    off_surface_share,
+    surface_slope,
+)
+from teleop_vf.experiments.data import load_bunny_mesh, synthetic_partial_view
+from teleop_vf.experiments.figures import baseline_figure, figure_one
 from teleop_vf.field.pipeline import FieldResult, compute_field, write_result
 from teleop_vf.field.query import FieldQuery
 from teleop_vf.field.spec import FieldSpec, load_spec
-from teleop_vf.figures import baseline_figure, figure_one
 
 #: Where the simulated camera looks at the bunny from (metres, scan coordinates).
 CAMERA = np.array([-0.05, 0.32, 0.42])

@@ -1,4 +1,4 @@
-"""Benchmark: our field pipeline against the authors' reference stack (:mod:`teleop_vf.anchor`).
+"""Benchmark: our field pipeline against the authors' reference stack (:mod:`teleop_vf.experiments.reference`).
 
 For each size the bunny is resampled once and both stacks run the whole pipeline on the same
 cloud with the same two sphere regions (an obstacle on the bunny's face, a target on its tail):
@@ -29,8 +29,8 @@ import numpy as np
 import scipy
 import scipy.sparse as sp
 
-from teleop_vf import anchor
-from teleop_vf.data import bunny_cloud, load_bunny_mesh
+from teleop_vf.experiments import reference as anchor
+from teleop_vf.experiments.data import bunny_cloud, load_bunny_mesh
 from teleop_vf.field.cloud import (
     PointCloud,
     clean,
@@ -525,7 +525,7 @@ def run_bench(
 
     ``progress`` receives one line per run and stage group; ``command`` is the command line to
     print in the report (default: the canonical ``teleop-vf bench`` call for these settings).
-    Raises :class:`teleop_vf.anchor.AnchorUnavailable` if the reference stack is not installed.
+    Raises :class:`teleop_vf.experiments.reference.AnchorUnavailable` if the reference stack is not installed.
     """
     if repeats < 1:
         raise ValueError(f"repeats must be at least 1, got {repeats}")
