@@ -3,7 +3,7 @@
 1. On the field alone (:func:`teleop_vf.demo.field_experiments`): agents on the guidance flow
    from 200 starts at depth noise σ = 0, 1 and 2 mm, the force field, and the Euclidean
    baseline of both.
-2. On the robot (:mod:`teleop_vf.diagrams.experiments`), through a zenoh session on loopback and
+2. On the robot (:mod:`teleop_vf.diagrams.robot_experiments`), through a zenoh session on loopback and
    an operator in its own process: Experiment 1 (``configs/bunny_force.yaml`` and
    ``configs/bunny_speed.yaml``, the operator sweeping across the regions) and Experiment 2
    (``configs/bunny_guidance.yaml`` from many starts, α = 1 and α = 0.5).
@@ -30,7 +30,7 @@ from teleop_vf.experiments.metrics import json_ready, write_plots
 from teleop_vf.experiments.report import demo_report, summary_table, targets
 from teleop_vf.link.remote_operator import ScriptJob, push_toward
 
-from .experiments import (
+from .robot_experiments import (
     LoopbackStation,
     SessionRun,
     choose_guidance_starts,

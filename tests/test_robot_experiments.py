@@ -42,7 +42,7 @@ def test_farthest_point_sample_starts_away_from_initial_points() -> None:
 
 def test_straight_lines_and_tool_clearance() -> None:
     pytest.importorskip("pydrake")
-    from teleop_vf.diagrams.experiments import straight_line_crosses, tool_clearance
+    from teleop_vf.diagrams.robot_experiments import straight_line_crosses, tool_clearance
 
     obstacle = np.array([[0.5, 0.0, 0.0]])
     a = np.array([[0.0, 0.0, 0.0], [0.0, 1.0, 0.0]])
@@ -176,7 +176,7 @@ def test_recorded_guidance_run_over_zenoh_reaches_the_target() -> None:
     pytest.importorskip("pydrake")
     from pydrake.geometry import Meshcat
 
-    from teleop_vf.diagrams.experiments import (
+    from teleop_vf.diagrams.robot_experiments import (
         LoopbackStation,
         guidance_outcome,
         reached_target,
