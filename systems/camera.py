@@ -21,7 +21,8 @@ from pydrake.systems.sensors import (
     ImageRgba8U,
 )
 
-from teleop_vf.field.cloud import PointCloud, clean
+from teleop_vf.field.cleaning import clean
+from teleop_vf.field.cloud import PointCloud
 
 __all__ = [
     "Capture",

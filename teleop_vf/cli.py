@@ -35,7 +35,7 @@ def _input_errors() -> tuple[type[BaseException], ...]:
 def _cmd_field(args: argparse.Namespace) -> int:
     import time
 
-    from teleop_vf.field.cloud import read_cloud
+    from teleop_vf.field.cloud_io import read_cloud
     from teleop_vf.field.pipeline import compute_field, write_result
     from teleop_vf.field.spec import load_spec
 

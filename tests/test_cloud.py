@@ -9,20 +9,14 @@ from plyfile import PlyData, PlyElement
 from scipy import sparse
 from scipy.sparse import csgraph
 
-from teleop_vf.field.cloud import (
-    CloudError,
-    PointCloud,
-    clean,
-    connected_components,
-    estimate_normals,
-    local_spacing,
-    mean_spacing,
-    read_cloud,
-    surface_rank_check,
-    write_cloud_ply,
-)
-from teleop_vf.field.cloud import _kruskal_signs as kruskal_signs
-from teleop_vf.field.neighbors import knn
+from teleop_vf.field.cleaning import clean
+from teleop_vf.field.cloud import CloudError, PointCloud
+from teleop_vf.field.cloud_io import read_cloud, write_cloud_ply
+from teleop_vf.field.components import connected_components
+from teleop_vf.field.neighbors import knn, local_spacing, mean_spacing
+from teleop_vf.field.normals import _kruskal_signs as kruskal_signs
+from teleop_vf.field.normals import estimate_normals
+from teleop_vf.field.surface import surface_rank_check
 
 RNG = np.random.default_rng(12345)
 

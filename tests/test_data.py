@@ -16,8 +16,9 @@ from teleop_vf.experiments.data import (
     sample_surface,
     synthetic_partial_view,
 )
-from teleop_vf.field.cloud import connected_components, estimate_normals, mean_spacing
-from teleop_vf.field.neighbors import knn
+from teleop_vf.field.components import connected_components
+from teleop_vf.field.neighbors import knn, mean_spacing
+from teleop_vf.field.normals import estimate_normals
 
 
 def _unit_sphere_mesh() -> tuple[np.ndarray, np.ndarray]:

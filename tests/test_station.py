@@ -35,7 +35,8 @@ from teleop_vf.diagrams.scenario import (
 from teleop_vf.diagrams.station import build_scripted_station, build_station
 from teleop_vf.diagrams.teleop import load_teleop_scenario
 from teleop_vf.experiments.data import load_bunny_mesh, sample_surface
-from teleop_vf.field.cloud import PointCloud, clean
+from teleop_vf.field.cleaning import clean
+from teleop_vf.field.cloud import PointCloud
 from teleop_vf.field.regions import (
     BoxSelector,
     ColorSelector,

@@ -31,10 +31,8 @@ import scipy.sparse as sp
 
 from teleop_vf.experiments import reference as anchor
 from teleop_vf.experiments.data import bunny_cloud, load_bunny_mesh
-from teleop_vf.field.cloud import (
-    PointCloud,
-    clean,
-)
+from teleop_vf.field.cleaning import clean
+from teleop_vf.field.cloud import PointCloud
 from teleop_vf.field.diffusion import SolverCache, cholmod_available, resolve_backend
 from teleop_vf.field.query import FieldQuery
 from teleop_vf.field.regions import SphereSelector, segment

@@ -14,7 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
-from teleop_vf.field.cloud import PointCloud, read_cloud
+from teleop_vf.field.cloud import PointCloud
+from teleop_vf.field.cloud_io import read_cloud
 
 __all__ = [
     "DataError",

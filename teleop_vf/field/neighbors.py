@@ -315,3 +315,16 @@ def _grid_query(
             for j in range(k):
                 out_i[s, j] = best_i[j]
                 out_d[s, j] = np.sqrt(best_d[j])
+
+
+def local_spacing(neighbors: Neighbors, k: int = 6) -> np.ndarray:
+    """Per point, the mean distance to its ``k`` nearest neighbours (N,)."""
+    return neighbors.first(k).distance.mean(axis=1)
+
+
+def mean_spacing(neighbors: Neighbors, k: int = 6) -> float:
+    """h: the mean distance between neighbouring points (over each point's ``k`` nearest).
+
+    This is the h of the diffusion time t_D = h² recommended for the heat method.
+    """
+    return float(neighbors.first(k).distance.mean())

@@ -12,7 +12,9 @@ from pathlib import Path
 import numpy as np
 
 from teleop_vf.arrays import freeze_fields
-from teleop_vf.field.cloud import CloudError, PointCloud, clean, write_cloud_ply
+from teleop_vf.field.cleaning import clean
+from teleop_vf.field.cloud import CloudError, PointCloud
+from teleop_vf.field.cloud_io import write_cloud_ply
 from teleop_vf.field.diffusion import SolverCache
 from teleop_vf.field.regions import Segmentation, region_boundaries, segment
 from teleop_vf.field.scalar_fields import (

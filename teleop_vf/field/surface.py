@@ -12,13 +12,10 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from teleop_vf.arrays import freeze_fields
-from teleop_vf.field.cloud import (
-    connected_components,
-    estimate_normals,
-    mean_spacing,
-    surface_rank_check,
-)
-from teleop_vf.field.neighbors import Neighbors, Search, knn, search_index
+from teleop_vf.field.cloud import CloudError
+from teleop_vf.field.components import connected_components
+from teleop_vf.field.neighbors import Neighbors, Search, knn, mean_spacing, search_index
+from teleop_vf.field.normals import estimate_normals
 from teleop_vf.field.operators import (
     LaplaceBeltrami,
     TangentGradient,
@@ -127,3 +124,19 @@ def build_surface(
         components=comp,
         n_components=ncomp,
     )
+
+
+def surface_rank_check(points: np.ndarray, *, name: str = "cloud") -> None:
+    """Refuse clouds that cannot carry a surface: fewer than 4 points, or all on one line.
+
+    Non-finite rows are ignored. Exactly planar clouds pass.
+    """
+    points = np.asarray(points, dtype=np.float64).reshape(-1, 3)
+    points = points[np.isfinite(points).all(axis=1)]
+    if len(points) < 4:
+        raise CloudError(f"{name}: {len(points)} finite points, fewer than 4 points: no surface")
+    singular = np.linalg.svd(points - points.mean(axis=0), compute_uv=False)
+    if singular[0] == 0:
+        raise CloudError(f"{name}: all {len(points)} points coincide: no surface")
+    if singular[1] < 1e-9 * singular[0]:
+        raise CloudError(f"{name}: points lie on a line: no surface")
