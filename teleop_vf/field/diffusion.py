@@ -47,7 +47,7 @@ from scipy.sparse.linalg import splu
 
 from teleop_vf.field import cholmod
 from teleop_vf.field.cholmod import NotPositiveDefinite
-from teleop_vf.field.operators import LaplaceBeltrami
+from teleop_vf.field.laplacian import LaplaceBeltrami
 
 #: Values below this are recomputed by continuation (far above the float64 underflow, 2.2e-308).
 RELIABLE_FLOOR = 1e-200

@@ -18,15 +18,15 @@ from scipy.spatial import cKDTree
 from teleop_vf.arrays import freeze_fields
 from teleop_vf.field.cloud import PointCloud
 from teleop_vf.field.creases import crease_mask
-from teleop_vf.field.neighbors import Neighbors, Search, knn, knn_of
-from teleop_vf.field.normals import estimate_normals
-from teleop_vf.field.operators import (
+from teleop_vf.field.laplacian import (
     OPEN_GAP_ANGLE,
     TangentFrames,
     in_tangent_plane,
     pseudo_angle,
     tangent_frames,
 )
+from teleop_vf.field.neighbors import Neighbors, Search, knn, knn_of
+from teleop_vf.field.normals import estimate_normals
 
 
 class RegionError(ValueError):

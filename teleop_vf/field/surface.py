@@ -14,15 +14,15 @@ from scipy.spatial import cKDTree
 from teleop_vf.arrays import freeze_fields
 from teleop_vf.field.cloud import CloudError
 from teleop_vf.field.components import connected_components
-from teleop_vf.field.neighbors import Neighbors, Search, knn, mean_spacing, search_index
-from teleop_vf.field.normals import estimate_normals
-from teleop_vf.field.operators import (
+from teleop_vf.field.laplacian import (
     LaplaceBeltrami,
     TangentGradient,
     laplace_beltrami,
     tangent_frames,
     tangent_gradient,
 )
+from teleop_vf.field.neighbors import Neighbors, Search, knn, mean_spacing, search_index
+from teleop_vf.field.normals import estimate_normals
 from teleop_vf.field.regions import OpenBoundary, open_boundary
 
 #: Neighbours queried once per cloud and shared by normals, operator, gradient and boundary;
