@@ -60,6 +60,6 @@ def off_surface_share(flow: np.ndarray, normals: np.ndarray) -> float:
 
 
 def surface_slope(gradient, values: np.ndarray, where: np.ndarray) -> np.ndarray:
-    """|∇_S u| at the points ``where`` (a :class:`teleop_vf.field.laplacian.TangentGradient`): how
+    """|∇_S u| at the points ``where`` (a :class:`teleop_vf.field.gradient.TangentGradient`): how
     fast a value changes per metre of travel along the surface."""
     return np.linalg.norm(gradient.grad(values), axis=1)[where]

@@ -6,3 +6,10 @@ tangent gradient, regions and boundaries, diffusion solvers, the fields themselv
 Pure numerics: imports numpy, scipy, numba and the package's foundation modules
 (:mod:`teleop_vf.arrays`) only — never another layer, never pydrake.
 """
+
+import numba
+
+# OpenMP first: thread-safe, and present wherever the numerical wheels run (libgomp); the TBB
+# layer is tried only after it, so an old system TBB does not warn on every start. Set here, as
+# every module with parallel kernels lives in this package or imports it.
+numba.config.THREADING_LAYER_PRIORITY = ["omp", "tbb", "workqueue"]

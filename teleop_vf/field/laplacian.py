@@ -1,5 +1,5 @@
-"""Discrete differential operators on a point cloud: Laplace–Beltrami (stiffness L, mass M) and
-the tangent-plane gradient.
+"""The point-cloud Laplace–Beltrami operator: stiffness L and lumped mass M (the tangent-plane
+gradient is :mod:`teleop_vf.field.gradient`).
 
 The Laplacian is the cotangent Laplacian of the *local Delaunay triangulation* in each point's
 tangent plane, computed through its dual, the local Voronoi cell: for a point i with neighbours
@@ -32,41 +32,14 @@ import numpy as np
 import scipy.sparse as sp
 
 from teleop_vf.arrays import freeze_fields
+from teleop_vf.field.boundary import OPEN_GAP_ANGLE
 from teleop_vf.field.neighbors import Neighbors, Search, knn_of, search_index
-
-#: A gap between consecutive neighbours (by angle in the tangent plane) wider than this marks the
-#: scan's open boundary (PCL BoundaryEstimation's default criterion).
-OPEN_GAP_ANGLE = 0.5 * np.pi
+from teleop_vf.field.sparse import symmetric_laplacian
+from teleop_vf.field.tangent import TangentFrames, in_tangent_plane, pseudo_angle, tangent_frames
 
 _SAFETY_DIRECTIONS = 6  # far half-planes that keep every cell bounded, whatever the neighbours
 _OPEN_REACH = 2.0  # a cell reaching farther than this (local spacings) lies on the scan's edge
 _GAP_CLIP_OFFSET = 0.01  # the clip line across a gap, in local spacings from the point
-
-
-@dataclass(frozen=True)
-class TangentFrames:
-    """Per-point orthonormal tangent bases (e1, e2) with e1 × e2 = n."""
-
-    e1: np.ndarray  # (N, 3)
-    e2: np.ndarray  # (N, 3)
-
-    def __post_init__(self) -> None:
-        freeze_fields(self)
-
-
-def tangent_frames(normals: np.ndarray) -> TangentFrames:
-    """An orthonormal tangent basis per point, built from the axis least aligned with the normal.
-
-    Unlike a basis built from (n_y, −n_x, 0), this never degenerates (e.g. on an exactly planar,
-    z-facing cloud).
-    """
-    n = np.asarray(normals, dtype=np.float64)
-    axis = np.zeros_like(n)
-    axis[np.arange(len(n)), np.argmin(np.abs(n), axis=1)] = 1.0
-    e1 = np.cross(n, axis)
-    e1 /= np.linalg.norm(e1, axis=1, keepdims=True)
-    e2 = np.cross(n, e1)
-    return TangentFrames(e1, e2)
 
 
 @dataclass(frozen=True)
@@ -122,7 +95,7 @@ def laplace_beltrami(
     ``neighbors``, then twice as many again (queried from ``tree``, a grid or kd-tree of the points).
 
     The cells of points on the scan's open edge (``open_edge``, e.g. from
-    :func:`teleop_vf.field.regions.open_boundary`) are closed across their widest gap, as a mesh's
+    :func:`teleop_vf.field.boundary.open_boundary`) are closed across their widest gap, as a mesh's
     boundary closes the dual cell of a boundary vertex; a cell that no candidate bounds in some
     direction is open too. ``frames``: the tangent bases of ``normals``, when already at hand.
     """
@@ -168,7 +141,7 @@ def laplace_beltrami(
             nb = Neighbors(neighbors.index[rows], neighbors.distance[rows])
         else:
             nb = knn_of(tree, points, rows, 2 * nb.k)
-    W, L = _symmetric_laplacian(n, *(np.concatenate([p[i] for p in parts]) for i in range(3)))
+    W, L = symmetric_laplacian(n, *(np.concatenate([p[i] for p in parts]) for i in range(3)))
     is_open = ~np.isnan(used)
     direction = np.zeros((n, 3))
     u = np.where(is_open, used, 0.0)
@@ -176,23 +149,6 @@ def laplace_beltrami(
     return LaplaceBeltrami(
         L=L, mass=area, weights=W, open_boundary=is_open, open_direction=direction
     )
-
-
-def _symmetric_laplacian(
-    n: int, rows: np.ndarray, cols: np.ndarray, weights: np.ndarray
-) -> tuple[sp.csr_matrix, sp.csr_matrix]:
-    """W = (A + Aᵀ)/2 of the one-sided weights A (triplets) and L = diag(W·1) − W, as CSR with
-    sorted indices: A and Aᵀ bucketed by row (Aᵀ comes out sorted), then each row of W merged
-    from the two on all cores (no COO conversion or sum of matrices)."""
-    ap, ai, av, tp = _rows_of(n, rows, cols, weights)
-    _sort_rows(ap, ai, av)
-    ti, tv = _transpose(n, ap, ai, av, tp)
-    wp, wi, wd, lp, li, ld = _merge_halves(n, ap, ai, av, tp, ti, tv)
-    W = sp.csr_matrix((wd, wi, wp), shape=(n, n))
-    L = sp.csr_matrix((ld, li, lp), shape=(n, n))
-    W.has_sorted_indices = True
-    L.has_sorted_indices = True
-    return W, L
 
 
 @numba.njit(cache=True)
@@ -218,128 +174,6 @@ def _triplets(rows, index, w, done):  # pragma: no cover - compiled
                     v[t] = w[i, j]
                     t += 1
     return r, c, v
-
-
-@numba.njit(cache=True)
-def _rows_of(n, rows, cols, vals):  # pragma: no cover - compiled
-    """CSR arrays of A from its triplets (rows not yet sorted), and the row starts of Aᵀ."""
-    m = len(rows)
-    ap = np.zeros(n + 1, np.int64)
-    tp = np.zeros(n + 1, np.int64)
-    for t in range(m):
-        ap[rows[t] + 1] += 1
-        tp[cols[t] + 1] += 1
-    for i in range(n):
-        ap[i + 1] += ap[i]
-        tp[i + 1] += tp[i]
-    ai = np.empty(m, np.int64)
-    av = np.empty(m)
-    fill = ap[:-1].copy()
-    for t in range(m):
-        a = fill[rows[t]]
-        ai[a] = cols[t]
-        av[a] = vals[t]
-        fill[rows[t]] += 1
-    return ap, ai, av, tp
-
-
-@numba.njit(cache=True, parallel=True)
-def _sort_rows(ap, ai, av):  # pragma: no cover - compiled
-    """Each CSR row sorted by column in place (insertion sort: rows are short)."""
-    for i in numba.prange(len(ap) - 1):
-        a = ap[i]
-        for t in range(a + 1, ap[i + 1]):
-            c = ai[t]
-            v = av[t]
-            s = t
-            while s > a and ai[s - 1] > c:
-                ai[s] = ai[s - 1]
-                av[s] = av[s - 1]
-                s -= 1
-            ai[s] = c
-            av[s] = v
-
-
-@numba.njit(cache=True)
-def _transpose(n, ap, ai, av, tp):  # pragma: no cover - compiled
-    """Columns and values of Aᵀ (row starts ``tp``); scanning A by row sorts each Aᵀ row."""
-    ti = np.empty(len(ai), np.int64)
-    tv = np.empty(len(ai))
-    fill = tp[:-1].copy()
-    for i in range(n):
-        for t in range(ap[i], ap[i + 1]):
-            c = ai[t]
-            f = fill[c]
-            ti[f] = i
-            tv[f] = av[t]
-            fill[c] += 1
-    return ti, tv
-
-
-@numba.njit(cache=True, parallel=True)
-def _merge_halves(n, ap, ai, av, tp, ti, tv):  # pragma: no cover - compiled
-    """CSR arrays of W = (A + Aᵀ)/2 and of L = diag(W·1) − W, each row the merge of the sorted
-    rows of A and Aᵀ (an edge given from both sides summed). A point without weights (isolated)
-    gets no diagonal entry either."""
-    wp = np.zeros(n + 1, np.int64)
-    for i in numba.prange(n):
-        a, b, c, d = ap[i], ap[i + 1], tp[i], tp[i + 1]
-        count = 0
-        while a < b or c < d:
-            if c >= d or (a < b and ai[a] < ti[c]):
-                a += 1
-            elif a >= b or ti[c] < ai[a]:
-                c += 1
-            else:
-                a += 1
-                c += 1
-            count += 1
-        wp[i + 1] = count
-    lp = np.zeros(n + 1, np.int64)
-    for i in range(n):
-        lp[i + 1] = lp[i] + wp[i + 1] + (1 if wp[i + 1] > 0 else 0)
-        wp[i + 1] += wp[i]
-    wi = np.empty(wp[n], np.int64)
-    wd = np.empty(wp[n])
-    li = np.empty(lp[n], np.int64)
-    ld = np.empty(lp[n])
-    for i in numba.prange(n):
-        a, b, c, d = ap[i], ap[i + 1], tp[i], tp[i + 1]
-        o = wp[i]
-        total = 0.0
-        while a < b or c < d:
-            if c >= d or (a < b and ai[a] < ti[c]):
-                col = ai[a]
-                v = 0.5 * av[a]
-                a += 1
-            elif a >= b or ti[c] < ai[a]:
-                col = ti[c]
-                v = 0.5 * tv[c]
-                c += 1
-            else:
-                col = ai[a]
-                v = 0.5 * (av[a] + tv[c])
-                a += 1
-                c += 1
-            wi[o] = col
-            wd[o] = v
-            total += v
-            o += 1
-        q = lp[i]
-        placed = o == wp[i]  # no weights: no diagonal entry
-        for t in range(wp[i], o):
-            if not placed and wi[t] > i:
-                li[q] = i
-                ld[q] = total
-                q += 1
-                placed = True
-            li[q] = wi[t]
-            ld[q] = -wd[t]
-            q += 1
-        if not placed:
-            li[q] = i
-            ld[q] = total
-    return wp, wi, wd, lp, li, ld
 
 
 @numba.njit(cache=True)
@@ -416,26 +250,6 @@ def _cell(qx, qy, tag, m, r, w_out, ang, order, px, py, pt, hull, vx, vy):  # pr
         elif pt[j] == -2:
             far = True
     return area, reach, far
-
-
-@numba.njit(cache=True, inline="always")
-def in_tangent_plane(points, e1, e2, i, q):  # pragma: no cover - compiled
-    """Coordinates (x, y) of points[q] − points[i] in point i's tangent basis (e1, e2)."""
-    dx = points[q, 0] - points[i, 0]
-    dy = points[q, 1] - points[i, 1]
-    dz = points[q, 2] - points[i, 2]
-    x = dx * e1[i, 0] + dy * e1[i, 1] + dz * e1[i, 2]
-    y = dx * e2[i, 0] + dy * e2[i, 1] + dz * e2[i, 2]
-    return x, y
-
-
-@numba.njit(cache=True, inline="always")
-def pseudo_angle(x, y):  # pragma: no cover - compiled
-    """A number in [0, 4) increasing with the angle of (x, y) from +x (the "diamond angle"):
-    sorts directions as the angle does, without an arctangent."""
-    if y >= 0.0:
-        return y / (x + y) if x >= 0.0 else 1.0 - x / (y - x)
-    return 2.0 - y / (-x - y) if x < 0.0 else 3.0 + x / (x - y)
 
 
 @numba.njit(cache=True, inline="always")
@@ -564,110 +378,3 @@ def _voronoi_cells(
             reach[i] = rho
             far_out[i] = far
     return weights, area, reach, far_out, used
-
-
-@dataclass(frozen=True)
-class TangentGradient:
-    """Sparse tangent-plane gradient: ``grad(u)`` gives (N, 3) tangent vectors.
-
-    Built once per cloud by Gaussian-weighted least squares of a linear function in each tangent
-    plane (exact for linear functions). ``C`` holds the neighbour coefficients; the gradient at i
-    is Σ_j c_ij (u_j − u_i). Within a sub-domain, the differences to outside neighbours are taken
-    as zero — a ghost value equal to u_i, i.e. zero Neumann.
-    """
-
-    C: sp.csr_matrix  # (3N, N), rows [x-block; y-block; z-block]
-    row_sums: np.ndarray  # (3N,) = C @ 1
-
-    @property
-    def n(self) -> int:
-        return self.C.shape[1]
-
-    def grad(self, u: np.ndarray, domain: np.ndarray | None = None) -> np.ndarray:
-        """Tangent gradient (N, 3) of the point values ``u``; optionally within ``domain`` only."""
-        u = np.asarray(u, dtype=np.float64)
-        if domain is None:
-            g = self.C @ u - self.row_sums * np.tile(u, 3)
-        else:
-            g = self.C @ np.where(domain, u, 0.0) - (self.C @ domain.astype(np.float64)) * np.tile(
-                u, 3
-            )
-        return g.reshape(3, self.n).T
-
-
-def tangent_gradient(
-    points: np.ndarray,
-    normals: np.ndarray,
-    neighbors: Neighbors,
-    k: int = 8,
-    *,
-    frames: TangentFrames | None = None,
-) -> TangentGradient:
-    """The least-squares tangent gradient over the ``k`` nearest neighbours of each point
-    (``frames``: the tangent bases of ``normals``, when already at hand)."""
-    points = np.ascontiguousarray(points, dtype=np.float64)
-    nb = neighbors.first(min(k, neighbors.k))
-    n, kk = nb.index.shape
-    frames = tangent_frames(normals) if frames is None else frames
-    data, row_sums = _gradient_coefficients(
-        points,
-        frames.e1,
-        frames.e2,
-        np.ascontiguousarray(nb.index),
-        np.ascontiguousarray(nb.distance),
-    )
-    # Rows of the three blocks share the neighbour pattern: build the CSR arrays directly, with
-    # the 32-bit indices scipy would otherwise convert them to (a copy of 3·N·k entries).
-    index_type = np.int32 if 3 * n * kk < 2**31 else np.int64
-    indices = np.tile(nb.index.astype(index_type).ravel(), 3)
-    indptr = np.arange(0, 3 * n * kk + 1, kk, dtype=index_type)
-    C = sp.csr_matrix((data.ravel(), indices, indptr), shape=(3 * n, n))
-    return TangentGradient(C=C, row_sums=row_sums.ravel())
-
-
-@numba.njit(cache=True, parallel=True)
-def _gradient_coefficients(points, e1, e2, index, distance):  # pragma: no cover - compiled
-    """Per point, the weighted least-squares fit of a linear function in the tangent plane
-    (Gaussian weights of width the RMS neighbour distance): (AᵀWA)⁻¹AᵀW per neighbour, in 3-D.
-
-    Returns the coefficients (3, n, k) of the x, y, z blocks and their row sums (3, n).
-    """
-    n, k = index.shape
-    data = np.empty((3, n, k))
-    sums = np.zeros((3, n))
-    for i in numba.prange(n):
-        s2 = 0.0
-        for j in range(k):
-            s2 += distance[i, j] * distance[i, j]
-        s2 /= k
-        if not s2 > 0:
-            s2 = 1.0
-        x = np.empty(k)
-        y = np.empty(k)
-        w = np.empty(k)
-        axx = 0.0
-        axy = 0.0
-        ayy = 0.0
-        for j in range(k):
-            q = index[i, j]
-            xj, yj = in_tangent_plane(points, e1, e2, i, q)
-            wj = np.exp(-(xj * xj + yj * yj) / (2.0 * s2))
-            x[j] = xj
-            y[j] = yj
-            w[j] = wj
-            axx += wj * xj * xj
-            axy += wj * xj * yj
-            ayy += wj * yj * yj
-        # A Tikhonov guard for degenerate neighbourhoods.
-        reg = 1e-9 * (axx + ayy) + 1e-300
-        axx += reg
-        ayy += reg
-        det = axx * ayy - axy * axy
-        for j in range(k):
-            cx = w[j] * (ayy * x[j] - axy * y[j]) / det
-            cy = w[j] * (axx * y[j] - axy * x[j]) / det
-            for a in range(3):
-                c = cx * e1[i, a] + cy * e2[i, a]
-                data[a, i, j] = c
-                sums[a, i] += c
-    return data, sums

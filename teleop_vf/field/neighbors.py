@@ -16,11 +16,6 @@ from scipy.spatial import cKDTree
 
 from teleop_vf.arrays import freeze_fields
 
-# OpenMP first: thread-safe, and present wherever the numerical wheels run (libgomp); the TBB
-# layer is tried only after it, so an old system TBB does not warn on every start. Set here, as
-# every module with parallel kernels imports this one.
-numba.config.THREADING_LAYER_PRIORITY = ["omp", "tbb", "workqueue"]
-
 #: Points per occupied grid cell the grid is sized for: cells about as wide as the distance to
 #: the 16th neighbour on a surface, so that most queries end after the first shell.
 GRID_OCCUPANCY = 6.0

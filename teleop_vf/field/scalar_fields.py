@@ -26,7 +26,7 @@ import scipy.sparse as sp
 
 from teleop_vf.arrays import freeze_fields
 from teleop_vf.field.diffusion import DiffusionProblem, SolverCache, heat_log_response
-from teleop_vf.field.laplacian import TangentGradient
+from teleop_vf.field.gradient import TangentGradient
 from teleop_vf.field.regions import Segmentation, boundary_of, conormal_toward, region_boundaries
 from teleop_vf.field.surface import Surface
 

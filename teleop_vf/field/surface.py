@@ -12,18 +12,14 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from teleop_vf.arrays import freeze_fields
+from teleop_vf.field.boundary import OpenBoundary, open_boundary
 from teleop_vf.field.cloud import CloudError
 from teleop_vf.field.components import connected_components
-from teleop_vf.field.laplacian import (
-    LaplaceBeltrami,
-    TangentGradient,
-    laplace_beltrami,
-    tangent_frames,
-    tangent_gradient,
-)
+from teleop_vf.field.gradient import TangentGradient, tangent_gradient
+from teleop_vf.field.laplacian import LaplaceBeltrami, laplace_beltrami
 from teleop_vf.field.neighbors import Neighbors, Search, knn, mean_spacing, search_index
 from teleop_vf.field.normals import estimate_normals
-from teleop_vf.field.regions import OpenBoundary, open_boundary
+from teleop_vf.field.tangent import tangent_frames
 
 #: Neighbours queried once per cloud and shared by normals, operator, gradient and boundary;
 #: the operator and the boundary test ask the tree for more only where these do not suffice.
