@@ -49,6 +49,8 @@ from pydrake.multibody.tree import (
     SpatialInertia,
 )
 
+from teleop_vf.field.mesh import vertex_normals
+
 __all__ = [
     "BUNNY_COLOR",
     "BUNNY_SCALE",
@@ -140,19 +142,6 @@ def bunny_mesh(scale: float) -> tuple[np.ndarray, np.ndarray]:
     return points, faces
 
 
-def _vertex_normals(points: np.ndarray, faces: np.ndarray) -> np.ndarray:
-    """Area-weighted unit vertex normals (Drake's VTK renderer refuses an OBJ without normals)."""
-    a, b, c = (points[faces[:, i]] for i in range(3))
-    face_normal = np.cross(b - a, c - a)  # length: twice the area
-    normals = np.zeros_like(points)
-    for i in range(3):
-        np.add.at(normals, faces[:, i], face_normal)
-    length = np.linalg.norm(normals, axis=1, keepdims=True)
-    return np.divide(
-        normals, length, out=np.tile([0.0, 0.0, 1.0], (len(points), 1)), where=length > 0
-    )
-
-
 def bunny_obj_path(scale: float, cache_dir: Path | None = None) -> Path:
     """The Stanford bunny as a z-up table-top OBJ, ``scale`` times the scan's size, written once.
 
@@ -168,7 +157,7 @@ def bunny_obj_path(scale: float, cache_dir: Path | None = None) -> Path:
     if path.is_file():
         return path
     points, faces = bunny_mesh(float(scale))
-    normals = _vertex_normals(points, faces)
+    normals = vertex_normals(points, faces)
     folder.mkdir(parents=True, exist_ok=True)
     lines = [
         "# Stanford bunny scan (bun_zipper_res2), z-up, base on z = 0, metres; by teleop_vf",
@@ -245,7 +234,7 @@ def paint_bunny(
     the paint follows a region's border to an eighth of the mesh's edge length at the default.
     """
     points, faces = bunny_mesh(float(scale))
-    normals = _vertex_normals(points, faces)
+    normals = vertex_normals(points, faces)
     R, t = X_WB.rotation().matrix(), X_WB.translation()
 
     def region_of(p_B: np.ndarray) -> np.ndarray:

@@ -32,7 +32,8 @@ from pydrake.math import RigidTransform, RollPitchYaw, RotationMatrix
 from pydrake.multibody.plant import MultibodyPlantConfig
 from pydrake.systems.sensors import CameraConfig
 
-from teleop_vf.control.admittance import AdmittanceGains, CommandSchedule
+from teleop_vf.control.admittance import AdmittanceGains
+from teleop_vf.control.schedule import CommandSchedule
 from teleop_vf.field.cloud import PointCloud
 from teleop_vf.field.regions import (
     BoxSelector,

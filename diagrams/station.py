@@ -60,7 +60,7 @@ from pydrake.systems.framework import Diagram, DiagramBuilder
 from pydrake.systems.lcm import ApplyLcmBusConfig
 from pydrake.systems.sensors import ApplyCameraConfig, RgbdSensor
 
-from teleop_vf.control.admittance import SurfaceNormalLookup, smoothed_vertex_normals
+from teleop_vf.field.mesh import SurfaceNormalLookup, smoothed_vertex_normals
 from teleop_vf.systems.camera import CloudAcquisition
 from teleop_vf.systems.controller import ContactForceSensor, HybridForceMotionController
 from teleop_vf.systems.script import ScriptedCommandSource

@@ -29,8 +29,8 @@ from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import Diagram, DiagramBuilder
 from pydrake.systems.primitives import Multiplexer, VectorLogSink
 
-from teleop_vf.control.admittance import CommandSchedule
 from teleop_vf.control.fixture import FixtureConfig
+from teleop_vf.control.schedule import CommandSchedule
 from teleop_vf.experiments.metrics import RunLog, json_ready, teleop_metrics, write_plots
 from teleop_vf.field.regions import ColorSelector, CreaseSelector
 from teleop_vf.systems.fields import CREASE_REGION, FIXTURE_ROLES, FieldComputation

@@ -21,13 +21,8 @@ from pydrake.multibody.tree import (
 )
 from pydrake.systems.framework import BasicVector, LeafSystem
 
-from teleop_vf.control.admittance import (
-    CONTACT,
-    AdmittanceGains,
-    HybridForceMotionLaw,
-    SerialChain,
-    tool_force_from_joint_torques,
-)
+from teleop_vf.control.admittance import CONTACT, AdmittanceGains, HybridForceMotionLaw
+from teleop_vf.control.kinematics import SerialChain, tool_force_from_joint_torques
 
 __all__ = ["ContactForceSensor", "HybridForceMotionController", "serial_chain"]
 
@@ -35,7 +30,7 @@ __all__ = ["ContactForceSensor", "HybridForceMotionController", "serial_chain"]
 def serial_chain(
     plant: MultibodyPlant, frame: Frame, model_instance: ModelInstanceIndex
 ) -> SerialChain | None:
-    """``frame``'s kinematics as a :class:`teleop_vf.control.admittance.SerialChain` in ``model_instance``'s
+    """``frame``'s kinematics as a :class:`teleop_vf.control.kinematics.SerialChain` in ``model_instance``'s
     positions, when the plant's only moving joints are that instance's revolute joints and they
     chain ``frame`` to the world (welds allowed), checked against the plant at random
     configurations; else None."""
@@ -107,7 +102,7 @@ class HybridForceMotionController(LeafSystem):
       - ``contact_force`` (3): measured force on the tool from the surface, world, N; or,
         with ``contact_input="joint_torques"``, ``contact_joint_torques`` (n): the arm's joint
         torques due to contact (the plant's generalized contact forces of ``iiwa``), from
-        which each step recovers that force (:func:`teleop_vf.control.admittance.tool_force_from_joint_torques`,
+        which each step recovers that force (:func:`teleop_vf.control.kinematics.tool_force_from_joint_torques`,
         at the measured q), as a torque-sensing arm does.
 
     Output ports:

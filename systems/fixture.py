@@ -16,8 +16,9 @@ from pydrake.systems.framework import BasicVector, Diagram, DiagramBuilder, Leaf
 from pydrake.systems.primitives import TrajectorySource
 from pydrake.trajectories import PiecewisePolynomial
 
-from teleop_vf.control.admittance import RETREAT_SETPOINT, CommandSchedule
+from teleop_vf.control.admittance import RETREAT_SETPOINT
 from teleop_vf.control.fixture import REASONS, FixtureConfig, filter_command
+from teleop_vf.control.schedule import CommandSchedule
 
 __all__ = [
     "OPERATOR_COMMAND_SIZE",

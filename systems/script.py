@@ -1,16 +1,17 @@
 """A scripted operator: timed tangential twists, a force-setpoint profile and mesh normals.
 
 :class:`ScriptedCommandSource` drives the controller's command inputs before (or instead of) the
-fixture filter: the velocity and force come from a :class:`teleop_vf.control.admittance.CommandSchedule`, the
+fixture filter: the velocity and force come from a :class:`teleop_vf.control.schedule.CommandSchedule`, the
 surface normal from the nearest vertex of the known object mesh
-(:class:`teleop_vf.control.admittance.SurfaceNormalLookup`).
+(:class:`teleop_vf.field.mesh.SurfaceNormalLookup`).
 """
 
 from __future__ import annotations
 
 from pydrake.systems.framework import BasicVector, LeafSystem
 
-from teleop_vf.control.admittance import CommandSchedule, SurfaceNormalLookup
+from teleop_vf.control.schedule import CommandSchedule
+from teleop_vf.field.mesh import SurfaceNormalLookup
 
 __all__ = ["ScriptedCommandSource"]
 

@@ -20,11 +20,10 @@ from teleop_vf.control.admittance import (
     RETREAT,
     RETREAT_SETPOINT,
     AdmittanceGains,
-    CommandSchedule,
     HybridForceMotionLaw,
-    SurfaceNormalLookup,
-    smoothed_vertex_normals,
 )
+from teleop_vf.control.schedule import CommandSchedule
+from teleop_vf.field.mesh import SurfaceNormalLookup, smoothed_vertex_normals
 
 DT = 1e-3
 LOWER = np.array([-1.0, -1.0, -1.0, -0.5, -0.5, -0.5, -0.2])

@@ -1,6 +1,6 @@
 """The hybrid force/motion control law of the station, in pure numpy (no pydrake).
 
-Admittance around a joint-position controller (GUIDE §3, the design measured best): the tool-tip
+Admittance around a joint-position controller: the tool-tip
 setpoint p_d slides along the surface with the commanded tangential velocity and moves along the
 surface normal n by the normal-force error,
 
@@ -22,10 +22,6 @@ gravity feed-forward added on the actuation input by the caller.
 (:class:`StateLayout`) by one control period given the kinematics at q_d, in one compiled
 (numba) kernel: it runs at 1 kHz inside the simulation loop, where the same law in Python cost
 about 200 µs of each 1 ms step.
-
-:class:`SurfaceNormalLookup` answers the outward normal of the nearest vertex of a triangle mesh
-(smoothed over a radius) and :class:`CommandSchedule` plays a timed script; together they drive
-the controller before a fixture filter exists.
 """
 
 import math
@@ -33,7 +29,6 @@ from dataclasses import dataclass, field
 
 import numba
 import numpy as np
-from scipy.spatial import cKDTree
 
 __all__ = [
     "APPROACH",
@@ -41,13 +36,8 @@ __all__ = [
     "RETREAT",
     "RETREAT_SETPOINT",
     "AdmittanceGains",
-    "CommandSchedule",
     "HybridForceMotionLaw",
-    "SerialChain",
     "StateLayout",
-    "SurfaceNormalLookup",
-    "smoothed_vertex_normals",
-    "tool_force_from_joint_torques",
 ]
 
 #: Values of the mode entry of the state.
@@ -463,243 +453,3 @@ def _law_step(
     out[j], out[j + 1], out[j + 2] = tx, ty, tz
     out[mode_at] = mode
     out[mode_at + 1] = timer
-
-
-@dataclass(frozen=True)
-class SerialChain:
-    """A fixed-base serial chain of revolute joints, for kinematics in one compiled call.
-
-    Element k is the fixed transform ``fixed[k]`` (4 × 4, homogeneous) followed by a rotation
-    by q[``q_index[k]``] about the unit ``axes[k]`` (in the frame reached so far); after the last
-    element ``tip`` (4 × 4) reaches the tool frame. The chain's Jacobian columns are ordered as
-    q, so ``q_index`` is a permutation of range(n).
-    """
-
-    fixed: np.ndarray  # (n, 4, 4)
-    axes: np.ndarray  # (n, 3)
-    q_index: np.ndarray  # (n,) int64
-    tip: np.ndarray  # (4, 4)
-
-    def __post_init__(self) -> None:
-        n = len(self.axes)
-        if self.fixed.shape != (n, 4, 4) or self.tip.shape != (4, 4):
-            raise ValueError("a chain needs one 4 × 4 transform per joint and one for the tip")
-        if sorted(self.q_index.tolist()) != list(range(n)):
-            raise ValueError("q_index must be a permutation of the joints")
-
-    def kinematics(
-        self, q: np.ndarray, J: np.ndarray | None = None
-    ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
-        """The tool frame's origin and z axis in the base frame at q and, into ``J`` when given
-        (6 × n), its spatial-velocity Jacobian (rows: angular, then translational)."""
-        p, z = np.empty(3), np.empty(3)
-        _chain_kinematics(
-            np.asarray(q, np.float64),
-            self.fixed,
-            self.axes,
-            self.q_index,
-            self.tip,
-            p,
-            z,
-            np.empty((0, 0)) if J is None else J,
-        )
-        return p, z, J
-
-
-@numba.njit(cache=True)
-def _times(A, B):  # pragma: no cover
-    """A B for 4 × 4 rigid transforms (the last row is [0, 0, 0, 1])."""
-    C = np.zeros((4, 4))
-    for r in range(3):
-        for m in range(4):
-            C[r, m] = A[r, 0] * B[0, m] + A[r, 1] * B[1, m] + A[r, 2] * B[2, m]
-        C[r, 3] += A[r, 3]
-    C[3, 3] = 1.0
-    return C
-
-
-@numba.njit(cache=True)
-def _chain_kinematics(q, fixed, axes, q_index, tip, p, z, J):  # pragma: no cover
-    """:meth:`SerialChain.kinematics` (J skipped when it has no rows)."""
-    n = len(axes)
-    T = np.eye(4)
-    origins = np.empty((n, 3))
-    world_axes = np.empty((n, 3))
-    R = np.empty((4, 4))
-    for k in range(n):
-        T = _times(T, fixed[k])
-        a = axes[k]
-        for r in range(3):
-            origins[k, r] = T[r, 3]
-            world_axes[k, r] = T[r, 0] * a[0] + T[r, 1] * a[1] + T[r, 2] * a[2]
-        angle = q[q_index[k]]
-        c, s = math.cos(angle), math.sin(angle)
-        # Rodrigues: R = c I + s [a]x + (1 - c) a aᵀ.
-        for r in range(3):
-            for m in range(3):
-                R[r, m] = (1.0 - c) * a[r] * a[m] + (c if r == m else 0.0)
-            R[r, 3] = 0.0
-            R[3, r] = 0.0
-        R[3, 3] = 1.0
-        R[0, 1] -= s * a[2]
-        R[0, 2] += s * a[1]
-        R[1, 0] += s * a[2]
-        R[1, 2] -= s * a[0]
-        R[2, 0] -= s * a[1]
-        R[2, 1] += s * a[0]
-        T = _times(T, R)
-    T = _times(T, tip)
-    for r in range(3):
-        p[r] = T[r, 3]
-        z[r] = T[r, 2]
-    if J.shape[0] == 0:
-        return
-    for k in range(n):
-        col = q_index[k]
-        w = world_axes[k]
-        dx, dy, dz = p[0] - origins[k, 0], p[1] - origins[k, 1], p[2] - origins[k, 2]
-        J[0, col], J[1, col], J[2, col] = w[0], w[1], w[2]
-        J[3, col] = w[1] * dz - w[2] * dy
-        J[4, col] = w[2] * dx - w[0] * dz
-        J[5, col] = w[0] * dy - w[1] * dx
-
-
-# ----------------------------------------------------------------------------------------------
-# Driving the controller without a fixture: mesh normals and a timed script
-
-
-def tool_force_from_joint_torques(J: np.ndarray, tau: np.ndarray) -> np.ndarray:
-    """The force (3, world) on the tool that joint torques ``tau`` (n) balance, J (6 × n, rows
-    angular then translational) the tool frame's spatial-velocity Jacobian: the translational
-    part of the least-squares wrench w with Jᵀ w = τ, w = (J Jᵀ)⁻¹ J τ. With contact on the tool
-    alone, τ = Jᵀ w exactly (the force part does not depend on where on the tool it acts), so
-    this is the force a wrist sensor would read, from what a torque-sensing arm such as the
-    iiwa measures at its joints."""
-    out = np.empty(3)
-    _tool_force(np.asarray(J, np.float64), np.asarray(tau, np.float64), out)
-    return out
-
-
-@numba.njit(cache=True)
-def _tool_force(J, tau, out):  # pragma: no cover
-    """:func:`tool_force_from_joint_torques` into ``out``."""
-    A = J @ J.T
-    b = J @ tau
-    w = np.linalg.solve(A, b)
-    out[0] = w[3]
-    out[1] = w[4]
-    out[2] = w[5]
-
-
-def smoothed_vertex_normals(vertices: np.ndarray, faces: np.ndarray, radius: float) -> np.ndarray:
-    """Outward unit normals at the vertices of a mesh (counter-clockwise seen from outside),
-    the area-weighted mean of the face normals whose centroid lies within ``radius``."""
-    vertices = np.asarray(vertices, float)
-    faces = np.asarray(faces)
-    a, b, c = (vertices[faces[:, i]] for i in range(3))
-    area_normal = np.cross(b - a, c - a)  # length: twice the area
-    centroids = (a + b + c) / 3.0
-    pairs = cKDTree(vertices).query_ball_tree(cKDTree(centroids), radius)
-    counts = np.fromiter((len(p) for p in pairs), dtype=np.int64, count=len(pairs))
-    if counts.sum() == 0:
-        raise ValueError("no face lies within the smoothing radius of any vertex")
-    rows = np.repeat(np.arange(len(vertices)), counts)
-    cols = np.fromiter((j for p in pairs for j in p), dtype=np.int64, count=int(counts.sum()))
-    normals = np.zeros_like(vertices)
-    for axis in range(3):
-        normals[:, axis] = np.bincount(
-            rows, weights=area_normal[cols, axis], minlength=len(vertices)
-        )
-    # Vertices with no face centroid within the radius take their own faces' normals.
-    lonely = counts == 0
-    if lonely.any():
-        own = np.zeros_like(vertices)
-        for i in range(3):
-            np.add.at(own, faces[:, i], area_normal)
-        normals[lonely] = own[lonely]
-    length = np.linalg.norm(normals, axis=1, keepdims=True)
-    return np.divide(
-        normals, length, out=np.tile([0.0, 0.0, 1.0], (len(vertices), 1)), where=length > 0
-    )
-
-
-class SurfaceNormalLookup:
-    """The outward surface normal near a query point, blended from the mesh's vertex normals.
-
-    The ``neighbors`` nearest vertices are weighted by (1 − d/r)², r the distance of the next
-    nearest, so the result changes continuously as the query moves (a plain nearest-vertex
-    normal jumps from vertex to vertex, and every jump jolts the tool). The kd-tree is built once.
-    """
-
-    def __init__(self, vertices: np.ndarray, normals: np.ndarray, neighbors: int = 8) -> None:
-        vertices = np.asarray(vertices, float)
-        normals = np.asarray(normals, float)
-        if vertices.ndim != 2 or vertices.shape[1] != 3 or normals.shape != vertices.shape:
-            raise ValueError("vertices and normals must both be (V, 3)")
-        if len(vertices) <= neighbors or neighbors < 1:
-            raise ValueError(f"need more than neighbors = {neighbors} vertices")
-        self.vertices = vertices
-        self.normals = normals
-        self._k = int(neighbors)
-        self._tree = cKDTree(vertices)
-
-    def __call__(self, point: np.ndarray) -> np.ndarray:
-        k = self._k
-        distance, index = self._tree.query(point, k + 1)
-        radius = distance[k]
-        if not radius > 0:
-            return self.normals[index[0]]
-        w = 1.0 - distance[:k] / radius
-        w *= w
-        n = w @ self.normals[index[:k]]
-        length = (n[0] * n[0] + n[1] * n[1] + n[2] * n[2]) ** 0.5
-        return n / length if length > 0 else self.normals[index[0]]
-
-
-@dataclass(frozen=True)
-class CommandSchedule:
-    """A timed operator script: a piecewise-constant tangential velocity and a piecewise-linear
-    force setpoint (held constant before the first and after the last knot).
-
-    ``twist_times`` (K,) increasing, ``twists`` (K, 3): velocity ``twists[i]`` from
-    ``twist_times[i]`` until the next time (zero before the first); ``force_times`` (M,)
-    increasing with ``forces`` (M,).
-    """
-
-    twist_times: np.ndarray
-    twists: np.ndarray
-    force_times: np.ndarray
-    forces: np.ndarray
-
-    def __post_init__(self) -> None:
-        tt = np.asarray(self.twist_times, float).reshape(-1)
-        tw = np.asarray(self.twists, float).reshape(-1, 3)
-        ft = np.asarray(self.force_times, float).reshape(-1)
-        fv = np.asarray(self.forces, float).reshape(-1)
-        if len(tt) != len(tw) or len(ft) != len(fv) or len(fv) == 0:
-            raise ValueError("times and values must pair up, with at least one force knot")
-        for times in (tt, ft):
-            if np.any(np.diff(times) <= 0) or not np.isfinite(times).all():
-                raise ValueError("script times must be finite and strictly increasing")
-        if not (np.isfinite(tw).all() and np.isfinite(fv).all()):
-            raise ValueError("script values must be finite")
-        for name, value in zip(
-            ("twist_times", "twists", "force_times", "forces"), (tt, tw, ft, fv)
-        ):
-            value.setflags(write=False)
-            object.__setattr__(self, name, value)
-        # Plain tuples for bisect: a lookup per control step costs ~1 µs instead of ~10.
-        object.__setattr__(self, "_twist_times", tuple(tt.tolist()))
-        object.__setattr__(self, "_force_times", tuple(ft.tolist()))
-        object.__setattr__(self, "_forces", tuple(fv.tolist()))
-
-    def velocity(self, t: float) -> np.ndarray:
-        i = int(np.searchsorted(self.twist_times, t, side="right")) - 1
-        return self.twists[i] if i >= 0 else _ZERO3
-
-    def force(self, t: float) -> float:
-        return float(np.interp(t, self.force_times, self.forces))
-
-
-_ZERO3 = np.zeros(3)
-_ZERO3.setflags(write=False)

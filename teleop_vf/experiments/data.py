@@ -16,6 +16,7 @@ import numpy as np
 
 from teleop_vf.field.cloud import PointCloud
 from teleop_vf.field.cloud_io import read_cloud
+from teleop_vf.field.mesh import face_area_normals
 
 __all__ = [
     "DataError",
@@ -81,8 +82,7 @@ def _triangles(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.
 
 def _face_normals(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """Area-weighted normals (twice the area long) and areas of the triangles."""
-    a, b, c = (vertices[faces[:, i]] for i in range(3))
-    cross = np.cross(b - a, c - a)
+    cross = face_area_normals(vertices, faces)
     return cross, 0.5 * np.linalg.norm(cross, axis=1)
 
 
