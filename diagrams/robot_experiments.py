@@ -33,7 +33,8 @@ from teleop_vf.experiments.metrics import RunLog, teleop_metrics
 from teleop_vf.link.operator_tools import Script, ScriptStep
 from teleop_vf.link.protocol import Keys
 from teleop_vf.link.remote_operator import JobReport, PushJob, RemoteOperator, ScriptJob
-from teleop_vf.link.station_link import SessionOptions, StationLink, free_port, open_session
+from teleop_vf.link.session import SessionOptions, free_port, open_session
+from teleop_vf.link.station_link import StationLink
 from teleop_vf.systems.fields import CREASE_REGION
 
 from .models import TOOL_TIP_RADIUS, add_iiwa_with_tool

@@ -226,12 +226,8 @@ def _cmd_sim(args: argparse.Namespace) -> int:
 
     if operator == "zenoh":
         from teleop_vf.link.protocol import Keys
-        from teleop_vf.link.station_link import (
-            DEFAULT_ENDPOINT,
-            SessionOptions,
-            StationLink,
-            open_session,
-        )
+        from teleop_vf.link.session import DEFAULT_ENDPOINT, SessionOptions, open_session
+        from teleop_vf.link.station_link import StationLink
 
         try:
             keys = Keys(args.station) if args.station else Keys()

@@ -21,27 +21,24 @@ from pathlib import Path
 from typing import Any
 
 import pytest
+import zenoh
 
-from teleop_vf.link.station_link import free_port
-
-zenoh = pytest.importorskip("zenoh")
-
-from teleop_vf.link.protocol import (  # noqa: E402
+from teleop_vf.link.client import OperatorLink, StationClient
+from teleop_vf.link.protocol import (
     Command,
     Keys,
     encode_command,
     encode_twist_cdr,
 )
-from teleop_vf.link.station_link import (  # noqa: E402
+from teleop_vf.link.session import (
     LinkError,
-    OperatorLink,
     SessionOptions,
-    StationClient,
-    StationLink,
     check_endpoint,
+    free_port,
     make_config,
     open_session,
 )
+from teleop_vf.link.station_link import StationLink
 
 STATE = {
     "t": 1.5,
@@ -409,7 +406,8 @@ def test_closed_operator_session_holds_with_operator_lost(
 FROZEN_OPERATOR = textwrap.dedent(
     """
     import sys, time
-    from teleop_vf.link.station_link import OperatorLink, SessionOptions, open_session
+    from teleop_vf.link.client import OperatorLink
+    from teleop_vf.link.session import SessionOptions, open_session
     with open_session(SessionOptions(connect=(sys.argv[1],), lease_ms=1000)) as s:
         with OperatorLink(s, operator="frozen") as op:
             while True:
@@ -505,7 +503,8 @@ def test_station_without_field_replies_unavailable(endpoint: str, station_sessio
 PROBE_OPERATOR = textwrap.dedent(
     """
     import random, sys, time
-    from teleop_vf.link.station_link import OperatorLink, SessionOptions, open_session
+    from teleop_vf.link.client import OperatorLink
+    from teleop_vf.link.session import SessionOptions, open_session
     with open_session(SessionOptions(connect=(sys.argv[1],), lease_ms=1000)) as s:
         with OperatorLink(s, operator="probe") as op:
             assert op.wait_for_station(5.0)

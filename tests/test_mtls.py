@@ -20,12 +20,14 @@ from typing import Any
 
 import pytest
 
-from teleop_vf.link.station_link import free_port
+from teleop_vf.link.session import free_port
 
 pytest.importorskip("zenoh")
 
+from teleop_vf.link.client import OperatorLink
 from teleop_vf.link.protocol import Keys
-from teleop_vf.link.station_link import OperatorLink, SessionOptions, StationLink, open_session
+from teleop_vf.link.session import SessionOptions, open_session
+from teleop_vf.link.station_link import StationLink
 
 ROOT = Path(__file__).resolve().parents[1]
 STATION_CONFIG = ROOT / "configs" / "zenoh_mtls_station.json5"
@@ -177,7 +179,7 @@ def _poll_for(station: StationLink, seconds: float, op: OperatorLink | None = No
 
 
 def test_shipped_configs_load(certs: Path, tmp_path: Path) -> None:
-    from teleop_vf.link.station_link import make_config
+    from teleop_vf.link.session import make_config
 
     for template in (STATION_CONFIG, OPERATOR_CONFIG):
         conf = make_config(

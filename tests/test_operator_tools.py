@@ -32,7 +32,7 @@ from teleop_vf.link.operator_tools import (
     play_script,
     status_lines,
 )
-from teleop_vf.link.station_link import free_port
+from teleop_vf.link.session import free_port
 
 ROOT = Path(__file__).resolve().parents[1]
 SWEEP = ROOT / "configs" / "operator_sweep.yaml"
@@ -289,7 +289,8 @@ def test_keyboard_keeps_sending_disabled_commands_once_off() -> None:
 def serving_station(endpoint: str, name: str = "sim") -> Iterator[Any]:
     """A StationLink on ``endpoint`` polled at 1 kHz, publishing state at 50 Hz and diag at 5 Hz."""
     from teleop_vf.link.protocol import Keys
-    from teleop_vf.link.station_link import SessionOptions, StationLink, open_session
+    from teleop_vf.link.session import SessionOptions, open_session
+    from teleop_vf.link.station_link import StationLink
 
     stop = threading.Event()
     with open_session(SessionOptions(listen=(endpoint,))) as session:
@@ -412,7 +413,8 @@ def test_monitor_once_against_a_station(capsys: pytest.CaptureFixture[str]) -> N
 def test_monitor_loop_prints_lines_until_stopped() -> None:
     import io
 
-    from teleop_vf.link.station_link import SessionOptions, StationClient, open_session
+    from teleop_vf.link.client import StationClient
+    from teleop_vf.link.session import SessionOptions, open_session
 
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     out = io.StringIO()

@@ -11,6 +11,7 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
+from teleop_vf.link.gate import CommandGate, clip_norm
 from teleop_vf.link.protocol import (
     FRAMES,
     HOLD_REASONS,
@@ -18,11 +19,8 @@ from teleop_vf.link.protocol import (
     PROTOCOL_VERSION,
     REASONS,
     Command,
-    CommandGate,
     Keys,
-    RateLimitedLog,
     Rejected,
-    clip_norm,
     decode_command,
     decode_diag,
     decode_feedback,
@@ -38,6 +36,7 @@ from teleop_vf.link.protocol import (
     encode_state,
     encode_twist_cdr,
 )
+from teleop_vf.logs import RateLimitedLog
 
 VALID = {
     "seq": 3,

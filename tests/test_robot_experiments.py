@@ -16,7 +16,8 @@ from teleop_vf.experiments.baseline import euclidean_behaviour, euclidean_flow, 
 from teleop_vf.experiments.report import metric, summary_table, targets
 from teleop_vf.link.protocol import Keys
 from teleop_vf.link.remote_operator import RemoteOperator, push_toward
-from teleop_vf.link.station_link import SessionOptions, StationLink, free_port, open_session
+from teleop_vf.link.session import SessionOptions, free_port, open_session
+from teleop_vf.link.station_link import StationLink
 
 # ---------------------------------------------------------------------------- pure parts
 

@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from teleop_vf.link.station_link import free_port
+from teleop_vf.link.session import free_port
 
 pytest.importorskip("pydrake")
 
@@ -237,7 +237,8 @@ def test_sim_command_rejects_a_bad_config_with_one_line(tmp_path, text):
 
 
 def test_sim_driven_over_zenoh(tmp_path):
-    from teleop_vf.link.station_link import OperatorLink, SessionOptions, open_session
+    from teleop_vf.link.client import OperatorLink
+    from teleop_vf.link.session import SessionOptions, open_session
 
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     out = tmp_path / "report"

@@ -16,8 +16,9 @@ import threading
 import time
 from dataclasses import dataclass
 
+from teleop_vf.link.client import OperatorLink
 from teleop_vf.link.protocol import Keys
-from teleop_vf.link.station_link import OperatorLink, SessionOptions, free_port, open_session
+from teleop_vf.link.session import SessionOptions, free_port, open_session
 
 
 @dataclass(frozen=True)

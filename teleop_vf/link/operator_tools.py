@@ -48,15 +48,9 @@ from typing import Any, TextIO
 
 import yaml
 
+from teleop_vf.link.client import OperatorLink, StationClient
 from teleop_vf.link.protocol import FRAMES, Frame, Keys, Vec3, check_name
-from teleop_vf.link.station_link import (
-    DEFAULT_ENDPOINT,
-    LinkError,
-    OperatorLink,
-    SessionOptions,
-    StationClient,
-    open_session,
-)
+from teleop_vf.link.session import DEFAULT_ENDPOINT, LinkError, SessionOptions, open_session
 
 __all__ = [
     "DEFAULT_CONNECT",

@@ -26,9 +26,10 @@ import time
 from collections.abc import Sequence
 from dataclasses import dataclass
 
+from teleop_vf.link.client import OperatorLink
 from teleop_vf.link.operator_tools import Script, play_script
 from teleop_vf.link.protocol import Keys
-from teleop_vf.link.station_link import OperatorLink, SessionOptions, open_session
+from teleop_vf.link.session import SessionOptions, open_session
 
 __all__ = ["JobReport", "PushJob", "RemoteOperator", "ScriptJob"]
 
