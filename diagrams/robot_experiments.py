@@ -30,9 +30,9 @@ from scipy.spatial import cKDTree
 from teleop_vf.control.fixture import FixtureField
 from teleop_vf.experiments.agents import farthest_point_sample, integrate_flow
 from teleop_vf.experiments.metrics import RunLog, teleop_metrics
-from teleop_vf.link.operator_tools import Script, ScriptStep
 from teleop_vf.link.protocol import Keys
 from teleop_vf.link.remote_operator import JobReport, PushJob, RemoteOperator, ScriptJob
+from teleop_vf.link.script import Script, ScriptStep
 from teleop_vf.link.session import SessionOptions, free_port, open_session
 from teleop_vf.link.station_link import StationLink
 from teleop_vf.systems.fields import CREASE_REGION

@@ -245,7 +245,7 @@ def build_teleop(
     timeline; "zenoh" takes commands from ``link`` (a :class:`teleop_vf.link.station_link.StationLink`,
     polled by a :class:`ZenohCommandSource`) and publishes the station's state on it (a
     :class:`StatePublisher`); the link is closed with the handles. ``script`` (a
-    :class:`teleop_vf.link.operator_tools.Script`, world-frame steps) replaces the scenario's
+    :class:`teleop_vf.link.script.Script`, world-frame steps) replaces the scenario's
     twists and assist timeline for "script". ``asynchronous`` false
     computes every field on the loop (deterministic; see :class:`FieldComputation`)."""
     if not scenario.camera_enabled:
@@ -379,7 +379,7 @@ def build_teleop(
 
 def script_timeline(script) -> tuple[CommandSchedule, list[tuple[float, float, bool]]]:
     """The twists and (t, assist, enable) knots of an operator script's steps
-    (:class:`teleop_vf.link.operator_tools.Script`), played from t = 0; after the last step the
+    (:class:`teleop_vf.link.script.Script`), played from t = 0; after the last step the
     deadman is released."""
     times, twists, knots, t = [], [], [], 0.0
     for step in script.steps:

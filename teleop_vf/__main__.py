@@ -1,3 +1,3 @@
-from teleop_vf.cli import main
+from teleop_vf.cli.main import main
 
 raise SystemExit(main())

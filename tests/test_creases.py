@@ -479,7 +479,7 @@ def test_guided_from_the_head_the_force_stays_under_its_limit():
     from pathlib import Path
 
     from teleop_vf.diagrams import teleop
-    from teleop_vf.link.operator_tools import Script, ScriptStep
+    from teleop_vf.link.script import Script, ScriptStep
 
     configs = Path(__file__).resolve().parents[1] / "configs"
     scenario = teleop.load_teleop_scenario(configs / "bunny_guidance.yaml")

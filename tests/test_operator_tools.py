@@ -17,21 +17,16 @@ from typing import Any
 import pytest
 import yaml
 
+from teleop_vf.cli.operator import add_operator_commands, main
 from teleop_vf.link.operator_tools import (
     KeyboardState,
-    Script,
-    ScriptStep,
-    add_operator_commands,
     apply_key,
     format_status,
     keyboard_loop,
-    load_script,
-    main,
     monitor_loop,
-    parse_script,
-    play_script,
     status_lines,
 )
+from teleop_vf.link.script import Script, ScriptStep, load_script, parse_script, play_script
 from teleop_vf.link.session import free_port
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -446,7 +441,7 @@ def test_monitor_and_script_in_subprocesses(tmp_path: Path) -> None:
     script = tmp_path / "sweep.yaml"
     script.write_text("rate_hz: 40\nsteps:\n  - {duration: 0.5, linear: [0.0, 0.025, 0.0]}\n")
     endpoint = f"tcp/127.0.0.1:{free_port()}"
-    cmd = [sys.executable, "-m", "teleop_vf.link.operator_tools"]
+    cmd = [sys.executable, "-m", "teleop_vf.cli.operator"]
     with serving_station(endpoint, "lab") as station:
         mon = subprocess.run(
             [*cmd, "monitor", "--once", "--station", "lab", "--connect", endpoint],

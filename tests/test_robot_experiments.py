@@ -216,8 +216,8 @@ def test_a_script_waits_for_steady_contact_on_the_station_clock() -> None:
     """The sweep starts only after the station has been in contact for ``steady`` seconds of
     its own clock: a slow station (here 0.1× real time) settles in more wall time."""
     pytest.importorskip("zenoh")
-    from teleop_vf.link.operator_tools import Script, ScriptStep
     from teleop_vf.link.remote_operator import ScriptJob
+    from teleop_vf.link.script import Script, ScriptStep
 
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     keys = Keys("settletest")

@@ -5,7 +5,7 @@ would: :class:`RemoteOperator` starts a process (``spawn``: no state shared with
 that opens its own zenoh session, declares its liveliness token and plays *jobs* sent from the
 parent, one at a time:
 
-- :class:`ScriptJob` plays an operator script (:func:`teleop_vf.link.operator_tools.play_script`)
+- :class:`ScriptJob` plays an operator script (:func:`teleop_vf.link.script.play_script`)
   once the station has been in contact for a moment of its own clock;
 - :class:`PushJob` is a closed-loop operator: at ``rate_hz`` it reads the station's newest
   ``state``; it holds still (deadman held, zero velocity, no assistance) until the station
@@ -27,8 +27,8 @@ from collections.abc import Sequence
 from dataclasses import dataclass
 
 from teleop_vf.link.client import OperatorLink
-from teleop_vf.link.operator_tools import Script, play_script
 from teleop_vf.link.protocol import Keys
+from teleop_vf.link.script import Script, play_script
 from teleop_vf.link.session import SessionOptions, open_session
 
 __all__ = ["JobReport", "PushJob", "RemoteOperator", "ScriptJob"]

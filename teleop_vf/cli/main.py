@@ -179,7 +179,7 @@ def _cmd_sim(args: argparse.Namespace) -> int:
         print(f"Meshcat: {meshcat.web_url()}", flush=True)
     script = None
     if operator.startswith("script:"):
-        from teleop_vf.link.operator_tools import load_script
+        from teleop_vf.link.script import load_script
 
         try:
             script = load_script(operator.split(":", 1)[1])
@@ -334,7 +334,7 @@ def build_parser() -> argparse.ArgumentParser:
     s.set_defaults(run=_cmd_sim)
 
     try:
-        from teleop_vf.link.operator_tools import add_operator_commands
+        from teleop_vf.cli.operator import add_operator_commands
     except ImportError:
         pass
     else:
