@@ -304,12 +304,12 @@ def test_facets_found_cell_by_cell_are_those_of_every_obstacle_point(name, reque
     """The facet search visits the obstacle points in shells of grid cells around the point
     and stops where pruning allows: the same facets as visiting every point (one cell)."""
     from teleop_vf.control.fixture import _facet_kernel
-    from teleop_vf.field.query import _build_grid
+    from teleop_vf.field.query import query_grid
 
     scene = request.getfixturevalue(name)
     f = scene.fixture
     assert np.count_nonzero(np.diff(f.obstacle_grid.start)) > 1  # more than one cell
-    one = _build_grid(f.obstacle_points, 1e3)
+    one = query_grid(f.obstacle_points, 1e3)
     assert np.count_nonzero(np.diff(one.start)) == 1 and np.array_equal(
         one.order, np.arange(len(one.order))
     )

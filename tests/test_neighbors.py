@@ -76,3 +76,17 @@ def test_more_neighbours_than_points_and_uneven_clouds_fall_back_to_a_kd_tree():
     assert isinstance(search_index(apart), cKDTree)
     d, _ = _reference(apart, np.arange(len(apart)), 6)
     np.testing.assert_array_equal(knn(apart, 6).distance, d)
+
+
+def test_one_grid_numbers_cells_with_z_fastest_and_keeps_index_order_within_a_cell() -> None:
+    from teleop_vf.field.grid import UniformGrid
+
+    rng = np.random.default_rng(4)
+    points = rng.uniform(0.0, 1.0, (500, 3))
+    grid = UniformGrid.build(points, 0.25)
+    assert grid.dims.tolist() == [4, 4, 4]
+    ijk = np.minimum((points - grid.origin) // 0.25, grid.dims - 1).astype(int)
+    number = (ijk[:, 0] * grid.dims[1] + ijk[:, 1]) * grid.dims[2] + ijk[:, 2]
+    for c in range(int(np.prod(grid.dims))):
+        members = grid.order[grid.start[c] : grid.start[c + 1]]
+        assert np.array_equal(members, np.flatnonzero(number == c))

@@ -34,8 +34,9 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from teleop_vf.arrays import freeze_fields
+from teleop_vf.field.grid import UniformGrid
 from teleop_vf.field.pipeline import FieldResult
-from teleop_vf.field.query import FieldQuery, _build_grid, _Grid
+from teleop_vf.field.query import FieldQuery, query_grid
 from teleop_vf.field.regions import boundary_of, clear_of
 
 #: Non-obstacle points per obstacle point that the clearance compares it with.
@@ -261,9 +262,9 @@ class FixtureField:
     obstacle_gap: np.ndarray  # (N,)
     obstacle_toward: np.ndarray  # (N, 3)
     reach: float
-    #: The obstacle points' uniform grid (:func:`teleop_vf.field.query._build_grid`); the obstacle
+    #: The obstacle points' uniform grid (:func:`teleop_vf.field.query.query_grid`); the obstacle
     #: points and their free points are stored in its cell order.
-    obstacle_grid: _Grid
+    obstacle_grid: UniformGrid
 
     def __post_init__(self) -> None:
         freeze_fields(self)
@@ -362,7 +363,7 @@ class FixtureField:
         # offset, a few cm; on the bunny's 2,313 obstacle points (creases included) a search
         # took 10.6 µs against 32 µs visiting every point, 24–100 µs with cells of 2–4 spacings.
         # (Without obstacles the grid is never searched: one point stands in for them.)
-        grid = _build_grid(points[inside] if len(inside) else points[:1], 4.0 * h)
+        grid = query_grid(points[inside] if len(inside) else points[:1], 4.0 * h)
         by_cell = grid.order if len(inside) else np.zeros(0, np.int64)
         return cls(
             query=query,
@@ -490,7 +491,7 @@ def _facet_kernel(
 ):  # pragma: no cover
     """The len(out) nearest facets (b, u) over obstacle points, nearest first, into out (rows
     beyond the obstacle count get b = inf); see :meth:`FixtureField.sample`. The points,
-    stored in the cell order of a :func:`teleop_vf.field.query._build_grid` grid (``origin``,
+    stored in the cell order of a :class:`~teleop_vf.field.grid.UniformGrid` (``origin``,
     ``cell``, ``dims``, ``start``; rows of cells along z are contiguous), are visited cell by
     cell in shells around y's cell until the next shell lies beyond the pruning distance,
     which no point nearer than it can beat."""

@@ -1,8 +1,8 @@
 """k-nearest-neighbour graphs of a point cloud, computed once and shared by every stage.
 
-The search is exact: a uniform grid of cubes sized for the cloud's density, searched in shells
-of cells around each query point until no cell outside can hold a nearer point (the classical
-cell-list method, e.g. Bentley & Friedman 1979), compiled and parallel over the queries. Clouds
+The search is exact: a uniform grid of cubes (:class:`~teleop_vf.field.grid.UniformGrid`) sized
+for the cloud's density, searched in shells of cells around each query point until no cell
+outside can hold a nearer point, compiled and parallel over the queries. Clouds
 the grid cannot bucket evenly (a few far outliers stretching it) go to a kd-tree instead.
 """
 
@@ -15,6 +15,7 @@ import numpy as np
 from scipy.spatial import cKDTree
 
 from teleop_vf.arrays import freeze_fields
+from teleop_vf.field.grid import UniformGrid, cell_numbers
 
 #: Points per occupied grid cell the grid is sized for: cells about as wide as the distance to
 #: the 16th neighbour on a surface, so that most queries end after the first shell.
@@ -51,17 +52,13 @@ class Neighbors:
 
 @dataclass(frozen=True)
 class PointGrid:
-    """The points bucketed in a uniform grid of cubes of side ``cell`` (x fastest), for exact
+    """The points bucketed in a :class:`~teleop_vf.field.grid.UniformGrid`, for exact
     k-nearest-neighbour queries of the cloud's own points."""
 
     points: np.ndarray  # (N, 3) in the caller's order
-    origin: np.ndarray  # (3,)
-    cell: float
-    dims: np.ndarray  # (3,) int64
-    order: np.ndarray  # (N,) point indices sorted by cell
-    rank: np.ndarray  # (N,) position of each point in ``order``
-    start: np.ndarray  # (cells + 1,) offsets of each cell's points in ``order``
-    sorted_points: np.ndarray  # points[order], contiguous for the cell scans
+    grid: UniformGrid
+    rank: np.ndarray  # (N,) position of each point in ``grid.order``
+    sorted_points: np.ndarray  # points[grid.order], contiguous for the cell scans
 
     def __post_init__(self) -> None:
         freeze_fields(self)
@@ -78,13 +75,14 @@ class PointGrid:
         by_cell = np.argsort(self.rank[rows], kind="stable")
         index = np.empty((len(rows), k), dtype=np.int64)
         distance = np.empty((len(rows), k))
+        g = self.grid
         _grid_query(
             self.sorted_points,
-            self.order,
-            self.start,
-            self.origin,
-            self.cell,
-            self.dims,
+            g.order,
+            g.start,
+            g.origin,
+            g.cell,
+            g.dims,
             rows[by_cell],
             self.rank,
             k,
@@ -114,27 +112,19 @@ def point_grid(points: np.ndarray) -> PointGrid | None:
     cell = float(np.sqrt(2.0 * faces / n))
     for _ in range(2):
         dims, cell = _fit(extent, cell, n)
-        occupancy = n / np.count_nonzero(np.bincount(_cell_index(points, lo, cell, dims)))
+        occupancy = n / np.count_nonzero(np.bincount(cell_numbers(points, lo, cell, dims)))
         cell *= float(np.sqrt(GRID_OCCUPANCY / occupancy))
     dims, cell = _fit(extent, cell, n)
-    cells = _cell_index(points, lo, cell, dims)
-    counts = np.bincount(cells, minlength=int(np.prod(dims)))
-    if n > _MAX_OCCUPANCY * np.count_nonzero(counts):
+    grid = UniformGrid.build(points, cell, dims)
+    if n > _MAX_OCCUPANCY * np.count_nonzero(grid.counts):
         return None
-    order = np.argsort(cells, kind="stable")
     rank = np.empty(n, dtype=np.int64)
-    rank[order] = np.arange(n)
-    start = np.zeros(len(counts) + 1, dtype=np.int64)
-    np.cumsum(counts, out=start[1:])
+    rank[grid.order] = np.arange(n)
     return PointGrid(
         points=points,
-        origin=lo,
-        cell=cell,
-        dims=dims,
-        order=order,
+        grid=grid,
         rank=rank,
-        start=start,
-        sorted_points=np.ascontiguousarray(points[order]),
+        sorted_points=np.ascontiguousarray(points[grid.order]),
     )
 
 
@@ -150,11 +140,6 @@ def _fit(extent: np.ndarray, cell: float, n: int) -> tuple[np.ndarray, float]:
         cell *= 1.25
         dims = _dims(extent, cell)
     return dims, cell
-
-
-def _cell_index(points: np.ndarray, lo: np.ndarray, cell: float, dims: np.ndarray) -> np.ndarray:
-    ijk = np.minimum(((points - lo) / cell).astype(np.int64), dims - 1)
-    return (ijk[:, 2] * dims[1] + ijk[:, 1]) * dims[0] + ijk[:, 0]
 
 
 Search = PointGrid | cKDTree
@@ -262,29 +247,29 @@ def _grid_query(
             count = 0
             r = 0
             while True:
-                x0 = max(hx - r, 0)
-                x1 = min(hx + r, nx - 1)
-                for iz in range(max(hz - r, 0), min(hz + r, nz - 1) + 1):
-                    face_z = iz == hz - r or iz == hz + r
+                z0 = max(hz - r, 0)
+                z1 = min(hz + r, nz - 1)
+                for ix in range(max(hx - r, 0), min(hx + r, nx - 1) + 1):
+                    face_x = ix == hx - r or ix == hx + r
                     for iy in range(max(hy - r, 0), min(hy + r, ny - 1) + 1):
-                        row = (iz * ny + iy) * nx
-                        if face_z or iy == hy - r or iy == hy + r:
+                        row = (ix * ny + iy) * nz
+                        if face_x or iy == hy - r or iy == hy + r:
                             # A whole row of the shell: its cells are contiguous in ``order``.
                             count = _scan(
-                                sorted_points, order, start[row + x0], start[row + x1 + 1],
+                                sorted_points, order, start[row + z0], start[row + z1 + 1],
                                 px, py, pz, me, k, count, best_d, best_i,
                             )  # fmt: skip
                         else:
-                            if hx - r >= 0:
-                                cx = row + hx - r
+                            if hz - r >= 0:
+                                cz = row + hz - r
                                 count = _scan(
-                                    sorted_points, order, start[cx], start[cx + 1],
+                                    sorted_points, order, start[cz], start[cz + 1],
                                     px, py, pz, me, k, count, best_d, best_i,
                                 )  # fmt: skip
-                            if hx + r < nx:
-                                cx = row + hx + r
+                            if hz + r < nz:
+                                cz = row + hz + r
                                 count = _scan(
-                                    sorted_points, order, start[cx], start[cx + 1],
+                                    sorted_points, order, start[cz], start[cz + 1],
                                     px, py, pz, me, k, count, best_d, best_i,
                                 )  # fmt: skip
                 # Distance to the nearest face of the searched block that has cells beyond it.

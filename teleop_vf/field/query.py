@@ -15,6 +15,8 @@ import numba
 import numpy as np
 from scipy.spatial import cKDTree
 
+from teleop_vf.field.grid import UniformGrid
+
 if TYPE_CHECKING:
     from teleop_vf.field.pipeline import FieldResult
 
@@ -38,16 +40,10 @@ class SurfaceSample:
     distance: float
 
 
-@dataclass(frozen=True)
-class _Grid:
-    origin: np.ndarray
-    cell: float
-    dims: np.ndarray  # (3,) int64
-    order: np.ndarray  # point indices sorted by cell
-    start: np.ndarray  # (ncells + 1,) offsets into order
-
-
-def _build_grid(points: np.ndarray, spacing: float) -> _Grid:
+def query_grid(points: np.ndarray, spacing: float) -> UniformGrid:
+    """The grid a single-point search uses: cells of at least 2·``spacing`` (so the nearest
+    points of a query near the surface lie within one cell of its own), enlarged until there
+    are at most 16 cells per point."""
     lo = points.min(axis=0)
     extent = np.maximum(points.max(axis=0) - lo, 1e-12)
     cell = max(2.0 * spacing, float(np.prod(extent) / (8.0 * len(points))) ** (1.0 / 3.0))
@@ -55,13 +51,7 @@ def _build_grid(points: np.ndarray, spacing: float) -> _Grid:
     while np.prod(dims) > 16 * len(points) + 1024:
         cell *= 1.5
         dims = np.maximum(1, np.ceil(extent / cell).astype(np.int64) + 1)
-    ijk = np.minimum(((points - lo) / cell).astype(np.int64), dims - 1)
-    lin = (ijk[:, 0] * dims[1] + ijk[:, 1]) * dims[2] + ijk[:, 2]
-    order = np.argsort(lin, kind="stable")
-    counts = np.bincount(lin, minlength=int(np.prod(dims)))
-    start = np.zeros(len(counts) + 1, dtype=np.int64)
-    np.cumsum(counts, out=start[1:])
-    return _Grid(lo, cell, dims, order.astype(np.int64), start)
+    return UniformGrid.build(points, cell, dims)
 
 
 @numba.njit(cache=True)
@@ -164,7 +154,7 @@ class FieldQuery:
         self.flow = frozen(np.zeros_like(self.points) if flow is None else flow)
         self.spacing = float(spacing)
         self._tree = cKDTree(self.points)
-        self._grid = _build_grid(self.points, self.spacing)
+        self._grid = query_grid(self.points, self.spacing)
 
     @classmethod
     def from_result(cls, result: FieldResult) -> FieldQuery:
