@@ -1,4 +1,4 @@
-"""Read-only array views, so that a computed result can be handed across threads or ports
+"""Read-only arrays, so that a computed result can be handed across threads or ports
 without anyone changing it in place."""
 
 from __future__ import annotations
@@ -16,6 +16,13 @@ def readonly(a: Any) -> Any:
         v.setflags(write=False)
         return v
     return a
+
+
+def readonly_copy(a: Any, dtype: Any = None) -> np.ndarray:
+    """A contiguous, read-only copy of ``a`` (as ``dtype`` when given) that nobody else holds."""
+    out = np.array(a, dtype=dtype, copy=True, order="C")
+    out.setflags(write=False)
+    return out
 
 
 def freeze_fields(obj: Any) -> None:

@@ -11,8 +11,10 @@ import sys
 from collections.abc import Sequence
 from pathlib import Path
 
+from teleop_vf.errors import TeleopVFError, first_line
 
-class UsageError(Exception):
+
+class UsageError(TeleopVFError):
     """A command-line problem reported as one line with exit status 2."""
 
 
@@ -148,7 +150,7 @@ def _cmd_demo(args: argparse.Namespace) -> int:
     try:
         return run_demo(out, quick=args.quick, meshcat=meshcat, log=log)
     except RuntimeError as e:  # a run that cannot go on (no field, the operator failed, ...)
-        print(f"error: demo stopped: {_first_line(e)}", file=sys.stderr)
+        print(f"error: demo stopped: {first_line(e)}", file=sys.stderr)
         return 1
 
 
@@ -170,7 +172,7 @@ def _cmd_sim(args: argparse.Namespace) -> int:
         scenario = load_teleop_scenario(args.config)
         scenario.fixture_specs()
     except (RuntimeError, ValueError, TypeError, OSError) as e:
-        raise UsageError(f"--config {args.config}: {_first_line(e)}") from None
+        raise UsageError(f"--config {args.config}: {first_line(e)}") from None
     meshcat = None
     if not args.no_meshcat:
         from pydrake.geometry import Meshcat, MeshcatParams
@@ -184,7 +186,7 @@ def _cmd_sim(args: argparse.Namespace) -> int:
         try:
             script = load_script(operator.split(":", 1)[1])
         except (OSError, ValueError) as e:
-            raise UsageError(f"--operator {operator}: {_first_line(e)}") from None
+            raise UsageError(f"--operator {operator}: {first_line(e)}") from None
         if any(step.frame != "world" for step in script.steps):
             raise UsageError(f"--operator {operator}: only world-frame steps can be played here")
         operator = "script"
@@ -200,7 +202,7 @@ def _cmd_sim(args: argparse.Namespace) -> int:
         try:
             diagram, handles = build_teleop(scenario, operator, meshcat, link=link, script=script)
         except (RuntimeError, ValueError, OSError) as e:
-            raise UsageError(f"--config {args.config}: {_first_line(e)}") from None
+            raise UsageError(f"--config {args.config}: {first_line(e)}") from None
         built["handles"] = handles
         return run(diagram, handles, duration, args.realtime, args.report, meshcat=meshcat)
 
@@ -240,7 +242,7 @@ def _cmd_sim(args: argparse.Namespace) -> int:
                 config_file=args.zenoh_config,
             )
         except ValueError as e:
-            raise UsageError(_first_line(e)) from None
+            raise UsageError(first_line(e)) from None
         with open_session(options) as session:
             link = StationLink(session, keys, config={"scenario": str(args.config)}, field=field_at)
             print(f"station {keys.station}: waiting for an operator on {keys.cmd}", flush=True)
@@ -256,11 +258,6 @@ def _cmd_sim(args: argparse.Namespace) -> int:
     if args.report:
         print(f"report: {args.report}")
     return 0
-
-
-def _first_line(e: BaseException) -> str:
-    text = str(e).strip() or type(e).__name__
-    return text.splitlines()[0]
 
 
 def build_parser() -> argparse.ArgumentParser:

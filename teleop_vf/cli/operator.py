@@ -18,6 +18,7 @@ from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
+from teleop_vf.errors import first_line
 from teleop_vf.link.client import OperatorLink, StationClient
 from teleop_vf.link.operator_tools import DEFAULT_CONNECT, keyboard_loop, monitor_loop
 from teleop_vf.link.protocol import Keys, check_name
@@ -121,8 +122,7 @@ def _exit_2_on_bad_input(tool: Callable[[argparse.Namespace], int]) -> Callable[
         try:
             return tool(args)
         except ValueError as exc:
-            text = str(exc).strip()
-            print(f"error: {text.splitlines()[0] if text else repr(exc)}", file=sys.stderr)
+            print(f"error: {first_line(exc)}", file=sys.stderr)
             return 2
 
     run.__doc__ = tool.__doc__

@@ -5,6 +5,8 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from teleop_vf.arrays import readonly_copy
+
 
 @dataclass(frozen=True)
 class CommandSchedule:
@@ -36,12 +38,7 @@ class CommandSchedule:
         for name, value in zip(
             ("twist_times", "twists", "force_times", "forces"), (tt, tw, ft, fv)
         ):
-            value.setflags(write=False)
-            object.__setattr__(self, name, value)
-        # Plain tuples for bisect: a lookup per control step costs ~1 µs instead of ~10.
-        object.__setattr__(self, "_twist_times", tuple(tt.tolist()))
-        object.__setattr__(self, "_force_times", tuple(ft.tolist()))
-        object.__setattr__(self, "_forces", tuple(fv.tolist()))
+            object.__setattr__(self, name, readonly_copy(value))
 
     def velocity(self, t: float) -> np.ndarray:
         i = int(np.searchsorted(self.twist_times, t, side="right")) - 1

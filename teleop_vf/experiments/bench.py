@@ -40,6 +40,7 @@ from teleop_vf.field.scalar_fields import behaviour_field, guidance_field
 from teleop_vf.field.surface import (
     build_surface,
 )
+from teleop_vf.timing import Stopwatch
 
 __all__ = [
     "BenchReport",
@@ -301,19 +302,6 @@ def bench_regions() -> list[tuple[str, SphereSelector]]:
     ]
 
 
-class _Stopwatch:
-    """Seconds between consecutive ``lap`` calls, by stage name."""
-
-    def __init__(self) -> None:
-        self.stages: dict[str, float] = {}
-        self._last = time.perf_counter()
-
-    def lap(self, name: str) -> None:
-        now = time.perf_counter()
-        self.stages[name] = now - self._last
-        self._last = now
-
-
 def _run_ours(
     cloud: PointCloud,
     regions: Sequence[tuple[str, SphereSelector]],
@@ -323,7 +311,7 @@ def _run_ours(
     on :data:`FIELD_THREADS` threads (CHOLMOD releases the GIL), as a station computes the
     fields of a new cloud. ``fields`` receives, summed over the threads, each field's own time
     and their time by solver phase (:data:`teleop_vf.field.diffusion.PHASES`) and the rest."""
-    watch = _Stopwatch()
+    watch = Stopwatch()
     cleaned, _ = clean(cloud)
     watch.lap("clean")
     surface = build_surface(cleaned.points)

@@ -14,6 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
+from teleop_vf.arrays import readonly_copy
+from teleop_vf.errors import TeleopVFError
 from teleop_vf.field.cloud import PointCloud
 from teleop_vf.field.cloud_io import read_cloud
 from teleop_vf.field.mesh import face_area_normals
@@ -30,7 +32,7 @@ __all__ = [
 BUNNY_RELATIVE_PATH = Path("models", "bunny", "bun_zipper_res2.ply")
 
 
-class DataError(RuntimeError):
+class DataError(TeleopVFError, RuntimeError):
     """Shipped data that cannot be found or read, with what to do about it."""
 
 
@@ -63,9 +65,7 @@ def load_bunny_mesh() -> tuple[np.ndarray, np.ndarray]:
     vertices = np.column_stack([np.asarray(vertex[axis], dtype=np.float64) for axis in "xyz"])
     if faces.shape[1] != 3:
         raise DataError(f"{path}: faces are not triangles")
-    vertices.setflags(write=False)
-    faces.setflags(write=False)
-    return vertices, faces
+    return readonly_copy(vertices), readonly_copy(faces)
 
 
 def _triangles(vertices: np.ndarray, faces: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

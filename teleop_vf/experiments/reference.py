@@ -31,6 +31,9 @@ import scipy.sparse as sp
 from scipy.sparse.linalg import splu, spsolve
 from scipy.spatial import cKDTree
 
+from teleop_vf.errors import TeleopVFError
+from teleop_vf.timing import Stopwatch
+
 __all__ = [
     "AnchorFields",
     "AnchorGradient",
@@ -52,7 +55,7 @@ K = 20
 GAP_ANGLE = 0.5 * np.pi
 
 
-class AnchorUnavailable(ImportError):
+class AnchorUnavailable(TeleopVFError, ImportError):
     """A package of the reference stack is not installed."""
 
 
@@ -299,14 +302,8 @@ def anchor_pipeline(
     """Cleaning → normals → open boundary → Laplacian → gradient operator → the four fields →
     their gradients, with the reference tools. ``spheres`` are (center, radius) of the obstacle
     (Ω1) and the target (Ω2); ``values`` the behaviour of each."""
-    stages: dict[str, float] = {}
-    start = clock()
-
-    def lap(name: str) -> None:
-        nonlocal start
-        now = clock()
-        stages[name] = now - start
-        start = now
+    watch = Stopwatch(clock)
+    stages, lap = watch.stages, watch.lap
 
     points = anchor_clean(points)
     lap("clean")

@@ -26,6 +26,8 @@ import weakref
 
 import numpy as np
 
+from teleop_vf.errors import TeleopVFError
+
 __all__ = ["CholmodError", "Factor", "NotPositiveDefinite", "Symbolic", "available", "library"]
 
 _INT, _REAL, _DOUBLE = 0, 1, 0  # itype CHOLMOD_INT, xtype CHOLMOD_REAL, dtype CHOLMOD_DOUBLE
@@ -34,11 +36,11 @@ _SUPERNODAL = 2  # CHOLMOD_SUPERNODAL
 _COMMON_BYTES = 1 << 16  # more than any version's cholmod_common
 
 
-class CholmodError(RuntimeError):
+class CholmodError(TeleopVFError, RuntimeError):
     """CHOLMOD could not be loaded or failed (out of memory, a malformed matrix)."""
 
 
-class NotPositiveDefinite(ArithmeticError):
+class NotPositiveDefinite(TeleopVFError, ArithmeticError):
     """CHOLMOD found a matrix that is not positive definite."""
 
 

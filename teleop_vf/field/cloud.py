@@ -12,16 +12,14 @@ from dataclasses import dataclass
 
 import numpy as np
 
+from teleop_vf.arrays import readonly_copy
+from teleop_vf.errors import TeleopVFError
+
 __all__ = ["CloudError", "PointCloud"]
 
 
-class CloudError(ValueError):
+class CloudError(TeleopVFError, ValueError):
     """A point cloud that cannot be used, with one line naming the file and the problem."""
-
-
-def _readonly(array: np.ndarray) -> np.ndarray:
-    array.setflags(write=False)
-    return array
 
 
 def _owned(value: object, dtype: type) -> np.ndarray:
@@ -33,7 +31,7 @@ def _owned(value: object, dtype: type) -> np.ndarray:
         and value.flags.owndata  # a read-only view could still change through its base
     ):
         return value
-    return _readonly(np.array(value, dtype=dtype, copy=True))
+    return readonly_copy(value, dtype)
 
 
 @dataclass(frozen=True)

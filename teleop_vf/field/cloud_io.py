@@ -12,6 +12,7 @@ from pathlib import Path
 
 import numpy as np
 
+from teleop_vf.errors import first_line
 from teleop_vf.field.cloud import CloudError, PointCloud
 
 SUPPORTED_FORMATS = (".ply", ".pcd", ".xyz", ".npz")
@@ -63,11 +64,6 @@ def _labels_to_int64(labels: np.ndarray, name: str) -> np.ndarray:
     raise CloudError(f"{name}: labels have non-numeric type {labels.dtype}")
 
 
-def _one_line(error: BaseException) -> str:
-    text = " ".join(str(error).split())
-    return text if text else type(error).__name__
-
-
 def _finished(cloud: PointCloud, name: str) -> PointCloud:
     """Refuse clouds that have no points or no finite point."""
     n = len(cloud)
@@ -90,7 +86,7 @@ def _read_ply(path: Path, name: str) -> PointCloud:
     except CloudError:
         raise
     except Exception as error:  # plyfile raises many types for corrupt input
-        raise CloudError(f"{name}: not a readable PLY file ({_one_line(error)})") from None
+        raise CloudError(f"{name}: not a readable PLY file ({first_line(error)})") from None
     if "vertex" not in data:
         raise CloudError(f"{name}: PLY file has no 'vertex' element")
     vertex = data["vertex"].data
@@ -148,7 +144,7 @@ def _read_pcd(path: Path, name: str) -> PointCloud:
                 str(path), remove_nan_points=False, remove_infinite_points=False
             )
     except Exception as error:
-        raise CloudError(f"{name}: not a readable PCD file ({_one_line(error)})") from None
+        raise CloudError(f"{name}: not a readable PCD file ({first_line(error)})") from None
     attributes = cloud.point
     if "positions" not in attributes or len(attributes["positions"]) == 0:
         header = _pcd_header_words(path)
@@ -177,7 +173,7 @@ def _read_xyz(path: Path, name: str) -> PointCloud:
     except UnicodeDecodeError:
         raise CloudError(f"{name}: not a readable XYZ file (not UTF-8 text)") from None
     except ValueError as error:
-        reason = _one_line(error).split("; use `usecols`")[0]  # numpy's hint does not apply
+        reason = first_line(error).split("; use `usecols`")[0]  # numpy's hint does not apply
         raise CloudError(f"{name}: not a readable XYZ file ({reason})") from None
     if table.size == 0:
         raise CloudError(f"{name}: no points")
@@ -198,12 +194,12 @@ def _read_npz(path: Path, name: str) -> PointCloud:
     try:
         archive = np.load(path, allow_pickle=False)
     except (OSError, ValueError, EOFError, zipfile.BadZipFile) as error:
-        raise CloudError(f"{name}: not a readable NPZ file ({_one_line(error)})") from None
+        raise CloudError(f"{name}: not a readable NPZ file ({first_line(error)})") from None
     with archive:
         try:
             arrays = {key: archive[key] for key in archive.files}
         except (OSError, ValueError, EOFError, zipfile.BadZipFile) as error:
-            raise CloudError(f"{name}: corrupt NPZ archive ({_one_line(error)})") from None
+            raise CloudError(f"{name}: corrupt NPZ archive ({first_line(error)})") from None
     if "points" not in arrays:
         found = ", ".join(sorted(arrays)) or "nothing"
         raise CloudError(f"{name}: no 'points' array (found {found})")
@@ -258,7 +254,7 @@ def read_cloud(path: str | Path) -> PointCloud:
     except PermissionError:
         raise CloudError(f"{name}: permission denied") from None
     except OSError as error:
-        raise CloudError(f"{name}: cannot read ({_one_line(error)})") from None
+        raise CloudError(f"{name}: cannot read ({first_line(error)})") from None
 
 
 def _ply_scalar(values: np.ndarray, prop: str, double: bool) -> tuple[np.ndarray, str]:

@@ -45,6 +45,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.sparse.linalg import splu
 
+from teleop_vf.errors import TeleopVFError
 from teleop_vf.field import cholmod
 from teleop_vf.field.cholmod import NotPositiveDefinite
 from teleop_vf.field.laplacian import LaplaceBeltrami
@@ -61,7 +62,7 @@ BACKENDS = ("auto", "cholmod", "superlu")
 PHASES = ("assembly", "analysis", "numeric", "solve")
 
 
-class DiffusionError(ValueError):
+class DiffusionError(TeleopVFError, ValueError):
     """A diffusion problem that has no solution as posed."""
 
 

@@ -15,6 +15,7 @@ import numba
 import numpy as np
 from scipy.spatial import cKDTree
 
+from teleop_vf.arrays import readonly_copy
 from teleop_vf.field.grid import UniformGrid
 
 if TYPE_CHECKING:
@@ -141,17 +142,12 @@ class FieldQuery:
         spacing: float,
         flow: np.ndarray | None = None,
     ) -> None:
-        def frozen(a: np.ndarray, dtype: type = np.float64) -> np.ndarray:
-            a = np.ascontiguousarray(a, dtype=dtype).copy()
-            a.setflags(write=False)
-            return a
-
-        self.points = frozen(points)
-        self.normals = frozen(normals)
-        self.region = frozen(region, np.int64)
-        self.value = frozen(value)
-        self.gradient = frozen(gradient)
-        self.flow = frozen(np.zeros_like(self.points) if flow is None else flow)
+        self.points = readonly_copy(points, np.float64)
+        self.normals = readonly_copy(normals, np.float64)
+        self.region = readonly_copy(region, np.int64)
+        self.value = readonly_copy(value, np.float64)
+        self.gradient = readonly_copy(gradient, np.float64)
+        self.flow = readonly_copy(np.zeros_like(self.points) if flow is None else flow, np.float64)
         self.spacing = float(spacing)
         self._tree = cKDTree(self.points)
         self._grid = query_grid(self.points, self.spacing)

@@ -15,13 +15,14 @@ import scipy.sparse as sp
 from scipy.spatial import cKDTree
 
 from teleop_vf.arrays import freeze_fields
+from teleop_vf.errors import TeleopVFError
 from teleop_vf.field.cloud import PointCloud
 from teleop_vf.field.creases import crease_mask
 from teleop_vf.field.neighbors import knn
 from teleop_vf.field.normals import estimate_normals
 
 
-class RegionError(ValueError):
+class RegionError(TeleopVFError, ValueError):
     """A region selection that cannot be used (selects nothing, overlaps another, …)."""
 
 

@@ -25,13 +25,14 @@ import numpy as np
 import scipy.sparse as sp
 
 from teleop_vf.arrays import freeze_fields
+from teleop_vf.errors import TeleopVFError
 from teleop_vf.field.diffusion import DiffusionProblem, SolverCache, heat_log_response
 from teleop_vf.field.gradient import TangentGradient
 from teleop_vf.field.regions import Segmentation, boundary_of, conormal_toward, region_boundaries
 from teleop_vf.field.surface import Surface
 
 
-class FieldError(ValueError):
+class FieldError(TeleopVFError, ValueError):
     """A field that cannot be computed from the given regions and behaviours."""
 
 

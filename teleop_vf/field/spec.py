@@ -16,6 +16,7 @@ from typing import Any
 
 import yaml
 
+from teleop_vf.errors import TeleopVFError
 from teleop_vf.field.regions import (
     COLOR_SPACES,
     BoxSelector,
@@ -31,7 +32,7 @@ FIELD_KINDS = ("laplace", "heat", "guidance", "distance")
 ROLES = ("obstacle", "target")
 
 
-class SpecError(ValueError):
+class SpecError(TeleopVFError, ValueError):
     """A field specification that cannot be used."""
 
 

@@ -4,7 +4,6 @@ Laplace–Beltrami operator, the tangent gradient, the scan's open boundary, com
 
 from __future__ import annotations
 
-import time
 from dataclasses import dataclass
 from functools import cached_property
 
@@ -20,6 +19,7 @@ from teleop_vf.field.laplacian import LaplaceBeltrami, laplace_beltrami
 from teleop_vf.field.neighbors import Neighbors, Search, knn, mean_spacing, search_index
 from teleop_vf.field.normals import estimate_normals
 from teleop_vf.field.tangent import tangent_frames
+from teleop_vf.timing import Stopwatch
 
 #: Neighbours queried once per cloud and shared by normals, operator, gradient and boundary;
 #: the operator and the boundary test ask the tree for more only where these do not suffice.
@@ -75,13 +75,7 @@ def build_surface(
 
     ``timings``, when given, receives the seconds each step took (for benchmarks).
     """
-    clock = [time.perf_counter()]
-
-    def lap(step: str) -> None:
-        now = time.perf_counter()
-        if timings is not None:
-            timings[step] = timings.get(step, 0.0) + now - clock[0]
-        clock[0] = now
+    lap = Stopwatch(stages=timings).lap
 
     points = np.ascontiguousarray(points, dtype=np.float64)
     surface_rank_check(points, name=name)

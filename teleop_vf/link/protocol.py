@@ -22,6 +22,8 @@ from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any, Literal
 
+from teleop_vf.errors import TeleopVFError
+
 PROTOCOL_VERSION = 1
 MAX_PAYLOAD = 64 * 1024
 ROOT = "teleop_vf"
@@ -77,7 +79,7 @@ Frame = Literal["world", "tool"]
 Source = Literal["json", "ros"]
 
 
-class Rejected(Exception):
+class Rejected(TeleopVFError):
     """An incoming message that cannot be used; ``reason`` is a code from :data:`REASONS`."""
 
     def __init__(self, reason: str, detail: str = "") -> None:

@@ -16,6 +16,8 @@ from typing import Any
 
 import zenoh
 
+from teleop_vf.errors import TeleopVFError, first_line
+
 DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"  # where a station listens and operators connect by default
 
 
@@ -34,14 +36,13 @@ _ENDPOINT = re.compile(r"(?P<proto>[a-z][a-z0-9\-]*)/(?P<addr>[^?#]+)(\?[^#]*)?(
 _HOST_PORT = re.compile(r"(?P<host>\[[0-9A-Fa-f:.%\w]+\]|[A-Za-z0-9.\-_]+):(?P<port>[0-9]{1,5})")
 
 
-class LinkError(RuntimeError):
+class LinkError(TeleopVFError, RuntimeError):
     """A link failure reported as one line: no reply, an error reply, a session that won't open."""
 
 
-def _one_line(exc: BaseException) -> str:
+def zenoh_error_line(exc: BaseException) -> str:
     """The first line of a (zenoh) error, without the Rust source location."""
-    text = str(exc).strip().splitlines()[0] if str(exc).strip() else type(exc).__name__
-    return re.sub(r" at /\S+\.rs:\d+\.?", "", text)
+    return re.sub(r" at /\S+\.rs:\d+\.?", "", first_line(exc))
 
 
 def check_endpoint(endpoint: object, listen: bool = False) -> str:
@@ -132,7 +133,7 @@ def make_config(options: SessionOptions) -> zenoh.Config:
             else zenoh.Config()
         )
     except zenoh.ZError as exc:
-        raise ValueError(f"zenoh config {options.config_file}: {_one_line(exc)}") from None
+        raise ValueError(f"zenoh config {options.config_file}: {zenoh_error_line(exc)}") from None
     overrides: list[tuple[str, Any]] = [
         ("mode", options.mode),
         ("scouting/multicast/enabled", options.scouting),
@@ -147,7 +148,7 @@ def make_config(options: SessionOptions) -> zenoh.Config:
         try:
             conf.insert_json5(key, json.dumps(value))
         except zenoh.ZError as exc:
-            raise ValueError(f"zenoh config {key}={value!r}: {_one_line(exc)}") from None
+            raise ValueError(f"zenoh config {key}={value!r}: {zenoh_error_line(exc)}") from None
     return conf
 
 
@@ -158,7 +159,7 @@ def open_session(options: SessionOptions) -> Iterator[zenoh.Session]:
     try:
         session = zenoh.open(conf)
     except zenoh.ZError as exc:
-        raise ValueError(f"cannot open the zenoh session: {_one_line(exc)}") from None
+        raise ValueError(f"cannot open the zenoh session: {zenoh_error_line(exc)}") from None
     with session:
         yield session
 

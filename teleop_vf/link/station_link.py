@@ -45,7 +45,7 @@ from teleop_vf.link.protocol import (
     encode_state,
     operator_id,
 )
-from teleop_vf.link.session import _drain, _one_line
+from teleop_vf.link.session import _drain, zenoh_error_line
 from teleop_vf.logs import RateLimitedLog
 
 __all__ = ["DEFAULT_CAPACITY", "StationLink"]
@@ -249,7 +249,9 @@ class StationLink:
                 query.drop()  # send the final reply now, not when garbage-collected
         except zenoh.ZError as exc:  # the querier went away or timed out
             _count(self._query_errors, "reply_failed")
-            self._log.log("query:reply_failed", "cannot reply to %s: %s", key, _one_line(exc))
+            self._log.log(
+                "query:reply_failed", "cannot reply to %s: %s", key, zenoh_error_line(exc)
+            )
 
     # -- publishing
 
