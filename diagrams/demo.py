@@ -39,7 +39,7 @@ from .robot_experiments import (
     scenario_obstacle_points,
     sweep_script,
 )
-from .teleop import TeleopScenario, load_teleop_scenario
+from .teleop import TeleopScenario
 
 __all__ = ["DemoSizes", "run_demo"]
 
@@ -65,7 +65,7 @@ class DemoSizes:
 def _sweep(
     station: LoopbackStation, name: str, duration: float | None, log
 ) -> tuple[SessionRun, TeleopScenario]:
-    scenario = load_teleop_scenario(config_path(name))
+    scenario = TeleopScenario.load(config_path(name))
     if duration is not None:
         scenario.simulation_duration = duration
     script = sweep_script(scenario)
@@ -186,7 +186,7 @@ def run_demo(
         log(f"[robot] station on {station.endpoint}, operator process connected")
         force, force_scenario = _sweep(station, "bunny_force.yaml", sizes.sweep, log)
         speed, _ = _sweep(station, "bunny_speed.yaml", sizes.sweep, log)
-        guidance_scenario = load_teleop_scenario(config_path("bunny_guidance.yaml"))
+        guidance_scenario = TeleopScenario.load(config_path("bunny_guidance.yaml"))
         guide, guide_runs, rows = _guidance(station, guidance_scenario, sizes, meshcat, log)
         endpoint = station.endpoint
     force_spec = force_scenario.fixture_specs()["force"]

@@ -233,6 +233,13 @@ class Scenario:
         default_factory=lambda: dict(default=DrakeLcmParams(lcm_url="memq://null"))
     )
 
+    @classmethod
+    def load(
+        cls: "type[ScenarioT]", filename: str | Path | None = None, *, data: str | None = None
+    ) -> "ScenarioT":
+        """This kind of scenario from a YAML file and/or string (:func:`load_scenario`)."""
+        return load_scenario(filename, data=data, schema=cls)
+
     def field_sources(self) -> list[FieldSource]:
         """Every field source of the scenario: ``fields`` and, in a scenario with a fixture,
         ``fixture_fields``' (in that order)."""
@@ -336,23 +343,34 @@ def color_segmented(spec: FieldSpec, tol: float = 0.2) -> FieldSpec:
     return dc.replace(spec, regions=regions)
 
 
+ScenarioT = typing.TypeVar("ScenarioT", bound=Scenario)
+
+
 def load_scenario(
-    filename: str | Path | None = None, *, data: str | None = None, defaults: Scenario | None = None
-) -> Scenario:
-    """A :class:`Scenario` from a YAML file and/or a YAML string (applied after the file), over
-    ``defaults``. Relative field paths of a file are resolved against the file's folder."""
-    result = defaults if defaults is not None else Scenario()
+    filename: str | Path | None = None,
+    *,
+    data: str | None = None,
+    defaults: ScenarioT | None = None,
+    schema: type[ScenarioT] | None = None,
+) -> ScenarioT:
+    """A scenario from a YAML file and/or a YAML string (applied after the file), over
+    ``defaults`` (default: a new ``schema``, by default :class:`Scenario`; a teleoperation
+    scenario is ``schema=TeleopScenario``). Relative paths of the file's field sources
+    (``fields`` and ``fixture_fields``) are resolved against the file's folder."""
+    if schema is None:
+        schema = type(defaults) if defaults is not None else Scenario
+    result = defaults if defaults is not None else schema()
     if filename is not None:
         result = yaml_load_typed(
-            schema=Scenario, filename=str(filename), defaults=result, retain_map_defaults=True
+            schema=schema, filename=str(filename), defaults=result, retain_map_defaults=True
         )
         base = Path(filename).resolve().parent
-        for source in result.fields:
+        for source in result.field_sources():
             if source.spec and not Path(source.spec).is_absolute():
                 source.spec = str(base / source.spec)
     if data is not None:
         result = yaml_load_typed(
-            schema=Scenario, data=data, defaults=result, retain_map_defaults=True
+            schema=schema, data=data, defaults=result, retain_map_defaults=True
         )
     return result
 

@@ -37,7 +37,7 @@ from teleop_vf.experiments.metrics import RunLog, teleop_metrics
 from teleop_vf.systems import camera, controller, fields, fixture, visualization
 
 from .station import add_station_plant, bunny_normal_lookup, solve_tool_ik
-from .teleop import TeleopScenario, build_teleop, load_teleop_scenario, read_run_log
+from .teleop import TeleopScenario, build_teleop, read_run_log
 
 __all__ = [
     "BENCH_OVERRIDES",
@@ -267,7 +267,7 @@ def plant_alone_step(
 def _run_one(
     path: Path, duration: float | None, warm_up: float, meshcat: Meshcat | None
 ) -> tuple[SimBenchRow, TeleopScenario, RunLog]:
-    scenario = load_teleop_scenario(path, data=BENCH_OVERRIDES)
+    scenario = TeleopScenario.load(path, data=BENCH_OVERRIDES)
     clock = _StageClock()
     with clock.installed():
         diagram, handles = build_teleop(scenario, "script", meshcat)

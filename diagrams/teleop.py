@@ -23,7 +23,6 @@ from collections.abc import Callable
 from pathlib import Path
 
 import numpy as np
-from pydrake.common.yaml import yaml_load_typed
 from pydrake.geometry import Meshcat
 from pydrake.systems.analysis import Simulator
 from pydrake.systems.framework import Diagram, DiagramBuilder
@@ -32,6 +31,7 @@ from pydrake.systems.primitives import Multiplexer, VectorLogSink
 from teleop_vf.control.fixture import FixtureConfig
 from teleop_vf.control.schedule import CommandSchedule
 from teleop_vf.experiments.metrics import RunLog, json_ready, teleop_metrics, write_plots
+from teleop_vf.field.creases import check_crease_parameters
 from teleop_vf.field.regions import ColorSelector, CreaseSelector
 from teleop_vf.systems.fields import CREASE_REGION, FIXTURE_ROLES, FieldComputation
 from teleop_vf.systems.fixture import (
@@ -50,7 +50,6 @@ __all__ = [
     "TeleopHandles",
     "TeleopScenario",
     "build_teleop",
-    "load_teleop_scenario",
     "read_run_log",
     "run",
     "script_timeline",
@@ -74,8 +73,8 @@ CREASE_CLEARANCE = TOOL_TIP_RADIUS
 
 @dc.dataclass
 class FixtureParams:
-    """The constants of :class:`teleop_vf.control.fixture.FixtureConfig` (its control period is the
-    scenario's ``control_period``). ``on_hold``: "hold" (stand still in contact) or "retreat"
+    """The constants of :class:`teleop_vf.control.fixture.FixtureConfig`, with its defaults (its
+    control period is the scenario's ``control_period``), as a scenario's YAML sets them. ``on_hold``: "hold" (stand still in contact) or "retreat"
     (lift off ``retreat_distance`` m along the normal at ``retreat_speed`` m/s, then stay).
 
     ``crease_guard`` (default on) forbids the creases the tool's tip cannot follow, found on
@@ -87,20 +86,20 @@ class FixtureParams:
     around; otherwise they are forbidden in the fixture. A region of the scenario's specs keeps
     its points."""
 
-    default_force: float = 10.0
-    max_force: float = 30.0
-    default_speed: float = 0.05
-    max_speed: float = 0.1
-    assist: float = 0.5
-    obstacle_margin: float = 0.005
-    escape_speed: float = 0.02
-    force_regulation: bool = True
-    speed_regulation: bool = True
-    guidance: bool = True
-    forbidden: bool = True
-    on_hold: str = "hold"
-    retreat_distance: float = 0.03
-    retreat_speed: float = 0.02
+    default_force: float = FixtureConfig.default_force
+    max_force: float = FixtureConfig.max_force
+    default_speed: float = FixtureConfig.default_speed
+    max_speed: float = FixtureConfig.max_speed
+    assist: float = FixtureConfig.assist
+    obstacle_margin: float = FixtureConfig.obstacle_margin
+    escape_speed: float = FixtureConfig.escape_speed
+    force_regulation: bool = FixtureConfig.force_regulation
+    speed_regulation: bool = FixtureConfig.speed_regulation
+    guidance: bool = FixtureConfig.guidance
+    forbidden: bool = FixtureConfig.forbidden
+    on_hold: str = FixtureConfig.on_hold
+    retreat_distance: float = FixtureConfig.retreat_distance
+    retreat_speed: float = FixtureConfig.retreat_speed
     crease_guard: bool = True
     crease_radius: float = CREASE_PROBE_FACTOR * TOOL_TIP_RADIUS
     crease_tolerance: float = CREASE_TOLERANCE
@@ -115,17 +114,11 @@ class FixtureParams:
         """The crease guard's selector (world metres), or None when it is off."""
         if not self.crease_guard:
             return None
-        r, tol, margin = self.crease_radius, self.crease_tolerance, self.crease_margin
-        clearance = self.crease_clearance
-        if not (math.isfinite(r) and r > 0):
-            raise ValueError(f"fixture.crease_radius must be positive, got {r!r}")
-        if not (math.isfinite(tol) and 0 <= tol < r):
-            raise ValueError(f"fixture.crease_tolerance must be in [0, crease_radius), got {tol!r}")
-        if not (math.isfinite(margin) and margin >= 0):
-            raise ValueError(f"fixture.crease_margin must not be negative, got {margin!r}")
-        if not (math.isfinite(clearance) and clearance >= 0):
-            raise ValueError(f"fixture.crease_clearance must not be negative, got {clearance!r}")
-        return CreaseSelector(r, tol, margin, clearance)
+        values = (self.crease_radius, self.crease_tolerance, self.crease_margin)
+        values += (self.crease_clearance,)
+        names = ("crease_radius", "crease_tolerance", "crease_margin", "crease_clearance")
+        check_crease_parameters(*values, names=tuple(f"fixture.{n}" for n in names))
+        return CreaseSelector(*values)
 
 
 @dc.dataclass
@@ -178,28 +171,6 @@ class TeleopScenario(Scenario):
                         "guard's (rename it, or set fixture.crease_guard: false)"
                     )
         return specs
-
-
-def load_teleop_scenario(filename: str | Path | None = None, *, data: str | None = None):
-    """A :class:`TeleopScenario` from a YAML file and/or string (applied after the file);
-    relative field paths are resolved against the file's folder."""
-    result = TeleopScenario()
-    if filename is not None:
-        result = yaml_load_typed(
-            schema=TeleopScenario,
-            filename=str(filename),
-            defaults=result,
-            retain_map_defaults=True,
-        )
-        base = Path(filename).resolve().parent
-        for source in result.fixture_fields.values():
-            if source.spec and not Path(source.spec).is_absolute():
-                source.spec = str(base / source.spec)
-    if data is not None:
-        result = yaml_load_typed(
-            schema=TeleopScenario, data=data, defaults=result, retain_map_defaults=True
-        )
-    return result
 
 
 @dc.dataclass

@@ -482,7 +482,7 @@ def test_guided_from_the_head_the_force_stays_under_its_limit():
     from teleop_vf.link.script import Script, ScriptStep
 
     configs = Path(__file__).resolve().parents[1] / "configs"
-    scenario = teleop.load_teleop_scenario(configs / "bunny_guidance.yaml")
+    scenario = teleop.TeleopScenario.load(configs / "bunny_guidance.yaml")
     scenario = dc.replace(scenario, tool_start=HEAD_START, simulation_duration=2.5)
     # α = 1: the operator only holds the deadman, the flow drives.
     script = Script((ScriptStep(2.5, (0.0, 0.0, 0.0), assist=1.0),))

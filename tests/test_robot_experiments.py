@@ -183,10 +183,10 @@ def test_recorded_guidance_run_over_zenoh_reaches_the_target() -> None:
         reached_target,
         scenario_obstacle_points,
     )
-    from teleop_vf.diagrams.teleop import load_teleop_scenario
+    from teleop_vf.diagrams.teleop import TeleopScenario
     from teleop_vf.experiments.field_experiments import config_path
 
-    scenario = load_teleop_scenario(config_path("bunny_guidance.yaml"))
+    scenario = TeleopScenario.load(config_path("bunny_guidance.yaml"))
     meshcat = Meshcat()
     with LoopbackStation("exprun") as station:
         run = station.run(

@@ -33,7 +33,7 @@ from teleop_vf.diagrams.scenario import (
     scan_to_world,
 )
 from teleop_vf.diagrams.station import build_scripted_station, build_station
-from teleop_vf.diagrams.teleop import load_teleop_scenario
+from teleop_vf.diagrams.teleop import TeleopScenario
 from teleop_vf.experiments.data import load_bunny_mesh, sample_surface
 from teleop_vf.field.cleaning import clean
 from teleop_vf.field.cloud import PointCloud
@@ -238,7 +238,7 @@ def test_field_specs_in_scan_coordinates_select_the_same_points_in_the_world():
 
 
 def test_colour_segmentation_selects_each_painted_region_by_its_chromaticity():
-    scenario = load_teleop_scenario(FORCE_COLOR)
+    scenario = TeleopScenario.load(FORCE_COLOR)
     source = scenario.fixture_fields["force"]
     assert source.segment == "color" and source.color_tol == 0.2
     geometric, by_color = source.geometry(scenario.bunny), source.load(scenario.bunny)
@@ -281,7 +281,7 @@ def test_colour_segmentation_refuses_unpainted_regions_and_close_colours():
     with pytest.raises(ValueError, match="the bunny's own colour"):
         color_segmented(beige)
     # Two fields painted alike: the colour-segmented one would find the other's region too.
-    scenario = load_teleop_scenario(
+    scenario = TeleopScenario.load(
         FORCE_COLOR, data="{fields: [{spec: %s}]}" % (ROOT / "configs" / "field_speed.yaml")
     )
     with pytest.raises(ValueError, match="distinct colours"):
@@ -471,7 +471,7 @@ def test_the_camera_sees_the_painted_regions_and_colour_finds_them(record_proper
     """A real VTK render of the painted bunny (bunny_force_color.yaml's camera, 1 mm depth
     noise): the regions selected by chromaticity agree with the spheres they were painted
     from, on the raw cloud and on the field's voxel-averaged one."""
-    scenario = load_teleop_scenario(FORCE_COLOR)
+    scenario = TeleopScenario.load(FORCE_COLOR)
     source = scenario.fixture_fields["force"]
     geometric, by_color = source.geometry(scenario.bunny), source.load(scenario.bunny)
     diagram, handles = build_station(scenario)

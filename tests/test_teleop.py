@@ -1,6 +1,7 @@
 """The teleoperation diagram end to end: station, camera cloud, fixture fields, fixture filter and
 a scripted operator, on the three shipped scenarios, and `teleop-vf sim`."""
 
+import dataclasses as dc
 import json
 import pickle
 import subprocess
@@ -32,7 +33,7 @@ def _teleop():
 @pytest.mark.parametrize("name", SCENARIOS)
 def test_diagram_builds_from_each_scenario(name):
     teleop = _teleop()
-    scenario = teleop.load_teleop_scenario(CONFIGS / name)
+    scenario = teleop.TeleopScenario.load(CONFIGS / name)
     diagram, handles = teleop.build_teleop(scenario, asynchronous=False)
     try:
         for port in ("fixture_status", "force_setpoint", "fixture_field", "tool_position"):
@@ -47,7 +48,7 @@ def test_fixture_field_pickles_for_the_worker_process():
     from teleop_vf.systems.fields import fixture_field_from_cloud
 
     teleop = _teleop()
-    scenario = teleop.load_teleop_scenario(CONFIGS / "bunny_force.yaml")
+    scenario = teleop.TeleopScenario.load(CONFIGS / "bunny_force.yaml")
     spec = scenario.fixture_specs()["force"]
     # A synthetic patch of the back: a gently curved sheet through both regions.
     centres = np.array([r.select.center for r in spec.regions])
@@ -65,7 +66,7 @@ def test_fixture_field_pickles_for_the_worker_process():
 
 def _run(name, duration, tmp_path, asynchronous=True):
     teleop = _teleop()
-    scenario = teleop.load_teleop_scenario(CONFIGS / name)
+    scenario = teleop.TeleopScenario.load(CONFIGS / name)
     diagram, handles = teleop.build_teleop(scenario, asynchronous=asynchronous)
     metrics = teleop.run(diagram, handles, duration, 0.0, report_dir=tmp_path, progress=print)
     return metrics, np.load(tmp_path / "log.npz")
@@ -96,7 +97,7 @@ assist: [{{t: 0.0, assist: 0.0}}, {{t: 1.2, assist: 0.0, enable: false}},
          {{t: 2.4, assist: 0.0, enable: true}}]
 fixture: {{on_hold: {on_hold}, retreat_distance: 0.02, retreat_speed: 0.04}}
 """
-    scenario = teleop.load_teleop_scenario(CONFIGS / "bunny_force.yaml", data=data)
+    scenario = teleop.TeleopScenario.load(CONFIGS / "bunny_force.yaml", data=data)
     diagram, handles = teleop.build_teleop(scenario, asynchronous=False)
     teleop.run(diagram, handles, duration, 0.0, report_dir=tmp_path, progress=print)
     log = np.load(tmp_path / "log.npz")
@@ -309,7 +310,7 @@ def test_meshcat_shows_the_field_cloud_path_and_force(tmp_path):
     teleop = _teleop()
     meshcat = Meshcat(MeshcatParams(port=0))
     # The force field asks for 5 N here; the force-regulation slider off: the default 8 N.
-    scenario = teleop.load_teleop_scenario(
+    scenario = teleop.TeleopScenario.load(
         CONFIGS / "bunny_force.yaml", data="fixture: {default_force: 8.0}"
     )
     diagram, handles = teleop.build_teleop(scenario, meshcat=meshcat, asynchronous=False)
@@ -353,3 +354,15 @@ def test_scenario_fixture_params_mirror_the_fixture_config():
     params = {f.name: f.default for f in dc.fields(FixtureParams) if f.name[:7] != "crease_"}
     assert params == config
     assert FixtureParams().config(0.002) == FixtureConfig(control_period=0.002)
+
+
+def test_the_scenarios_fixture_constants_are_the_laws_with_its_defaults():
+    """FixtureParams (what a scenario's YAML sets) covers every constant of the law's
+    FixtureConfig but its period, with the same defaults: one source of defaults."""
+    from teleop_vf.control.fixture import FixtureConfig
+
+    teleop = _teleop()
+    params = {f.name: f.default for f in dc.fields(teleop.FixtureParams)}
+    law = {f.name: f.default for f in dc.fields(FixtureConfig) if f.name != "control_period"}
+    assert {k: params[k] for k in law} == law
+    assert teleop.FixtureParams().config(0.004) == FixtureConfig(control_period=0.004)

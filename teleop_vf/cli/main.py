@@ -166,10 +166,10 @@ def _cmd_sim(args: argparse.Namespace) -> int:
         raise UsageError(f"--operator {operator}: use script, script:FILE or zenoh")
     if not Path(args.config).is_file():
         raise UsageError(f"--config {args.config}: no such file")
-    from teleop_vf.diagrams.teleop import build_teleop, load_teleop_scenario, run
+    from teleop_vf.diagrams.teleop import TeleopScenario, build_teleop, run
 
     try:
-        scenario = load_teleop_scenario(args.config)
+        scenario = TeleopScenario.load(args.config)
         scenario.fixture_specs()
     except (RuntimeError, ValueError, TypeError, OSError) as e:
         raise UsageError(f"--config {args.config}: {first_line(e)}") from None

@@ -52,6 +52,40 @@ def _positive(value: float, name: str, *, zero: bool = False) -> float:
     return v
 
 
+#: The parameters of a crease rule, by their names in a field spec.
+CREASE_PARAMETERS = ("tip_radius", "tolerance", "margin", "clearance")
+
+
+def check_crease_parameters(
+    tip_radius: float,
+    tolerance: float,
+    margin: float = 0.0,
+    clearance: float = 0.0,
+    *,
+    names: tuple[str, str, str, str] = CREASE_PARAMETERS,
+) -> None:
+    """Raise a one-line ValueError unless r > 0, 0 ≤ tolerance < r and margin, clearance ≥ 0
+    (all finite). ``names`` are the four parameters' names in the caller's language (a spec's
+    ``tip_radius`` is a scenario's ``crease_radius``)."""
+    r_name, t_name, m_name, c_name = names
+    values = (tip_radius, tolerance, margin, clearance)
+    for name, value in zip(names, values):
+        if (
+            isinstance(value, bool)
+            or not isinstance(value, (int, float))
+            or not math.isfinite(value)
+        ):
+            raise ValueError(f"{name} must be a finite number, got {value!r}")
+    if not tip_radius > 0:
+        raise ValueError(f"{r_name} must be positive, got {tip_radius!r}")
+    if not 0 <= tolerance < tip_radius:
+        raise ValueError(f"{t_name} must be in [0, {r_name}), got {tolerance!r}")
+    if margin < 0:
+        raise ValueError(f"{m_name} must not be negative, got {margin!r}")
+    if clearance < 0:
+        raise ValueError(f"{c_name} must not be negative, got {clearance!r}")
+
+
 def smooth_along_normals(
     points: np.ndarray, normals: np.ndarray, k: int = SMOOTHING_NEIGHBORS
 ) -> np.ndarray:
@@ -100,11 +134,8 @@ def crease_mask(
     at least :data:`MIN_CREASE_POINTS` (fewer are depth noise) — and every point within
     ``margin`` (m, straight-line) of one, so that an approaching tip is stopped before it
     touches the far side. All lengths in the cloud's units."""
-    tol = _positive(tolerance, "tolerance", zero=True)
-    grow = _positive(margin, "margin", zero=True)
-    r = _positive(tip_radius, "tip_radius")
-    if tol >= r:
-        raise ValueError(f"tolerance ({tol:g}) must be smaller than tip_radius ({r:g})")
+    check_crease_parameters(tip_radius, tolerance, margin)
+    r, tol, grow = float(tip_radius), float(tolerance), float(margin)
     p, n = _check(points, normals)
     core = _without_specks(p, tip_penetration(p, n, r, smoothing=smoothing) > tol)
     if grow == 0.0 or not core.any():

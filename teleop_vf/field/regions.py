@@ -17,7 +17,7 @@ from scipy.spatial import cKDTree
 from teleop_vf.arrays import freeze_fields
 from teleop_vf.errors import TeleopVFError
 from teleop_vf.field.cloud import PointCloud
-from teleop_vf.field.creases import crease_mask
+from teleop_vf.field.creases import check_crease_parameters, crease_mask
 from teleop_vf.field.neighbors import knn
 from teleop_vf.field.normals import estimate_normals
 
@@ -144,6 +144,12 @@ class CreaseSelector:
     tolerance: float = 0.001
     margin: float = 0.0
     clearance: float = 0.0
+
+    def __post_init__(self) -> None:
+        try:
+            check_crease_parameters(self.tip_radius, self.tolerance, self.margin, self.clearance)
+        except ValueError as e:
+            raise RegionError(f"select by crease: {e}") from None
 
     def mask(self, cloud: PointCloud, normals: np.ndarray | None = None) -> np.ndarray:
         points = np.asarray(cloud.points, dtype=np.float64)

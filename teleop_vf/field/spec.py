@@ -17,6 +17,7 @@ from typing import Any
 import yaml
 
 from teleop_vf.errors import TeleopVFError
+from teleop_vf.field.creases import check_crease_parameters
 from teleop_vf.field.regions import (
     COLOR_SPACES,
     BoxSelector,
@@ -157,16 +158,14 @@ def _crease(arg: Any, where: str) -> CreaseSelector:
             f"{where}: unknown key(s) {', '.join(sorted(map(str, extra)))} (use tip_radius, "
             "tolerance, margin, clearance)"
         )
-    radius = _number(arg["tip_radius"], f"{where}.tip_radius", positive=True)
+    radius = _number(arg["tip_radius"], f"{where}.tip_radius")
     tolerance = _number(arg.get("tolerance", 0.001), f"{where}.tolerance")
     margin = _number(arg.get("margin", 0.0), f"{where}.margin")
-    if not 0 <= tolerance < radius:
-        raise SpecError(f"{where}.tolerance must be in [0, tip_radius), got {tolerance!r}")
-    if margin < 0:
-        raise SpecError(f"{where}.margin must not be negative, got {margin!r}")
     clearance = _number(arg.get("clearance", 0.0), f"{where}.clearance")
-    if clearance < 0:
-        raise SpecError(f"{where}.clearance must not be negative, got {clearance!r}")
+    try:
+        check_crease_parameters(radius, tolerance, margin, clearance)
+    except ValueError as e:
+        raise SpecError(f"{where}.{e}") from None
     return CreaseSelector(radius, tolerance, margin, clearance)
 
 
