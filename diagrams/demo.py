@@ -24,11 +24,12 @@ from pathlib import Path
 
 import numpy as np
 
-from teleop_vf.experiments.field_experiments import config_path, field_experiments, machine
+from teleop_vf.experiments.field_experiments import field_experiments, machine
 from teleop_vf.experiments.figures import paths_figure
 from teleop_vf.experiments.metrics import json_ready, write_plots
 from teleop_vf.experiments.report import demo_report, summary_table, targets
 from teleop_vf.link.remote_operator import ScriptJob, push_toward
+from teleop_vf.paths import config_path
 
 from .robot_experiments import (
     LoopbackStation,

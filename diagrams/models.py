@@ -49,6 +49,7 @@ from pydrake.multibody.tree import (
     SpatialInertia,
 )
 
+from teleop_vf import paths
 from teleop_vf.field.mesh import vertex_normals
 
 __all__ = [
@@ -76,7 +77,7 @@ __all__ = [
     "set_iiwa_pd_gains",
 ]
 
-MODELS_DIR = Path(__file__).resolve().parents[1] / "models"
+MODELS_DIR = paths.MODELS_DIR
 MODELS_PACKAGE = "teleop_vf_models"
 IIWA_URL = f"package://{MODELS_PACKAGE}/iiwa14/iiwa14.urdf"
 TOOL_URL = f"package://{MODELS_PACKAGE}/tool/tool.sdf"

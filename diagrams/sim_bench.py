@@ -34,6 +34,7 @@ from pydrake.systems.primitives import ConstantVectorSource, TrajectorySource
 from pydrake.trajectories import PiecewisePolynomial
 
 from teleop_vf.experiments.metrics import RunLog, teleop_metrics
+from teleop_vf.paths import config_path
 from teleop_vf.systems import camera, controller, fields, fixture, visualization
 
 from .station import add_station_plant, bunny_normal_lookup, solve_tool_ik
@@ -331,8 +332,7 @@ def run_sim_bench(
     """Run each scenario (default: :data:`SCENARIOS` in the repository's ``configs/``) for
     ``duration`` simulated seconds (default: its own) and time it; see the module docstring."""
     if configs is None:
-        root = Path(__file__).resolve().parents[1] / "configs"
-        configs = [root / name for name in SCENARIOS]
+        configs = [config_path(name) for name in SCENARIOS]
     viewer = Meshcat(MeshcatParams(port=0)) if meshcat else None
     load_before = _load()
     rows, alone = [], {}

@@ -184,7 +184,7 @@ def test_recorded_guidance_run_over_zenoh_reaches_the_target() -> None:
         scenario_obstacle_points,
     )
     from teleop_vf.diagrams.teleop import TeleopScenario
-    from teleop_vf.experiments.field_experiments import config_path
+    from teleop_vf.paths import config_path
 
     scenario = TeleopScenario.load(config_path("bunny_guidance.yaml"))
     meshcat = Meshcat()

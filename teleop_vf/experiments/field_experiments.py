@@ -8,7 +8,6 @@ from __future__ import annotations
 
 import platform
 import time
-from importlib import resources
 from pathlib import Path
 
 import numpy as np
@@ -25,18 +24,11 @@ from teleop_vf.experiments.figures import baseline_figure, figure_one
 from teleop_vf.field.pipeline import FieldResult, compute_field, write_result
 from teleop_vf.field.query import FieldQuery
 from teleop_vf.field.spec import FieldSpec, load_spec
+from teleop_vf.paths import config_path
 
 #: Where the simulated camera looks at the bunny from (metres, scan coordinates).
 CAMERA = np.array([-0.05, 0.32, 0.42])
 SAMPLES = 60_000  # surface samples before visibility: about 25k points in view
-
-
-def config_path(name: str) -> Path:
-    """A file of the repository's ``configs/`` folder."""
-    here = Path(__file__).resolve().parent.parent / "configs" / name
-    if here.exists():
-        return here
-    return Path(str(resources.files("teleop_vf") / "configs" / name))
 
 
 def _starts(result: FieldResult, count: int, seed: int) -> np.ndarray:
