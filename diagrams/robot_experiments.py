@@ -36,6 +36,7 @@ from teleop_vf.link.script import Script, ScriptStep
 from teleop_vf.link.session import SessionOptions, free_port, open_session
 from teleop_vf.link.station_link import StationLink
 from teleop_vf.systems.fields import CREASE_REGION
+from teleop_vf.systems.fixture import STATUS_INDEX
 
 from .models import TOOL_TIP_RADIUS, add_iiwa_with_tool
 from .station import bunny_normal_lookup, solve_tool_ik
@@ -418,7 +419,7 @@ def reached_target(targets: Sequence[str]) -> Callable[[np.ndarray, tuple[str, .
     wanted = set(targets)
 
     def until(status: np.ndarray, names: tuple[str, ...]) -> bool:
-        code = round(float(status[0]))
+        code = round(float(status[STATUS_INDEX["region"]]))
         return 0 <= code < len(names) and names[code] in wanted
 
     return until

@@ -35,7 +35,10 @@ from teleop_vf.field.creases import check_crease_parameters
 from teleop_vf.field.regions import ColorSelector, CreaseSelector
 from teleop_vf.systems.fields import CREASE_REGION, FIXTURE_ROLES, FieldComputation
 from teleop_vf.systems.fixture import (
+    OPERATOR_COMMAND,
+    OPERATOR_COMMAND_SIZE,
     STATUS_FIELDS,
+    STATUS_INDEX,
     FixtureFilter,
     ScriptedOperator,
 )
@@ -196,7 +199,7 @@ _LOG_COLUMNS = (
     ("surface_normal", 3),
     ("fixture_status", len(STATUS_FIELDS)),
     ("in_contact", 1),
-    ("operator_command", 8),
+    ("operator_command", OPERATOR_COMMAND_SIZE),
     ("tool_position", 3),
     ("tool_velocity_command", 3),
 )
@@ -276,7 +279,7 @@ def build_teleop(
             source = builder.AddNamedSystem("zenoh_operator", ZenohCommandSource(link))
             extra.append(source)
             builder.Connect(station.GetOutputPort("tool_pose"), source.GetInputPort("tool_pose"))
-            publisher = builder.AddNamedSystem("state_publisher", StatePublisher(link, source))
+            publisher = builder.AddNamedSystem("state_publisher", StatePublisher(link))
             for name in (
                 "tool_position",
                 "tool_velocity",
@@ -287,6 +290,9 @@ def build_teleop(
                 builder.Connect(station.GetOutputPort(name), publisher.GetInputPort(name))
             for name in ("force_setpoint", "fixture_status"):
                 builder.Connect(fixture.GetOutputPort(name), publisher.GetInputPort(name))
+            builder.Connect(
+                source.GetOutputPort("link_status"), publisher.GetInputPort("link_status")
+            )
             builder.Connect(
                 fields.GetOutputPort("fixture_field"), publisher.GetInputPort("fixture_field")
             )
@@ -383,7 +389,10 @@ def _run_log(data: np.ndarray, times: np.ndarray) -> RunLog:
     status = columns["fixture_status"]
     s = {name: status[:, i] for i, name in enumerate(STATUS_FIELDS)}
     command = columns["operator_command"]
-    commanding = (np.linalg.norm(command[:, 0:3], axis=1) > 1e-9) & (command[:, 6] > 0.5)
+    c = OPERATOR_COMMAND
+    commanding = (np.linalg.norm(command[:, c.linear], axis=1) > 1e-9) & (
+        command[:, c.enable] > 0.5
+    )
     return RunLog(
         time=times,
         normal_force=columns["normal_force"][:, 0],
@@ -441,12 +450,15 @@ def run(
                 break
             sub = handles.fixture.GetMyContextFromRoot(context)
             status = handles.fixture.GetOutputPort("fixture_status").Eval(sub)
+            speed, region, hold = (
+                status[STATUS_INDEX[k]] for k in ("speed_setpoint", "region", "hold")
+            )
             station_context = handles.station.station.GetMyContextFromRoot(context)
             force = handles.station.station.GetOutputPort("normal_force").Eval(station_context)[0]
             progress(
                 f"t = {context.get_time():5.1f} s  force {force:5.2f} N  "
-                f"speed setpoint {status[3]:.3f} m/s  region {int(status[0])}  "
-                f"hold {int(status[1])}  wall {time.perf_counter() - wall_start:.1f} s"
+                f"speed setpoint {speed:.3f} m/s  region {int(region)}  "
+                f"hold {int(hold)}  wall {time.perf_counter() - wall_start:.1f} s"
             )
         wall = time.perf_counter() - wall_start
     finally:

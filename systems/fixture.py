@@ -21,17 +21,32 @@ from teleop_vf.control.fixture import REASONS, FixtureConfig, filter_command
 from teleop_vf.control.schedule import CommandSchedule
 
 __all__ = [
+    "OPERATOR_COMMAND",
     "OPERATOR_COMMAND_SIZE",
     "OVERRIDE_FIELDS",
     "STATUS_FIELDS",
+    "STATUS_INDEX",
     "FixtureFilter",
+    "OperatorCommandLayout",
     "ScriptedOperator",
     "no_overrides",
 ]
 
-#: operator_command: linear (3, m/s, world), angular (3, rad/s), enable (0/1), assist (α; NaN:
-#: the fixture's default).
-OPERATOR_COMMAND_SIZE = 8
+
+class OperatorCommandLayout:
+    """Entries of the ``operator_command`` vector: ``linear`` (3, m/s, world), ``angular``
+    (3, rad/s, world), ``enable`` (the deadman, 0/1) and ``assist`` (α; NaN: the fixture's
+    default)."""
+
+    linear = slice(0, 3)
+    angular = slice(3, 6)
+    enable = 6
+    assist = 7
+    size = 8
+
+
+OPERATOR_COMMAND = OperatorCommandLayout()
+OPERATOR_COMMAND_SIZE = OPERATOR_COMMAND.size
 
 #: The entries of the ``fixture_overrides`` input, in order: ``assist``, a guidance weight α
 #: that replaces the operator's (clipped to [0, 1]; NaN or negative: the operator's own, else
@@ -66,6 +81,9 @@ STATUS_FIELDS = (
     "lift",
 )
 
+#: The index of each entry of ``fixture_status`` (:data:`STATUS_FIELDS`).
+STATUS_INDEX = {name: i for i, name in enumerate(STATUS_FIELDS)}
+
 _REASON_CODE = {reason: float(i) for i, reason in enumerate(REASONS)}
 
 
@@ -77,7 +95,7 @@ _S = {name: 7 + i for i, name in enumerate(STATUS_FIELDS)}
 
 class FixtureFilter(LeafSystem):
     """Input ports:
-      - ``operator_command`` (8): see :data:`OPERATOR_COMMAND_SIZE`;
+      - ``operator_command`` (:class:`OperatorCommandLayout`);
       - ``tool_position`` (3, world): the tool tip, taken as the contact point;
       - ``fixture_field`` (abstract FixtureField or None);
       - ``fixture_overrides`` (:data:`OVERRIDE_FIELDS`; optional: unconnected, nothing is
@@ -163,7 +181,7 @@ class FixtureFilter(LeafSystem):
         old = context.get_discrete_state(self._state).get_value()
         command = self._command.Eval(context)
         sample = field.sample(self._tool_position.Eval(context))
-        alpha = float(command[7])
+        alpha = float(command[OPERATOR_COMMAND.assist])
         assist = None if math.isnan(alpha) else alpha
         config = self._config
         if self._overrides.HasValue(context):
@@ -173,11 +191,11 @@ class FixtureFilter(LeafSystem):
             if alpha >= 0.0:  # (False for NaN)
                 assist = min(alpha, 1.0)
         out = filter_command(
-            command[0:3],
+            command[OPERATOR_COMMAND.linear],
             sample,
             config,
             assist=assist,
-            enabled=bool(command[6] > 0.5),
+            enabled=bool(command[OPERATOR_COMMAND.enable] > 0.5),
             last_force=float(old[_F]),
             lift=float(old[_S["lift"]]),
         )
@@ -255,9 +273,10 @@ class ScriptedOperator(Diagram):
     def command(self, t: float) -> np.ndarray:
         """The ``operator_command`` value at time t."""
         value = np.zeros(OPERATOR_COMMAND_SIZE)
-        value[0:3] = self._schedule.velocity(t)
-        value[6], value[7] = 1.0, np.nan
+        c = OPERATOR_COMMAND
+        value[c.linear] = self._schedule.velocity(t)
+        value[c.enable], value[c.assist] = 1.0, np.nan
         i = int(np.searchsorted(self._assist_times, t, side="right")) - 1
         if i >= 0:
-            value[6], value[7] = self._enable[i], self._assist[i]
+            value[c.enable], value[c.assist] = self._enable[i], self._assist[i]
         return value

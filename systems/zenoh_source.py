@@ -17,45 +17,70 @@ from pydrake.math import RigidTransform
 from pydrake.systems.framework import BasicVector, LeafSystem
 
 from teleop_vf.control.fixture import REASONS
+from teleop_vf.link.protocol import HOLD_REASONS
 from teleop_vf.link.station_link import StationLink
-from teleop_vf.systems.fixture import OPERATOR_COMMAND_SIZE, STATUS_FIELDS
+from teleop_vf.systems.fixture import OPERATOR_COMMAND, OPERATOR_COMMAND_SIZE, STATUS_FIELDS
 
-__all__ = ["StatePublisher", "ZenohCommandSource"]
+__all__ = ["LINK_STATUS_FIELDS", "StatePublisher", "ZenohCommandSource"]
+
+#: The entries of :class:`ZenohCommandSource`'s ``link_status`` output: the sequence number of
+#: the command applied (−1: none yet) and why the link holds, as an index into
+#: :data:`teleop_vf.link.protocol.HOLD_REASONS` (−1: it does not hold).
+LINK_STATUS_FIELDS = ("seq_applied", "hold_reason")
+
+# The source's discrete state: the operator command, then the link status.
+_LINK = slice(OPERATOR_COMMAND_SIZE, OPERATOR_COMMAND_SIZE + len(LINK_STATUS_FIELDS))
+_SEQ, _HOLD = OPERATOR_COMMAND_SIZE, OPERATOR_COMMAND_SIZE + 1
+_HOLD_CODE = {reason: float(i) for i, reason in enumerate(HOLD_REASONS)}
 
 
-def _held() -> np.ndarray:
-    value = np.zeros(OPERATOR_COMMAND_SIZE + 2)  # + seq applied, hold reason code
-    value[7] = np.nan
-    value[8] = -1.0
+def _held(reason: str | None) -> np.ndarray:
+    value = np.zeros(_HOLD + 1)
+    value[OPERATOR_COMMAND.assist] = np.nan
+    value[_SEQ] = -1.0
+    value[_HOLD] = -1.0 if reason is None else _HOLD_CODE[reason]
     return value
+
+
+def hold_reason(link_status: np.ndarray) -> str | None:
+    """The hold reason of a ``link_status`` value (None: the link passes a command)."""
+    code = round(float(link_status[1]))
+    return None if code < 0 else HOLD_REASONS[code]
 
 
 class ZenohCommandSource(LeafSystem):
     """Input ``tool_pose`` (RigidTransform X_WT, to turn tool-frame commands into the world);
-    output ``operator_command`` (8, as :class:`teleop_vf.systems.fixture.FixtureFilter` takes
-    it): the link's admitted command, or zero velocity with the deadman released (enable 0)
-    while the link holds (no command, timeout, deadman, operator lost).
+    outputs ``operator_command`` (:class:`teleop_vf.systems.fixture.OperatorCommandLayout`, as
+    :class:`teleop_vf.systems.fixture.FixtureFilter` takes it): the link's admitted command, or
+    zero velocity with the deadman released (enable 0) while the link holds (no command,
+    timeout, deadman, operator lost); and ``link_status`` (:data:`LINK_STATUS_FIELDS`), the
+    newest poll's outcome, for the state messages.
 
     Every ``poll_period`` seconds (simulated) a periodic event calls ``link.poll(t)``, which
-    only drains ring channels (non-blocking). ``hold_reason`` and ``seq_applied`` give the
-    newest poll's outcome, for the state messages. :meth:`close` closes the link.
+    only drains ring channels (non-blocking); its outcome is discrete state.
+    :meth:`close` closes the link.
     """
 
     def __init__(self, link: StationLink, poll_period: float = 0.005) -> None:
         super().__init__()
         self._link = link
-        self.hold_reason: str | None = "no_command"
-        self.seq_applied = -1
         self._pose = self.DeclareAbstractInputPort(
             "tool_pose", AbstractValue.Make(RigidTransform())
         )
-        self._command = self.DeclareDiscreteState(_held())
+        self._command = self.DeclareDiscreteState(_held("no_command"))
         self.DeclarePeriodicDiscreteUpdateEvent(poll_period, 0.0, self._poll)
+        state = {self.discrete_state_ticket(self._command)}
         self.DeclareVectorOutputPort(
             "operator_command",
             OPERATOR_COMMAND_SIZE,
             self.CalcOperatorCommand,
-            prerequisites_of_calc={self.discrete_state_ticket(self._command)},
+            prerequisites_of_calc=state,
+        )
+        self.DeclareVectorOutputPort(
+            "link_status",
+            len(LINK_STATUS_FIELDS),
+            self.CalcLinkStatus,
+            prerequisites_of_calc=state,
         )
 
     @property
@@ -64,23 +89,28 @@ class ZenohCommandSource(LeafSystem):
 
     def _poll(self, context, discrete_state) -> None:
         command, hold = self._link.poll(context.get_time())
-        value = _held()
-        self.hold_reason = hold
+        value = _held(hold)
+        # The last applied command's number stays until another is applied.
+        value[_SEQ] = context.get_discrete_state(self._command).get_value()[_SEQ]
         if command is not None:
+            c = OPERATOR_COMMAND
             linear = np.asarray(command.linear, float)
             angular = np.asarray(command.angular, float)
             if command.frame == "tool":
                 R = self._pose.Eval(context).rotation().matrix()
                 linear, angular = R @ linear, R @ angular
-            value[0:3], value[3:6] = linear, angular
-            value[6] = 1.0
-            value[7] = math.nan if command.assist is None else command.assist
-            value[8] = command.seq
-            self.seq_applied = int(command.seq)
+            value[c.linear], value[c.angular] = linear, angular
+            value[c.enable] = 1.0
+            value[c.assist] = math.nan if command.assist is None else command.assist
+            value[_SEQ] = command.seq
         discrete_state.set_value(self._command, value)
 
     def CalcOperatorCommand(self, context, output: BasicVector) -> None:
-        output.SetFromVector(context.get_discrete_state(self._command).get_value()[0:8])
+        value = context.get_discrete_state(self._command).get_value()
+        output.SetFromVector(value[:OPERATOR_COMMAND_SIZE])
+
+    def CalcLinkStatus(self, context, output: BasicVector) -> None:
+        output.SetFromVector(context.get_discrete_state(self._command).get_value()[_LINK])
 
     def close(self) -> None:
         """Close the link (undeclares its subscribers and publishers; the session stays)."""
@@ -93,21 +123,20 @@ class StatePublisher(LeafSystem):
 
     Input ports: ``tool_position``, ``tool_velocity``, ``contact_force`` (3 each),
     ``normal_force``, ``in_contact``, ``force_setpoint`` (1 each), ``fixture_status``
-    (:data:`teleop_vf.systems.fixture.STATUS_FIELDS`) and ``fixture_field`` (for region names).
-    ``source`` gives the applied sequence number and the hold reason. Beyond the protocol's
+    (:data:`teleop_vf.systems.fixture.STATUS_FIELDS`), ``link_status`` (the applied sequence
+    number and the link's hold reason, :data:`LINK_STATUS_FIELDS`) and ``fixture_field`` (for
+    region names). Beyond the protocol's
     fields, ``state`` carries ``retreat`` (a hold that lifts the tool off, ``on_hold: retreat``).
     """
 
     def __init__(
         self,
         link: StationLink,
-        source: ZenohCommandSource,
         state_period: float = 0.02,
         diag_period: float = 1.0,
     ) -> None:
         super().__init__()
         self._link = link
-        self._source = source
         self._ports = {}
         for name, size in (
             ("tool_position", 3),
@@ -117,6 +146,7 @@ class StatePublisher(LeafSystem):
             ("in_contact", 1),
             ("force_setpoint", 1),
             ("fixture_status", len(STATUS_FIELDS)),
+            ("link_status", len(LINK_STATUS_FIELDS)),
         ):
             self._ports[name] = self.DeclareVectorInputPort(name, size)
         self._field = self.DeclareAbstractInputPort("fixture_field", AbstractValue.Make(None))
@@ -129,7 +159,7 @@ class StatePublisher(LeafSystem):
         field = self._field.Eval(context)
         region = int(status["region"])
         name = field.region_names[region] if field is not None and region >= 0 else None
-        hold = self._source.hold_reason
+        hold = hold_reason(get["link_status"])
         reason = int(status["reason"])
         if hold is None and status["hold"] > 0.5:
             hold = REASONS[reason] if reason >= 0 else "no_field"
@@ -137,7 +167,7 @@ class StatePublisher(LeafSystem):
         self._link.publish_state(
             {
                 "t": t,
-                "seq_applied": self._source.seq_applied,
+                "seq_applied": int(get["link_status"][0]),
                 "tool_position": get["tool_position"].tolist(),
                 "tool_velocity": get["tool_velocity"].tolist(),
                 "contact": bool(get["in_contact"][0] > 0.5),
