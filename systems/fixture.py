@@ -17,7 +17,7 @@ from pydrake.systems.primitives import TrajectorySource
 from pydrake.trajectories import PiecewisePolynomial
 
 from teleop_vf.control.admittance import RETREAT_SETPOINT
-from teleop_vf.control.fixture import REASONS, FixtureConfig, filter_command
+from teleop_vf.control.fixture import LIMIT_REASONS, FixtureConfig, filter_command
 from teleop_vf.control.schedule import CommandSchedule
 
 __all__ = [
@@ -63,7 +63,7 @@ def no_overrides() -> np.ndarray:
 
 #: The entries of the ``fixture_status`` output, in order. ``region`` is the index of the region
 #: name in the field's ``region_names`` (0 free, −1 before the first field); ``reason`` the index
-#: in :data:`teleop_vf.control.fixture.REASONS` (−1: no field yet); ``obstacle_steps`` counts the control
+#: in :data:`teleop_vf.control.fixture.LIMIT_REASONS` (−1: no field yet); ``obstacle_steps`` counts the control
 #: steps so far with the contact point inside an obstacle; ``retreat`` (0/1) marks a hold that
 #: lifts off and ``lift`` (m) how far it has lifted so far.
 STATUS_FIELDS = (
@@ -84,7 +84,7 @@ STATUS_FIELDS = (
 #: The index of each entry of ``fixture_status`` (:data:`STATUS_FIELDS`).
 STATUS_INDEX = {name: i for i, name in enumerate(STATUS_FIELDS)}
 
-_REASON_CODE = {reason: float(i) for i, reason in enumerate(REASONS)}
+_LIMIT_CODE = {reason: float(i) for i, reason in enumerate(LIMIT_REASONS)}
 
 
 # Discrete state layout: velocity, force setpoint, normal, then the status.
@@ -212,7 +212,7 @@ class FixtureFilter(LeafSystem):
         new[_STATUS] = (
             float(field.region_names.index(out.region)),
             float(out.hold),
-            _REASON_CODE[out.reason],
+            _LIMIT_CODE[out.reason],
             out.speed_setpoint,
             out.assist,
             inside,

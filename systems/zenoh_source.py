@@ -16,7 +16,7 @@ from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform
 from pydrake.systems.framework import BasicVector, LeafSystem
 
-from teleop_vf.control.fixture import REASONS
+from teleop_vf.control.fixture import LIMIT_REASONS
 from teleop_vf.link.protocol import HOLD_REASONS
 from teleop_vf.link.station_link import StationLink
 from teleop_vf.systems.fixture import OPERATOR_COMMAND, OPERATOR_COMMAND_SIZE, STATUS_FIELDS
@@ -162,7 +162,7 @@ class StatePublisher(LeafSystem):
         hold = hold_reason(get["link_status"])
         reason = int(status["reason"])
         if hold is None and status["hold"] > 0.5:
-            hold = REASONS[reason] if reason >= 0 else "no_field"
+            hold = LIMIT_REASONS[reason] if reason >= 0 else "no_field"
         t = context.get_time()
         self._link.publish_state(
             {

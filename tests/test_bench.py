@@ -9,7 +9,7 @@ import sys
 import numpy as np
 import pytest
 
-from teleop_vf.experiments import reference as anchor
+from teleop_vf.experiments import reference
 from teleop_vf.experiments.bench import (
     BenchReport,
     bench_regions,
@@ -71,7 +71,7 @@ def test_markdown_has_the_columns_and_the_machine(report: BenchReport) -> None:
 def test_sphere_errors_of_both_operators_are_small_and_ours_no_worse() -> None:
     points = sphere_points(3000, seed=0)
     ours_max, ours_rms = sphere_errors(points, build_surface(points, normals=points).operator.L)
-    ref_max, ref_rms = sphere_errors(points, anchor.anchor_laplacian(points)[0])
+    ref_max, ref_rms = sphere_errors(points, reference.laplacian(points)[0])
     assert ours_max < 0.1 and ref_max < 0.1
     assert ours_max <= 1.5 * ref_max
     assert ours_rms <= 1.5 * ref_rms
@@ -80,7 +80,7 @@ def test_sphere_errors_of_both_operators_are_small_and_ours_no_worse() -> None:
 def test_reference_fields_respect_the_maximum_principle() -> None:
     regions = bench_regions()
     spheres = [(np.asarray(s.center), s.radius) for _, s in regions]
-    result = anchor.anchor_pipeline(bunny_cloud(2000).points, spheres, (5.0, 20.0))
+    result = reference.run_pipeline(bunny_cloud(2000).points, spheres, (5.0, 20.0))
     f = result.fields
     tol = 1e-9
     assert f.laplace.min() >= 5 - tol and f.laplace.max() <= 20 + tol
@@ -96,9 +96,9 @@ def test_missing_reference_package_is_a_clear_error(monkeypatch: pytest.MonkeyPa
     def absent(name: str) -> None:
         raise ImportError(f"No module named '{name}'")
 
-    monkeypatch.setattr(anchor.importlib, "import_module", absent)
-    with pytest.raises(anchor.AnchorUnavailable, match=r"robust_laplacian.*anchor"):
-        anchor.anchor_laplacian(sphere_points(100))
+    monkeypatch.setattr(reference.importlib, "import_module", absent)
+    with pytest.raises(reference.ReferenceUnavailable, match=r"robust_laplacian.*reference"):
+        reference.laplacian(sphere_points(100))
 
 
 def test_bench_does_not_import_pydrake() -> None:

@@ -16,7 +16,7 @@ from hypothesis import given, settings
 from hypothesis import strategies as st
 
 from teleop_vf.control.fixture import (
-    REASONS,
+    LIMIT_REASONS,
     FilteredCommand,
     FixtureConfig,
     FixtureField,
@@ -214,7 +214,7 @@ def test_invariants_for_any_command_and_point(plane, dome, situation):
     assert math.isfinite(out.force_setpoint) and 0.0 <= out.force_setpoint <= config.max_force
     assert np.linalg.norm(v) <= config.max_speed * (1 + 1e-12)
     assert abs(v @ s.normal) <= 1e-12 * config.max_speed
-    assert out.reason in REASONS
+    assert out.reason in LIMIT_REASONS
     if not np.all(np.isfinite(cmd)):
         assert out.hold and out.reason == "non_finite" and not v.any()
         return
@@ -735,7 +735,7 @@ def test_meshcat_sliders_override_the_filters_assist_and_switches(plane):
     expected = filter_command(cmd, s, CONFIG, assist=0.0)
     assert expected.reason == "obstacle"
     np.testing.assert_allclose(v, expected.velocity, atol=1e-15)
-    assert REASONS[int(status["reason"])] == "obstacle" and status["assist"] == 0.0
+    assert LIMIT_REASONS[int(status["reason"])] == "obstacle" and status["assist"] == 0.0
     assert fixture.GetOutputPort("force_setpoint").Eval(context)[0] == pytest.approx(s.force)
 
     meshcat.SetSliderValue(MeshcatFixtureControls.SWITCHES["forbidden"], 0.0)
@@ -743,7 +743,7 @@ def test_meshcat_sliders_override_the_filters_assist_and_switches(plane):
     v, status = advance(0.1)  # polled at 20 Hz
     free = filter_command(cmd, s, dataclasses.replace(CONFIG, forbidden=False), assist=1.0)
     assert free.reason == "free" and status["assist"] == 1.0
-    assert REASONS[int(status["reason"])] == "free"
+    assert LIMIT_REASONS[int(status["reason"])] == "free"
     np.testing.assert_allclose(v, free.velocity, atol=1e-15)
 
     meshcat.SetSliderValue(MeshcatFixtureControls.SWITCHES["guidance"], 0.0)

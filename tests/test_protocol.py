@@ -17,7 +17,7 @@ from teleop_vf.link.protocol import (
     HOLD_REASONS,
     MAX_PAYLOAD,
     PROTOCOL_VERSION,
-    REASONS,
+    REJECTION_REASONS,
     Command,
     Keys,
     Rejected,
@@ -57,7 +57,7 @@ def payload(**changes: object) -> bytes:
 def reason_of(data: bytes) -> str:
     with pytest.raises(Rejected) as info:
         decode_command(data)
-    assert info.value.reason in REASONS
+    assert info.value.reason in REJECTION_REASONS
     return info.value.reason
 
 
@@ -525,7 +525,7 @@ def check_decoded(data: bytes) -> None:
     try:
         c = decode_command(data)
     except Rejected as exc:
-        assert exc.reason in REASONS
+        assert exc.reason in REJECTION_REASONS
         return
     assert isinstance(c, Command) and c.frame in FRAMES and isinstance(c.enable, bool)
     assert type(c.seq) is int and c.seq >= 0

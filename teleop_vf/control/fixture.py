@@ -45,7 +45,7 @@ CLEARANCE_FREE = 4
 OBSTACLE_FACETS = 6
 
 #: Why a command was limited or held (``FilteredCommand.reason``).
-REASONS = ("free", "obstacle", "escape", "non_finite", "disabled")
+LIMIT_REASONS = ("free", "obstacle", "escape", "non_finite", "disabled")
 
 #: What a hold does (``FixtureConfig.on_hold``): stand still in contact, or lift off and stay.
 ON_HOLD = ("hold", "retreat")
@@ -180,7 +180,7 @@ class FilteredCommand:
     ``velocity`` (m/s, world frame) is tangent to the surface, ``force_setpoint`` (N) acts along
     the normal, ``speed_setpoint`` (m/s) is the speed the fixture allowed, ``assist`` the guidance
     weight applied, ``guidance`` the unit guidance direction used (zero if none). ``hold`` means
-    stand still; ``reason`` is one of :data:`REASONS`.
+    stand still; ``reason`` is one of :data:`LIMIT_REASONS`.
 
     ``retreat`` marks a hold that lifts off (``on_hold: retreat``): then ``velocity`` points
     along the outward normal (or is zero once the lift is done), ``force_setpoint`` is 0 and
@@ -559,7 +559,7 @@ def _facet_cells(
         bound[0] = lim * lim
 
 
-# Reason codes of the compiled law, in the order of REASONS.
+# Reason codes of the compiled law, in the order of LIMIT_REASONS.
 _FREE, _OBSTACLE, _ESCAPE, _NON_FINITE = 0, 1, 2, 3
 
 
@@ -870,6 +870,6 @@ def filter_command(
         assist=float(out[4]),
         region=sample.region,
         hold=False,
-        reason=REASONS[code],
+        reason=LIMIT_REASONS[code],
         guidance=out[5:8],
     )

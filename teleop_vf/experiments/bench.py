@@ -29,7 +29,7 @@ import numpy as np
 import scipy
 import scipy.sparse as sp
 
-from teleop_vf.experiments import reference as anchor
+from teleop_vf.experiments import reference
 from teleop_vf.experiments.data import bunny_cloud, load_bunny_mesh
 from teleop_vf.field.cleaning import clean
 from teleop_vf.field.cloud import PointCloud
@@ -355,7 +355,7 @@ def _spheres(regions: Sequence[tuple[str, SphereSelector]]) -> list[tuple[np.nda
 
 def _run_reference(cloud: PointCloud, regions: Sequence[tuple[str, SphereSelector]]) -> dict:
     """The reference pipeline; seconds per stage."""
-    return anchor.anchor_pipeline(cloud.points, _spheres(regions), VALUES).stages
+    return reference.run_pipeline(cloud.points, _spheres(regions), VALUES).stages
 
 
 # ----------------------------------------------------------------------------------------------
@@ -376,7 +376,7 @@ def sphere_errors(points: np.ndarray, L: sp.spmatrix) -> tuple[float, float]:
     ends = np.log(np.tan(0.5 * np.array([CAP_HOT, CAP_COLD])))
     b = 1.0 / (ends[0] - ends[1])
     exact = b * (np.log(np.tan(0.5 * theta)) - ends[1])
-    error = (anchor.dirichlet_solve(L, fixed, g) - exact)[~fixed]
+    error = (reference.dirichlet_solve(L, fixed, g) - exact)[~fixed]
     return float(np.abs(error).max()), float(np.sqrt(np.mean(error**2)))
 
 
@@ -384,7 +384,7 @@ def _sphere_test(n: int, seed: int) -> tuple[float, float, float, float]:
     """(max ours, max ref, RMS ours, RMS ref) on an n-point sphere."""
     points = sphere_points(n, seed)
     ours = sphere_errors(points, build_surface(points, normals=points).operator.L)
-    ref = sphere_errors(points, anchor.anchor_laplacian(points)[0])
+    ref = sphere_errors(points, reference.laplacian(points)[0])
     return ours[0], ref[0], ours[1], ref[1]
 
 
@@ -511,7 +511,7 @@ def run_bench(
 
     ``progress`` receives one line per run and stage group; ``command`` is the command line to
     print in the report (default: the canonical ``teleop-vf bench`` call for these settings).
-    Raises :class:`teleop_vf.experiments.reference.AnchorUnavailable` if the reference stack is not installed.
+    Raises :class:`teleop_vf.experiments.reference.ReferenceUnavailable` if the reference stack is not installed.
     """
     if repeats < 1:
         raise ValueError(f"repeats must be at least 1, got {repeats}")

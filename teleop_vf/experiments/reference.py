@@ -14,8 +14,8 @@ Three traps of the original code are not reproduced, since they change results, 
 boundary test keeps the wrap-around gap, never counts a point as its own neighbour and uses a
 tangent basis that exists for every normal; gradients are not normalised into NaN.
 
-robust_laplacian and pcdiff are optional (the ``anchor`` extra): they are imported when used and a
-missing one raises :class:`AnchorUnavailable`.
+robust_laplacian and pcdiff are optional (the ``reference`` extra): they are imported when used and a
+missing one raises :class:`ReferenceUnavailable`.
 """
 
 from __future__ import annotations
@@ -35,18 +35,18 @@ from teleop_vf.errors import TeleopVFError
 from teleop_vf.timing import Stopwatch
 
 __all__ = [
-    "AnchorFields",
-    "AnchorGradient",
-    "AnchorResult",
-    "AnchorUnavailable",
-    "anchor_boundary",
-    "anchor_clean",
-    "anchor_gradient",
-    "anchor_laplacian",
-    "anchor_normals",
-    "anchor_pipeline",
+    "ReferenceFields",
+    "ReferenceGradient",
+    "ReferenceResult",
+    "ReferenceUnavailable",
+    "clean_cloud",
     "dirichlet_solve",
+    "estimate_normals",
+    "gradient_operator",
+    "laplacian",
     "mean_edge_length",
+    "open_boundary",
+    "run_pipeline",
 ]
 
 #: Neighbours used throughout the authors' code (normals, orientation, pcdiff, boundary).
@@ -55,7 +55,7 @@ K = 20
 GAP_ANGLE = 0.5 * np.pi
 
 
-class AnchorUnavailable(TeleopVFError, ImportError):
+class ReferenceUnavailable(TeleopVFError, ImportError):
     """A package of the reference stack is not installed."""
 
 
@@ -64,9 +64,9 @@ def _require(name: str) -> ModuleType:
     try:
         return importlib.import_module(name)
     except ImportError as error:
-        raise AnchorUnavailable(
-            f"the reference stack needs '{name}' ({error}): install the 'anchor' extra "
-            "(pip install -e '.[anchor]', or ./run setup)"
+        raise ReferenceUnavailable(
+            f"the reference stack needs '{name}' ({error}): install the 'reference' extra "
+            "(pip install -e '.[reference]', or ./run setup)"
         ) from None
 
 
@@ -74,7 +74,7 @@ def _require(name: str) -> ModuleType:
 # Geometry
 
 
-def anchor_clean(points: np.ndarray) -> np.ndarray:
+def clean_cloud(points: np.ndarray) -> np.ndarray:
     """Open3D's cleaning: drop non-finite and duplicated points."""
     o3d = _require("open3d")
     cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(np.array(points, np.float64)))
@@ -83,7 +83,7 @@ def anchor_clean(points: np.ndarray) -> np.ndarray:
     return np.asarray(cloud.points).copy()
 
 
-def anchor_normals(points: np.ndarray, k: int = K) -> np.ndarray:
+def estimate_normals(points: np.ndarray, k: int = K) -> np.ndarray:
     """Open3D normals over the ``k`` nearest, oriented by ``orient_normals_consistent_tangent_plane``."""
     o3d = _require("open3d")
     cloud = o3d.geometry.PointCloud(o3d.utility.Vector3dVector(points))
@@ -101,7 +101,7 @@ def _tangent_basis(normals: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return u, np.cross(normals, u)
 
 
-def anchor_boundary(
+def open_boundary(
     points: np.ndarray, normals: np.ndarray, k: int = K, max_gap: float = GAP_ANGLE
 ) -> np.ndarray:
     """PCL-style open boundary: the ``k`` nearest (self excluded), projected to the tangent plane,
@@ -122,7 +122,7 @@ def mean_edge_length(points: np.ndarray) -> float:
     return float(distance[:, 1:].mean())
 
 
-def anchor_laplacian(points: np.ndarray) -> tuple[sp.csr_matrix, np.ndarray]:
+def laplacian(points: np.ndarray) -> tuple[sp.csr_matrix, np.ndarray]:
     """robust_laplacian's point-cloud Laplacian with defaults: stiffness L (csr) and lumped mass."""
     robust_laplacian = _require("robust_laplacian")
     L, M = robust_laplacian.point_cloud_laplacian(np.ascontiguousarray(points, np.float64))
@@ -130,7 +130,7 @@ def anchor_laplacian(points: np.ndarray) -> tuple[sp.csr_matrix, np.ndarray]:
 
 
 @dataclass(frozen=True)
-class AnchorGradient:
+class ReferenceGradient:
     """pcdiff's gradient: ``G`` (2N, N) in the tangent bases (x_basis, y_basis)."""
 
     G: sp.csr_matrix
@@ -143,13 +143,13 @@ class AnchorGradient:
         return g[:, :1] * self.x_basis + g[:, 1:] * self.y_basis
 
 
-def anchor_gradient(points: np.ndarray, k: int = K) -> AnchorGradient:
+def gradient_operator(points: np.ndarray, k: int = K) -> ReferenceGradient:
     """pcdiff: ``knn_graph``, ``estimate_basis`` and ``build_grad_div`` over ``k`` neighbours."""
     pcdiff = _require("pcdiff")
     edge_index = pcdiff.knn_graph(points, k)
     normal, x_basis, y_basis = pcdiff.estimate_basis(points, edge_index, k=k)
     grad, _ = pcdiff.build_grad_div(points, normal, x_basis, y_basis, edge_index)
-    return AnchorGradient(G=sp.csr_matrix(grad), x_basis=x_basis, y_basis=y_basis)
+    return ReferenceGradient(G=sp.csr_matrix(grad), x_basis=x_basis, y_basis=y_basis)
 
 
 # ----------------------------------------------------------------------------------------------
@@ -227,7 +227,7 @@ def _unit(v: np.ndarray) -> np.ndarray:
 
 
 @dataclass(frozen=True)
-class AnchorFields:
+class ReferenceFields:
     """The four fields (N,) and their tangent gradients (N, 3) and unit directions (N, 3)."""
 
     laplace: np.ndarray
@@ -239,7 +239,7 @@ class AnchorFields:
 
 
 @dataclass(frozen=True)
-class AnchorResult:
+class ReferenceResult:
     """The cleaned cloud, its region labels (0 free, 1 obstacle, 2 target), open boundary, h, the
     fields, and the seconds spent in each stage (in pipeline order)."""
 
@@ -247,7 +247,7 @@ class AnchorResult:
     region: np.ndarray
     boundary: np.ndarray
     spacing: float
-    fields: AnchorFields
+    fields: ReferenceFields
     stages: dict[str, float]
 
 
@@ -292,28 +292,28 @@ def _potential(
     return _heat_step(W, mass, domain, source, source * 1.0, time_step)
 
 
-def anchor_pipeline(
+def run_pipeline(
     points: np.ndarray,
     spheres: Sequence[tuple[np.ndarray, float]],
     values: Sequence[float] = (5.0, 20.0),
     *,
     clock: Callable[[], float] = time.perf_counter,
-) -> AnchorResult:
+) -> ReferenceResult:
     """Cleaning → normals → open boundary → Laplacian → gradient operator → the four fields →
     their gradients, with the reference tools. ``spheres`` are (center, radius) of the obstacle
     (Ω1) and the target (Ω2); ``values`` the behaviour of each."""
     watch = Stopwatch(clock)
     stages, lap = watch.stages, watch.lap
 
-    points = anchor_clean(points)
+    points = clean_cloud(points)
     lap("clean")
-    normals = anchor_normals(points)
+    normals = estimate_normals(points)
     lap("normals")
-    boundary = anchor_boundary(points, normals)
+    boundary = open_boundary(points, normals)
     lap("boundary")
-    L, mass = anchor_laplacian(points)
+    L, mass = laplacian(points)
     lap("laplacian")
-    gradient = anchor_gradient(points)
+    gradient = gradient_operator(points)
     lap("gradient operator")
     region = _label(points, spheres)
     h = mean_edge_length(points)
@@ -334,11 +334,11 @@ def anchor_pipeline(
     gradients = {name: gradient.grad(u) for name, u in fields.items()}
     directions = {name: _unit(v) for name, v in gradients.items()}
     lap("gradients")
-    return AnchorResult(
+    return ReferenceResult(
         points=points,
         region=region,
         boundary=boundary,
         spacing=h,
-        fields=AnchorFields(**fields, gradients=gradients, directions=directions),
+        fields=ReferenceFields(**fields, gradients=gradients, directions=directions),
         stages=stages,
     )

@@ -9,7 +9,7 @@ subscribes to version-1 traffic by accident.
 
 Incoming commands are untrusted: :func:`decode_command` and :func:`decode_twist_cdr` either return
 a :class:`Command` whose numbers are all finite or raise :class:`Rejected` with a short reason code
-(one of :data:`REASONS`), never another exception.
+(one of :data:`REJECTION_REASONS`), never another exception.
 """
 
 from __future__ import annotations
@@ -35,7 +35,7 @@ ANONYMOUS_OPERATOR = "anonymous"  # the operator id of JSON commands without "op
 RESERVED_OPERATORS = (ROS_OPERATOR, ANONYMOUS_OPERATOR)
 
 # Reason codes of rejected commands (Rejected.reason and the diag counters).
-REASONS = (
+REJECTION_REASONS = (
     "too_large",
     "malformed",
     "missing_field",
@@ -80,7 +80,7 @@ Source = Literal["json", "ros"]
 
 
 class Rejected(TeleopVFError):
-    """An incoming message that cannot be used; ``reason`` is a code from :data:`REASONS`."""
+    """An incoming message that cannot be used; ``reason`` is a code from :data:`REJECTION_REASONS`."""
 
     def __init__(self, reason: str, detail: str = "") -> None:
         super().__init__(reason, detail)
