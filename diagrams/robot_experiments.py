@@ -32,7 +32,7 @@ from teleop_vf.experiments.agents import farthest_point_sample, integrate_flow
 from teleop_vf.experiments.metrics import RunLog, teleop_metrics
 from teleop_vf.link.protocol import Keys
 from teleop_vf.link.remote_operator import JobReport, PushJob, RemoteOperator, ScriptJob
-from teleop_vf.link.script import Script, ScriptStep
+from teleop_vf.link.script import OperatorScript, ScriptStep
 from teleop_vf.link.session import SessionOptions, free_port, open_session
 from teleop_vf.link.station_link import StationLink
 from teleop_vf.systems.fields import CREASE_REGION
@@ -180,7 +180,7 @@ class LoopbackStation:
         self.close()
 
 
-def sweep_script(scenario: TeleopScenario) -> Script:
+def sweep_script(scenario: TeleopScenario) -> OperatorScript:
     """The scenario's own operator timeline (its timed twists and assist knots) as an operator
     script played over the link: a 50 Hz stream with the deadman held."""
     twists = sorted(scenario.operator.twists, key=lambda w: w.t)
@@ -196,7 +196,7 @@ def sweep_script(scenario: TeleopScenario) -> Script:
         assist = None if k is None or k.assist < 0 else float(k.assist)
         enable = True if k is None else bool(k.enable)
         steps.append(ScriptStep(b - a, tuple(float(x) for x in v), enable=enable, assist=assist))
-    return Script(tuple(steps), 50.0)
+    return OperatorScript(tuple(steps), 50.0)
 
 
 # ------------------------------------------------------------------------------------------

@@ -33,7 +33,7 @@ from pydrake.multibody.plant import MultibodyPlantConfig
 from pydrake.systems.sensors import CameraConfig
 
 from teleop_vf.control.admittance import AdmittanceGains
-from teleop_vf.control.schedule import CommandSchedule
+from teleop_vf.control.schedule import SetpointSchedule
 from teleop_vf.field.cloud import PointCloud
 from teleop_vf.field.regions import (
     BoxSelector,
@@ -52,10 +52,10 @@ __all__ = [
     "BunnyPlacement",
     "FieldSource",
     "ForceKnot",
-    "OperatorScript",
     "PaintedRegion",
     "ScanToWorld",
     "Scenario",
+    "TimedSetpoints",
     "TimedTwist",
     "color_segmented",
     "field_spec_in_world",
@@ -117,14 +117,15 @@ class ForceKnot:
 
 
 @dc.dataclass
-class OperatorScript:
-    """A scripted operator: timed twists and a force-setpoint profile."""
+class TimedSetpoints:
+    """The scenario's timed setpoints (its ``operator`` section): timed twists and a force
+    profile, played as a :class:`~teleop_vf.control.schedule.SetpointSchedule`."""
 
     twists: list[TimedTwist] = dc.field(default_factory=list)
     force: list[ForceKnot] = dc.field(default_factory=lambda: [ForceKnot()])
 
-    def schedule(self) -> CommandSchedule:
-        return CommandSchedule(
+    def schedule(self) -> SetpointSchedule:
+        return SetpointSchedule(
             twist_times=[w.t for w in self.twists],
             twists=np.asarray([w.v for w in self.twists], float).reshape(-1, 3),
             force_times=[k.t for k in self.force],
@@ -228,7 +229,7 @@ class Scenario:
     #: Paint the field specs' sphere and box regions onto the bunny's visual (see the module
     #: docstring); false leaves it one colour.
     paint_regions: bool = True
-    operator: OperatorScript = dc.field(default_factory=OperatorScript)
+    operator: TimedSetpoints = dc.field(default_factory=TimedSetpoints)
     lcm_buses: typing.Mapping[str, DrakeLcmParams] = dc.field(
         default_factory=lambda: dict(default=DrakeLcmParams(lcm_url="memq://null"))
     )

@@ -15,7 +15,7 @@ generalized contact forces of the arm, turned into the force on the tool): ``con
 ``contact_force_sensed`` is the same force summed from the plant's contact results, the
 check.
 
-:func:`build_scripted_station` wraps it with a :class:`ScriptedCommandSource` that plays the
+:func:`build_scheduled_station` wraps it with a :class:`SetpointScheduleSource` that plays the
 scenario's operator script with the bunny mesh's normals.
 
 The bunny's visual is painted with the scenario's regions (:meth:`Scenario.painted_regions`,
@@ -63,7 +63,7 @@ from pydrake.systems.sensors import ApplyCameraConfig, RgbdSensor
 from teleop_vf.field.mesh import SurfaceNormalLookup, smoothed_vertex_normals
 from teleop_vf.systems.camera import CloudAcquisition
 from teleop_vf.systems.controller import ContactForceSensor, HybridForceMotionController
-from teleop_vf.systems.script import ScriptedCommandSource
+from teleop_vf.systems.setpoint_schedule import SetpointScheduleSource
 
 from .models import (
     add_bunny,
@@ -80,7 +80,7 @@ from .scenario import ScanToWorld, Scenario, scan_to_world
 __all__ = [
     "StationHandles",
     "add_station_plant",
-    "build_scripted_station",
+    "build_scheduled_station",
     "build_station",
     "bunny_normal_lookup",
     "solve_tool_ik",
@@ -106,8 +106,8 @@ class StationHandles:
     scan_to_world: ScanToWorld
     normals: SurfaceNormalLookup
     q0: np.ndarray
-    station: Diagram | None = None  # set by build_scripted_station
-    script: ScriptedCommandSource | None = None
+    station: Diagram | None = None  # set by build_scheduled_station
+    script: SetpointScheduleSource | None = None
 
 
 def bunny_normal_lookup(scenario: Scenario) -> SurfaceNormalLookup:
@@ -323,7 +323,7 @@ def _add_camera(scenario, builder, plant, scene_graph, bunny_body, *, colors=Tru
     return camera, cloud
 
 
-def build_scripted_station(
+def build_scheduled_station(
     scenario: Scenario, meshcat: Meshcat | None = None
 ) -> tuple[Diagram, StationHandles]:
     """The station driven by the scenario's operator script (twists and force profile) with
@@ -332,7 +332,7 @@ def build_scripted_station(
     station_diagram, handles = build_station(scenario, meshcat)
     station = builder.AddSystem(station_diagram)
     script = builder.AddNamedSystem(
-        "scripted_operator", ScriptedCommandSource(scenario.operator.schedule(), handles.normals)
+        "setpoint_schedule", SetpointScheduleSource(scenario.operator.schedule(), handles.normals)
     )
     builder.Connect(station.GetOutputPort("tool_position"), script.GetInputPort("tool_position"))
     for name in ("tool_velocity_command", "force_setpoint", "surface_normal"):
@@ -342,7 +342,7 @@ def build_scripted_station(
         port = station.get_output_port(i)
         builder.ExportOutput(port, port.get_name())
     diagram = builder.Build()
-    diagram.set_name("scripted_station")
+    diagram.set_name("scheduled_station")
     handles.station = station
     handles.script = script
     return diagram, handles

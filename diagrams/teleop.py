@@ -29,7 +29,7 @@ from pydrake.systems.framework import Diagram, DiagramBuilder
 from pydrake.systems.primitives import Multiplexer, VectorLogSink
 
 from teleop_vf.control.fixture import FixtureConfig
-from teleop_vf.control.schedule import CommandSchedule
+from teleop_vf.control.schedule import SetpointSchedule
 from teleop_vf.experiments.metrics import RunLog, json_ready, teleop_metrics, write_plots
 from teleop_vf.field.creases import check_crease_parameters
 from teleop_vf.field.regions import ColorSelector, CreaseSelector
@@ -40,8 +40,8 @@ from teleop_vf.systems.fixture import (
     STATUS_FIELDS,
     STATUS_INDEX,
     FixtureFilter,
-    ScriptedOperator,
 )
+from teleop_vf.systems.scripted_operator import ScriptedOperator
 
 from .models import TOOL_TIP_RADIUS
 from .scenario import FieldSource, Scenario
@@ -219,7 +219,7 @@ def build_teleop(
     timeline; "zenoh" takes commands from ``link`` (a :class:`teleop_vf.link.station_link.StationLink`,
     polled by a :class:`ZenohCommandSource`) and publishes the station's state on it (a
     :class:`StatePublisher`); the link is closed with the handles. ``script`` (a
-    :class:`teleop_vf.link.script.Script`, world-frame steps) replaces the scenario's
+    :class:`teleop_vf.link.script.OperatorScript`, world-frame steps) replaces the scenario's
     twists and assist timeline for "script". ``asynchronous`` false
     computes every field on the loop (deterministic; see :class:`FieldComputation`)."""
     if not scenario.camera_enabled:
@@ -354,9 +354,9 @@ def build_teleop(
     return diagram, TeleopHandles(handles, fields, fixture, source, logger, extra)
 
 
-def script_timeline(script) -> tuple[CommandSchedule, list[tuple[float, float, bool]]]:
+def script_timeline(script) -> tuple[SetpointSchedule, list[tuple[float, float, bool]]]:
     """The twists and (t, assist, enable) knots of an operator script's steps
-    (:class:`teleop_vf.link.script.Script`), played from t = 0; after the last step the
+    (:class:`teleop_vf.link.script.OperatorScript`), played from t = 0; after the last step the
     deadman is released."""
     times, twists, knots, t = [], [], [], 0.0
     for step in script.steps:
@@ -369,7 +369,7 @@ def script_timeline(script) -> tuple[CommandSchedule, list[tuple[float, float, b
     times.append(t)
     twists.append((0.0, 0.0, 0.0))
     knots.append((t, -1.0, False))
-    schedule = CommandSchedule(
+    schedule = SetpointSchedule(
         twist_times=times, twists=np.asarray(twists, float), force_times=[0.0], forces=[0.0]
     )
     return schedule, knots

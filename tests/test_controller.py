@@ -22,7 +22,7 @@ from teleop_vf.control.admittance import (
     AdmittanceGains,
     HybridForceMotionLaw,
 )
-from teleop_vf.control.schedule import CommandSchedule
+from teleop_vf.control.schedule import SetpointSchedule
 from teleop_vf.field.mesh import SurfaceNormalLookup, smoothed_vertex_normals
 
 DT = 1e-3
@@ -311,7 +311,7 @@ def test_a_retreat_never_moves_the_setpoint_into_the_surface(
 
 
 def test_schedule_is_piecewise_constant_in_velocity_and_linear_in_force():
-    schedule = CommandSchedule([1.0, 2.0], [[0.01, 0, 0], [0, 0, 0]], [0.0, 1.0, 3.0], [5, 5, 20])
+    schedule = SetpointSchedule([1.0, 2.0], [[0.01, 0, 0], [0, 0, 0]], [0.0, 1.0, 3.0], [5, 5, 20])
     np.testing.assert_array_equal(schedule.velocity(0.5), 0)
     np.testing.assert_array_equal(schedule.velocity(1.0), [0.01, 0, 0])
     np.testing.assert_array_equal(schedule.velocity(1.99), [0.01, 0, 0])
@@ -319,11 +319,11 @@ def test_schedule_is_piecewise_constant_in_velocity_and_linear_in_force():
     for t in (-1.0, 0.0, 0.5, 1.0, 2.2, 3.0, 9.0):
         assert schedule.force(t) == pytest.approx(np.interp(t, [0, 1, 3], [5, 5, 20]))
     with pytest.raises(ValueError, match="increasing"):
-        CommandSchedule([1.0, 1.0], [[0, 0, 0]] * 2, [0.0], [5.0])
+        SetpointSchedule([1.0, 1.0], [[0, 0, 0]] * 2, [0.0], [5.0])
     with pytest.raises(ValueError, match="pair up"):
-        CommandSchedule([1.0], [[0, 0, 0]], [0.0, 1.0], [5.0])
+        SetpointSchedule([1.0], [[0, 0, 0]], [0.0, 1.0], [5.0])
     with pytest.raises(ValueError, match="finite"):
-        CommandSchedule([1.0], [[np.nan, 0, 0]], [0.0], [5.0])
+        SetpointSchedule([1.0], [[np.nan, 0, 0]], [0.0], [5.0])
 
 
 def icosphere_like(n=2000, radius=0.1):
@@ -371,10 +371,10 @@ def station(tmp_path_factory):
 
     os.environ.setdefault("TELEOP_VF_CACHE", str(tmp_path_factory.mktemp("cache")))
     from teleop_vf.diagrams.scenario import load_scenario
-    from teleop_vf.diagrams.station import build_scripted_station
+    from teleop_vf.diagrams.station import build_scheduled_station
 
     scenario = load_scenario(STATION_TEST, data="camera_enabled: false")
-    return build_scripted_station(scenario)
+    return build_scheduled_station(scenario)
 
 
 @pytest.mark.drake

@@ -479,13 +479,13 @@ def test_guided_from_the_head_the_force_stays_under_its_limit():
     from pathlib import Path
 
     from teleop_vf.diagrams import teleop
-    from teleop_vf.link.script import Script, ScriptStep
+    from teleop_vf.link.script import OperatorScript, ScriptStep
 
     configs = Path(__file__).resolve().parents[1] / "configs"
     scenario = teleop.TeleopScenario.load(configs / "bunny_guidance.yaml")
     scenario = dc.replace(scenario, tool_start=HEAD_START, simulation_duration=2.5)
     # α = 1: the operator only holds the deadman, the flow drives.
-    script = Script((ScriptStep(2.5, (0.0, 0.0, 0.0), assist=1.0),))
+    script = OperatorScript((ScriptStep(2.5, (0.0, 0.0, 0.0), assist=1.0),))
     diagram, handles = teleop.build_teleop(scenario, script=script, asynchronous=False)
     metrics = teleop.run(diagram, handles, 2.5, 0.0, progress=lambda _: None)
     # It touched (the approach ends above the contact threshold) and never pressed too hard.

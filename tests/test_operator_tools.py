@@ -26,7 +26,7 @@ from teleop_vf.link.operator_tools import (
     monitor_loop,
     status_lines,
 )
-from teleop_vf.link.script import Script, ScriptStep, load_script, parse_script, play_script
+from teleop_vf.link.script import OperatorScript, ScriptStep, load_script, parse_script, play_script
 from teleop_vf.link.session import free_port
 
 ROOT = Path(__file__).resolve().parents[1]
@@ -162,7 +162,7 @@ def test_play_script_sends_each_step_at_its_rate_then_a_stop() -> None:
 
 
 def test_play_script_never_bursts_when_late() -> None:
-    script = Script((ScriptStep(1.0, (0.01, 0.0, 0.0)),), rate_hz=100)
+    script = OperatorScript((ScriptStep(1.0, (0.01, 0.0, 0.0)),), rate_hz=100)
     link, clock = FakeLink(), FakeClock(overshoot=0.013)  # every sleep wakes 13 ms late
     link.clock = clock
     report = play_script(link, script, clock=clock, sleep=clock.sleep)  # type: ignore[arg-type]

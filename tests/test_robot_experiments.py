@@ -217,11 +217,11 @@ def test_a_script_waits_for_steady_contact_on_the_station_clock() -> None:
     its own clock: a slow station (here 0.1× real time) settles in more wall time."""
     pytest.importorskip("zenoh")
     from teleop_vf.link.remote_operator import ScriptJob
-    from teleop_vf.link.script import Script, ScriptStep
+    from teleop_vf.link.script import OperatorScript, ScriptStep
 
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     keys = Keys("settletest")
-    sweep = Script((ScriptStep(5.0, (0.02, 0.0, 0.0)),), 50.0)
+    sweep = OperatorScript((ScriptStep(5.0, (0.02, 0.0, 0.0)),), 50.0)
     with open_session(SessionOptions(listen=(endpoint,))) as session:
         link = StationLink(session, keys)
         with RemoteOperator(SessionOptions(connect=(endpoint,), lease_ms=1000), "settletest") as op:

@@ -32,7 +32,7 @@ from teleop_vf.diagrams.scenario import (
     load_scenario,
     scan_to_world,
 )
-from teleop_vf.diagrams.station import build_scripted_station, build_station
+from teleop_vf.diagrams.station import build_scheduled_station, build_station
 from teleop_vf.diagrams.teleop import TeleopScenario
 from teleop_vf.experiments.data import load_bunny_mesh, sample_surface
 from teleop_vf.field.cleaning import clean
@@ -91,7 +91,7 @@ class Sweep:
 def run_sweep(scenario: Scenario, meshcat=None) -> Sweep:
     """Simulate the scripted station for the scenario's duration, logging every 2 ms."""
     builder = DiagramBuilder()
-    diagram, handles = build_scripted_station(scenario, meshcat)
+    diagram, handles = build_scheduled_station(scenario, meshcat)
     system = builder.AddSystem(diagram)
     loggers = {name: LogVectorOutput(system.GetOutputPort(name), builder, 0.002) for name in LOGGED}
     root = builder.Build()
@@ -536,7 +536,7 @@ def test_sweep_with_the_camera_at_1hz_sees_the_bunny_and_not_the_robot(record_pr
 def test_meshcat_shows_the_station():
     meshcat = Meshcat(MeshcatParams(port=0))
     scenario = load_scenario(STATION_TEST, data="{camera_enabled: false, simulation_duration: 0.1}")
-    diagram, _ = build_scripted_station(scenario, meshcat)
+    diagram, _ = build_scheduled_station(scenario, meshcat)
     simulator = Simulator(diagram)
     simulator.Initialize()
     simulator.AdvanceTo(scenario.simulation_duration)

@@ -1,5 +1,5 @@
 """A timed setpoint schedule: piecewise-constant tool velocities and a piecewise-linear force
-setpoint (:class:`CommandSchedule`), played by the scripted sources of the simulation."""
+setpoint (:class:`SetpointSchedule`), played by the scripted sources of the simulation."""
 
 from dataclasses import dataclass
 
@@ -9,8 +9,8 @@ from teleop_vf.arrays import readonly_copy
 
 
 @dataclass(frozen=True)
-class CommandSchedule:
-    """A timed operator script: a piecewise-constant tangential velocity and a piecewise-linear
+class SetpointSchedule:
+    """Timed setpoints: a piecewise-constant tangential velocity and a piecewise-linear
     force setpoint (held constant before the first and after the last knot).
 
     ``twist_times`` (K,) increasing, ``twists`` (K, 3): velocity ``twists[i]`` from

@@ -28,7 +28,7 @@ from dataclasses import dataclass
 
 from teleop_vf.link.client import OperatorLink
 from teleop_vf.link.protocol import Keys
-from teleop_vf.link.script import Script, play_script
+from teleop_vf.link.script import OperatorScript, play_script
 from teleop_vf.link.session import SessionOptions, open_session
 
 __all__ = ["JobReport", "PushJob", "RemoteOperator", "ScriptJob"]
@@ -42,7 +42,7 @@ class ScriptJob:
     surface, and a station slower than real time is still approaching, or still settling from
     the touch, when the wall clock says the sweep begins."""
 
-    script: Script
+    script: OperatorScript
     settle: float = 30.0
     steady: float = 0.5
 

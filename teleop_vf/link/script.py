@@ -52,7 +52,7 @@ class ScriptStep:
 
 
 @dataclass(frozen=True)
-class Script:
+class OperatorScript:
     """A scripted operator: steps played in order at ``rate_hz``."""
 
     steps: tuple[ScriptStep, ...]
@@ -122,8 +122,8 @@ def _step(obj: object, where: str) -> ScriptStep:
     )
 
 
-def parse_script(obj: object, source: str = "script") -> Script:
-    """A :class:`Script` from its YAML document; one-line ValueError naming what is wrong."""
+def parse_script(obj: object, source: str = "script") -> OperatorScript:
+    """A :class:`OperatorScript` from its YAML document; one-line ValueError naming what is wrong."""
     if not isinstance(obj, Mapping):
         raise ValueError(f"{source}: expected a mapping with 'steps', got {type(obj).__name__}")
     unknown = sorted(set(obj) - set(SCRIPT_KEYS), key=str)
@@ -135,12 +135,12 @@ def parse_script(obj: object, source: str = "script") -> Script:
     steps = obj.get("steps")
     if not isinstance(steps, list) or not steps:
         raise ValueError(f"{source}: 'steps' must be a non-empty list")
-    return Script(
+    return OperatorScript(
         tuple(_step(s, f"{source}: steps[{i}]") for i, s in enumerate(steps)), rate_hz=rate
     )
 
 
-def load_script(path: str | Path) -> Script:
+def load_script(path: str | Path) -> OperatorScript:
     """Read a scripted operator YAML file (format in the module docstring)."""
     path = Path(path)
     try:
@@ -166,7 +166,7 @@ class PlayReport:
 
 def play_script(
     link: OperatorLink,
-    script: Script,
+    script: OperatorScript,
     *,
     clock: Callable[[], float] = time.monotonic,
     sleep: Callable[[float], None] = time.sleep,

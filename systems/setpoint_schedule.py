@@ -1,8 +1,8 @@
-"""A scripted operator: timed tangential twists, a force-setpoint profile and mesh normals.
+"""The controller's setpoints from a timed schedule, for the station without a fixture.
 
-:class:`ScriptedCommandSource` drives the controller's command inputs before (or instead of) the
-fixture filter: the velocity and force come from a :class:`teleop_vf.control.schedule.CommandSchedule`, the
-surface normal from the nearest vertex of the known object mesh
+:class:`SetpointScheduleSource` drives the controller's command inputs directly: the velocity
+and force come from a :class:`teleop_vf.control.schedule.SetpointSchedule`, the surface normal
+from the nearest vertices of the known object mesh
 (:class:`teleop_vf.field.mesh.SurfaceNormalLookup`).
 """
 
@@ -10,13 +10,13 @@ from __future__ import annotations
 
 from pydrake.systems.framework import BasicVector, LeafSystem
 
-from teleop_vf.control.schedule import CommandSchedule
+from teleop_vf.control.schedule import SetpointSchedule
 from teleop_vf.field.mesh import SurfaceNormalLookup
 
-__all__ = ["ScriptedCommandSource"]
+__all__ = ["SetpointScheduleSource"]
 
 
-class ScriptedCommandSource(LeafSystem):
+class SetpointScheduleSource(LeafSystem):
     """Input ``tool_position`` (3, world); outputs ``tool_velocity_command`` (3, m/s, world),
     ``force_setpoint`` (1, N) and ``surface_normal`` (3, unit, world: the mesh normal at the
     tool).
@@ -28,7 +28,7 @@ class ScriptedCommandSource(LeafSystem):
 
     def __init__(
         self,
-        schedule: CommandSchedule,
+        schedule: SetpointSchedule,
         normals: SurfaceNormalLookup,
         normal_period: float = 0.01,
     ) -> None:
