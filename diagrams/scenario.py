@@ -133,6 +133,12 @@ class TimedSetpoints:
         )
 
 
+#: The frame of a field spec's coordinates, and how a field finds its regions in the cloud
+#: (:class:`FieldSource`; the YAML schema holds them as strings).
+SourceFrame = typing.Literal["scan", "world"]
+SegmentBy = typing.Literal["geometry", "color"]
+
+
 @dc.dataclass
 class FieldSource:
     """A field specification file and the frame of its coordinates: ``scan`` (the raw bunny
@@ -144,8 +150,8 @@ class FieldSource:
     it with, within ``color_tol``; see :func:`color_segmented`)."""
 
     spec: str = ""
-    frame: str = "scan"
-    segment: str = "geometry"
+    frame: str = "scan"  # a SourceFrame
+    segment: str = "geometry"  # a SegmentBy
     color_tol: float = 0.2
 
     def geometry(self, bunny: BunnyPlacement) -> FieldSpec:
@@ -155,7 +161,8 @@ class FieldSource:
             return field_spec_in_world(spec, scan_to_world(bunny))
         if self.frame == "world":
             return spec
-        raise ValueError(f"field {self.spec}: frame must be 'scan' or 'world', got {self.frame!r}")
+        allowed = " or ".join(map(repr, typing.get_args(SourceFrame)))
+        raise ValueError(f"field {self.spec}: frame must be {allowed}, got {self.frame!r}")
 
     def load(self, bunny: BunnyPlacement) -> FieldSpec:
         """The spec the field computation uses on the camera's cloud."""
@@ -167,9 +174,8 @@ class FieldSource:
                 return color_segmented(spec, self.color_tol)
             except ValueError as e:
                 raise ValueError(f"field {self.spec}: {e}") from None
-        raise ValueError(
-            f"field {self.spec}: segment must be 'geometry' or 'color', got {self.segment!r}"
-        )
+        allowed = " or ".join(map(repr, typing.get_args(SegmentBy)))
+        raise ValueError(f"field {self.spec}: segment must be {allowed}, got {self.segment!r}")
 
 
 def _default_camera() -> CameraConfig:

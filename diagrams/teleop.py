@@ -21,6 +21,7 @@ import time
 import typing
 from collections.abc import Callable
 from pathlib import Path
+from typing import Literal
 
 import numpy as np
 from pydrake.geometry import Meshcat
@@ -100,7 +101,7 @@ class FixtureParams:
     speed_regulation: bool = FixtureConfig.speed_regulation
     guidance: bool = FixtureConfig.guidance
     forbidden: bool = FixtureConfig.forbidden
-    on_hold: str = FixtureConfig.on_hold
+    on_hold: str = FixtureConfig.on_hold  # an OnHold
     retreat_distance: float = FixtureConfig.retreat_distance
     retreat_speed: float = FixtureConfig.retreat_speed
     crease_guard: bool = True
@@ -207,7 +208,7 @@ _LOG_COLUMNS = (
 
 def build_teleop(
     scenario: TeleopScenario,
-    operator: str = "script",
+    operator: Literal["script", "zenoh"] = "script",
     meshcat: Meshcat | None = None,
     *,
     link=None,

@@ -9,6 +9,8 @@ the plant's ``contact_results``.
 
 from __future__ import annotations
 
+from typing import Literal
+
 import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.math import RigidTransform
@@ -132,7 +134,7 @@ class HybridForceMotionController(LeafSystem):
         gains: AdmittanceGains | None = None,
         time_step: float = 1e-3,
         gravity_feedforward: bool = True,
-        contact_input: str = "force",
+        contact_input: Literal["force", "joint_torques"] = "force",
     ) -> None:
         super().__init__()
         if contact_input not in ("force", "joint_torques"):

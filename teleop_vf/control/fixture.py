@@ -28,6 +28,7 @@ from __future__ import annotations
 import functools
 import math
 from dataclasses import dataclass
+from typing import Literal, get_args
 
 import numba
 import numpy as np
@@ -48,7 +49,8 @@ OBSTACLE_FACETS = 6
 LIMIT_REASONS = ("free", "obstacle", "escape", "non_finite", "disabled")
 
 #: What a hold does (``FixtureConfig.on_hold``): stand still in contact, or lift off and stay.
-ON_HOLD = ("hold", "retreat")
+OnHold = Literal["hold", "retreat"]
+ON_HOLD: tuple[OnHold, ...] = get_args(OnHold)
 
 #: Commands beyond this (m/s, per component) are scaled down to it before any arithmetic, so
 #: that huge finite inputs cannot overflow; every later cap is far below.
@@ -85,7 +87,7 @@ class FixtureConfig:
     speed_regulation: bool = True
     guidance: bool = True
     forbidden: bool = True
-    on_hold: str = "hold"
+    on_hold: OnHold = "hold"
     retreat_distance: float = 0.03
     retreat_speed: float = 0.02
 

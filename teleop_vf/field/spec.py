@@ -12,7 +12,7 @@ import re
 from collections.abc import Mapping
 from dataclasses import dataclass
 from pathlib import Path
-from typing import Any
+from typing import Any, Literal, get_args
 
 import yaml
 
@@ -29,8 +29,12 @@ from teleop_vf.field.regions import (
     SphereSelector,
 )
 
-FIELD_KINDS = ("laplace", "heat", "guidance", "distance")
-ROLES = ("obstacle", "target")
+#: What a spec diffuses (see :class:`FieldSpec`).
+FieldKind = Literal["laplace", "heat", "guidance", "distance"]
+FIELD_KINDS: tuple[FieldKind, ...] = get_args(FieldKind)
+#: A region's part in a guidance field.
+Role = Literal["obstacle", "target"]
+ROLES: tuple[Role, ...] = get_args(Role)
 
 
 class SpecError(TeleopVFError, ValueError):
@@ -46,7 +50,7 @@ class RegionSpec:
     name: str
     select: Selector
     value: float | None = None
-    role: str | None = None
+    role: Role | None = None
     color: tuple[float, float, float] | None = None
 
 
@@ -60,7 +64,7 @@ class CleaningSpec:
 @dataclass(frozen=True)
 class FieldSpec:
     regions: tuple[RegionSpec, ...]
-    field: str = "laplace"
+    field: FieldKind = "laplace"
     heat_time_factor: float = 1.0
     fallback: float | None = None
     cleaning: CleaningSpec = CleaningSpec()

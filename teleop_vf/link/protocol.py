@@ -20,7 +20,7 @@ import re
 import struct
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
-from typing import Any, Literal
+from typing import Any, Literal, get_args
 
 from teleop_vf.errors import TeleopVFError
 
@@ -29,7 +29,6 @@ MAX_PAYLOAD = 64 * 1024
 ROOT = "teleop_vf"
 DEFAULT_STATION = "sim"
 DEFAULT_ROS_TWIST = "cmd_vel"
-FRAMES = ("world", "tool")
 ROS_OPERATOR = "ros"  # the operator id of ROS 2 Twist commands, which carry none
 ANONYMOUS_OPERATOR = "anonymous"  # the operator id of JSON commands without "operator"
 RESERVED_OPERATORS = (ROS_OPERATOR, ANONYMOUS_OPERATOR)
@@ -75,7 +74,9 @@ _NAME = re.compile(r"[A-Za-z0-9][A-Za-z0-9_.\-]*")
 _KEY = re.compile(r"[A-Za-z0-9_.\-]+(/[A-Za-z0-9_.\-]+)*")
 
 Vec3 = tuple[float, float, float]
+#: The frame of a command's velocities.
 Frame = Literal["world", "tool"]
+FRAMES: tuple[Frame, ...] = get_args(Frame)
 Source = Literal["json", "ros"]
 
 
