@@ -95,7 +95,8 @@ BUNNY_COLOR = (0.85, 0.78, 0.66, 1.0)
 _BUNNY_OBJ_VERSION = 2
 
 # In-plant joint PD gains, N·m/rad and N·m·s/rad: twice the stiffness that first held the arm
-# in contact (GUIDE §3), with the damping ratio kept. A contact force that changes along the
+# in contact (kp = [4000, 4000, 3000, 3000, 1500, 1000, 500], kd = 1.8·√(kp·[4, 4, 3.5, 3.5,
+# 1.4, 1.2, 1.2])), with the damping ratio kept. A contact force that changes along the
 # path (friction, the facets' normals) deflects the arm by its compliance: with the softer gains
 # the tip lagged the setpoint by 1.2 ± 0.6 mm along the sweep and its speed wavered by 8 mm/s
 # RMS at 2–10 Hz (the setpoint's own speed within 0.5 mm/s). Twice as stiff: 5.4 mm/s and a
@@ -349,8 +350,8 @@ def filter_arm_bunny_collisions(
     The links have no hydroelastic properties: against the bunny they would fall back to point
     contact with its convex hull. With ``tool_instance``, the tool's geometries other than its tip
     (the shaft) are excluded too, so that only the tip touches the bunny; that saves the shaft's
-    hydroelastic query (about 0.03 ms of a 0.23 ms step with the tip in contact, measured), at the
-    price of a shaft that passes through the bunny unnoticed. Call after the geometry is registered and
+    hydroelastic query every step, at the price of a shaft that passes through the bunny
+    unnoticed. Call after the geometry is registered and
     before any context is created.
     """
     body = plant.get_body(bunny_body) if isinstance(bunny_body, BodyIndex) else bunny_body
@@ -377,8 +378,7 @@ def filter_arm_bunny_collisions(
 def compensate_gravity(plant: MultibodyPlant, *instances: ModelInstanceIndex) -> None:
     """Turn gravity off for the bodies of ``instances`` (before ``Finalize()``): an ideal
     gravity compensation at the measured configuration, as the iiwa's own joint controllers
-    provide beneath any commanded torque. A controller then need not compute τ_g every step
-    (12 µs of Python per 1 ms step, measured)."""
+    provide beneath any commanded torque. A controller then need not compute τ_g every step."""
     gravity = plant.mutable_gravity_field()
     for instance in instances:
         gravity.set_enabled(instance, False)

@@ -6,12 +6,12 @@ builds the teleoperation diagram with a fresh :class:`teleop_vf.link.station_lin
 operator job (a script or a closed-loop push) and simulates until its time is up or a stop
 condition holds — the real link, with its watchdog, gate and state stream, end to end.
 
-- :func:`force_run` / :func:`speed_run`: Experiment 1 (``configs/bunny_force.yaml``,
-  ``configs/bunny_speed.yaml``): the operator sweeps across Ω1, Ω0 and Ω2.
-- :func:`guidance_runs`: Experiment 2 (``configs/bunny_guidance.yaml``) from many starts
-  (:func:`guidance_starts`), autonomous (α = 1, the operator only holds the deadman) and shared
-  (α = 0.5 while the operator pushes toward the obstacle), each until the tool reaches the
-  target.
+- Experiment 1 (``configs/bunny_force.yaml``, ``configs/bunny_speed.yaml``): the operator
+  sweeps across Ω1, Ω0 and Ω2 (:func:`sweep_script`, played by :meth:`LoopbackStation.run`).
+- Experiment 2 (``configs/bunny_guidance.yaml``) from many starts (:func:`guidance_starts`),
+  autonomous (α = 1, the operator only holds the deadman) and shared (α = 0.5 while the
+  operator pushes toward the obstacle), each until the tool reaches the target
+  (:func:`reached_target`, :func:`guidance_outcome`).
 """
 
 from __future__ import annotations

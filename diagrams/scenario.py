@@ -86,7 +86,8 @@ DEFAULT_IIWA_POSITIONS = [0.0, 0.1, 0.0, -1.2, 0.0, 1.6, 0.0]
 class BunnyPlacement:
     """The bunny's base on the table: position (m), yaw about world z (degrees), scale of the scan.
 
-    GUIDE §3: at x = 0.6 m with a 90° yaw every joint stays well inside its limits on the back.
+    At x = 0.6 m with a 90° yaw every joint stays within 73 % of its limit along a path on the
+    back; at x = 0.55 m without the yaw, joint 6 reached its limit and the force spiked to 30 N.
     """
 
     x: float = 0.6
@@ -226,8 +227,8 @@ class Scenario:
     camera_enabled: bool = True
     #: Whether the camera renders the arm and the tool (they occlude the bunny, and the cloud
     #: drops their pixels). A rendered moving body costs every plant step a render-engine pose
-    #: update (~100 µs for the arm, measured), rendering or not; false makes the camera free
-    #: between captures and its cloud free of occlusion shadows.
+    #: update, rendering or not; false makes the camera free between captures and its cloud free
+    #: of occlusion shadows.
     camera_sees_robot: bool = True
     camera: CameraConfig = dc.field(default_factory=_default_camera)
     cloud: CloudAcquisitionConfig = dc.field(default_factory=CloudAcquisitionConfig)

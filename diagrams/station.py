@@ -30,12 +30,8 @@ tool's gravity itself (gravity is off for them, :func:`compensate_gravity`, as t
 joint controllers compensate it); the controller's feed-forward torque (zero) goes to its
 actuation input.
 
-Speed (pydrake 1.51.1, 2 shared cores): the bunny scenarios' whole loop (a 1 ms SAP plant, the
-controller at 1 kHz, the fixture every 4 ms, the camera at 1 Hz, Meshcat) runs at about 1.3–2×
-real time depending on the machine's other load (``teleop-vf bench-sim``, README); the plant's
-own step (SAP and the hydroelastic contact while sliding) takes 200–330 µs of each 1 ms.
-``camera_sees_robot: false`` spares the render engine the arm's per-step pose updates (about
-100 µs a step).
+Speed: ``teleop-vf bench-sim`` times the whole loop and the plant alone (docs/performance.md).
+``camera_sees_robot: false`` spares the render engine the arm's per-step pose updates.
 """
 
 from __future__ import annotations
@@ -225,7 +221,7 @@ def build_station(
     )
     builder.Connect(plant.get_contact_results_output_port(), sensor.get_input_port(0))
     # The controller senses contact as the iiwa does, through its joint torques: a C++ port,
-    # where the contact-results sensor costs a Python call (45-62 µs) every step. The sensor
+    # where the contact-results sensor would cost a Python call every step. The sensor
     # stays as an independent check (exported, evaluated only when asked).
     builder.Connect(
         plant.get_generalized_contact_forces_output_port(iiwa),

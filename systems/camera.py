@@ -4,7 +4,7 @@
 into a coloured world-frame :class:`teleop_vf.field.cloud.PointCloud`: it back-projects every pixel with
 the camera intrinsics (vectorised numpy), drops the background (non-finite depth), keeps only the
 pixels of the wanted bodies (label image) and inside an optional crop box, adds seeded Gaussian
-depth noise and optionally averages voxels. A 640 × 480 render costs about 40 ms, so it captures
+depth noise and optionally averages voxels. A 640 × 480 render costs tens of milliseconds, so it captures
 once at initialisation and then at a low rate (1 Hz by default), and only then asks for images.
 """
 
@@ -122,7 +122,7 @@ class CloudAcquisition(LeafSystem):
     ``info`` are the depth camera's intrinsics and ``X_BD`` its pose in the sensor body; the
     colour image must be pixel-aligned with the depth image (same intrinsics and pose). With
     ``colors`` false the cloud has no colours and the colour image is never asked for, so it is
-    not rendered (a 640 × 480 colour render costs ~30 ms, as much as depth and label together).
+    not rendered (a colour render costs as much as the depth and label renders together).
     """
 
     def __init__(

@@ -183,7 +183,7 @@ class HybridForceMotionController(LeafSystem):
         self._tip_and_axis = np.array([[0.0, 0.0], [0.0, 0.0], [0.0, 1.0]])
         self._zero_torque = np.zeros(plant.num_velocities())
         # The arm's kinematics in one compiled call when the plant is a plain serial chain
-        # (Drake's three calls cost ~30 µs of each step inside the loop, this ~3 µs).
+        # (instead of three calls into the plant every step).
         self._chain = serial_chain(plant, tool_frame, iiwa)
         self._J = np.empty((6, n))
 

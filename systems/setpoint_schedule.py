@@ -21,9 +21,8 @@ class SetpointScheduleSource(LeafSystem):
     ``force_setpoint`` (1, N) and ``surface_normal`` (3, unit, world: the mesh normal at the
     tool).
 
-    The normal is looked up at initialisation and then every ``normal_period`` seconds (a
-    lookup costs ~20 µs; the tool moves a fraction of a millimetre in 10 ms and the controller
-    filters the normal anyway).
+    The normal is looked up at initialisation and then every ``normal_period`` seconds (the
+    tool moves a fraction of a millimetre in 10 ms, and the controller filters the normal).
     """
 
     def __init__(

@@ -4,7 +4,7 @@
 holds the admitted command on the fixture's ``operator_command`` port; :class:`StatePublisher`
 publishes the station's state, feedback and diagnostics. Both run on the simulation's thread:
 pydrake keeps the GIL inside ``AdvanceTo``, so the link reads ring channels with ``try_recv``
-(GUIDE §4), never callbacks. The link's clock is simulated time.
+(an empty poll costs well under a microsecond), never callbacks. The link's clock is simulated time.
 """
 
 from __future__ import annotations

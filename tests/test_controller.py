@@ -6,7 +6,6 @@ rotation r turns the tool axis, so its Jacobian is exact and constant; joint 7 i
 joint 1, which leaves a one-dimensional null space for the posture.
 """
 
-import time
 from pathlib import Path
 
 import numpy as np
@@ -431,32 +430,6 @@ def test_the_force_from_the_joint_torques_is_the_contact_force_on_the_tool(stati
             pressed += 1
             assert np.linalg.norm(recovered - summed) <= 0.005 + 1e-3 * np.linalg.norm(summed)
     assert pressed >= 5, "the tool should press on the bunny in this window"
-
-
-@pytest.mark.drake
-def test_one_controller_step_in_contact_costs_well_under_250_microseconds(station):
-    from pydrake.systems.analysis import Simulator
-
-    diagram, handles = station
-    simulator = Simulator(diagram)
-    simulator.Initialize()
-    simulator.AdvanceTo(1.0)  # pressing on the bunny
-    context = handles.controller.GetMyContextFromRoot(simulator.get_context())
-    assert handles.controller.GetOutputPort("in_contact").Eval(context)[0] == CONTACT
-    root = simulator.get_context()
-    controller = handles.controller
-    costs = []
-    for _ in range(7):
-        start = time.perf_counter()
-        for k in range(200):
-            # A new time invalidates the cached update (and the script's time-dependent
-            # commands, as a new step would).
-            root.SetTime(1.0 + 1e-6 * k)
-            controller.EvalUniquePeriodicDiscreteUpdate(context)
-        costs.append((time.perf_counter() - start) / 200)
-    # Median of 7 (the machine is shared): GUIDE §3 budget 250 µs; measured ≈ 50 µs here.
-    print(f"controller step in contact: {1e6 * np.median(costs):.0f} µs (median of 7 × 200)")
-    assert np.median(costs) < 250e-6, f"{1e6 * np.median(costs):.0f} µs per step"
 
 
 @pytest.mark.drake

@@ -44,7 +44,7 @@ pytestmark = pytest.mark.drake
 POSITION_LIMITS_DEG = [170, 120, 170, 120, 170, 120, 175]
 VELOCITY_LIMITS_DEG = [85, 85, 100, 75, 130, 135, 135]
 EFFORT_LIMITS = [320, 320, 176, 176, 110, 40, 40]
-# GUIDE §3: at x = 0.6 m with a 90° yaw every joint stays well inside its limits on the back.
+# At x = 0.6 m with a 90° yaw every joint stays well inside its limits on the back.
 X_WB = RigidTransform(RotationMatrix.MakeZRotation(np.pi / 2), [0.6, 0.0, 0.0])
 PRESS = 0.005  # commanded depth of the tool tip below the surface, m
 Q_NOMINAL = np.array([0.0, 0.1, 0.0, -1.2, 0.0, 1.6, 0.0])  # elbow up, tool pointing down
@@ -181,7 +181,7 @@ def test_iiwa_has_seven_torque_actuators_with_the_data_sheet_limits(scene):
         assert actuator.effort_limit() == effort
         assert joint.default_damping() == 0.5
         assert actuator.default_rotor_inertia() > 0 and actuator.default_gear_ratio() >= 100
-    # Reflected rotor inertia dominates the joint-space inertia of joint 1 (GUIDE §3: ~3.4).
+    # Reflected rotor inertia dominates the joint-space inertia of joint 1 (about 3.4 kg·m²).
     reflected = [a.default_rotor_inertia() * a.default_gear_ratio() ** 2 for a in actuators]
     np.testing.assert_allclose(reflected[:4], 3.382, rtol=1e-3)
 

@@ -191,7 +191,7 @@ def test_the_test_scenario_loads_with_drake_config_structs():
     )
     # A YAML string overrides the file.
     assert not load_scenario(STATION_TEST, data="camera_enabled: false").camera_enabled
-    # The defaults are the GUIDE's plant and placement.
+    # The defaults: a SAP plant, and the bunny where the arm reaches its back within its limits.
     default = Scenario()
     assert default.plant_config.discrete_contact_approximation == "sap"
     assert default.bunny.x == 0.6 and default.bunny.yaw_deg == 90.0

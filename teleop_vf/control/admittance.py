@@ -20,8 +20,7 @@ gravity feed-forward added on the actuation input by the caller.
 
 :class:`HybridForceMotionLaw` holds the gains and limits and advances a flat state vector
 (:class:`StateLayout`) by one control period given the kinematics at q_d, in one compiled
-(numba) kernel: it runs at 1 kHz inside the simulation loop, where the same law in Python cost
-about 200 µs of each 1 ms step.
+(numba) kernel, as it runs at 1 kHz inside the simulation loop.
 """
 
 import math
@@ -57,7 +56,8 @@ class AdmittanceGains:
     joint configuration the null-space term pulls towards (empty: the initial configuration).
     """
 
-    #: Admittance k_f: normal setpoint speed per newton of force error, m/(N·s) (GUIDE: 0.03–0.1).
+    #: Admittance k_f: normal setpoint speed per newton of force error, m/(N·s) (0.03–0.1 tracked
+    #: well on the bunny; the loop tolerated a 50× range).
     force_gain: float = 0.05
     #: Fixed approach speed along −n until the force exceeds ``contact_threshold``, m/s.
     approach_speed: float = 0.03
@@ -266,8 +266,8 @@ def _law_step(
     prm,
     out,
 ):  # pragma: no cover
-    """:meth:`HybridForceMotionLaw.step` into ``out`` (compiled: the Python version cost about
-    200 µs per step inside the simulation loop). ``prm`` is the law's packed gains."""
+    """:meth:`HybridForceMotionLaw.step` into ``out`` (compiled, as it runs every control
+    step). ``prm`` is the law's packed gains."""
     n = len(lower)
     i, j, k, mode_at = 3 * n + 3, 3 * n + 6, 3 * n, 3 * n + 9
     dt, blend = prm[0], prm[1]

@@ -362,8 +362,7 @@ class FixtureField:
             norm = np.linalg.norm(d, axis=1, keepdims=True)
             toward = np.divide(d, norm, out=np.zeros_like(d), where=norm > 0)
         # Cells of at least 8 spacings: the facet search reaches about twice the 7th facet's
-        # offset, a few cm; on the bunny's 2,313 obstacle points (creases included) a search
-        # took 10.6 µs against 32 µs visiting every point, 24–100 µs with cells of 2–4 spacings.
+        # offset, a few cm, so coarser cells visit fewer empty ones and finer ones more.
         # (Without obstacles the grid is never searched: one point stands in for them.)
         grid = query_grid(points[inside] if len(inside) else points[:1], 4.0 * h)
         by_cell = grid.order if len(inside) else np.zeros(0, np.int64)

@@ -26,7 +26,7 @@ its LU factors without pivoting, keep that sign structure (non-positive off-diag
 is a non-positive one minus non-negative products, exactly so in floating point), and forward and
 back substitution then add only non-negative terms for non-negative data. Tiny values (a heat step
 decays like exp(−d/h)) therefore keep their relative accuracy down to the float64 underflow;
-:func:`heat_log_potential` continues beyond it.
+:func:`heat_log_response` continues beyond it.
 """
 
 from __future__ import annotations
