@@ -365,7 +365,6 @@ def test_smoothed_normals_and_their_lookup_are_outward_and_continuous_on_a_spher
 
 @pytest.fixture(scope="module")
 def station(tmp_path_factory):
-    pytest.importorskip("pydrake")
     import os
 
     os.environ.setdefault("TELEOP_VF_CACHE", str(tmp_path_factory.mktemp("cache")))

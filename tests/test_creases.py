@@ -437,7 +437,6 @@ def test_a_forbidden_mask_makes_an_obstacle_region_of_its_own():
 
 @pytest.mark.drake
 def test_the_guard_parameters_are_checked_and_a_scan_spec_scales_its_crease():
-    pytest.importorskip("pydrake")
     from teleop_vf.diagrams.scenario import BunnyPlacement, field_spec_in_world, scan_to_world
     from teleop_vf.diagrams.teleop import FixtureParams
 
@@ -474,7 +473,6 @@ HEAD_START = [0.6109, -0.0703, 0.2473]
 
 @pytest.mark.drake
 def test_guided_from_the_head_the_force_stays_under_its_limit():
-    pytest.importorskip("pydrake")
     import dataclasses as dc
     from pathlib import Path
 

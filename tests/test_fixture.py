@@ -697,7 +697,6 @@ def test_sample_layout(plane):
 
 @pytest.mark.drake
 def test_meshcat_sliders_override_the_filters_assist_and_switches(plane):
-    pytest.importorskip("pydrake")
     from pydrake.common.value import AbstractValue
     from pydrake.geometry import Meshcat, MeshcatParams
     from pydrake.systems.analysis import Simulator

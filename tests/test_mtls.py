@@ -20,13 +20,9 @@ from typing import Any
 
 import pytest
 
-from teleop_vf.link.session import free_port
-
-pytest.importorskip("zenoh")
-
 from teleop_vf.link.client import OperatorLink
 from teleop_vf.link.protocol import Keys
-from teleop_vf.link.session import SessionOptions, open_session
+from teleop_vf.link.session import SessionOptions, free_port, open_session
 from teleop_vf.link.station_link import StationLink
 
 ROOT = Path(__file__).resolve().parents[1]

@@ -117,7 +117,8 @@ def test_keys_reject_bad_operator_id() -> None:
 
 
 def test_keys_are_valid_zenoh_key_expressions() -> None:
-    zenoh = pytest.importorskip("zenoh")
+    import zenoh
+
     keys = Keys()
     for key in (keys.cmd, keys.state, keys.diag, keys.alive_station, keys.ros_twist):
         zenoh.KeyExpr(key)
@@ -312,7 +313,8 @@ def test_state_round_trip_replaces_non_finite_by_null() -> None:
 
 
 def test_state_accepts_numpy_values() -> None:
-    np = pytest.importorskip("numpy")
+    import numpy as np
+
     state = decode_state(
         encode_state({**STATE, "tool_position": np.array([0.1, np.nan, 0.3]), "t": np.float32(2)})
     )

@@ -42,7 +42,6 @@ def test_farthest_point_sample_starts_away_from_initial_points() -> None:
 
 
 def test_straight_lines_and_tool_clearance() -> None:
-    pytest.importorskip("pydrake")
     from teleop_vf.diagrams.robot_experiments import straight_line_crosses, tool_clearance
 
     obstacle = np.array([[0.5, 0.0, 0.0]])
@@ -138,7 +137,6 @@ def station_state(t: float, *, contact: bool) -> dict:
 
 
 def test_remote_operator_pushes_toward_a_point_over_zenoh() -> None:
-    pytest.importorskip("zenoh")
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     keys = Keys("exptest")
     with open_session(SessionOptions(listen=(endpoint,))) as session:
@@ -174,7 +172,6 @@ def test_remote_operator_pushes_toward_a_point_over_zenoh() -> None:
 def test_recorded_guidance_run_over_zenoh_reaches_the_target() -> None:
     """One Experiment 2 run as the demo makes it: the scenario's own start (behind the
     obstacle), α = 1, the operator in its own process, Meshcat recording."""
-    pytest.importorskip("pydrake")
     from pydrake.geometry import Meshcat
 
     from teleop_vf.diagrams.robot_experiments import (
@@ -215,7 +212,6 @@ def test_recorded_guidance_run_over_zenoh_reaches_the_target() -> None:
 def test_a_script_waits_for_steady_contact_on_the_station_clock() -> None:
     """The sweep starts only after the station has been in contact for ``steady`` seconds of
     its own clock: a slow station (here 0.1× real time) settles in more wall time."""
-    pytest.importorskip("zenoh")
     from teleop_vf.link.remote_operator import ScriptJob
     from teleop_vf.link.script import OperatorScript, ScriptStep
 

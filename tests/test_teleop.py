@@ -12,11 +12,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from teleop_vf.link.session import free_port
-
-pytest.importorskip("pydrake")
-
 from teleop_vf.experiments.metrics import METRIC_KEYS
+from teleop_vf.link.session import free_port
 
 pytestmark = pytest.mark.drake
 
