@@ -230,7 +230,7 @@ class CholmodFactor:
         self, matrix: sp.spmatrix | LowerTriangle, orderings: Orderings | None = None
     ) -> None:
         if not cholmod.available():
-            raise ImportError("the CHOLMOD backend needs cvxopt (pip install cvxopt)")
+            raise ImportError("the CHOLMOD backend needs cvxopt (pip install 'teleop_vf[cholmod]')")
         low = matrix if isinstance(matrix, LowerTriangle) else LowerTriangle.of(matrix)
         orderings = orderings if orderings is not None else Orderings(capacity=0)
         self._timings = orderings
