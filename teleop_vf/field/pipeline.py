@@ -6,8 +6,11 @@ field (behaviour or guidance) → per-point values, gradients and flow.
 
 from __future__ import annotations
 
+from collections.abc import Mapping
 from dataclasses import dataclass
+from functools import cached_property
 from pathlib import Path
+from typing import Any
 
 import numpy as np
 
@@ -16,6 +19,7 @@ from teleop_vf.field.cleaning import clean
 from teleop_vf.field.cloud import CloudError, PointCloud
 from teleop_vf.field.cloud_io import write_cloud_ply
 from teleop_vf.field.diffusion import SolverCache
+from teleop_vf.field.query import FieldQuery, SurfaceSample
 from teleop_vf.field.regions import Segmentation, region_boundaries, segment
 from teleop_vf.field.scalar_fields import (
     BehaviourField,
@@ -25,7 +29,7 @@ from teleop_vf.field.scalar_fields import (
     geodesic_distance,
     guidance_field,
 )
-from teleop_vf.field.spec import FieldSpec
+from teleop_vf.field.spec import FieldSpec, load_spec, parse_spec
 from teleop_vf.field.surface import Surface, build_surface
 
 
@@ -34,7 +38,9 @@ class FieldResult:
     """A computed field on a cleaned cloud: everything a controller or a file needs.
 
     ``source_index`` maps each point back to the input cloud. Exactly one of ``behaviour``,
-    ``guidance`` and ``distance`` is set, by the spec's field kind.
+    ``guidance`` and ``distance`` is set, by the spec's field kind. Immutable (its arrays are
+    read-only), so it can be handed across threads and ports; :meth:`query` answers the field
+    at any point near the surface.
     """
 
     spec: FieldSpec
@@ -73,11 +79,34 @@ class FieldResult:
     def flow(self) -> np.ndarray | None:
         return None if self.guidance is None else self.guidance.flow
 
+    @cached_property
+    def field_query(self) -> FieldQuery:
+        """The field as a :class:`~teleop_vf.field.query.FieldQuery` (built once), for single
+        points (:meth:`FieldQuery.at`) and batches (:meth:`FieldQuery.many`)."""
+        return FieldQuery.from_result(self)
+
+    def query(self, x: Any) -> SurfaceSample:
+        """The field at the 3-D point ``x`` near the surface: the nearest surface point, its
+        normal and region, and the value, gradient and flow interpolated there."""
+        return self.field_query.at(x)
+
 
 def compute_field(
-    cloud: PointCloud, spec: FieldSpec, *, cache: SolverCache | None = None, name: str = "cloud"
+    cloud: PointCloud | np.ndarray,
+    spec: FieldSpec | Mapping[str, Any] | str | Path,
+    *,
+    cache: SolverCache | None = None,
+    name: str = "cloud",
 ) -> FieldResult:
-    """Run the whole pipeline of the spec on a cloud."""
+    """Run the whole pipeline of ``spec`` on ``cloud`` (a :class:`PointCloud` or an (N, 3)
+    array of points). ``spec`` is a :class:`FieldSpec`, the mapping a YAML spec holds, or the
+    path of a YAML spec file. ``cache`` shares factorizations between fields of one cloud."""
+    if not isinstance(cloud, PointCloud):
+        cloud = PointCloud(np.asarray(cloud, dtype=np.float64))
+    if isinstance(spec, (str, Path)):
+        spec = load_spec(spec)
+    elif not isinstance(spec, FieldSpec):
+        spec = parse_spec(spec)
     cleaned, index = clean(
         cloud,
         voxel_size=spec.cleaning.voxel_size,

@@ -8,6 +8,7 @@ from dataclasses import dataclass
 from functools import cached_property
 
 import numpy as np
+import scipy.sparse as sp
 from scipy.spatial import cKDTree
 
 from teleop_vf.arrays import freeze_fields
@@ -130,3 +131,14 @@ def surface_rank_check(points: np.ndarray, *, name: str = "cloud") -> None:
         raise CloudError(f"{name}: all {len(points)} points coincide: no surface")
     if singular[1] < 1e-9 * singular[0]:
         raise CloudError(f"{name}: points lie on a line: no surface")
+
+
+def point_cloud_laplacian(
+    points: np.ndarray, *, viewpoint: np.ndarray | None = None
+) -> tuple[sp.csr_matrix, sp.dia_matrix]:
+    """The cloud's Laplace–Beltrami operator in one call: the stiffness L (N × N, symmetric,
+    positive semi-definite: L u = 0 for constant u) and the lumped mass M (diagonal, the cells'
+    areas), so that L u ≈ −M Δu. The points are used as given (clean them first:
+    :func:`teleop_vf.field.cleaning.clean`)."""
+    surface = build_surface(np.asarray(points, dtype=np.float64), viewpoint=viewpoint)
+    return surface.operator.L, sp.diags(surface.operator.mass)
