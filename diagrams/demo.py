@@ -228,7 +228,7 @@ def run_demo(
     field = guide_runs[0].field
     names = list(field.region_names[1:])
     panels = [
-        (f"(a) α = {a:.1f}", [r["path"] for r in rows if r["alpha"] == a]) for a in (1.0, 0.5)
+        (f"α = {a:.1f}", [r["path"] for r in rows if r["alpha"] == a]) for a in (1.0, 0.5)
     ]
     camera = guidance_scenario.camera
     viewpoint = np.asarray(camera.X_PB.GetDeterministicValue().translation())

@@ -136,16 +136,17 @@ def paths_figure(
     viewpoint: np.ndarray | None = None,
     names: list[str] | None = None,
 ) -> Path:
-    """One panel per (title, paths): tool or agent paths (each (K, 3)) over the segmented cloud."""
+    """One panel per (title, paths): tool or agent paths (each (K, 3)) over the segmented cloud,
+    the panels lettered (a), (b), … in order."""
     plt = _setup()
     basis = _view_basis(points, viewpoint)
     xy, depth = _project(points, basis)
     order = np.argsort(depth)
     fig, axes = plt.subplots(1, len(panels), figsize=(6 * len(panels), 5.2), squeeze=False)
-    for ax, (title, paths) in zip(axes[0], panels):
+    for i, (ax, (title, paths)) in enumerate(zip(axes[0], panels)):
         _regions(ax, xy, order, region)
         _paths(ax, paths, basis, "black")
-        _axes(ax, title)
+        _axes(ax, f"({chr(ord('a') + i)}) {title}")
     if names:
         ax = axes[0][0]
         for r, name in enumerate(["Ω0 free", *names]):
