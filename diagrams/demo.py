@@ -1,6 +1,6 @@
 """``teleop-vf demo``: the paper's two experiments end to end, with a report.
 
-1. On the field alone (:func:`teleop_vf.demo.field_experiments`): agents on the guidance flow
+1. On the field alone (:func:`teleop_vf.experiments.field_experiments.field_experiments`): agents on the guidance flow
    from 200 starts at depth noise σ = 0, 1 and 2 mm, the force field, and the Euclidean
    baseline of both.
 2. On the robot (:mod:`teleop_vf.diagrams.robot_experiments`), through a zenoh session on loopback and
@@ -227,9 +227,7 @@ def run_demo(
     figures["speed"] = "exp1_speed/speed.png"
     field = guide_runs[0].field
     names = list(field.region_names[1:])
-    panels = [
-        (f"α = {a:.1f}", [r["path"] for r in rows if r["alpha"] == a]) for a in (1.0, 0.5)
-    ]
+    panels = [(f"α = {a:.1f}", [r["path"] for r in rows if r["alpha"] == a]) for a in (1.0, 0.5)]
     camera = guidance_scenario.camera
     viewpoint = np.asarray(camera.X_PB.GetDeterministicValue().translation())
     paths_figure(

@@ -16,7 +16,7 @@ generalized contact forces of the arm, turned into the force on the tool): ``con
 check.
 
 :func:`build_scheduled_station` wraps it with a :class:`SetpointScheduleSource` that plays the
-scenario's operator script with the bunny mesh's normals.
+scenario's timed setpoints with the bunny mesh's normals.
 
 The bunny's visual is painted with the scenario's regions (:meth:`Scenario.painted_regions`,
 one visual geometry per region on the bunny's body, each with illustration and perception
@@ -322,7 +322,7 @@ def _add_camera(scenario, builder, plant, scene_graph, bunny_body, *, colors=Tru
 def build_scheduled_station(
     scenario: Scenario, meshcat: Meshcat | None = None
 ) -> tuple[Diagram, StationHandles]:
-    """The station driven by the scenario's operator script (twists and force profile) with
+    """The station driven by the scenario's timed setpoints (twists and force profile) with
     the bunny mesh's nearest normal; exports the station's outputs."""
     builder = DiagramBuilder()
     station_diagram, handles = build_station(scenario, meshcat)

@@ -1,5 +1,5 @@
 """The hybrid force/motion law (pure, against a toy Cartesian robot and a spring wall), its
-invariants (hypothesis), the scripted-operator helpers, and the LeafSystems' ports and step cost.
+invariants (hypothesis), the scripted-operator helpers, and the LeafSystems' ports.
 
 The toy robot has joints q = [x, y, z, rx, ry, rz, s]: the tip is at (x + s, y, z) and the small
 rotation r turns the tool axis, so its Jacobian is exact and constant; joint 7 is redundant with

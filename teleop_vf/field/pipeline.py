@@ -150,7 +150,7 @@ def compute_field(
 
 
 def result_arrays(result: FieldResult) -> dict[str, np.ndarray]:
-    """The per-point arrays of a result, by name (the NPZ and PLY layout of the README)."""
+    """The per-point arrays of a result, by name (the NPZ and PLY layout of docs/field-spec.md)."""
     s = result.surface
     out: dict[str, np.ndarray] = {
         "points": s.points,

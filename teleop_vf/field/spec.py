@@ -1,6 +1,6 @@
 """The field specification: which regions, selected how, with which behaviour, diffused how.
 
-Read from YAML (see the README's "Field specification"); every problem is a :class:`SpecError`
+Read from YAML (the format: docs/field-spec.md); every problem is a :class:`SpecError`
 naming the offending entry.
 """
 
