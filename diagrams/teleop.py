@@ -410,6 +410,54 @@ def _run_log(data: np.ndarray, times: np.ndarray) -> RunLog:
     )
 
 
+class RealTimeWatch:
+    """The real-time factor of each stretch between two :meth:`lap` calls, and whether it has
+    stayed below 90 % of the ``target`` for ``patience`` laps in a row (:meth:`warn`, once per
+    such spell; no target: never)."""
+
+    def __init__(self, target: float, patience: int = 3) -> None:
+        self.target = float(target)
+        self.patience = patience
+        self._last: tuple[float, float] | None = None
+        self._below = 0
+        self._warned = False
+        self.factor = math.nan
+
+    def lap(self, sim_time: float, wall_time: float) -> float:
+        """Record the clocks now; the factor since the previous lap (NaN at the first)."""
+        if self._last is not None and wall_time > self._last[1]:
+            self.factor = (sim_time - self._last[0]) / (wall_time - self._last[1])
+            if self.target > 0 and self.factor < 0.9 * self.target:
+                self._below += 1
+            else:
+                self._below, self._warned = 0, False
+        self._last = (sim_time, wall_time)
+        return self.factor
+
+    def warn(self) -> bool:
+        """True once per spell of ``patience`` slow laps."""
+        if self._below >= self.patience and not self._warned:
+            self._warned = True
+            return True
+        return False
+
+
+#: Simulated seconds between the resets of the simulator's real-time pacing (see
+#: :func:`_advance_paced`).
+PACING_STRETCH = 0.05
+
+
+def _advance_paced(simulator: Simulator, t_end: float) -> None:
+    """Advance to ``t_end`` in stretches of :data:`PACING_STRETCH`, restarting the simulator's
+    real-time pacing at each: after a stall (the first field, a slow machine) the simulation
+    goes on at its target rate instead of running faster to catch up, which an operator would
+    see as the tool speeding up."""
+    context = simulator.get_context()
+    while context.get_time() < t_end:
+        simulator.ResetStatistics()
+        simulator.AdvanceTo(min(t_end, context.get_time() + PACING_STRETCH))
+
+
 def run(
     diagram: Diagram,
     handles: TeleopHandles,
@@ -423,7 +471,11 @@ def run(
     (0: as fast as possible), report progress every simulated second, and return the metrics;
     with ``report_dir`` also write ``metrics.json``, ``log.npz``, ``force.png`` and
     ``speed.png`` there (and ``meshcat.html`` with ``meshcat``). Ctrl-C ends the run early,
-    with the metrics of what was simulated. The field computation is closed at the end."""
+    with the metrics of what was simulated. The field computation is closed at the end.
+
+    Each progress line gives the real-time factor of the second just simulated; when it stays
+    below 90 % of ``realtime_rate`` for three seconds in a row, one warning line says that the
+    machine cannot keep up (again only after it has caught up in between)."""
     if progress is None:
 
         def progress(line: str) -> None:
@@ -441,10 +493,12 @@ def run(
         wall_start = time.perf_counter()
         progress(f"initialised in {wall_start - wall0:.1f} s")
         t = 0.0
+        slow = RealTimeWatch(realtime_rate)
+        slow.lap(context.get_time(), wall_start)
         while t < duration:
             t = min(duration, math.floor(t + 1.0))
             try:
-                simulator.AdvanceTo(t)
+                _advance_paced(simulator, t)
             except KeyboardInterrupt:
                 interrupted = True
                 progress(f"interrupted at t = {context.get_time():.2f} s")
@@ -456,11 +510,19 @@ def run(
             )
             station_context = handles.station.station.GetMyContextFromRoot(context)
             force = handles.station.station.GetOutputPort("normal_force").Eval(station_context)[0]
+            now = time.perf_counter()
+            factor = slow.lap(context.get_time(), now)
             progress(
                 f"t = {context.get_time():5.1f} s  force {force:5.2f} N  "
                 f"speed setpoint {speed:.3f} m/s  region {int(region)}  "
-                f"hold {int(hold)}  wall {time.perf_counter() - wall_start:.1f} s"
+                f"hold {int(hold)}  wall {now - wall_start:.1f} s  real time {factor:.2f}x"
             )
+            if slow.warn():
+                progress(
+                    f"warning: the simulation runs at {factor:.2f}x real time, below the target "
+                    f"{realtime_rate:g}x: this machine cannot keep up. Motion is slowed; the "
+                    "operator's watchdog still acts on wall-clock time (docs/protocol.md)"
+                )
         wall = time.perf_counter() - wall_start
     finally:
         handles.close()

@@ -602,3 +602,24 @@ def test_gate_invariants(
                 assert hold == "timeout"
     stats = gate.stats()
     assert stats["rejected"] == sum(stats["rejected_by_reason"].values())
+
+
+def test_a_command_times_out_on_whichever_clock_runs_out_first():
+    """The station's clock (a simulation's) may run slower or faster than the wall's: a command
+    older than the timeout on either is stale."""
+    from teleop_vf.link.gate import CommandGate
+
+    gate = CommandGate(0.5, 1.0, timeout=0.2)
+    cmd = Command(
+        seq=0,
+        stamp=0.0,
+        linear=(0.01, 0.0, 0.0),
+        angular=(0.0, 0.0, 0.0),
+        frame="world",
+        enable=True,
+    )
+    assert gate.offer(cmd, now=10.0, wall=100.0) is not None
+    assert gate.active(10.1, wall=100.1)[0] is not None
+    assert gate.active(10.1, wall=100.3) == (None, "timeout")  # a slow simulation
+    assert gate.active(10.3, wall=100.1) == (None, "timeout")  # a fast one
+    assert gate.active(10.1)[0] is not None  # without a wall clock, the station's alone

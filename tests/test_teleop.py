@@ -4,6 +4,7 @@ a scripted operator, on the three shipped scenarios, and `teleop-vf sim`."""
 import dataclasses as dc
 import json
 import pickle
+import signal
 import subprocess
 import sys
 import time
@@ -363,3 +364,74 @@ def test_the_scenarios_fixture_constants_are_the_laws_with_its_defaults():
     law = {f.name: f.default for f in dc.fields(FixtureConfig) if f.name != "control_period"}
     assert {k: params[k] for k in law} == law
     assert teleop.FixtureParams().config(0.004) == FixtureConfig(control_period=0.004)
+
+
+def test_at_a_slow_real_time_factor_the_watchdog_still_acts_on_wall_clock_time(tmp_path):
+    """At 0.25× real time a silent operator is held within the 0.2 s watchdog of wall-clock
+    time (on simulated time it would take 0.8 s), a released deadman within a poll, and the
+    station reports the factor it runs at on ``diag``."""
+    from teleop_vf.link.client import OperatorLink
+    from teleop_vf.link.session import SessionOptions, open_session
+
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    command = [sys.executable, "-m", "teleop_vf", "sim", "--config"]
+    command += [str(CONFIGS / "bunny_force.yaml"), "--operator", "zenoh", "--listen", endpoint]
+    command += ["--duration", "4", "--realtime", "0.25", "--no-meshcat"]
+    sim = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    timeline: list[tuple[float, str | None]] = []  # (wall clock, hold reason) of each new state
+    factors = []
+    try:
+        with (
+            open_session(SessionOptions(connect=(endpoint,), lease_ms=1000)) as session,
+            OperatorLink(session, operator="tester") as link,
+        ):
+            assert link.wait_for_station(60.0)
+            seen = None
+
+            def watch(seconds: float, send: bool | None) -> None:
+                nonlocal seen
+                end = time.monotonic() + seconds
+                while time.monotonic() < end and sim.poll() is None:
+                    if send is not None:
+                        link.send([0.0, 0.0, 0.0], enable=send)
+                    state = link.latest_state()
+                    if state is not None and state["t"] != seen:
+                        seen = state["t"]
+                        timeline.append((time.monotonic(), state["hold_reason"]))
+                    diag = link.latest_diag()
+                    if diag is not None and diag.get("realtime_factor") is not None:
+                        factors.append(diag["realtime_factor"])
+                    time.sleep(0.01)
+
+            watch(3.0, True)  # in charge, commanding
+            silent_from = time.monotonic()
+            watch(1.5, None)  # silence: the watchdog holds
+            watch(1.0, True)
+            released_at = time.monotonic()
+            watch(1.0, False)  # the deadman released
+        sim.send_signal(signal.SIGINT)  # as Ctrl-C: the station stops cleanly
+        sim.communicate(timeout=120)
+    finally:
+        if sim.poll() is None:
+            sim.kill()
+
+    def first(reason: str, after: float) -> float:
+        return next(w for w, r in timeline if w > after and r == reason) - after
+
+    assert first("timeout", silent_from) < 0.5  # 0.2 s watchdog, a poll and a state period
+    assert first("deadman", released_at) < 0.5
+    assert factors and 0.05 < np.median(factors) <= 0.27
+
+
+def test_the_real_time_watch_warns_once_per_slow_spell():
+    watch = _teleop().RealTimeWatch(1.0, patience=3)
+    watch.lap(0.0, 0.0)
+    warnings = []
+    for k in range(1, 12):  # 0.5× for 5 s, 1× for 2 s, then 0.5× again
+        slow = k <= 5 or k >= 8
+        wall = watch._last[1] + (2.0 if slow else 1.0)
+        factor = watch.lap(float(k), wall)
+        assert factor == pytest.approx(0.5 if slow else 1.0)
+        warnings.append(watch.warn())
+    assert [k + 1 for k, w in enumerate(warnings) if w] == [3, 10]
+    assert not any(_teleop().RealTimeWatch(0.0).warn() for _ in range(3))  # no target

@@ -44,7 +44,11 @@ def _positive(value: float, name: str, allow_zero: bool = False) -> float:
 class CommandGate:
     """Which command the station applies: one operator in charge, fresh ordered commands, limits.
 
-    Pure and deterministic: every call takes the receiver's clock ``now`` (seconds). The operator
+    Pure and deterministic: every call takes the receiver's clock ``now`` (seconds) and, where
+    the receiver's clock is not the wall's (a simulation's), the wall clock ``wall`` too: a
+    command times out when it is older than ``timeout`` on either, so a silent operator is held
+    within ``timeout`` of wall-clock time however slowly the simulation runs, and the tool never
+    moves longer than ``timeout`` of the station's time on a stale command. The operator
     in charge is the first one accepted; another may take over only once it is lost — after
     :meth:`release`, or when ``operator_alive`` reports it gone. Operators without a liveliness
     token (``ros``, ``anonymous``) are also considered lost once their commands time out.
@@ -58,6 +62,7 @@ class CommandGate:
         self._in_charge: str | None = None
         self._latest: Command | None = None
         self._latest_time = -math.inf
+        self._latest_wall = -math.inf
         self._lost = False
         self._last_seq: dict[str, int] = {}
         self._accepted = 0
@@ -79,25 +84,39 @@ class CommandGate:
             self._in_charge = None
             self._latest = None
             self._latest_time = -math.inf
+            self._latest_wall = -math.inf
             self._lost = True
 
-    def _holder_lost(self, now: float, operator_alive: Callable[[str], bool] | None) -> bool:
+    def _stale(self, now: float, wall: float | None) -> bool:
+        """Whether the newest command is older than the timeout on either clock."""
+        if now - self._latest_time > self.timeout:
+            return True
+        seen = math.isfinite(self._latest_wall)  # the command came with a wall time
+        return wall is not None and seen and wall - self._latest_wall > self.timeout
+
+    def _holder_lost(
+        self, now: float, operator_alive: Callable[[str], bool] | None, wall: float | None
+    ) -> bool:
         holder = self._in_charge
         if holder is None:
             return False
         if holder in RESERVED_OPERATORS:
-            return now - self._latest_time > self.timeout
+            return self._stale(now, wall)
         return operator_alive is not None and not operator_alive(holder)
 
     def _admit(
-        self, cmd: Command, now: float, operator_alive: Callable[[str], bool] | None
+        self,
+        cmd: Command,
+        now: float,
+        operator_alive: Callable[[str], bool] | None,
+        wall: float | None,
     ) -> str | None:
         """The rejection reason of ``cmd``, or None if it may be applied."""
         values = (cmd.stamp, *cmd.linear, *cmd.angular)
         if not all(math.isfinite(v) for v in values):
             return "non_finite"
         op = operator_id(cmd)
-        if self._in_charge not in (None, op) and self._holder_lost(now, operator_alive):
+        if self._in_charge not in (None, op) and self._holder_lost(now, operator_alive, wall):
             self.release(self._in_charge)  # type: ignore[arg-type]
         if self._in_charge not in (None, op):
             return "not_in_charge"
@@ -106,10 +125,15 @@ class CommandGate:
         return None
 
     def offer(
-        self, cmd: Command, now: float, operator_alive: Callable[[str], bool] | None = None
+        self,
+        cmd: Command,
+        now: float,
+        operator_alive: Callable[[str], bool] | None = None,
+        wall: float | None = None,
     ) -> Command | None:
-        """Admit ``cmd`` received at ``now``: the clipped command if accepted, else None."""
-        reason = self._admit(cmd, now, operator_alive)
+        """Admit ``cmd`` received at ``now`` (and ``wall``): the clipped command if accepted,
+        else None."""
+        reason = self._admit(cmd, now, operator_alive, wall)
         if reason is not None:
             self.reject(reason)
             return None
@@ -120,16 +144,18 @@ class CommandGate:
             angular=clip_norm(cmd.angular, self.angular_limit),
         )
         self._in_charge, self._latest, self._latest_time = op, clipped, now
+        self._latest_wall = -math.inf if wall is None else wall
         self._last_seq[op] = cmd.seq
         self._lost = False
         self._accepted += 1
         return clipped
 
-    def active(self, now: float) -> tuple[Command | None, str | None]:
-        """The command to apply at ``now`` and None, or None and a reason from :data:`HOLD_REASONS`."""
+    def active(self, now: float, wall: float | None = None) -> tuple[Command | None, str | None]:
+        """The command to apply at ``now`` (and ``wall``) and None, or None and a reason from
+        :data:`HOLD_REASONS`."""
         if self._latest is None:
             return None, "operator_lost" if self._lost else "no_command"
-        if now - self._latest_time > self.timeout:
+        if self._stale(now, wall):
             return None, "timeout"
         if not self._latest.enable:
             return None, "deadman"

@@ -56,7 +56,9 @@ DEFAULT_CAPACITY = 64  # ring capacity of the station's command subscribers
 QUERY_CAPACITY = (
     16  # pending queries kept per queryable; older ones are dropped (querier times out)
 )
-QUERIES_PER_POLL = 8  # queries answered per queryable and poll
+QUERIES_PER_POLL = 8
+#: Wall-clock seconds over which ``diag.realtime_factor`` is measured.
+REALTIME_WINDOW = 2.0  # queries answered per queryable and poll
 
 
 def _count(counter: dict[str, int], key: str, n: int = 1) -> None:
@@ -91,6 +93,7 @@ class StationLink:
         timeout: float = 0.2,
         capacity: int = DEFAULT_CAPACITY,
         ros_twist: bool = True,
+        wall_clock: Callable[[], float] = time.monotonic,
     ) -> None:
         if type(capacity) is not int or not 1 <= capacity <= 4096:
             raise ValueError(f"capacity must be an integer in 1-4096, got {capacity!r}")
@@ -105,6 +108,10 @@ class StationLink:
         self._last_heard: dict[str, float] = {}
         self._ros_seq = 0
         self._now = -math.inf
+        self._wall_clock = wall_clock
+        self._wall = -math.inf
+        # (station time, wall time) of the polls of the last few seconds, for the real-time factor.
+        self._clocks: collections.deque[tuple[float, float]] = collections.deque()
         self._polls = 0
         self._max_drained = 0
         self._received = {"cmd": 0, "ros": 0}
@@ -138,32 +145,37 @@ class StationLink:
     # -- receiving
 
     def poll(self, now: float) -> tuple[Command | None, str | None]:
-        """Drain what arrived since the last poll and return ``gate.active(now)``.
+        """Drain what arrived since the last poll and return ``gate.active(now, wall)``.
 
         Non-blocking; an empty poll only checks five channels. ``now`` is the station's clock
-        (seconds), the one the gate's timeout is measured in.
+        (seconds; a simulation's time), ``wall`` the wall clock read here: the gate's timeout
+        holds on both (see :class:`~teleop_vf.link.gate.CommandGate`).
         """
         self._now = now
+        self._wall = wall = self._wall_clock()
+        self._clocks.append((now, wall))
+        while len(self._clocks) > 2 and wall - self._clocks[1][1] >= REALTIME_WINDOW:
+            self._clocks.popleft()
         self._polls += 1
         drained = 0
         for sample in _drain(self._cmd_sub, self.capacity):
             drained += 1
             self._received["cmd"] += 1
-            self._offer(sample, now, "json")
+            self._offer(sample, now, wall, "json")
         if self._ros_sub is not None:
             for sample in _drain(self._ros_sub, self.capacity):
                 drained += 1
                 self._received["ros"] += 1
-                self._offer(sample, now, "ros")
+                self._offer(sample, now, wall, "ros")
         self._max_drained = max(self._max_drained, drained)
         for sample in _drain(self._alive_sub, self.capacity):
             self._liveliness(sample)
         self.serve_queries()
-        active, hold = self.gate.active(now)
+        active, hold = self.gate.active(now, wall)
         self._hold = hold
         return active, hold
 
-    def _offer(self, sample: zenoh.Sample, now: float, source: str) -> None:
+    def _offer(self, sample: zenoh.Sample, now: float, wall: float, source: str) -> None:
         payload = sample.payload
         try:
             if len(payload) > MAX_PAYLOAD:
@@ -180,7 +192,7 @@ class StationLink:
             return
         op = operator_id(cmd)
         self._last_heard[op] = now
-        accepted = self.gate.offer(cmd, now, self._operator_alive)
+        accepted = self.gate.offer(cmd, now, self._operator_alive, wall)
         if accepted is not None and source == "json":
             self._latency.append(time.time() - cmd.stamp)
         if accepted is None:
@@ -265,10 +277,19 @@ class StationLink:
         self._feedback_pub.put(encode_feedback(feedback))
         self._published["feedback"] += 1
 
+    def realtime_factor(self) -> float | None:
+        """Station time over wall time across the polls of the last :data:`REALTIME_WINDOW`
+        seconds of wall time (None before two polls): 1 at real time, 0.5 at half speed."""
+        if len(self._clocks) < 2:
+            return None
+        (t0, w0), (t1, w1) = self._clocks[0], self._clocks[-1]
+        return (t1 - t0) / (w1 - w0) if w1 > w0 else None
+
     def diag(self, now: float) -> dict[str, Any]:
         """The ``diag`` message at ``now``: the gate's counters and the link's."""
         return {
             "t": now,
+            "realtime_factor": self.realtime_factor(),
             **self.gate.stats(),
             "hold_reason": self._hold,
             "operators_alive": sorted(self._alive),
