@@ -142,3 +142,24 @@ def test_fields_computed_at_once_on_threads_equal_those_computed_one_by_one():
     assert np.array_equal(alone[2].flow, together[2].flow)
     assert np.array_equal(alone[2].target_log_potential, together[2].target_log_potential)
     assert len(shared.orderings) == 2  # the free points' systems share one analysis
+
+
+def test_a_hermitian_matrix_is_factored_with_the_analysis_of_its_pattern():
+    """Complex values make a Hermitian factor L Lᴴ; the analysis of the real matrix of the same
+    pattern serves it."""
+    a = grid_matrix(20)
+    low = lower(a)
+    symbolic = cholmod.Symbolic(400, low.indptr, low.indices)
+    rng = np.random.default_rng(3)
+    turn = np.exp(1j * rng.uniform(-np.pi, np.pi, size=low.nnz))
+    turn[low.indices == np.repeat(np.arange(400), np.diff(low.indptr))] = 1.0  # real diagonal
+    values = low.data * turn
+    h = sp.csc_matrix((values, low.indices, low.indptr), shape=(400, 400))
+    h = h + sp.triu(h.conj().T, k=1)
+    f = cholmod.Factor(symbolic, low.indptr, low.indices, values)
+    b = rng.normal(size=(400, 2)) + 1j * rng.normal(size=(400, 2))
+    x = f.solve(b)
+    assert x.dtype == np.complex128 and x.shape == b.shape
+    assert np.abs(h @ x - b).max() <= 1e-12 * np.abs(b).max()
+    real = cholmod.Factor(symbolic, low.indptr, low.indices, low.data)
+    assert real.solve(b.real).dtype == np.float64

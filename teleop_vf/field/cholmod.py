@@ -14,6 +14,11 @@ defaults at those offsets.
 A :class:`Symbolic` analysis is read-only once made and is shared by every matrix of its pattern;
 each :class:`Factor` owns a copy with its numbers and its own ``cholmod_common`` (CHOLMOD's
 workspace), so factors can be made and used from different threads.
+
+Real symmetric and complex Hermitian matrices take the same calls: the analysis is of the pattern
+alone, and the sparse and dense structs say by their ``xtype`` whether the values are real or
+complex (interleaved real and imaginary parts, CHOLMOD_COMPLEX), so a Hermitian matrix of a real
+matrix's pattern shares its analysis.
 """
 
 from __future__ import annotations
@@ -30,7 +35,8 @@ from teleop_vf.errors import TeleopVFError
 
 __all__ = ["CholmodError", "Factor", "NotPositiveDefinite", "Symbolic", "available", "library"]
 
-_INT, _REAL, _DOUBLE = 0, 1, 0  # itype CHOLMOD_INT, xtype CHOLMOD_REAL, dtype CHOLMOD_DOUBLE
+_INT, _DOUBLE = 0, 0  # itype CHOLMOD_INT, dtype CHOLMOD_DOUBLE
+_REAL, _COMPLEX = 1, 2  # xtype CHOLMOD_REAL, CHOLMOD_COMPLEX (interleaved re, im)
 _SOLVE_A = 0  # CHOLMOD_A: solve A x = b
 _SUPERNODAL = 2  # CHOLMOD_SUPERNODAL
 _COMMON_BYTES = 1 << 16  # more than any version's cholmod_common
@@ -202,18 +208,26 @@ class _Common:
         self._finalizer = weakref.finalize(self, lib.cholmod_finish, self.buffer)
 
 
+def _xtype(values: np.ndarray) -> tuple[np.dtype, int]:
+    """The numpy type and CHOLMOD xtype for values: complex ones stay complex, others are real."""
+    if np.iscomplexobj(values):
+        return np.dtype(np.complex128), _COMPLEX
+    return np.dtype(np.float64), _REAL
+
+
 class _Lower:
-    """The lower triangle of a symmetric matrix as a ``cholmod_sparse`` (stype −1) over arrays
-    that it keeps alive."""
+    """The lower triangle of a symmetric (real) or Hermitian (complex) matrix as a
+    ``cholmod_sparse`` (stype −1) over arrays that it keeps alive."""
 
     def __init__(self, n: int, indptr: np.ndarray, rows: np.ndarray, values: np.ndarray) -> None:
+        dtype, xtype = _xtype(values)
         self.indptr = np.ascontiguousarray(indptr, dtype=np.int32)
         self.rows = np.ascontiguousarray(rows, dtype=np.int32)
-        self.values = np.ascontiguousarray(values, dtype=np.float64)
+        self.values = np.ascontiguousarray(values, dtype=dtype)
         self.struct = _Sparse(
             n, n, len(self.values),
             self.indptr.ctypes.data, self.rows.ctypes.data, None, self.values.ctypes.data, None,
-            -1, _INT, _REAL, _DOUBLE, 1, 1,
+            -1, _INT, xtype, _DOUBLE, 1, 1,
         )  # fmt: skip
 
 
@@ -242,8 +256,9 @@ class Symbolic:
 
 class Factor:
     """The numeric Cholesky factor of one matrix of a :class:`Symbolic` pattern (its lower
-    triangle in CSC: ``indptr``, sorted ``rows``, ``values``). Raises
-    :class:`NotPositiveDefinite` where the matrix is not positive definite."""
+    triangle in CSC: ``indptr``, sorted ``rows``, ``values``; complex values for a Hermitian
+    matrix, factored as L Lᴴ). Raises :class:`NotPositiveDefinite` where the matrix is not
+    positive definite."""
 
     def __init__(
         self, symbolic: Symbolic, indptr: np.ndarray, rows: np.ndarray, values: np.ndarray
@@ -260,6 +275,7 @@ class Factor:
         self._pointer = pointer
         self._finalizer = weakref.finalize(self, _free_factor, lib, pointer, common)
         matrix = _Lower(n, indptr, rows, values)
+        self.dtype, self._xtype = _xtype(matrix.values)
         ok = lib.cholmod_factorize(ctypes.byref(matrix.struct), pointer, common.address)
         minor = _FactorHead.from_address(pointer).minor
         if minor < n:
@@ -270,10 +286,10 @@ class Factor:
             raise CholmodError(f"CHOLMOD could not factor a matrix of order {n}")
 
     def solve(self, rhs: np.ndarray) -> np.ndarray:
-        """A⁻¹ rhs for rhs (n,) or (n, m)."""
-        b = np.asfortranarray(np.asarray(rhs, dtype=np.float64).reshape(self.n, -1))
+        """A⁻¹ rhs for rhs (n,) or (n, m); complex for a Hermitian factor."""
+        b = np.asfortranarray(np.asarray(rhs, dtype=self.dtype).reshape(self.n, -1))
         m = b.shape[1]
-        dense = _Dense(self.n, m, self.n * m, self.n, b.ctypes.data, None, _REAL, _DOUBLE)
+        dense = _Dense(self.n, m, self.n * m, self.n, b.ctypes.data, None, self._xtype, _DOUBLE)
         with self._lock:
             x = self._lib.cholmod_solve(
                 _SOLVE_A, self._pointer, ctypes.byref(dense), self._common.address
@@ -281,8 +297,14 @@ class Factor:
             if not x:
                 raise CholmodError(f"CHOLMOD could not solve with a factor of order {self.n}")
             try:
+                if x.contents.xtype != self._xtype:
+                    raise CholmodError(f"CHOLMOD solved into xtype {x.contents.xtype}")
                 values = ctypes.cast(x.contents.x, ctypes.POINTER(ctypes.c_double))
-                out = np.ctypeslib.as_array(values, (m, self.n)).T.copy()
+                if self._xtype == _REAL:
+                    out = np.ctypeslib.as_array(values, (m, self.n)).T.copy()
+                else:
+                    flat = np.ctypeslib.as_array(values, (m, 2 * self.n))
+                    out = flat.view(np.complex128).T.copy()
             finally:
                 self._lib.cholmod_free_dense(ctypes.byref(x), self._common.address)
         return out.reshape(np.shape(rhs))

@@ -21,6 +21,14 @@ SuperLU as the fallback where cvxopt is not installed or a matrix is not positiv
 :class:`SolverCache` whose unknowns are the same points (the Laplace and heat fields and the
 target potential) share one analysis, from whichever thread gets there first.
 
+Tangent vectors: given a connection's transport phases ρ (unit complex numbers on the operator's
+edges, :mod:`teleop_vf.field.connection`), the same elimination poses the vector problem with the
+connection Laplacian, (L∇ z)_i = Σ_j w_ij (z_i − ρ_ij z_j) (Sharp, Soliman & Crane 2019, "The
+Vector Heat Method", §5), in place of L: A_UU is then Hermitian positive definite with the
+pattern of the scalar A_UU, so it shares the scalar system's analysis and is factored by CHOLMOD's
+complex Cholesky (SuperLU's complex LU as the fallback). :func:`heat_transport_response` carries
+tangent data as :func:`heat_log_response` carries scalars.
+
 Relative accuracy: all weights are non-negative, so A_UU is an M-matrix; its Cholesky factor, and
 its LU factors without pivoting, keep that sign structure (non-positive off-diagonals: each entry
 is a non-positive one minus non-negative products, exactly so in floating point), and forward and
@@ -115,6 +123,11 @@ class DiffusionSolver:
         """Who factored the matrix: "cholmod" or "superlu" (None: there are no unknowns)."""
         return None if self._lu is None else self._lu.backend
 
+    @property
+    def transported(self) -> bool:
+        """Whether this is a connection's (complex, Hermitian) problem."""
+        return self.coupling.dtype.kind == "c"
+
     def solve(
         self,
         values: np.ndarray | None = None,
@@ -126,25 +139,31 @@ class DiffusionSolver:
 
         ``values`` (N[, m]) are read at the Dirichlet points, ``initial`` (N[, m]) is u(·, 0) for
         a heat step, ``source`` (N[, m]) an integrated right-hand side f (L u = f, a Poisson
-        problem). Points outside the domain are 0; unconstrained points get ``fallback``.
+        problem). Points outside the domain are 0; unconstrained points get ``fallback``. For a
+        connection's problem (``transported``) all of them are complex tangent coordinates.
         """
         n = len(self.problem.domain)
+        dtype = self.coupling.dtype
         given = (values, initial, source)
         vector = all(a is None or np.ndim(a) == 1 for a in given)
         cols = max([np.shape(a)[1] for a in given if a is not None and np.ndim(a) == 2] or [1])
 
         def columns(a: np.ndarray, rows: np.ndarray) -> np.ndarray:
-            a = np.asarray(a, dtype=np.float64)
+            a = np.asarray(a, dtype=dtype)
             a = a[:, None] if a.ndim == 1 else a
             return np.broadcast_to(a[rows], (len(rows), cols))
 
-        g = np.zeros((len(self.known), cols)) if values is None else columns(values, self.known)
+        g = (
+            np.zeros((len(self.known), cols), dtype)
+            if values is None
+            else columns(values, self.known)
+        )
         rhs = -(self.coupling @ g)
         if initial is not None:
             rhs = rhs + self.mass[:, None] * columns(initial, self.unknown)
         if source is not None:
             rhs = rhs + columns(source, self.unknown)
-        out = np.zeros((n, cols))
+        out = np.zeros((n, cols), dtype)
         if len(self.unknown):
             out[self.unknown] = self._lu.solve(np.ascontiguousarray(rhs))
         out[self.known] = g
@@ -154,7 +173,8 @@ class DiffusionSolver:
 
 class SuperLUFactor:
     """Sparse LU of a symmetric M-matrix: minimum-degree ordering on A + Aᵀ, symmetric mode and
-    diagonal pivots (no row exchanges), which keeps the factors' sign structure."""
+    diagonal pivots (no row exchanges), which keeps the factors' sign structure. A Hermitian
+    positive definite matrix (complex) is factored the same way: it needs no pivoting either."""
 
     backend = "superlu"
 
@@ -210,9 +230,10 @@ class LowerTriangle:
         return np.concatenate(([0], np.cumsum(np.bincount(self.cols, minlength=self.n))))
 
     def full(self) -> sp.csc_matrix:
-        """The whole symmetric matrix."""
+        """The whole symmetric (real) or Hermitian (complex) matrix."""
         low = sp.csc_matrix((self.values, (self.rows, self.cols)), shape=(self.n, self.n))
-        return (low + sp.triu(low.T, k=1)).tocsc()
+        upper = low.T.conj() if np.iscomplexobj(self.values) else low.T
+        return (low + sp.triu(upper, k=1)).tocsc()
 
 
 class CholmodFactor:
@@ -360,9 +381,13 @@ def build_solver(
     problem: DiffusionProblem,
     backend: str | None = None,
     orderings: Orderings | None = None,
+    phase: np.ndarray | None = None,
 ) -> DiffusionSolver:
     """Factor the problem's reduced matrix (see module docstring); ``backend`` and ``orderings``
-    as in :func:`factor`."""
+    as in :func:`factor`. ``phase``: a connection's transport ρ_pq (complex, unit) at each stored
+    entry (p, q) of ``operator.weights`` (the turn that carries tangent coordinates at q into
+    p's frame, with ρ_qp = conj(ρ_pq)); the problem is then the connection Laplacian's, on
+    complex tangent coordinates."""
     start = time.perf_counter()
     domain = np.asarray(problem.domain, dtype=bool)
     dirichlet = np.asarray(problem.dirichlet, dtype=bool)
@@ -376,7 +401,7 @@ def build_solver(
     free = domain & ~dirichlet & ~unconstrained
     unknown = np.flatnonzero(free)
     known = np.flatnonzero(dirichlet)
-    low, coupling = _reduced_system(w, operator.mass, domain, unknown, known, problem.time)
+    low, coupling = _reduced_system(w, operator.mass, domain, unknown, known, problem.time, phase)
     orderings = orderings if orderings is not None else Orderings(capacity=0)
     start = orderings.spent("assembly", start)
     lu = factor(low, backend, orderings) if len(unknown) else None
@@ -400,20 +425,30 @@ def _reduced_system(
     unknown: np.ndarray,
     known: np.ndarray,
     time: float | None,
+    phase: np.ndarray | None = None,
 ) -> tuple[LowerTriangle, sp.csr_matrix]:
     """A_UU (lower triangle) and A_UD of A = L_Ω (steady) or M + t L_Ω (heat step), L_Ω the
     stiffness of the domain's subgraph (zero Neumann at its border), straight from the CSR
-    arrays of the weights: no restricted copy of the operator, no submatrix slicing."""
+    arrays of the weights: no restricted copy of the operator, no submatrix slicing. With
+    ``phase`` (see :func:`build_solver`) L_Ω is the connection Laplacian and A is complex."""
     n = len(domain)
     where_u = np.full(n, -1, dtype=np.int64)
     where_u[unknown] = np.arange(len(unknown))
     where_d = np.full(n, -1, dtype=np.int64)
     where_d[known] = np.arange(len(known))
     heat = time is not None
+    indptr = weights_matrix.indptr
+    cap = len(unknown) + int(np.sum(indptr[unknown + 1] - indptr[unknown]))
+    if phase is not None:
+        phase = np.ascontiguousarray(phase, dtype=np.complex128)
+        if phase.shape != weights_matrix.data.shape:
+            raise DiffusionError("transport phases must match the operator's stored weights")
+    dtype = np.float64 if phase is None else np.complex128
     vals, rows, cols, c_ptr, c_idx, c_val = _assemble(
-        weights_matrix.indptr,
+        indptr,
         weights_matrix.indices,
         weights_matrix.data,
+        phase,
         mass,
         domain,
         unknown,
@@ -421,6 +456,8 @@ def _reduced_system(
         where_d,
         float(time) if heat else 1.0,
         heat,
+        np.empty(cap, dtype),
+        np.empty(cap, dtype),
     )
     # The pattern is that of the weights' non-zero entries among the unknowns: a digest of the
     # weights' pattern (once per operator) and of the unknown set identifies it.
@@ -451,22 +488,19 @@ def _weights_digest(weights: sp.csr_matrix) -> str:
 
 @numba.njit(cache=True)
 def _assemble(
-    indptr, indices, weights, mass, domain, unknown, where_u, where_d, t, heat
+    indptr, indices, weights, phase, mass, domain, unknown, where_u, where_d, t, heat, vals, c_val
 ):  # pragma: no cover - compiled
     """Row j of A for unknown point p: diagonal [m_p] + t Σ_{q∈Ω, q≠p} w_pq, off-diagonals
     −t w_pq; those to unknowns q after p (the lower triangle, column j) and those to Dirichlet
-    points (the coupling A_UD, CSR)."""
+    points (the coupling A_UD, CSR), into ``vals`` and ``c_val`` (one slot per unknown and per
+    stored weight of its row). With ``phase`` (not None) the off-diagonals carry the transport:
+    A_pq = −t w_pq ρ_pq, so the lower triangle's A_qp is −t w_pq conj(ρ_pq)."""
     nu = len(unknown)
-    cap = nu
-    for j in range(nu):
-        p = unknown[j]
-        cap += indptr[p + 1] - indptr[p]
-    vals = np.empty(cap)
+    cap = len(vals)
     rows = np.empty(cap, dtype=np.int64)
     cols = np.empty(cap, dtype=np.int64)
     c_ptr = np.zeros(nu + 1, dtype=np.int64)
     c_idx = np.empty(cap, dtype=np.int64)
-    c_val = np.empty(cap)
     m = 0
     c = 0
     for j in range(nu):
@@ -483,13 +517,19 @@ def _assemble(
                 continue
             total += wq
             if where_u[q] > j:
-                vals[m] = -t * wq
+                if phase is None:
+                    vals[m] = -t * wq
+                else:
+                    vals[m] = -t * wq * np.conj(phase[e])
                 rows[m] = where_u[q]
                 cols[m] = j
                 m += 1
             elif where_d[q] >= 0:
                 c_idx[c] = where_d[q]
-                c_val[c] = -t * wq
+                if phase is None:
+                    c_val[c] = -t * wq
+                else:
+                    c_val[c] = -t * wq * phase[e]
                 c += 1
         vals[diag_at] = t * total + (mass[p] if heat else 0.0)
         c_ptr[j + 1] = c
@@ -531,7 +571,9 @@ class SolverCache:
     """
 
     def __init__(self, capacity: int = 16, backend: str | None = None) -> None:
-        self._entries: OrderedDict[tuple, tuple[weakref.ref, DiffusionSolver]] = OrderedDict()
+        self._entries: OrderedDict[tuple, tuple[tuple[weakref.ref, ...], DiffusionSolver]] = (
+            OrderedDict()
+        )
         self.capacity = capacity
         self.backend = None if backend is None else resolve_backend(backend)
         self.orderings = Orderings()
@@ -544,16 +586,24 @@ class SolverCache:
         solves of SuperLU factors are not counted)."""
         return self.orderings.timings
 
-    def get(self, operator: LaplaceBeltrami, problem: DiffusionProblem) -> DiffusionSolver:
-        key = (id(operator), *problem.key())
+    def get(
+        self,
+        operator: LaplaceBeltrami,
+        problem: DiffusionProblem,
+        phase: np.ndarray | None = None,
+    ) -> DiffusionSolver:
+        """The solver of ``problem`` on ``operator`` (with a connection's ``phase``, see
+        :func:`build_solver`), built on the first request."""
+        owners = (operator,) if phase is None else (operator, phase)
+        key = (*map(id, owners), *problem.key())
         entry = self._entries.get(key)
-        if entry is not None and entry[0]() is operator:
+        if entry is not None and all(ref() is o for ref, o in zip(entry[0], owners)):
             self._entries.move_to_end(key)
             self.hits += 1
             return entry[1]
         self.misses += 1
-        solver = build_solver(operator, problem, self.backend, self.orderings)
-        self._entries[key] = (weakref.ref(operator), solver)
+        solver = build_solver(operator, problem, self.backend, self.orderings, phase)
+        self._entries[key] = (tuple(weakref.ref(o) for o in owners), solver)
         while len(self._entries) > self.capacity:
             self._entries.popitem(last=False)
         return solver
@@ -639,3 +689,61 @@ def _continued_log(
         log_u[good] = np.log(v[good]) + shift
         remaining &= ~good
     return log_u
+
+
+def heat_transport_response(
+    operator: LaplaceBeltrami,
+    domain: np.ndarray,
+    dirichlet: np.ndarray,
+    data: np.ndarray,
+    time: float,
+    phase: np.ndarray,
+    cache: SolverCache | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
+    """One heat step of tangent data and one of their indicator: ``(ratio, log_phi)``.
+
+    X solves the connection's heat step ((M + t L∇) X = 0 on the unknowns, ``phase`` as in
+    :func:`build_solver`) with the complex tangent coordinates ``data`` (N,) on ``dirichlet``;
+    φ solves the scalar step on the same edges with 1 there. ``ratio`` = X/φ (complex; |ratio| ≤ 1
+    by the discrete Kato inequality: the transport only turns what the scalar step carries) and
+    ``log_phi`` = log φ are finite at every point the heat reaches, however far: where φ falls
+    below :data:`RELIABLE_FLOOR` both steps are solved again on the remaining points, from the
+    reliable layer next to them with data φ and X rescaled by one factor, as in
+    :func:`heat_log_response`; the ratio is unchanged by the factor. Points the heat never
+    reaches get ratio 0 and log φ = −inf.
+    """
+    cache = cache if cache is not None else SolverCache(capacity=4)
+    dirichlet = dirichlet & domain
+    data = np.asarray(data, dtype=np.complex128)
+    n = len(domain)
+    ratio = np.zeros(n, dtype=np.complex128)
+    log_phi = np.full(n, -np.inf)
+    if not dirichlet.any():
+        return ratio, log_phi
+    problem = DiffusionProblem(domain, dirichlet, time)
+    phi = cache.get(operator, problem).solve(values=dirichlet.astype(np.float64))
+    x = cache.get(operator, problem, phase).solve(values=data)
+    good = domain & (phi >= RELIABLE_FLOOR)
+    with np.errstate(divide="ignore"):
+        log_phi[good] = np.log(phi[good])
+    ratio[good] = x[good] / phi[good]
+    remaining = domain & ~good
+    while remaining.any():
+        # The reliable points next to the remaining ones become the next Dirichlet layer.
+        near = operator.weights @ remaining.astype(np.float64) > 0
+        layer = near & domain & ~remaining & np.isfinite(log_phi)
+        if not layer.any():
+            break
+        shift = float(np.max(log_phi[layer]))
+        scale = np.zeros(n)
+        scale[layer] = np.exp(log_phi[layer] - shift)
+        sub = DiffusionProblem(remaining | layer, layer, time)
+        v = build_solver(operator, sub, cache.backend).solve(values=scale)
+        y = build_solver(operator, sub, cache.backend, phase=phase).solve(values=ratio * scale)
+        good = remaining & (v >= RELIABLE_FLOOR)
+        if not good.any():
+            break
+        log_phi[good] = np.log(v[good]) + shift
+        ratio[good] = y[good] / v[good]
+        remaining &= ~good
+    return ratio, log_phi
