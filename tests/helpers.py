@@ -123,3 +123,48 @@ def convex_hull_area_perimeter(points: np.ndarray) -> tuple[float, float]:
     """Area and perimeter of the convex hull of planar points (x, y columns)."""
     hull = ConvexHull(np.asarray(points)[:, :2])
     return float(hull.volume), float(hull.area)
+
+
+def random_cylinder(n: int, radius: float = 1.0, height: float = 2.0 * np.pi, seed: int = 0):
+    """n points uniformly at random on an open cylinder about the z axis (z in [0, height]):
+    a flat surface (zero Gaussian curvature) with exact outward normals."""
+    rng = np.random.default_rng(seed)
+    theta = rng.uniform(0.0, 2.0 * np.pi, n)
+    z = rng.uniform(0.0, height, n)
+    normals = np.column_stack([np.cos(theta), np.sin(theta), np.zeros(n)])
+    points = radius * normals + np.column_stack([np.zeros((n, 2)), z])
+    return Cloud(points, normals, np.sqrt(2.0 * np.pi * radius * height / n))
+
+
+def cylinder_frame(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """The unit tangents around (e_θ) and along (e_z) a cylinder about the z axis: both parallel
+    fields of the flat cylinder."""
+    theta = np.arctan2(points[:, 1], points[:, 0])
+    around = np.column_stack([-np.sin(theta), np.cos(theta), np.zeros(len(points))])
+    along = np.tile([0.0, 0.0, 1.0], (len(points), 1))
+    return around, along
+
+
+def meridian_transport(points: np.ndarray) -> np.ndarray:
+    """The unit field on the sphere that the vector +x at the north pole becomes when carried
+    along the meridians: cos φ e_θ − sin φ e_φ (singular at the south pole)."""
+    p = points / np.linalg.norm(points, axis=1, keepdims=True)
+    theta = np.arccos(np.clip(p[:, 2], -1.0, 1.0))
+    phi = np.arctan2(p[:, 1], p[:, 0])
+    e_theta = np.column_stack(
+        [np.cos(theta) * np.cos(phi), np.cos(theta) * np.sin(phi), -np.sin(theta)]
+    )
+    e_phi = np.column_stack([-np.sin(phi), np.cos(phi), np.zeros(len(p))])
+    return np.cos(phi)[:, None] * e_theta - np.sin(phi)[:, None] * e_phi
+
+
+def angle_deg(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Angles (degrees) between the rows of two (N, 3) arrays of vectors."""
+    c = np.einsum("nc,nc->n", a, b)
+    c = c / np.maximum(np.linalg.norm(a, axis=1) * np.linalg.norm(b, axis=1), 1e-300)
+    return np.degrees(np.arccos(np.clip(c, -1.0, 1.0)))
+
+
+def in_tangent_planes(v: np.ndarray, normals: np.ndarray) -> np.ndarray:
+    """The vectors v projected onto the planes of the unit ``normals``."""
+    return v - np.einsum("nc,nc->n", v, normals)[:, None] * normals
