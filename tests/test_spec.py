@@ -479,3 +479,158 @@ def test_load_spec_binary_file_is_a_spec_error(tmp_path):
     path = tmp_path / "binary.yaml"
     path.write_bytes(b"\xc0\xff\xfe\x00ply\x00\x01" * 20)
     _load_error(path)
+
+
+# ------------------------------------------------------------------------------------------------
+# Direction and orientation fields
+
+
+def _dir(name: str = "a", direction=(1.0, 0.0, 0.0), **extra) -> dict:
+    return {"name": name, "select": SPHERE, "direction": list(direction), **extra}
+
+
+def _tilt(name: str = "a", tilt=0.0, **extra) -> dict:
+    return {"name": name, "select": SPHERE, "tilt_deg": tilt, **extra}
+
+
+def test_direction_field():
+    spec = parse_spec(_spec(_dir("a", (1, 2, 3)), _dir("b", (0, 0, -1)), field="direction"))
+    assert spec.field == "direction" and spec.method == "heat" and spec.diffusion is None
+    assert spec.directions == [(1.0, 2.0, 3.0), (0.0, 0.0, -1.0)]
+    laplace = parse_spec(_spec(_dir(), field="direction", diffusion="laplace"))
+    assert laplace.method == "laplace"
+
+
+def test_orientation_field_defaults_to_laplace_and_the_regions_directions():
+    spec = parse_spec(
+        _spec(_tilt("up"), _tilt("lean", 30, direction=[0, 1, 0]), field="orientation")
+    )
+    assert spec.method == "laplace" and spec.tilt_direction is None
+    assert spec.tilts == [0.0, 30.0]
+    assert spec.directions == [None, (0.0, 1.0, 0.0)]
+    explicit = _spec(_tilt("up"), field="orientation", tilt_direction="regions", diffusion="heat")
+    assert parse_spec(explicit).method == "heat"
+
+
+def test_a_tilt_direction_spec_is_read_relative_to_the_spec_that_names_it(tmp_path):
+    (tmp_path / "flow.yaml").write_text(
+        "regions:\n"
+        "  - {name: goal, select: {sphere: {center: [0, 0, 0], radius: 0.1}}, role: target}\n"
+        "field: guidance\n"
+    )
+    (tmp_path / "axes.yaml").write_text(
+        "regions:\n"
+        "  - {name: lean, select: {sphere: {center: [0, 0, 0], radius: 0.1}}, tilt_deg: 20}\n"
+        "field: orientation\n"
+        "tilt_direction: {spec: flow.yaml}\n"
+    )
+    spec = load_spec(tmp_path / "axes.yaml")
+    assert spec.tilt_direction is not None and spec.tilt_direction.field == "guidance"
+    assert spec.directions == [None]
+
+
+@pytest.mark.parametrize(
+    "name", ["field_direction", "field_direction_laplace", "field_orientation"]
+)
+def test_direction_and_orientation_configs_load(name):
+    spec = load_spec(CONFIGS / f"{name}.yaml")
+    assert spec.field in ("direction", "orientation") and spec.regions
+
+
+def test_the_orientation_config_with_a_flow_names_the_guidance_spec():
+    spec = load_spec(CONFIGS / "field_orientation_flow.yaml")
+    assert spec.tilt_direction == load_spec(CONFIGS / "field_guidance.yaml")
+
+
+def test_a_direction_field_needs_a_direction_per_region():
+    _error(_spec({"name": "a", "select": SPHERE}, field="direction"), "region 'a'", "direction")
+
+
+@pytest.mark.parametrize(
+    "direction", [[1, 0], [1, 0, 0, 0], "x", None, [1, "0", 0], [1, math.nan, 0], [0, 0, 0]]
+)
+def test_a_direction_is_three_finite_numbers_not_all_zero(direction):
+    data = _spec({"name": "a", "select": SPHERE, "direction": direction}, field="direction")
+    _error(data, "region 'a'.direction")
+
+
+@pytest.mark.parametrize("key", [{"value": 1.0}, {"role": "target"}, {"tilt_deg": 10}])
+def test_a_direction_region_takes_no_other_behaviour(key):
+    _error(_spec(_dir("a", **key), field="direction"), "region 'a'", "direction field", "takes no")
+
+
+@pytest.mark.parametrize("kind", ["laplace", "heat", "guidance", "distance"])
+def test_scalar_fields_take_no_direction_or_tilt(kind):
+    extra = {"role": "target"} if kind == "guidance" else {"value": 1.0}
+    for key in ({"direction": [1, 0, 0]}, {"tilt_deg": 10}):
+        region = {"name": "a", "select": SPHERE, **extra, **key}
+        _error(_spec(region, field=kind), "region 'a'", "takes no", next(iter(key)))
+
+
+def test_an_orientation_field_needs_a_tilt_per_region():
+    _error(_spec({"name": "a", "select": SPHERE}, field="orientation"), "region 'a'", "tilt_deg")
+
+
+@pytest.mark.parametrize("tilt", [-1, 90, 120, math.inf, math.nan, "30", None, True])
+def test_a_tilt_is_a_number_in_zero_to_ninety_degrees(tilt):
+    _error(_spec(_tilt("a", tilt), field="orientation"), "region 'a'.tilt_deg")
+
+
+def test_a_tilted_region_needs_a_direction():
+    _error(_spec(_tilt("a", 30), field="orientation"), "region 'a'", "tilted", "direction")
+
+
+def test_region_directions_and_a_tilt_direction_spec_are_ambiguous():
+    data = _spec(
+        _tilt("a", 30, direction=[1, 0, 0]),
+        field="orientation",
+        tilt_direction={"spec": str(CONFIGS / "field_direction.yaml")},
+    )
+    _error(data, "region 'a'", "ambiguous")
+
+
+@pytest.mark.parametrize("value", ["flow", {"file": "x.yaml"}, {"spec": 3}, 1, ["regions"]])
+def test_tilt_direction_is_regions_or_a_spec_file(value):
+    _error(_spec(_tilt(), field="orientation", tilt_direction=value), "tilt_direction")
+
+
+def test_a_missing_tilt_direction_spec_is_named(tmp_path):
+    data = _spec(_tilt(), field="orientation", tilt_direction={"spec": str(tmp_path / "no.yaml")})
+    _error(data, "tilt_direction", "no.yaml", "no such spec file")
+
+
+@pytest.mark.parametrize("name", ["field_force", "field_distance", "field_orientation"])
+def test_a_tilt_direction_spec_is_a_direction_or_guidance_spec(name):
+    data = _spec(
+        _tilt(), field="orientation", tilt_direction={"spec": str(CONFIGS / f"{name}.yaml")}
+    )
+    _error(data, "tilt_direction", "direction or guidance spec")
+
+
+def test_a_tilt_direction_spec_is_computed_on_the_same_cleaned_cloud():
+    data = _spec(
+        _tilt(),
+        field="orientation",
+        tilt_direction={"spec": str(CONFIGS / "field_guidance.yaml")},  # 3 mm voxels
+    )
+    _error(data, "tilt_direction", "cleaning")
+
+
+@pytest.mark.parametrize("kind", ["laplace", "heat", "guidance", "distance"])
+def test_diffusion_belongs_to_direction_and_orientation_fields(kind):
+    extra = {"role": "target"} if kind == "guidance" else {"value": 1.0}
+    data = _spec({"name": "a", "select": SPHERE, **extra}, field=kind, diffusion="heat")
+    _error(data, "diffusion", "direction and orientation")
+
+
+@pytest.mark.parametrize("value", ["steady", "Heat", 1, None, ["heat"]])
+def test_diffusion_is_heat_or_laplace(value):
+    data = _spec(_dir(), field="direction", diffusion=value)
+    if value is None:
+        assert parse_spec(data).method == "heat"  # null: the default
+        return
+    _error(data, "diffusion", "heat or laplace")
+
+
+def test_tilt_direction_belongs_to_orientation_fields():
+    _error(_spec(_dir(), field="direction", tilt_direction="regions"), "tilt_direction")

@@ -28,13 +28,27 @@ from teleop_vf.field.regions import (
     Selector,
     SphereSelector,
 )
+from teleop_vf.field.vector_fields import DIFFUSIONS, MAX_TILT_DEG, Diffusion
 
 #: What a spec diffuses (see :class:`FieldSpec`).
-FieldKind = Literal["laplace", "heat", "guidance", "distance"]
+FieldKind = Literal["laplace", "heat", "guidance", "distance", "direction", "orientation"]
 FIELD_KINDS: tuple[FieldKind, ...] = get_args(FieldKind)
 #: A region's part in a guidance field.
 Role = Literal["obstacle", "target"]
 ROLES: tuple[Role, ...] = get_args(Role)
+#: How a direction or orientation field interpolates by default (its ``diffusion``): by the
+#: vector heat method for directions (local, robust to the curvature noise of a camera's cloud),
+#: by the steady, smoothest interpolation for tool tilts (an axis that turns gradually).
+DEFAULT_DIFFUSION: dict[str, Diffusion] = {"direction": "heat", "orientation": "laplace"}
+#: The spec kinds a tilt direction can come from.
+TILT_DIRECTION_KINDS = ("direction", "guidance")
+#: Region keys of every kind, and those of each kind.
+_REGION_KEYS = {"name", "select", "color"}
+_KIND_KEYS: dict[str, set[str]] = {
+    "direction": {"direction"},
+    "orientation": {"tilt_deg", "direction"},
+}
+_SCALAR_KEYS = {"value", "role"}  # laplace, heat, guidance, distance
 
 
 class SpecError(TeleopVFError, ValueError):
@@ -44,14 +58,18 @@ class SpecError(TeleopVFError, ValueError):
 @dataclass(frozen=True)
 class RegionSpec:
     """One region: its name, how its points are selected, and its behaviour (a value for
-    laplace/heat fields, a role for guidance), and optionally the colour (RGB 0–255) it is
-    painted with on a simulated object."""
+    laplace/heat fields, a role for guidance, a direction for direction fields, a tilt and
+    optionally a direction for orientation fields), and optionally the colour (RGB 0–255) it is
+    painted with on a simulated object. ``direction`` is a vector in the cloud's frame, projected
+    onto each region point's tangent plane; ``tilt_deg`` the tool axis's angle from −n."""
 
     name: str
     select: Selector
     value: float | None = None
     role: Role | None = None
     color: tuple[float, float, float] | None = None
+    direction: tuple[float, float, float] | None = None
+    tilt_deg: float | None = None
 
 
 @dataclass(frozen=True)
@@ -63,12 +81,19 @@ class CleaningSpec:
 
 @dataclass(frozen=True)
 class FieldSpec:
+    """A field specification (docs/field-spec.md). ``diffusion`` is how a direction or
+    orientation field interpolates (None: :data:`DEFAULT_DIFFUSION`); ``tilt_direction`` is the
+    spec whose field gives an orientation field's tilt direction (a direction or guidance spec;
+    None: the regions' own directions)."""
+
     regions: tuple[RegionSpec, ...]
     field: FieldKind = "laplace"
     heat_time_factor: float = 1.0
     fallback: float | None = None
     cleaning: CleaningSpec = CleaningSpec()
     viewpoint: tuple[float, float, float] | None = None
+    diffusion: Diffusion | None = None
+    tilt_direction: FieldSpec | None = None
 
     @property
     def values(self) -> list[float]:
@@ -77,6 +102,20 @@ class FieldSpec:
     @property
     def roles(self) -> list[str]:
         return [str(r.role) for r in self.regions]
+
+    @property
+    def directions(self) -> list[tuple[float, float, float] | None]:
+        return [r.direction for r in self.regions]
+
+    @property
+    def tilts(self) -> list[float]:
+        return [float(r.tilt_deg) for r in self.regions]  # type: ignore[arg-type]
+
+    @property
+    def method(self) -> Diffusion | None:
+        """How a direction or orientation field interpolates (its ``diffusion`` or the kind's
+        default); None for the other kinds."""
+        return self.diffusion or DEFAULT_DIFFUSION.get(self.field)
 
 
 def _number(x: Any, where: str, *, positive: bool = False) -> float:
@@ -100,6 +139,21 @@ def _vector(x: Any, n: int, where: str) -> tuple[float, ...]:
     if not isinstance(x, (list, tuple)) or len(x) != n:
         raise SpecError(f"{where} must be a list of {n} numbers, got {x!r}")
     return tuple(_number(v, f"{where}[{i}]") for i, v in enumerate(x))
+
+
+def _direction(x: Any, where: str) -> tuple[float, float, float]:
+    """A non-zero vector of 3 finite numbers."""
+    v = _vector(x, 3, where)
+    if not any(v):
+        raise SpecError(f"{where} must not be zero, got {x!r}")
+    return v  # type: ignore[return-value]
+
+
+def _tilt(x: Any, where: str) -> float:
+    v = _number(x, where)
+    if not 0 <= v < MAX_TILT_DEG:
+        raise SpecError(f"{where} must be in [0, {MAX_TILT_DEG:g}) degrees, got {x!r}")
+    return v
 
 
 def _selector(sel: Any, where: str) -> Selector:
@@ -181,11 +235,39 @@ def with_region(spec: FieldSpec, region: RegionSpec) -> FieldSpec:
         raise SpecError(f"region '{region.name}': guidance needs role obstacle or target")
     if spec.field in ("laplace", "heat") and region.value is None:
         raise SpecError(f"region '{region.name}': a {spec.field} field needs a value per region")
+    if spec.field == "direction" and region.direction is None:
+        raise SpecError(f"region '{region.name}': a direction field needs a direction per region")
+    if spec.field == "orientation" and region.tilt_deg is None:
+        raise SpecError(f"region '{region.name}': an orientation field needs tilt_deg per region")
     return dataclasses.replace(spec, regions=(*spec.regions, region))
 
 
-def parse_spec(data: Any) -> FieldSpec:
-    """A :class:`FieldSpec` from the parsed YAML document."""
+def _tilt_direction(x: Any, base: Path | None) -> FieldSpec | None:
+    """``regions`` (None: the regions' own directions) or ``{spec: PATH}``, PATH relative to
+    ``base`` (the folder of the spec that names it; else the working folder): a direction or
+    guidance spec."""
+    if x is None or x == "regions":
+        return None
+    if not isinstance(x, Mapping) or set(x) != {"spec"} or not isinstance(x["spec"], str):
+        raise SpecError(f"tilt_direction must be 'regions' or {{spec: FILE.yaml}}, got {x!r}")
+    path = Path(x["spec"])
+    if base is not None and not path.is_absolute():
+        path = base / path
+    try:
+        other = load_spec(path)
+    except SpecError as e:
+        raise SpecError(f"tilt_direction: {e}") from None
+    if other.field not in TILT_DIRECTION_KINDS:
+        raise SpecError(
+            f"tilt_direction: {path}: a direction or guidance spec is needed, got a "
+            f"{other.field} field"
+        )
+    return other
+
+
+def parse_spec(data: Any, base: str | Path | None = None) -> FieldSpec:
+    """A :class:`FieldSpec` from the parsed YAML document; ``base`` is the folder that a
+    ``tilt_direction`` spec's path is relative to (default: the working folder)."""
     if not isinstance(data, Mapping):
         raise SpecError("the spec must be a YAML mapping with 'regions' and 'field'")
     unknown = set(data) - {
@@ -195,12 +277,31 @@ def parse_spec(data: Any) -> FieldSpec:
         "fallback",
         "cleaning",
         "viewpoint",
+        "diffusion",
+        "tilt_direction",
     }
     if unknown:
         raise SpecError(f"unknown spec key(s): {', '.join(sorted(map(str, unknown)))}")
     kind = data.get("field", "laplace")
     if kind not in FIELD_KINDS:
-        raise SpecError(f"unknown field kind {kind!r} (use laplace, heat, guidance or distance)")
+        raise SpecError(
+            f"unknown field kind {kind!r} (use laplace, heat, guidance, distance, direction or "
+            "orientation)"
+        )
+    diffusion = data.get("diffusion")
+    if diffusion is not None:
+        if kind not in DEFAULT_DIFFUSION:
+            raise SpecError(
+                f"diffusion applies to direction and orientation fields, not to a {kind} field"
+            )
+        if diffusion not in DIFFUSIONS:
+            raise SpecError(f"diffusion must be heat or laplace, got {diffusion!r}")
+    if "tilt_direction" in data and kind != "orientation":
+        raise SpecError(f"tilt_direction applies to orientation fields, not to a {kind} field")
+    tilt_direction = _tilt_direction(
+        data.get("tilt_direction"), None if base is None else Path(base)
+    )
+    kind_keys = _KIND_KEYS.get(kind, _SCALAR_KEYS)
     raw_regions = data.get("regions")
     if not isinstance(raw_regions, list) or not raw_regions:
         raise SpecError("the spec needs a non-empty list 'regions' (no Dirichlet region)")
@@ -213,7 +314,12 @@ def parse_spec(data: Any) -> FieldSpec:
         if not isinstance(name, str) or not name:
             raise SpecError(f"{where}.name must be a non-empty string")
         where = f"region '{name}'"
-        extra = set(r) - {"name", "select", "value", "role", "color"}
+        extra = set(r) - _REGION_KEYS - kind_keys
+        if extra & (_SCALAR_KEYS | {"direction", "tilt_deg"}):
+            raise SpecError(
+                f"{where}: a {kind} field takes no {', '.join(sorted(map(str, extra)))} "
+                f"(its regions take {', '.join(sorted(kind_keys)) or 'no behaviour'})"
+            )
         if extra:
             raise SpecError(f"{where}: unknown key(s) {', '.join(sorted(map(str, extra)))}")
         sel = _selector(r.get("select"), where)
@@ -222,6 +328,31 @@ def parse_spec(data: Any) -> FieldSpec:
             raise SpecError(f"{where}.color must be RGB in 0–255, got {r['color']!r}")
         if kind == "distance":
             regions.append(RegionSpec(name, sel, color=color))  # type: ignore[arg-type]
+        elif kind == "direction":
+            if "direction" not in r:
+                raise SpecError(f"{where}: a direction field needs a direction per region")
+            direction = _direction(r["direction"], f"{where}.direction")
+            regions.append(RegionSpec(name, sel, color=color, direction=direction))  # type: ignore[arg-type]
+        elif kind == "orientation":
+            if "tilt_deg" not in r:
+                raise SpecError(f"{where}: an orientation field needs tilt_deg per region")
+            tilt = _tilt(r["tilt_deg"], f"{where}.tilt_deg")
+            direction = None
+            if "direction" in r:
+                if tilt_direction is not None:
+                    raise SpecError(
+                        f"{where}: a direction here and a tilt_direction spec are ambiguous "
+                        "(give one of them)"
+                    )
+                direction = _direction(r["direction"], f"{where}.direction")
+            elif tilt > 0 and tilt_direction is None:
+                raise SpecError(
+                    f"{where}: a tilted region needs a direction to tilt toward (or give the "
+                    "spec a tilt_direction)"
+                )
+            regions.append(
+                RegionSpec(name, sel, color=color, direction=direction, tilt_deg=tilt)  # type: ignore[arg-type]
+            )
         elif kind == "guidance":
             role = r.get("role")
             if role not in ROLES:
@@ -255,6 +386,16 @@ def parse_spec(data: Any) -> FieldSpec:
             c.get("outlier_std_ratio", 2.0), "cleaning.outlier_std_ratio", positive=True
         ),
     )
+    viewpoint = (
+        None if data.get("viewpoint") is None else _vector(data["viewpoint"], 3, "viewpoint")
+    )
+    if tilt_direction is not None and (
+        tilt_direction.cleaning != cleaning or tilt_direction.viewpoint != viewpoint
+    ):
+        raise SpecError(
+            "tilt_direction: its spec's cleaning and viewpoint must be this spec's (both fields "
+            "are computed on one cleaned cloud)"
+        )
     return FieldSpec(
         regions=tuple(regions),
         field=kind,
@@ -263,9 +404,9 @@ def parse_spec(data: Any) -> FieldSpec:
         ),
         fallback=None if data.get("fallback") is None else _number(data["fallback"], "fallback"),
         cleaning=cleaning,
-        viewpoint=None
-        if data.get("viewpoint") is None
-        else _vector(data["viewpoint"], 3, "viewpoint"),  # type: ignore[arg-type]
+        viewpoint=viewpoint,  # type: ignore[arg-type]
+        diffusion=diffusion,
+        tilt_direction=tilt_direction,
     )
 
 
@@ -306,6 +447,6 @@ def load_spec(path: str | Path) -> FieldSpec:
         problem = getattr(e, "problem", None) or "malformed YAML"
         raise SpecError(f"{p}: malformed YAML{at}: {problem}") from None
     try:
-        return parse_spec(data)
+        return parse_spec(data, base=p.parent)
     except SpecError as e:
         raise SpecError(f"{p}: {e}") from None
