@@ -536,3 +536,152 @@ def test_bench_link_with_a_missing_config_exits_2_with_one_line(tmp_path):
     assert proc.returncode == 2
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and "no such file" in lines[0], proc.stderr
+
+
+# ------------------------------------------------------------------------------------------------
+# Direction and orientation fields: the summary line, the files, bad specs
+
+VECTOR_SPECS = ("field_direction", "field_orientation", "field_orientation_flow")
+
+
+@pytest.fixture(scope="module")
+def vector_runs(tmp_path_factory) -> dict[str, tuple[subprocess.CompletedProcess, Path]]:
+    out = tmp_path_factory.mktemp("vector")
+    jobs = {
+        f"{spec}.{ext}": [
+            "field",
+            bunny_scan_path(),
+            "--spec",
+            CONFIGS / f"{spec}.yaml",
+            "--out",
+            out / f"{spec}.{ext}",
+        ]
+        for spec in VECTOR_SPECS
+        for ext in ("npz", "ply")
+    }
+    runs = _run_all(jobs)
+    return {name: (runs[name], Path(jobs[name][-1])) for name in jobs}
+
+
+@pytest.mark.parametrize("spec", VECTOR_SPECS)
+def test_direction_and_orientation_fields_on_the_bunny_scan(vector_runs, spec):
+    run, out = vector_runs[f"{spec}.npz"]
+    _assert_ok(run, out)
+    (line,) = run.stdout.splitlines()
+    a = _npz(out)
+    n = len(a["points"])
+    for name, array in a.items():
+        if array.dtype.kind == "f":
+            assert np.all(np.isfinite(array)), name
+    if spec == "field_direction":
+        assert "direction field (heat; confidence on the free region median" in line, line
+        norm = np.linalg.norm(a["direction"], axis=1)
+        assert np.all((np.abs(norm - 1) < 1e-9) | ((norm == 0) & (a["direction_confidence"] == 0)))
+        assert a["direction_confidence"].shape == (n,)
+        assert np.abs(np.einsum("nc,nc->n", a["direction"], a["normals"])).max() < 1e-9
+    else:
+        assert "orientation field (laplace; tilt 0.0–" in line, line
+        source = "regions" if spec == "field_orientation" else "a guidance field"
+        assert f"toward the directions of {source}" in line, line
+        axis, tilt = a["tool_axis"], a["tilt"]
+        np.testing.assert_allclose(np.linalg.norm(axis, axis=1), 1.0, atol=1e-9)
+        cos = np.einsum("nc,nc->n", axis, -a["normals"])
+        np.testing.assert_allclose(cos, np.cos(np.radians(tilt)), atol=1e-9)
+        assert 0.0 <= tilt.min() and tilt.max() < 90.0
+
+
+@pytest.mark.parametrize("spec", VECTOR_SPECS)
+def test_direction_and_orientation_ply_hold_the_npz_arrays(vector_runs, spec):
+    run, out = vector_runs[f"{spec}.ply"]
+    _assert_ok(run, out)
+    vertex = PlyData.read(str(out))["vertex"].data
+    a = _npz(vector_runs[f"{spec}.npz"][1])
+    vector = "direction" if spec == "field_direction" else "tool_axis"
+    ply = np.column_stack([vertex[f"{vector}_{axis}"] for axis in "xyz"])
+    np.testing.assert_allclose(ply, a[vector], atol=1e-6)
+
+
+def _plane_cloud(d: Path) -> Path:
+    """A 21 × 21 grid of the plane z = 0 with unit spacing."""
+    x, y = np.meshgrid(np.arange(21.0), np.arange(21.0))
+    path = d / "plane.npz"
+    np.savez(path, points=np.column_stack([x.ravel(), y.ravel(), np.zeros(x.size)]))
+    return path
+
+
+DIRECTION_CAPS = """\
+    regions:
+      - {name: north, select: {box: {min: [-2, -2, 0.6], max: [2, 2, 2]}}, direction: [1, 0, 0]}
+      - {name: south, select: {box: {min: [-2, -2, -2], max: [2, 2, -0.6]}}, direction: [0, 1, 0]}
+    field: direction
+    """
+TILT_CAPS = """\
+    regions:
+      - {name: north, select: {box: {min: [-2, -2, 0.6], max: [2, 2, 2]}}, tilt_deg: 0}
+      - {name: south, select: {box: {min: [-2, -2, -2], max: [2, 2, -0.6]}}, tilt_deg: 20, direction: [0, 1, 0]}
+    field: orientation
+    """
+
+VECTOR_BAD_SPECS = {
+    "zero direction": (DIRECTION_CAPS.replace("[1, 0, 0]", "[0, 0, 0]"), ["north", "zero"]),
+    "short direction": (DIRECTION_CAPS.replace("[1, 0, 0]", "[1, 0]"), ["north", "direction"]),
+    "direction with a value": (
+        DIRECTION_CAPS.replace("direction: [1, 0, 0]", "direction: [1, 0, 0], value: 2"),
+        ["north", "takes no value"],
+    ),
+    "no direction": (
+        DIRECTION_CAPS.replace(", direction: [1, 0, 0]", ""),
+        ["north", "needs a direction"],
+    ),
+    "direction along every normal": (
+        DIRECTION_CAPS.replace("[1, 0, 0]", "[0, 0, 1]")
+        .replace("min: [-2, -2, 0.6], max: [2, 2, 2]", "min: [0, 0, -1], max: [3, 20, 1]")
+        .replace("min: [-2, -2, -2], max: [2, 2, -0.6]", "min: [16, 0, -1], max: [20, 20, 1]"),
+        ["north", "along the surface normal"],
+    ),
+    "bad diffusion": (DIRECTION_CAPS + "diffusion: wave\n", ["diffusion", "heat or laplace"]),
+    "diffusion on a laplace field": (CAPS + "diffusion: heat\n", ["diffusion", "laplace field"]),
+    "tilt of 90": (TILT_CAPS.replace("tilt_deg: 20", "tilt_deg: 90"), ["south", "tilt_deg"]),
+    "tilt without a direction": (
+        TILT_CAPS.replace(", direction: [0, 1, 0]", ""),
+        ["south", "tilted region needs a direction"],
+    ),
+    "missing tilt_direction spec": (
+        TILT_CAPS.replace(", direction: [0, 1, 0]", "") + "tilt_direction: {spec: nope.yaml}\n",
+        ["tilt_direction", "nope.yaml", "no such spec file"],
+    ),
+    "tilt_direction from a laplace spec": (
+        TILT_CAPS.replace(", direction: [0, 1, 0]", "") + "tilt_direction: {spec: s.yaml}\n",
+        ["tilt_direction", "direction or guidance spec"],
+    ),
+}
+
+#: Cases run on :func:`_plane_cloud` instead of the small sphere.
+ON_THE_PLANE = {"direction along every normal"}
+
+
+@pytest.fixture(scope="module")
+def vector_bad_runs(tmp_path_factory):
+    jobs, meta = {}, {}
+    for name, (text, keywords) in VECTOR_BAD_SPECS.items():
+        d = tmp_path_factory.mktemp("vector_bad")
+        _spec_file(d, "s.yaml", CAPS)  # a laplace spec beside it, for tilt_direction
+        spec = _spec_file(d, "bad.yaml", text)
+        cloud = _plane_cloud(d) if name in ON_THE_PLANE else _small_cloud(d)
+        jobs[name] = ["field", cloud, "--spec", spec, "--out", d / "out.npz"]
+        meta[name] = (keywords, d / "out.npz")
+    runs = _run_all(jobs)
+    return {name: (runs[name], *meta[name]) for name in jobs}
+
+
+@pytest.mark.parametrize("case", sorted(VECTOR_BAD_SPECS))
+def test_bad_direction_and_orientation_specs_exit_2_with_one_line(vector_bad_runs, case):
+    run, keywords, out = vector_bad_runs[case]
+    context = f"exit {run.returncode}, stderr:\n{run.stderr}"
+    assert "Traceback" not in run.stderr, context
+    assert run.returncode == 2, context
+    lines = run.stderr.splitlines()
+    assert len(lines) == 1, context
+    for keyword in keywords:
+        assert keyword.lower() in lines[0].lower(), context
+    assert not out.exists()

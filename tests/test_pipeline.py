@@ -208,3 +208,106 @@ def test_write_result_round_trip(tmp_path, guidance):
         saved = {k: data[k] for k in data.files}
     for name, array in result_arrays(guidance).items():
         np.testing.assert_array_equal(saved[name], array)
+
+
+# ------------------------------------------------------------------------------------------------
+# Direction and orientation fields on the same view
+
+
+@pytest.fixture(scope="module")
+def directions(view) -> FieldResult:
+    return compute_field(view, load_spec(CONFIGS / "field_direction.yaml"))
+
+
+@pytest.fixture(scope="module")
+def orientation(view) -> FieldResult:
+    return compute_field(view, load_spec(CONFIGS / "field_orientation.yaml"))
+
+
+def _unit_or_zero(v: np.ndarray) -> None:
+    norm = np.linalg.norm(v, axis=1)
+    assert np.all((np.abs(norm - 1.0) < 1e-12) | (norm == 0.0))
+
+
+def test_direction_result_layout_and_values(directions):
+    d = directions.direction
+    assert d is not None and directions.behaviour is directions.guidance is None
+    arrays = result_arrays(directions)
+    assert {"direction", "direction_confidence", "unreached"} <= set(arrays)
+    assert "tool_axis" not in arrays and "flow" not in arrays
+    n = len(directions.cloud)
+    assert arrays["direction"].shape == (n, 3) and arrays["direction_confidence"].shape == (n,)
+    for name, array in arrays.items():
+        if array.dtype.kind == "f":
+            assert np.all(np.isfinite(array)), name
+    _unit_or_zero(d.direction)
+    normals = directions.surface.normals
+    assert np.abs(np.einsum("nc,nc->n", d.direction, normals)).max() < 1e-12
+    assert d.confidence.min() >= 0.0 and d.confidence.max() <= 1.0
+    np.testing.assert_array_equal(arrays["value"], d.confidence)
+    # Inside each region its own direction, projected onto the tangent planes.
+    for r, region in enumerate(directions.spec.regions, start=1):
+        inside = directions.segmentation.region == r
+        given = np.tile(region.direction, (int(inside.sum()), 1))
+        own = given - np.einsum("nc,nc->n", given, normals[inside])[:, None] * normals[inside]
+        own /= np.linalg.norm(own, axis=1, keepdims=True)
+        np.testing.assert_allclose(d.direction[inside], own, atol=1e-12)
+    free = directions.segmentation.region == 0
+    assert np.median(d.confidence[free]) > 0.8
+    # The query interpolates the direction as the flow.
+    s = directions.query(directions.surface.points[5])
+    np.testing.assert_allclose(s.flow, d.direction[5], atol=0.01)  # blended with 3 neighbours
+
+
+def test_orientation_result_layout_and_axes(orientation):
+    o = orientation.orientation
+    assert o is not None and orientation.direction is None
+    arrays = result_arrays(orientation)
+    assert {"tool_axis", "tilt", "tilt_direction", "tilt_confidence"} <= set(arrays)
+    for name, array in arrays.items():
+        if array.dtype.kind == "f":
+            assert np.all(np.isfinite(array)), name
+    n = orientation.surface.normals
+    np.testing.assert_allclose(np.linalg.norm(o.tool_axis, axis=1), 1.0, atol=1e-12)
+    np.testing.assert_allclose(
+        np.einsum("nc,nc->n", o.tool_axis, -n), np.cos(np.radians(o.tilt)), atol=1e-12
+    )
+    region = orientation.segmentation.region
+    np.testing.assert_array_equal(o.tilt[region == 1], 0.0)
+    np.testing.assert_allclose(o.tilt[region == 2], 30.0, atol=1e-9)
+    free = region == 0
+    assert 0.0 <= o.tilt[free].min() and o.tilt[free].max() <= 30.0 + 1e-9
+    _unit_or_zero(o.tilt_direction)
+    np.testing.assert_array_equal(arrays["value"], o.tilt)
+
+
+def test_orientation_along_a_guidance_flow_leans_with_the_flow(view):
+    result = compute_field(view, load_spec(CONFIGS / "field_orientation_flow.yaml"))
+    o = result.orientation
+    flow = compute_field(view, load_spec(CONFIGS / "field_guidance.yaml")).guidance.flow
+    np.testing.assert_allclose(o.tilt_direction, flow, atol=1e-9)  # the same cleaned cloud
+    moving = np.linalg.norm(flow, axis=1) > 0
+    np.testing.assert_array_equal(o.tilt[~moving], 0.0)  # the tilt fades where the flow stops
+    lean = np.einsum("nc,nc->n", o.tool_axis, flow)
+    np.testing.assert_allclose(lean, np.sin(np.radians(o.tilt)), atol=1e-12)
+
+
+def test_direction_and_orientation_results_are_frozen(directions, orientation):
+    with pytest.raises(dataclasses.FrozenInstanceError):
+        directions.direction.direction = np.zeros((1, 3))  # type: ignore[union-attr,misc]
+    with pytest.raises(ValueError):
+        directions.direction.confidence[0] = 0.5  # type: ignore[union-attr]
+    with pytest.raises(ValueError):
+        orientation.orientation.tool_axis[0, 0] = 1.0  # type: ignore[union-attr]
+
+
+def test_direction_and_orientation_results_are_written(tmp_path, directions, orientation):
+    from plyfile import PlyData
+
+    for result, vector in ((directions, "direction"), (orientation, "tool_axis")):
+        expected = result_arrays(result)[vector]
+        with np.load(write_result(result, tmp_path / f"{vector}.npz")) as a:
+            np.testing.assert_array_equal(a[vector], expected)
+        vertex = PlyData.read(str(write_result(result, tmp_path / f"{vector}.ply")))["vertex"]
+        ply = np.column_stack([vertex[f"{vector}_{axis}"] for axis in "xyz"])
+        np.testing.assert_allclose(ply, expected, atol=1e-6)

@@ -1,6 +1,7 @@
 """Without the optional ``cholmod`` extra (cvxopt, GPL-3.0) a user loses only speed: the
 ``field`` command, run as a user runs it in a process where cvxopt cannot be imported, factors
-with SuperLU and writes the same fields as with CHOLMOD."""
+with SuperLU (the direction fields' complex systems too) and writes the same fields as with
+CHOLMOD."""
 
 from __future__ import annotations
 
@@ -27,7 +28,10 @@ WITHOUT_CVXOPT = (
 )
 
 
-@pytest.mark.parametrize("spec", ["field_force.yaml", "field_guidance.yaml"])
+@pytest.mark.parametrize(
+    "spec",
+    ["field_force.yaml", "field_guidance.yaml", "field_direction.yaml", "field_orientation.yaml"],
+)
 def test_the_field_command_without_cvxopt_writes_the_same_fields(tmp_path, spec):
     from teleop_vf.field.diffusion import cholmod_available
 

@@ -10,8 +10,12 @@ import argparse
 import sys
 from collections.abc import Sequence
 from pathlib import Path
+from typing import TYPE_CHECKING
 
 from teleop_vf.errors import TeleopVFError, first_line
+
+if TYPE_CHECKING:
+    from teleop_vf.field.pipeline import FieldResult
 
 
 class UsageError(TeleopVFError):
@@ -58,7 +62,7 @@ def _cmd_field(args: argparse.Namespace) -> int:
     )
     print(
         f"{out}: {len(result.cloud)} points (h = {result.surface.spacing:.4g}), "
-        f"{spec.field} field, regions: {counts}; computed in {elapsed:.2f} s"
+        f"{_kind(result)}, regions: {counts}; computed in {elapsed:.2f} s"
     )
     if result.behaviour is not None and result.behaviour.unconstrained.any():
         print(
@@ -72,7 +76,46 @@ def _cmd_field(args: argparse.Namespace) -> int:
             "along the surface; their flow is zero",
             file=sys.stderr,
         )
+    if result.direction is not None and result.direction.unreached.any():
+        print(
+            f"warning: {int(result.direction.unreached.sum())} free points are reached by no "
+            "region's direction; their direction and confidence are zero",
+            file=sys.stderr,
+        )
+    if result.orientation is not None and result.orientation.unconstrained.any():
+        print(
+            f"warning: {int(result.orientation.unconstrained.sum())} points lie in components "
+            "no region touches; they hold the smallest region tilt",
+            file=sys.stderr,
+        )
     return 0
+
+
+def _kind(result: FieldResult) -> str:
+    """The field kind for the summary line, with what a direction or orientation field shows:
+    how it diffused, and its confidence or tilt range."""
+    import numpy as np
+
+    spec = result.spec
+    if result.direction is not None:
+        free = result.segmentation.region == 0
+        c = result.direction.confidence[free]
+        low = float(c.min()) if c.size else 1.0
+        median = float(np.median(c)) if c.size else 1.0
+        return (
+            f"direction field ({spec.method}; confidence on the free region median "
+            f"{median:.2f}, min {low:.2f})"
+        )
+    if result.orientation is not None:
+        o = result.orientation
+        source = (
+            "regions" if spec.tilt_direction is None else f"a {spec.tilt_direction.field} field"
+        )
+        return (
+            f"orientation field ({spec.method}; tilt {float(o.tilt.min()):.1f}–"
+            f"{float(o.tilt.max()):.1f}°, toward the directions of {source})"
+        )
+    return f"{spec.field} field"
 
 
 def _cmd_bench(args: argparse.Namespace) -> int:

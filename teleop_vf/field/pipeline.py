@@ -1,7 +1,8 @@
 """From a cloud and a field specification to a computed fixture field, and its export.
 
 cleaning → surface (normals, spacing, operators, open boundary) → regions and boundaries →
-field (behaviour or guidance) → per-point values, gradients and flow.
+field (behaviour, guidance, distance, direction or orientation) → per-point values, gradients
+and flow.
 """
 
 from __future__ import annotations
@@ -31,6 +32,12 @@ from teleop_vf.field.scalar_fields import (
 )
 from teleop_vf.field.spec import FieldSpec, load_spec, parse_spec
 from teleop_vf.field.surface import Surface, build_surface
+from teleop_vf.field.vector_fields import (
+    DirectionField,
+    OrientationField,
+    direction_field,
+    orientation_field,
+)
 
 
 @dataclass(frozen=True)
@@ -38,9 +45,9 @@ class FieldResult:
     """A computed field on a cleaned cloud: everything a controller or a file needs.
 
     ``source_index`` maps each point back to the input cloud. Exactly one of ``behaviour``,
-    ``guidance`` and ``distance`` is set, by the spec's field kind. Immutable (its arrays are
-    read-only), so it can be handed across threads and ports; :meth:`query` answers the field
-    at any point near the surface.
+    ``guidance``, ``distance``, ``direction`` and ``orientation`` is set, by the spec's field
+    kind. Immutable (its arrays are read-only), so it can be handed across threads and ports;
+    :meth:`query` answers the field at any point near the surface.
     """
 
     spec: FieldSpec
@@ -52,31 +59,46 @@ class FieldResult:
     behaviour: BehaviourField | None
     guidance: GuidanceField | None
     distance: GeodesicDistance | None = None
+    direction: DirectionField | None = None
+    orientation: OrientationField | None = None
 
     def __post_init__(self) -> None:
         freeze_fields(self)
 
     @property
     def value(self) -> np.ndarray:
-        """The behaviour field, the target potential for guidance, or the distance."""
+        """The behaviour field, the target potential for guidance, the distance, a direction
+        field's confidence or an orientation field's (applied) tilt in degrees."""
         if self.behaviour is not None:
             return self.behaviour.value
         if self.distance is not None:
             return self.distance.distance
+        if self.direction is not None:
+            return self.direction.confidence
+        if self.orientation is not None:
+            return self.orientation.tilt
         assert self.guidance is not None
         return self.guidance.target_potential
 
     @property
     def gradient(self) -> np.ndarray:
+        """The tangent gradient of :attr:`value`."""
         if self.behaviour is not None:
             return self.behaviour.gradient
         if self.distance is not None:
             return self.distance.gradient
+        if self.direction is not None:
+            return self.direction.gradient
+        if self.orientation is not None:
+            return self.orientation.gradient
         assert self.guidance is not None
         return self.guidance.gradient
 
     @property
     def flow(self) -> np.ndarray | None:
+        """A unit tangent per point: the guidance flow, or a direction field's direction."""
+        if self.direction is not None:
+            return self.direction.direction
         return None if self.guidance is None else self.guidance.flow
 
     @cached_property
@@ -117,8 +139,19 @@ def compute_field(
     surface = build_surface(cleaned.points, viewpoint=viewpoint, name=name)
     seg = segment(cleaned, [(r.name, r.select) for r in spec.regions], normals=surface.normals)
     cache = cache if cache is not None else SolverCache()
-    behaviour = guidance = distance = None
-    if spec.field == "distance":
+    behaviour = guidance = distance = direction = orientation = None
+    if spec.field == "direction":
+        direction = direction_field(
+            surface,
+            seg,
+            spec.directions,  # type: ignore[arg-type]
+            method=spec.method,  # type: ignore[arg-type]
+            heat_time_factor=spec.heat_time_factor,
+            cache=cache,
+        )
+    elif spec.field == "orientation":
+        orientation = _orientation(spec, cleaned, surface, seg, cache)
+    elif spec.field == "distance":
         distance = geodesic_distance(
             surface, seg.region > 0, heat_time_factor=spec.heat_time_factor, cache=cache
         )
@@ -146,7 +179,53 @@ def compute_field(
         behaviour=behaviour,
         guidance=guidance,
         distance=distance,
+        direction=direction,
+        orientation=orientation,
     )
+
+
+def _orientation(
+    spec: FieldSpec,
+    cloud: PointCloud,
+    surface: Surface,
+    segmentation: Segmentation,
+    cache: SolverCache,
+) -> OrientationField:
+    """An orientation spec's field: its tilts toward its regions' directions, or toward the
+    field of its ``tilt_direction`` spec computed on the same cleaned cloud (a direction field's
+    direction and confidence, or a guidance flow with confidence 1 where it is not zero)."""
+    common = {
+        "method": spec.method,
+        "heat_time_factor": spec.heat_time_factor,
+        "cache": cache,
+    }
+    source = spec.tilt_direction
+    if source is None:
+        return orientation_field(
+            surface, segmentation, spec.tilts, directions=spec.directions, **common
+        )  # type: ignore[arg-type]
+    seg = segment(cloud, [(r.name, r.select) for r in source.regions], normals=surface.normals)
+    if source.field == "direction":
+        d = direction_field(
+            surface,
+            seg,
+            source.directions,  # type: ignore[arg-type]
+            method=source.method,  # type: ignore[arg-type]
+            heat_time_factor=source.heat_time_factor,
+            cache=cache,
+        )
+        return orientation_field(
+            surface,
+            segmentation,
+            spec.tilts,
+            tilt_direction=d.direction,
+            tilt_confidence=d.confidence,
+            **common,  # type: ignore[arg-type]
+        )
+    g = guidance_field(
+        surface, seg, source.roles, heat_time_factor=source.heat_time_factor, cache=cache
+    )
+    return orientation_field(surface, segmentation, spec.tilts, tilt_direction=g.flow, **common)  # type: ignore[arg-type]
 
 
 def result_arrays(result: FieldResult) -> dict[str, np.ndarray]:
@@ -172,6 +251,18 @@ def result_arrays(result: FieldResult) -> dict[str, np.ndarray]:
         out["unreached"] = g.unreached
     if result.behaviour is not None:
         out["unconstrained"] = result.behaviour.unconstrained
+    if result.direction is not None:
+        d = result.direction
+        out["direction"] = d.direction
+        out["direction_confidence"] = d.confidence
+        out["unreached"] = d.unreached
+    if result.orientation is not None:
+        o = result.orientation
+        out["tool_axis"] = o.tool_axis
+        out["tilt"] = o.tilt
+        out["tilt_direction"] = o.tilt_direction
+        out["tilt_confidence"] = o.tilt_confidence
+        out["unconstrained"] = o.unconstrained
     if result.distance is not None:
         out["unreached"] = result.distance.unreached | ~np.isfinite(result.distance.distance)
         # Unreachable points: the largest finite distance marks them in files (no inf there).
