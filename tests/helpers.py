@@ -145,19 +145,6 @@ def cylinder_frame(points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return around, along
 
 
-def meridian_transport(points: np.ndarray) -> np.ndarray:
-    """The unit field on the sphere that the vector +x at the north pole becomes when carried
-    along the meridians: cos φ e_θ − sin φ e_φ (singular at the south pole)."""
-    p = points / np.linalg.norm(points, axis=1, keepdims=True)
-    theta = np.arccos(np.clip(p[:, 2], -1.0, 1.0))
-    phi = np.arctan2(p[:, 1], p[:, 0])
-    e_theta = np.column_stack(
-        [np.cos(theta) * np.cos(phi), np.cos(theta) * np.sin(phi), -np.sin(theta)]
-    )
-    e_phi = np.column_stack([-np.sin(phi), np.cos(phi), np.zeros(len(p))])
-    return np.cos(phi)[:, None] * e_theta - np.sin(phi)[:, None] * e_phi
-
-
 def angle_deg(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     """Angles (degrees) between the rows of two (N, 3) arrays of vectors."""
     c = np.einsum("nc,nc->n", a, b)

@@ -14,6 +14,7 @@ from teleop_vf.experiments.bench import (
     BenchReport,
     bench_regions,
     run_bench,
+    sphere_direction_comparison,
     sphere_errors,
     sphere_points,
 )
@@ -112,3 +113,29 @@ def test_bench_does_not_import_pydrake() -> None:
         [sys.executable, "-c", code], capture_output=True, text=True, timeout=120, check=True
     )
     assert out.stdout.strip().splitlines()[-1] == "False"
+
+
+def test_report_has_the_direction_fields_beside_the_scalar_heat_field(report: BenchReport) -> None:
+    (row,) = report.rows
+    d = row.directions
+    assert d is not None and d.points == row.points == d.sphere_points
+    times = (d.scalar_heat_s, d.direction_heat_s, d.direction_laplace_s, d.smoothing_s)
+    assert min(times) > 0 and d.connection_s > 0
+    assert d.smoothing_s + d.connection_s < d.direction_heat_s  # parts of the field's time
+    assert d.sphere_ours_s > 0 and d.sphere_reference_s > 0
+    for median, p95 in (d.difference_deg, d.ours_exact_deg, d.reference_exact_deg):
+        assert 0 <= median <= p95 < 180
+    # On this coarse sphere both transports are still within a few degrees of the exact one.
+    assert d.ours_exact_deg[0] < 2.0 and d.reference_exact_deg[0] < 3.0
+    text = report.to_markdown()
+    assert "## Direction fields (the vector heat method)" in text
+    assert "| points | scalar heat (s) | direction, heat (s) | ratio |" in text
+    assert "ours vs potpourri3d (°)" in text
+
+
+def test_the_sphere_comparison_agrees_with_potpourri3d_on_a_fine_sphere() -> None:
+    """On the 10,000-point Fibonacci sphere our heat field and potpourri3d's differ by a median
+    of 0.06° (measured), and each is about 0.45° from the exact transport."""
+    result = sphere_direction_comparison(10_000)
+    assert result["difference_deg"][0] < 0.2
+    assert result["ours_exact_deg"][0] < 1.0 and result["ours_exact_deg"][1] < 3.0

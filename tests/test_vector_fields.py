@@ -18,7 +18,6 @@ from helpers import (
     cylinder_frame,
     fibonacci_sphere,
     in_tangent_planes,
-    meridian_transport,
     noisy,
     planar_grid,
     random_cylinder,
@@ -30,6 +29,7 @@ from helpers import (
 from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from teleop_vf.experiments.bench import meridian_transport
 from teleop_vf.field.diffusion import SolverCache
 from teleop_vf.field.regions import Segmentation
 from teleop_vf.field.scalar_fields import FieldError

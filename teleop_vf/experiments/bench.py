@@ -10,6 +10,12 @@ imports of Open3D, robust_laplacian and pcdiff are not counted.
 
 Accuracy: the steady Dirichlet problem on the unit sphere, u = 1 on the cap θ ≤ 30°, u = 0 for
 θ ≥ 120°, whose exact solution is u = a + b·ln tan(θ/2), solved with each operator.
+
+Direction fields: on the same bunny cloud, the scalar heat field and the direction fields (heat
+and steady) of the same two regions, interleaved, each alone with its own solver cache; and on
+the Fibonacci sphere of each size our direction field against potpourri3d's point-cloud vector
+heat method (:func:`teleop_vf.experiments.reference.transport_tangent_vectors`), both carrying
++x from a polar cap, compared with each other and with the exact transport along the meridians.
 """
 
 from __future__ import annotations
@@ -33,21 +39,28 @@ from teleop_vf.experiments import reference
 from teleop_vf.experiments.data import bunny_cloud, load_bunny_mesh
 from teleop_vf.field.cleaning import clean
 from teleop_vf.field.cloud import PointCloud
+from teleop_vf.field.connection import connection, smoothed_normals
 from teleop_vf.field.diffusion import SolverCache, cholmod_available, resolve_backend
 from teleop_vf.field.query import FieldQuery
-from teleop_vf.field.regions import SphereSelector, segment
+from teleop_vf.field.regions import Segmentation, SphereSelector, segment
 from teleop_vf.field.scalar_fields import behaviour_field, guidance_field
 from teleop_vf.field.surface import (
+    Surface,
     build_surface,
 )
+from teleop_vf.field.vector_fields import direction_field
 from teleop_vf.timing import Stopwatch
 
 __all__ = [
     "BenchReport",
     "BenchRow",
+    "DirectionRow",
     "Machine",
     "bench_regions",
+    "fibonacci_sphere_points",
+    "meridian_transport",
     "run_bench",
+    "sphere_direction_comparison",
     "sphere_errors",
     "sphere_points",
 ]
@@ -65,6 +78,13 @@ CAP_HOT, CAP_COLD = np.radians(30.0), np.radians(120.0)
 FIELD_THREADS = 3
 #: Size of the untimed warm-up run (smaller if every benchmark size is smaller).
 WARMUP_POINTS = 2000
+#: Directions of the obstacle and target regions in the direction fields (cloud frame).
+DIRECTIONS = ((0.0, 0.0, 1.0), (0.0, 1.0, 0.0))
+#: The sphere comparison's cap around the north pole: geodesic radius in spacings.
+CAP_SPACINGS = 5.0
+#: Points beyond this polar angle (near the antipode, where the transport is singular) are left
+#: out of the sphere comparison.
+ANTIPODE_DEG = 170.0
 
 
 # ----------------------------------------------------------------------------------------------
@@ -105,11 +125,39 @@ class BenchRow:
     query_single_us: float = float("nan")
     query_batch_us: float = float("nan")
     field_stages: dict[str, float] = field(default_factory=dict)
+    directions: DirectionRow | None = None
 
     @property
     def speedup(self) -> float:
         """Reference time / our time."""
         return self.reference_s / self.ours_s
+
+
+@dataclass(frozen=True)
+class DirectionRow:
+    """One size: median seconds of the scalar heat field and of the direction fields on the
+    same bunny cloud, of two of the direction field's stages (the smoothed transport normals and
+    the connection), and the sphere comparison with potpourri3d: seconds of each (surface or
+    solver construction included), their angular difference and each one's error against the
+    exact transport (median and 95th percentile, degrees)."""
+
+    points: int
+    scalar_heat_s: float
+    direction_heat_s: float
+    direction_laplace_s: float
+    smoothing_s: float
+    connection_s: float
+    sphere_points: int
+    sphere_ours_s: float
+    sphere_reference_s: float
+    difference_deg: tuple[float, float]
+    ours_exact_deg: tuple[float, float]
+    reference_exact_deg: tuple[float, float]
+
+    @property
+    def heat_ratio(self) -> float:
+        """Direction heat field / scalar heat field."""
+        return self.direction_heat_s / self.scalar_heat_s
 
 
 @dataclass(frozen=True)
@@ -159,6 +207,7 @@ class BenchReport:
                 "",
                 *_stage_table(self.rows, lambda row: list(row.reference_stages.items())),
                 "",
+                *_direction_tables([r.directions for r in self.rows if r.directions is not None]),
             ]
         )
 
@@ -202,6 +251,52 @@ def _main_table(rows: Sequence[BenchRow]) -> list[str]:
             f"| {r.query_batch_us:.2f} |"
         )
     return lines
+
+
+def _direction_tables(rows: Sequence[DirectionRow]) -> list[str]:
+    if not rows:
+        return []
+    lines = [
+        "## Direction fields (the vector heat method)",
+        "",
+        "On the same bunny cloud and regions (directions +z on the obstacle, +y on the target), "
+        "median seconds, each field alone with a fresh solver cache, interleaved: the scalar "
+        "heat field, the direction field by one heat step and by the steady problem. "
+        "`smoothing` (the heat-smoothed transport normals) and `connection` (the transport "
+        "phases) are parts of the direction field's time.",
+        "",
+        "| points | scalar heat (s) | direction, heat (s) | ratio | direction, laplace (s) "
+        "| ratio | smoothing (s) | connection (s) |",
+        "|---:|---:|---:|---:|---:|---:|---:|---:|",
+    ]
+    for d in rows:
+        lines.append(
+            f"| {d.points:,} | {d.scalar_heat_s:.3f} | {d.direction_heat_s:.3f} "
+            f"| {d.heat_ratio:.2f}× | {d.direction_laplace_s:.3f} "
+            f"| {d.direction_laplace_s / d.scalar_heat_s:.2f}× | {d.smoothing_s:.3f} "
+            f"| {d.connection_s:.3f} |"
+        )
+    lines += [
+        "",
+        f"Sphere: the Fibonacci sphere of the same size, +x carried from the polar cap of radius "
+        f"{CAP_SPACINGS:g} h by our heat field and by potpourri3d's "
+        "`PointCloudHeatSolver.transport_tangent_vectors` (its own normals, frames and "
+        "Laplacian) with the same data; angles in our tangent planes over the points with "
+        f"θ < {ANTIPODE_DEG:g}° outside the cap, median / 95th percentile; seconds of one run "
+        "each, building the surface or the solver included.",
+        "",
+        "| points | ours (s) | potpourri3d (s) | ours vs potpourri3d (°) | ours vs exact (°) "
+        "| potpourri3d vs exact (°) |",
+        "|---:|---:|---:|---:|---:|---:|",
+    ]
+    for d in rows:
+        lines.append(
+            f"| {d.sphere_points:,} | {d.sphere_ours_s:.3f} | {d.sphere_reference_s:.3f} "
+            f"| {d.difference_deg[0]:.3f} / {d.difference_deg[1]:.3f} "
+            f"| {d.ours_exact_deg[0]:.3f} / {d.ours_exact_deg[1]:.3f} "
+            f"| {d.reference_exact_deg[0]:.3f} / {d.reference_exact_deg[1]:.3f} |"
+        )
+    return [*lines, ""]
 
 
 def _ours_stage_rows(row: BenchRow) -> list[tuple[str, float]]:
@@ -389,6 +484,126 @@ def _sphere_test(n: int, seed: int) -> tuple[float, float, float, float]:
 
 
 # ----------------------------------------------------------------------------------------------
+# Direction fields
+
+
+def fibonacci_sphere_points(n: int) -> np.ndarray:
+    """``n`` points on the unit sphere along the Fibonacci (golden-angle) spiral."""
+    i = np.arange(n) + 0.5
+    z = 1.0 - 2.0 * i / n
+    r = np.sqrt(1.0 - z * z)
+    phi = np.pi * (3.0 - np.sqrt(5.0)) * i
+    return np.column_stack([r * np.cos(phi), r * np.sin(phi), z])
+
+
+def meridian_transport(points: np.ndarray) -> np.ndarray:
+    """The unit field on the sphere that +x at the north pole becomes when carried along the
+    meridians: cos φ e_θ − sin φ e_φ (singular at the south pole)."""
+    p = points / np.linalg.norm(points, axis=1, keepdims=True)
+    theta = np.arccos(np.clip(p[:, 2], -1.0, 1.0))
+    phi = np.arctan2(p[:, 1], p[:, 0])
+    e_theta = np.column_stack(
+        [np.cos(theta) * np.cos(phi), np.cos(theta) * np.sin(phi), -np.sin(theta)]
+    )
+    e_phi = np.column_stack([-np.sin(phi), np.cos(phi), np.zeros(len(p))])
+    return np.cos(phi)[:, None] * e_theta - np.sin(phi)[:, None] * e_phi
+
+
+def _angles_deg(a: np.ndarray, b: np.ndarray, normals: np.ndarray) -> np.ndarray:
+    """Angles between the rows of a and b projected onto the planes of ``normals``."""
+    a = a - np.einsum("nc,nc->n", a, normals)[:, None] * normals
+    b = b - np.einsum("nc,nc->n", b, normals)[:, None] * normals
+    c = np.einsum("nc,nc->n", a, b)
+    c = c / np.maximum(np.linalg.norm(a, axis=1) * np.linalg.norm(b, axis=1), 1e-300)
+    return np.degrees(np.arccos(np.clip(c, -1.0, 1.0)))
+
+
+def _spread(angles: np.ndarray) -> tuple[float, float]:
+    return float(np.median(angles)), float(np.percentile(angles, 95))
+
+
+def sphere_direction_comparison(n: int) -> dict[str, object]:
+    """Our heat direction field and potpourri3d's transport of +x from a polar cap of the
+    ``n``-point Fibonacci sphere: seconds of each and the angles (median, p95) between them
+    and to the exact meridian transport (see :func:`meridian_transport`)."""
+    points = fibonacci_sphere_points(n)
+    start = time.perf_counter()
+    surface = build_surface(points)
+    theta = np.arccos(np.clip(surface.points[:, 2], -1.0, 1.0))
+    cap = theta < CAP_SPACINGS * np.sqrt(4.0 * np.pi / n)
+    ours = direction_field(
+        surface, Segmentation(cap.astype(np.int64), ("cap",)), [(1.0, 0.0, 0.0)]
+    ).direction
+    ours_s = time.perf_counter() - start
+    source = np.flatnonzero(cap)
+    normals = surface.normals
+    data = np.tile([1.0, 0.0, 0.0], (len(source), 1))
+    data -= np.einsum("nc,nc->n", data, normals[source])[:, None] * normals[source]
+    start = time.perf_counter()
+    theirs = reference.transport_tangent_vectors(surface.points, source, data)
+    reference_s = time.perf_counter() - start
+    away = ~cap & (np.degrees(theta) < ANTIPODE_DEG)
+    exact = meridian_transport(surface.points)
+    return {
+        "sphere_points": n,
+        "sphere_ours_s": ours_s,
+        "sphere_reference_s": reference_s,
+        "difference_deg": _spread(_angles_deg(ours[away], theirs[away], normals[away])),
+        "ours_exact_deg": _spread(_angles_deg(ours[away], exact[away], normals[away])),
+        "reference_exact_deg": _spread(_angles_deg(theirs[away], exact[away], normals[away])),
+    }
+
+
+def _direction_runs(surface: Surface, seg: Segmentation) -> dict[str, float]:
+    """One interleaved round: the scalar heat field, then the direction fields, each alone."""
+    times: dict[str, float] = {}
+    jobs = {
+        "scalar_heat_s": lambda: behaviour_field(
+            surface, seg, VALUES, method="heat", cache=SolverCache()
+        ),
+        "direction_heat_s": lambda: direction_field(
+            surface, seg, DIRECTIONS, method="heat", cache=SolverCache()
+        ),
+        "direction_laplace_s": lambda: direction_field(
+            surface, seg, DIRECTIONS, method="laplace", cache=SolverCache()
+        ),
+    }
+    for name, job in jobs.items():
+        start = time.perf_counter()
+        job()
+        times[name] = time.perf_counter() - start
+    start = time.perf_counter()
+    normals = smoothed_normals(surface, cache=SolverCache())
+    times["smoothing_s"] = time.perf_counter() - start
+    start = time.perf_counter()
+    connection(surface, normals)
+    times["connection_s"] = time.perf_counter() - start
+    return times
+
+
+def _bench_directions(
+    cloud: PointCloud,
+    regions: Sequence[tuple[str, SphereSelector]],
+    repeats: int,
+    progress: Progress,
+) -> DirectionRow:
+    n = len(cloud)
+    cleaned, _ = clean(cloud)
+    surface = build_surface(cleaned.points)
+    seg = segment(cleaned, regions)
+    runs = [_direction_runs(surface, seg) for _ in range(repeats)]
+    times = _median_stages(runs)
+    _say(
+        progress,
+        f"n={n:,}: direction field {times['direction_heat_s']:.3f} s (heat), "
+        f"{times['direction_laplace_s']:.3f} s (laplace); scalar heat "
+        f"{times['scalar_heat_s']:.3f} s; sphere against potpourri3d",
+    )
+    sphere = sphere_direction_comparison(n)
+    return DirectionRow(points=n, **times, **sphere)  # type: ignore[arg-type]
+
+
+# ----------------------------------------------------------------------------------------------
 # Driver
 
 
@@ -429,6 +644,7 @@ def _bench_size(
     _say(progress, f"n={n:,}: surface breakdown done; sphere test")
     sphere = _sphere_test(n, seed)
     _say(progress, f"n={n:,}: sphere max error ours {sphere[0]:.4f}, reference {sphere[1]:.4f}")
+    directions = _bench_directions(cloud, regions, repeats, progress)
     rss_after = _peak_rss_mib()
     return BenchRow(
         points=n,
@@ -447,6 +663,7 @@ def _bench_size(
         query_single_us=single_us,
         query_batch_us=batch_us,
         field_stages=_median_stages(solves),
+        directions=directions,
     )
 
 
@@ -491,6 +708,7 @@ def _warm_up(n: int, regions: Sequence[tuple[str, SphereSelector]], seed: int) -
     _run_reference(cloud, regions)
     _surface_breakdown(clean(cloud)[0].points)
     _sphere_test(n, seed)
+    _bench_directions(cloud, regions, 1, None)
 
 
 def _default_command(sizes: Sequence[int], repeats: int, seed: int) -> str:

@@ -16,6 +16,10 @@ tangent basis that exists for every normal; gradients are not normalised into Na
 
 robust_laplacian and pcdiff are optional (the ``reference`` extra): they are imported when used and a
 missing one raises :class:`ReferenceUnavailable`.
+
+For the direction fields, :func:`transport_tangent_vectors` is potpourri3d's point-cloud vector
+heat method (geometry-central's ``PointCloudHeatSolver``, by the method's authors; also in the
+``reference`` extra).
 """
 
 from __future__ import annotations
@@ -47,6 +51,7 @@ __all__ = [
     "mean_edge_length",
     "open_boundary",
     "run_pipeline",
+    "transport_tangent_vectors",
 ]
 
 #: Neighbours used throughout the authors' code (normals, orientation, pcdiff, boundary).
@@ -120,6 +125,25 @@ def mean_edge_length(points: np.ndarray) -> float:
     """The authors' h: mean distance to the 2 nearest neighbours."""
     distance, _ = cKDTree(points).query(points, k=3, workers=-1)
     return float(distance[:, 1:].mean())
+
+
+def transport_tangent_vectors(
+    points: np.ndarray, source: np.ndarray, vectors: np.ndarray
+) -> np.ndarray:
+    """potpourri3d's ``PointCloudHeatSolver(points).transport_tangent_vectors``: the tangent
+    ``vectors`` (world frame, at the points ``source``) carried over the cloud by the vector heat
+    method, with potpourri3d's own normals, frames and Laplacian; returned as (N, 3) world
+    vectors, unit where defined. The world vectors are given in its frames by their components
+    along its tangent basis."""
+    pp3d = _require("potpourri3d")
+    solver = pp3d.PointCloudHeatSolver(np.ascontiguousarray(points, np.float64))
+    bx, by, _ = solver.get_tangent_frames()
+    source = np.asarray(source, dtype=np.int64)
+    coords = np.column_stack(
+        [np.einsum("nc,nc->n", vectors, bx[source]), np.einsum("nc,nc->n", vectors, by[source])]
+    )
+    out = solver.transport_tangent_vectors(source.tolist(), coords)
+    return out[:, :1] * bx + out[:, 1:] * by
 
 
 def laplacian(points: np.ndarray) -> tuple[sp.csr_matrix, np.ndarray]:
