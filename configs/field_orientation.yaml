@@ -1,5 +1,5 @@
-# Tool axes on the bunny scan: upright (along −n) on the back, tilted 30° on the front flank with
-# the tip leaning up (+y); the tilt is interpolated between them by Laplace's equation (the
+# Tool axes on the bunny scan: upright (along −n) on the back, tilted 30° on the haunch with the
+# tip leaning up (+y); the tilt is interpolated between them by Laplace's equation (the
 # default), so the axis turns gradually. The upright region needs no direction.
 regions:
   - {name: upright, select: {sphere: {center: [-0.015, 0.135, 0.04], radius: 0.02}}, tilt_deg: 0}

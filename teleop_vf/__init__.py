@@ -1,9 +1,10 @@
 """teleop_vf: diffusion-based virtual fixtures for shared-control teleoperation on surfaces.
 
 Behaviours marked on regions of a point cloud (press with 5 N here, slow down there, keep out of
-this region, head for that one) are diffused over the surface along its own metric (steady
-Laplace or heat with the Laplace–Beltrami operator), and their values, gradients and flows become
-virtual fixtures. The fields from Python::
+this region, head for that one, stroke this way, hold the tool tilted so) are diffused over the
+surface along its own metric (steady Laplace or heat with the Laplace–Beltrami operator; tangent
+directions by the vector heat method), and their values, gradients, flows, directions and tool
+axes become virtual fixtures. The fields from Python::
 
     import teleop_vf as tvf
 
@@ -34,6 +35,8 @@ _API = {
     "compute_field": "teleop_vf.field.pipeline",
     "write_result": "teleop_vf.field.pipeline",
     "FieldResult": "teleop_vf.field.pipeline",
+    "DirectionField": "teleop_vf.field.vector_fields",
+    "OrientationField": "teleop_vf.field.vector_fields",
     "FieldQuery": "teleop_vf.field.query",
     "SurfaceSample": "teleop_vf.field.query",
     "FieldSpec": "teleop_vf.field.spec",
@@ -58,10 +61,12 @@ _API = {
 __all__ = [
     "CloudError",
     "DiffusionError",
+    "DirectionField",
     "FieldError",
     "FieldQuery",
     "FieldResult",
     "FieldSpec",
+    "OrientationField",
     "PointCloud",
     "RegionError",
     "RegionSpec",
@@ -93,6 +98,7 @@ if TYPE_CHECKING:
     from teleop_vf.field.scalar_fields import FieldError
     from teleop_vf.field.spec import FieldSpec, RegionSpec, SpecError, load_spec, parse_spec
     from teleop_vf.field.surface import Surface, build_surface, point_cloud_laplacian
+    from teleop_vf.field.vector_fields import DirectionField, OrientationField
 
 
 def __getattr__(name: str) -> Any:

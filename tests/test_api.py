@@ -108,3 +108,25 @@ def test_the_example_script_runs(tmp_path):
     assert done.returncode == 0, done.stderr
     assert "region" in done.stdout and "non-zeros" in done.stdout
     assert set(np.load(out).files) >= {"points", "value", "flow"}
+
+
+def test_the_direction_example_runs_and_draws_its_figure(tmp_path):
+    figure = tmp_path / "directions.png"
+    done = subprocess.run(
+        [sys.executable, str(ROOT / "examples" / "direction_fields.py"), "--figure", str(figure)],
+        capture_output=True,
+        text=True,
+        timeout=300,
+    )
+    assert done.returncode == 0, done.stderr
+    assert "direction field: confidence" in done.stdout and "tool axes: tilt" in done.stdout
+    assert figure.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"
+
+
+def test_direction_and_orientation_results_from_the_api(bunny):
+    spec = tvf.load_spec(ROOT / "configs" / "field_direction.yaml")
+    result = tvf.compute_field(bunny.points, spec)
+    assert isinstance(result.direction, tvf.DirectionField)
+    assert result.flow is result.direction.direction  # what a query interpolates
+    axes = tvf.compute_field(bunny.points, ROOT / "configs" / "field_orientation.yaml")
+    assert isinstance(axes.orientation, tvf.OrientationField)

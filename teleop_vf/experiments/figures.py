@@ -1,5 +1,6 @@
 """Figures of fields on a cloud (PNG, matplotlib's Agg backend): the three panels of the paper's
-Figure 1 — segmented cloud with boundaries, a diffused behaviour, a flow with agent paths.
+Figure 1 — segmented cloud with boundaries, a diffused behaviour, a flow with agent paths — and
+the same three for direction and tool-axis fields.
 
 Clouds are drawn as seen from a viewpoint (an orthographic view along the viewing direction),
 far points first so near ones cover them.
@@ -101,6 +102,126 @@ def figure_one(
     _axes(ax, "(c) guidance flow and agent paths")
     p = Path(path)
     fig.savefig(p, dpi=110)
+    plt.close(fig)
+    return p
+
+
+def _arrow_points(
+    points: np.ndarray,
+    normals: np.ndarray,
+    xy: np.ndarray,
+    depth: np.ndarray,
+    viewpoint: np.ndarray,
+    cells: int = 38,
+) -> np.ndarray:
+    """Points to draw arrows at: the nearest point facing the viewer in each cell of a
+    ``cells``-wide grid over the image, so the arrows are spread evenly and none is hidden."""
+    facing = np.einsum("nc,nc->n", normals, viewpoint - points) > 0
+    idx = np.flatnonzero(facing)
+    size = np.ptp(xy[:, 0]) / cells
+    cell = np.floor((xy[idx] - xy.min(axis=0)) / size).astype(np.int64)
+    key = cell[:, 0] * (cells + 1) * 4 + cell[:, 1]
+    order = np.lexsort((-depth[idx], key))  # per cell, the nearest to the viewer first
+    first = np.ones(len(order), dtype=bool)
+    first[1:] = key[order][1:] != key[order][:-1]
+    return idx[order[first]]
+
+
+def _quiver(ax, xy, vectors, basis, pick, scale, **style) -> None:
+    v = vectors[pick] @ basis[:2].T
+    ax.quiver(
+        xy[pick, 0],
+        xy[pick, 1],
+        v[:, 0] * scale,
+        v[:, 1] * scale,
+        angles="xy",
+        scale_units="xy",
+        scale=1,
+        width=0.003,
+        **style,
+    )
+
+
+def direction_figure(
+    path: str | Path,
+    points: np.ndarray,
+    normals: np.ndarray,
+    region: np.ndarray,
+    boundary: np.ndarray,
+    names: list[str],
+    region_directions: np.ndarray,
+    direction: np.ndarray,
+    confidence: np.ndarray,
+    tilt_region: np.ndarray,
+    tilt_boundary: np.ndarray,
+    tilt_labels: list[str],
+    tilt: np.ndarray,
+    lean: np.ndarray,
+    viewpoint: np.ndarray,
+) -> Path:
+    """Figure 1 for directions and tool axes: (a) the regions, their boundaries and the
+    direction each region gives (its projection onto the tangent planes), (b) the direction
+    field as arrows coloured by its confidence, (c) a tool-axis field's tilt from −n (colour)
+    and the axis's lean sin θ·t (arrows, longest where the tilt is largest), the borders of its
+    regions outlined. The two fields are on the same cloud; ``tilt_region``, ``tilt_boundary``
+    and ``tilt_labels`` (one per region) are the orientation field's."""
+    plt = _setup()
+    viewpoint = np.asarray(viewpoint, dtype=np.float64)
+    basis = _view_basis(points, viewpoint)
+    xy, depth = _project(points, basis)
+    order = np.argsort(depth)
+    pick = _arrow_points(points, normals, xy, depth, viewpoint)
+    scale = 0.026 * np.ptp(xy[:, 0])
+    fig, axes = plt.subplots(1, 3, figsize=(16, 5.4), constrained_layout=True)
+
+    ax = axes[0]
+    _regions(ax, xy, order, region, alpha=1.0)
+    b = order[boundary[order]]
+    ax.scatter(xy[b, 0], xy[b, 1], c="#1a237e", s=4, linewidths=0)
+    given = np.zeros_like(points)
+    inside = region > 0
+    given[inside] = region_directions[region[inside] - 1]
+    given -= np.einsum("nc,nc->n", given, normals)[:, None] * normals
+    given /= np.maximum(np.linalg.norm(given, axis=1, keepdims=True), 1e-300)
+    _quiver(ax, xy, given, basis, pick[inside[pick]], scale, color="black")
+    for r, name in enumerate(["Ω0 free", *names]):
+        ax.scatter([], [], c=REGION_COLORS[min(r, len(REGION_COLORS) - 1)], label=name)
+    ax.scatter([], [], c="#1a237e", label="boundaries ∂Ω")
+    ax.legend(loc="lower left", fontsize=8, markerscale=2)
+    _axes(ax, "(a) regions and the directions they give")
+
+    ax = axes[1]
+    ax.scatter(xy[order, 0], xy[order, 1], c="#757575", s=3, linewidths=0, alpha=0.5)
+    ax.scatter(xy[b, 0], xy[b, 1], c="#1a237e", s=3, linewidths=0)
+    v = direction[pick] @ basis[:2].T
+    q = ax.quiver(
+        xy[pick, 0],
+        xy[pick, 1],
+        v[:, 0] * scale,
+        v[:, 1] * scale,
+        confidence[pick],
+        angles="xy",
+        scale_units="xy",
+        scale=1,
+        width=0.003,
+        cmap="viridis",
+        clim=(0.0, 1.0),
+    )
+    fig.colorbar(q, ax=ax, shrink=0.8, label="confidence |X|/φ")
+    _axes(ax, "(b) the diffused direction field")
+
+    ax = axes[2]
+    sc = ax.scatter(xy[order, 0], xy[order, 1], c=tilt[order], s=3, cmap="magma", linewidths=0)
+    fig.colorbar(sc, ax=ax, shrink=0.8, label="tilt of the tool axis from −n (°)")
+    for r, label in enumerate(tilt_labels, start=1):
+        rim = order[(tilt_region[order] == r) & tilt_boundary[order]]
+        color = REGION_COLORS[min(r, len(REGION_COLORS) - 1)]
+        ax.scatter(xy[rim, 0], xy[rim, 1], c=color, s=5, linewidths=0, label=label)
+    _quiver(ax, xy, lean, basis, pick, 2.5 * scale, color="#80deea")
+    ax.legend(loc="lower left", fontsize=8, markerscale=2)
+    _axes(ax, "(c) tool-axis tilt and its lean sin θ·t")
+    p = Path(path)
+    fig.savefig(p, dpi=100)
     plt.close(fig)
     return p
 
