@@ -139,3 +139,20 @@ def test_the_sphere_comparison_agrees_with_potpourri3d_on_a_fine_sphere() -> Non
     result = sphere_direction_comparison(10_000)
     assert result["difference_deg"][0] < 0.2
     assert result["ours_exact_deg"][0] < 1.0 and result["ours_exact_deg"][1] < 3.0
+
+
+def test_report_has_the_flat_surface_checks(report: BenchReport) -> None:
+    checks = report.flat_checks
+    assert {c.surface for c in checks} == {
+        "plane",
+        "cylinder, along its axis",
+        "cylinder, around it",
+    }
+    assert {(c.noise_h, c.method) for c in checks} == {
+        (noise, method) for noise in (0.0, 0.5) for method in ("heat", "laplace")
+    }
+    for c in checks:
+        assert 0 <= c.median_deg <= c.p95_deg < 180
+        if c.surface == "plane" and c.noise_h == 0:
+            assert c.p95_deg < 1e-6  # nothing turns on a plane
+    assert "| surface | noise | diffusion | error (°) |" in report.to_markdown()

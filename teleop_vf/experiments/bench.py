@@ -55,9 +55,11 @@ __all__ = [
     "BenchReport",
     "BenchRow",
     "DirectionRow",
+    "FlatCheck",
     "Machine",
     "bench_regions",
     "fibonacci_sphere_points",
+    "flat_checks",
     "meridian_transport",
     "run_bench",
     "sphere_direction_comparison",
@@ -161,6 +163,20 @@ class DirectionRow:
 
 
 @dataclass(frozen=True)
+class FlatCheck:
+    """A direction given in one region of a flat surface, where it is a parallel field: the
+    angle (degrees, median and 95th percentile over the free points) between the field and that
+    direction, in the cloud's own tangent planes."""
+
+    surface: str
+    noise_h: float  # σ of the noise along the normals, in spacings
+    method: str
+    points: int
+    median_deg: float
+    p95_deg: float
+
+
+@dataclass(frozen=True)
 class BenchReport:
     """Rows per size, the settings and the machine."""
 
@@ -170,6 +186,7 @@ class BenchReport:
     machine: Machine
     command: str
     warmup_points: int
+    flat_checks: tuple[FlatCheck, ...] = ()
 
     def to_dict(self) -> dict:
         """Plain data (JSON-ready)."""
@@ -208,6 +225,7 @@ class BenchReport:
                 *_stage_table(self.rows, lambda row: list(row.reference_stages.items())),
                 "",
                 *_direction_tables([r.directions for r in self.rows if r.directions is not None]),
+                *_flat_table(self.flat_checks),
             ]
         )
 
@@ -295,6 +313,26 @@ def _direction_tables(rows: Sequence[DirectionRow]) -> list[str]:
             f"| {d.difference_deg[0]:.3f} / {d.difference_deg[1]:.3f} "
             f"| {d.ours_exact_deg[0]:.3f} / {d.ours_exact_deg[1]:.3f} "
             f"| {d.reference_exact_deg[0]:.3f} / {d.reference_exact_deg[1]:.3f} |"
+        )
+    return [*lines, ""]
+
+
+def _flat_table(checks: Sequence[FlatCheck]) -> list[str]:
+    if not checks:
+        return []
+    lines = [
+        f"Flat surfaces ({checks[0].points:,} uniform random points): a direction given in a "
+        f"disc of radius {CAP_SPACINGS:g} h is a parallel field there, reproduced everywhere "
+        "else; angles to it in the cloud's tangent planes over the free points, median / 95th "
+        "percentile, clean and with noise of σ = 0.5 h along the normals.",
+        "",
+        "| surface | noise | diffusion | error (°) |",
+        "|---|---:|---|---:|",
+    ]
+    for c in checks:
+        noise = "0" if c.noise_h == 0 else f"{c.noise_h:g} h"
+        lines.append(
+            f"| {c.surface} | {noise} | {c.method} | {c.median_deg:.3f} / {c.p95_deg:.3f} |"
         )
     return [*lines, ""]
 
@@ -554,6 +592,52 @@ def sphere_direction_comparison(n: int) -> dict[str, object]:
     }
 
 
+def _flat_cases(n: int, seed: int) -> list[tuple[str, np.ndarray, np.ndarray, np.ndarray, tuple]]:
+    """(name, points, exact normals, exact field, the region's direction) of a unit plane square
+    and of an open cylinder of radius 1 and height 2π with the direction along its axis and
+    around it; the region is the first ``n`` points' geodesic disc (see :func:`flat_checks`)."""
+    rng = np.random.default_rng(seed)
+    plane = np.column_stack([rng.uniform(0.0, 1.0, (n, 2)), np.zeros(n)])
+    up = np.tile([0.0, 0.0, 1.0], (n, 1))
+    diagonal = np.tile([1.0, 1.0, 0.0], (n, 1)) / np.sqrt(2.0)
+    theta = rng.uniform(0.0, 2.0 * np.pi, n)
+    radial = np.column_stack([np.cos(theta), np.sin(theta), np.zeros(n)])
+    tube = radial + np.column_stack([np.zeros((n, 2)), rng.uniform(0.0, 2.0 * np.pi, n)])
+    around = np.column_stack([-np.sin(theta), np.cos(theta), np.zeros(n)])
+    return [
+        ("plane", plane, up, diagonal, (1.0, 1.0, 0.3)),
+        ("cylinder, along its axis", tube, radial, up, (0.0, 0.0, 1.0)),
+        ("cylinder, around it", tube, radial, around, (0.0, 1.0, 0.0)),
+    ]
+
+
+def flat_checks(n: int = 10_000, seed: int = 0) -> list[FlatCheck]:
+    """The direction fields on flat surfaces (:class:`FlatCheck`): a unit plane square with the
+    region around (0.15, 0.15) and the direction (1, 1, 0.3), and a cylinder with the region
+    around θ = 0 at mid-height; ``n`` points, clean and moved along their normals by
+    N(0, (0.5 h)²); each by one heat step and by the steady problem."""
+    rows = []
+    for name, points, normals, exact, given in _flat_cases(n, seed):
+        h = np.sqrt((1.0 if name == "plane" else 4.0 * np.pi**2) / n)
+        if name == "plane":
+            distance = np.linalg.norm(points[:, :2] - 0.15, axis=1)
+        else:
+            theta = np.arctan2(points[:, 1], points[:, 0])
+            distance = np.hypot(theta, points[:, 2] - np.pi)
+        region = (distance < CAP_SPACINGS * h).astype(np.int64)
+        free = region == 0
+        for noise in (0.0, 0.5):
+            shift = np.random.default_rng(seed + 1).normal(scale=noise * h, size=n)
+            surface = build_surface(points + shift[:, None] * normals)
+            for method in ("heat", "laplace"):
+                f = direction_field(
+                    surface, Segmentation(region, ("source",)), [given], method=method
+                )
+                error = _angles_deg(f.direction[free], exact[free], surface.normals[free])
+                rows.append(FlatCheck(name, noise, method, n, *_spread(error)))
+    return rows
+
+
 def _direction_runs(surface: Surface, seg: Segmentation) -> dict[str, float]:
     """One interleaved round: the scalar heat field, then the direction fields, each alone."""
     times: dict[str, float] = {}
@@ -741,6 +825,9 @@ def run_bench(
     _say(progress, f"warm-up on {warmup:,} points (not timed)")
     _warm_up(warmup, regions, seed)
     rows = tuple(_bench_size(int(n), repeats, seed, regions, progress) for n in sizes)
+    flat = min(sizes)
+    _say(progress, f"direction fields on flat surfaces, {flat:,} points")
+    checks = tuple(flat_checks(flat, seed))
     return BenchReport(
         rows=rows,
         repeats=repeats,
@@ -748,4 +835,5 @@ def run_bench(
         machine=_machine(load_before),
         command=command or _default_command(sizes, repeats, seed),
         warmup_points=warmup,
+        flat_checks=checks,
     )
