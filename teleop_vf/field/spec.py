@@ -42,13 +42,19 @@ ROLES: tuple[Role, ...] = get_args(Role)
 DEFAULT_DIFFUSION: dict[str, Diffusion] = {"direction": "heat", "orientation": "laplace"}
 #: The spec kinds a tilt direction can come from.
 TILT_DIRECTION_KINDS = ("direction", "guidance")
-#: Region keys of every kind, and those of each kind.
+#: Region keys of every kind, and the behaviour keys of each kind. The scalar kinds accept
+#: both ``value`` and ``role`` (and use their own); the others take only their own.
 _REGION_KEYS = {"name", "select", "color"}
 _KIND_KEYS: dict[str, set[str]] = {
+    "laplace": {"value"},
+    "heat": {"value"},
+    "guidance": {"role"},
+    "distance": set(),
     "direction": {"direction"},
     "orientation": {"tilt_deg", "direction"},
 }
-_SCALAR_KEYS = {"value", "role"}  # laplace, heat, guidance, distance
+_SCALAR_KEYS = {"value", "role"}
+_BEHAVIOUR_KEYS = _SCALAR_KEYS | {"direction", "tilt_deg"}
 
 
 class SpecError(TeleopVFError, ValueError):
@@ -301,7 +307,8 @@ def parse_spec(data: Any, base: str | Path | None = None) -> FieldSpec:
     tilt_direction = _tilt_direction(
         data.get("tilt_direction"), None if base is None else Path(base)
     )
-    kind_keys = _KIND_KEYS.get(kind, _SCALAR_KEYS)
+    kind_keys = _KIND_KEYS[kind]
+    accepted = _REGION_KEYS | kind_keys | (set() if kind in DEFAULT_DIFFUSION else _SCALAR_KEYS)
     raw_regions = data.get("regions")
     if not isinstance(raw_regions, list) or not raw_regions:
         raise SpecError("the spec needs a non-empty list 'regions' (no Dirichlet region)")
@@ -314,8 +321,8 @@ def parse_spec(data: Any, base: str | Path | None = None) -> FieldSpec:
         if not isinstance(name, str) or not name:
             raise SpecError(f"{where}.name must be a non-empty string")
         where = f"region '{name}'"
-        extra = set(r) - _REGION_KEYS - kind_keys
-        if extra & (_SCALAR_KEYS | {"direction", "tilt_deg"}):
+        extra = set(r) - accepted
+        if extra & _BEHAVIOUR_KEYS:
             raise SpecError(
                 f"{where}: a {kind} field takes no {', '.join(sorted(map(str, extra)))} "
                 f"(its regions take {', '.join(sorted(kind_keys)) or 'no behaviour'})"
