@@ -311,3 +311,23 @@ def test_direction_and_orientation_results_are_written(tmp_path, directions, ori
         vertex = PlyData.read(str(write_result(result, tmp_path / f"{vector}.ply")))["vertex"]
         ply = np.column_stack([vertex[f"{vector}_{axis}"] for axis in "xyz"])
         np.testing.assert_allclose(ply, expected, atol=1e-6)
+
+
+def test_orientation_along_a_direction_field_leans_with_its_directions(view, directions):
+    spec = {
+        "field": "orientation",
+        "diffusion": "heat",
+        "tilt_direction": {"spec": str(CONFIGS / "field_direction.yaml")},
+        "regions": [
+            {"name": "lean", "select": {"sphere": {"center": [-0.015, 0.135, 0.04], "radius": 0.03}}, "tilt_deg": 25},
+        ],
+    }  # fmt: skip
+    result = compute_field(view, spec)
+    o = result.orientation
+    d = directions.direction  # the same spec's field on the same cleaned cloud
+    np.testing.assert_allclose(o.tilt_direction, d.direction, atol=1e-9)
+    np.testing.assert_allclose(o.tilt_confidence, d.confidence, atol=1e-12)
+    np.testing.assert_allclose(o.diffused_tilt, 25.0, atol=1e-9)  # one region: 25° everywhere
+    full = d.confidence >= 0.5
+    np.testing.assert_allclose(o.tilt[full], 25.0, atol=1e-9)
+    np.testing.assert_allclose(o.tilt[~full], 50.0 * d.confidence[~full], atol=1e-9)
