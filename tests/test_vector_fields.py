@@ -462,3 +462,28 @@ def test_fields_of_one_cloud_share_the_smoothed_normals_factorization():
     assert cache.hits == 0
     direction_field(surface, segmentation, [[0.0, 1.0, 0.0], [1.0, 0.0, 0.0]], cache=cache)
     assert cache.hits >= 2  # the smoothing step and the indicator's heat step
+
+
+def test_on_a_long_cylinder_the_transport_is_exact_beyond_the_float64_underflow():
+    """With the cylinder's exact normals the smallest rotation between neighbours is the
+    parallel transport (about the axis), so e_θ and e_z come back exactly, here over 1,000
+    spacings: the phases turn with the tangent frames, and past about 700 h the heat step is
+    continued from the last reliable layer."""
+    radius, around_h = 0.5, 20.0
+    h = 2.0 * np.pi * radius / around_h
+    n = 20_000
+    cloud = random_cylinder(n, radius=radius, height=n * h * h / (2.0 * np.pi * radius))
+    surface = build_surface(cloud.points, normals=cloud.normals)
+    theta = np.arctan2(cloud.points[:, 1], cloud.points[:, 0])
+    region = (np.hypot(radius * theta, cloud.points[:, 2] - 3 * h) < 3 * h).astype(np.int64)
+    around, along = cylinder_frame(surface.points)
+    for source, exact in (([0.0, 1.0, 0.0], around), ([0.0, 0.0, 1.0], along)):
+        f = direction_field(
+            surface,
+            Segmentation(region, ("end",)),
+            [source],
+            transport_normals=cloud.normals,
+        )
+        assert not f.unreached.any()
+        assert angle_deg(f.direction, exact).max() < 1e-6
+        assert f.confidence.min() > 1.0 - 1e-9

@@ -120,6 +120,8 @@ def connection(surface: Surface, normals: np.ndarray | None = None) -> Connectio
     w = op.weights if sp.isspmatrix_csr(op.weights) else sp.csr_matrix(op.weights)
     if not w.has_sorted_indices:
         w = w.sorted_indices()
+    if w is not op.weights:  # the phases are aligned with the weights the solvers read
+        op = dataclasses.replace(op, weights=w)
     phase, kept = _phases(
         w.indptr, w.indices, w.data, normals, frames.e1, frames.e2, float(SHEET_COS)
     )

@@ -27,7 +27,9 @@ connection Laplacian, (L∇ z)_i = Σ_j w_ij (z_i − ρ_ij z_j) (Sharp, Soliman
 Vector Heat Method", §5), in place of L: A_UU is then Hermitian positive definite with the
 pattern of the scalar A_UU, so it shares the scalar system's analysis and is factored by CHOLMOD's
 complex Cholesky (SuperLU's complex LU as the fallback). :func:`heat_transport_response` carries
-tangent data as :func:`heat_log_response` carries scalars.
+tangent data as :func:`heat_log_response` carries scalars. (A connection's matrix is not an
+M-matrix, so the sign argument below does not carry over to it; its accuracy far away is
+checked against exact transports in the tests.)
 
 Relative accuracy: all weights are non-negative, so A_UU is an M-matrix; its Cholesky factor, and
 its LU factors without pivoting, keep that sign structure (non-positive off-diagonals: each entry
