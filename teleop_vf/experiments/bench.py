@@ -728,8 +728,8 @@ def _bench_size(
     _say(progress, f"n={n:,}: surface breakdown done; sphere test")
     sphere = _sphere_test(n, seed)
     _say(progress, f"n={n:,}: sphere max error ours {sphere[0]:.4f}, reference {sphere[1]:.4f}")
+    rss_after = _peak_rss_mib()  # before the direction fields: the columns of the main table
     directions = _bench_directions(cloud, regions, repeats, progress)
-    rss_after = _peak_rss_mib()
     return BenchRow(
         points=n,
         ours_s=statistics.median(sum(run.values()) for run in ours),
