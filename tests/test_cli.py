@@ -536,3 +536,31 @@ def test_bench_link_with_a_missing_config_exits_2_with_one_line(tmp_path):
     assert proc.returncode == 2
     lines = proc.stderr.strip().splitlines()
     assert len(lines) == 1 and "no such file" in lines[0], proc.stderr
+
+
+# ------------------------------------------------------------------------------------------------
+# A fast command line: help without the numerical stack
+
+
+@pytest.mark.parametrize("argv", [["--help"], ["field", "--help"], ["operator", "--help"]])
+def test_help_imports_neither_numba_scipy_nor_pydrake(argv):
+    """Help is argparse's: it exits through SystemExit, which no handler may answer by
+    importing the field layer (numba, scipy) or the link's zenoh, let alone pydrake."""
+    script = textwrap.dedent(
+        f"""
+        import sys
+        from teleop_vf.cli import main
+        try:
+            main({argv!r})
+        except SystemExit as e:
+            status = e.code
+        heavy = ("numba", "scipy", "pydrake", "zenoh", "numpy")
+        print("HEAVY:", sorted(m for m in sys.modules if m.split(".")[0] in heavy))
+        print("STATUS:", status)
+        """
+    )
+    run = subprocess.run([sys.executable, "-c", script], capture_output=True, text=True, timeout=60)
+    assert run.returncode == 0, run.stderr
+    assert "usage: teleop-vf" in run.stdout
+    assert "STATUS: 0" in run.stdout
+    assert "HEAVY: []" in run.stdout, run.stdout.splitlines()[-2]

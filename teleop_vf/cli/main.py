@@ -23,17 +23,6 @@ class _Parser(argparse.ArgumentParser):
         raise UsageError(f"{self.prog}: {message}")
 
 
-def _input_errors() -> tuple[type[BaseException], ...]:
-    from teleop_vf.experiments.data import DataError
-    from teleop_vf.field.cloud import CloudError
-    from teleop_vf.field.diffusion import DiffusionError
-    from teleop_vf.field.regions import RegionError
-    from teleop_vf.field.scalar_fields import FieldError
-    from teleop_vf.field.spec import SpecError
-
-    return (CloudError, DataError, DiffusionError, FieldError, RegionError, SpecError)
-
-
 def _cmd_field(args: argparse.Namespace) -> int:
     import time
 
@@ -227,8 +216,8 @@ def _cmd_sim(args: argparse.Namespace) -> int:
         }
 
     if operator == "zenoh":
-        from teleop_vf.link.protocol import Keys
-        from teleop_vf.link.session import DEFAULT_ENDPOINT, SessionOptions, open_session
+        from teleop_vf.link.protocol import DEFAULT_ENDPOINT, Keys
+        from teleop_vf.link.session import SessionOptions, open_session
         from teleop_vf.link.station_link import StationLink
 
         try:
@@ -350,6 +339,6 @@ def main(argv: Sequence[str] | None = None) -> int:
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
         return 130
-    except _input_errors() as e:
-        print(f"error: {e}", file=sys.stderr)
+    except TeleopVFError as e:  # every error of the package: a bad cloud, spec, file, ...
+        print(f"error: {first_line(e)}", file=sys.stderr)
         return 2

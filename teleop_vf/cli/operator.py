@@ -16,17 +16,21 @@ import os
 import sys
 from collections.abc import Callable, Sequence
 from pathlib import Path
-from typing import Any
+from typing import TYPE_CHECKING, Any
 
 from teleop_vf.errors import first_line
-from teleop_vf.link.client import OperatorLink, StationClient
-from teleop_vf.link.operator_tools import DEFAULT_CONNECT, keyboard_loop, monitor_loop
+from teleop_vf.link.protocol import DEFAULT_ENDPOINT as DEFAULT_CONNECT
 from teleop_vf.link.protocol import Keys, check_name
-from teleop_vf.link.script import load_script, play_script
-from teleop_vf.link.session import LinkError, SessionOptions, open_session
+
+# The tools import zenoh (and PyYAML) when they run, not when the parser is built.
+if TYPE_CHECKING:
+    from teleop_vf.link.client import StationClient
+    from teleop_vf.link.session import LinkError, SessionOptions
 
 
 def _session_options(args: argparse.Namespace) -> SessionOptions:
+    from teleop_vf.link.session import SessionOptions
+
     connect = tuple(args.connect or ())
     listen = tuple(args.listen or ())
     config = Path(args.zenoh_config) if args.zenoh_config else None
@@ -45,12 +49,18 @@ def _link_failed(exc: LinkError) -> int:
 
 
 def _wait(client: StationClient, seconds: float) -> None:
+    from teleop_vf.link.session import LinkError
+
     if seconds > 0 and not client.wait_for_station(seconds):
         raise LinkError(f"station {client.keys.station!r} not seen within {seconds:g} s")
 
 
 def run_script(args: argparse.Namespace) -> int:
     """``teleop-vf operator script FILE``."""
+    from teleop_vf.link.client import OperatorLink
+    from teleop_vf.link.script import load_script, play_script
+    from teleop_vf.link.session import LinkError, open_session
+
     script = load_script(args.file)
     keys = Keys(args.station)
     options = _session_options(args)
@@ -77,6 +87,10 @@ def run_script(args: argparse.Namespace) -> int:
 
 def run_monitor(args: argparse.Namespace) -> int:
     """``teleop-vf monitor``."""
+    from teleop_vf.link.client import StationClient
+    from teleop_vf.link.operator_tools import monitor_loop
+    from teleop_vf.link.session import LinkError, open_session
+
     if not 0.0 < args.rate <= 100.0:
         raise ValueError(f"--rate must be in (0, 100] Hz, got {args.rate:g}")
     keys = Keys(args.station)
@@ -99,6 +113,10 @@ def run_monitor(args: argparse.Namespace) -> int:
 def run_keyboard(args: argparse.Namespace) -> int:
     """``teleop-vf operator keyboard``."""
     import curses
+
+    from teleop_vf.link.client import OperatorLink
+    from teleop_vf.link.operator_tools import keyboard_loop
+    from teleop_vf.link.session import LinkError, open_session
 
     keys = Keys(args.station)
     options = _session_options(args)

@@ -21,8 +21,8 @@ from dataclasses import dataclass, replace
 from typing import Any, TextIO
 
 from teleop_vf.link.client import OperatorLink, StationClient
-from teleop_vf.link.protocol import Vec3
-from teleop_vf.link.session import DEFAULT_ENDPOINT, LinkError
+from teleop_vf.link.protocol import DEFAULT_ENDPOINT, Vec3
+from teleop_vf.link.session import LinkError
 
 __all__ = [
     "DEFAULT_CONNECT",

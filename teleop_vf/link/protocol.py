@@ -28,6 +28,8 @@ PROTOCOL_VERSION = 1
 MAX_PAYLOAD = 64 * 1024
 ROOT = "teleop_vf"
 DEFAULT_STATION = "sim"
+#: Where a station listens and operators connect by default.
+DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"
 DEFAULT_ROS_TWIST = "cmd_vel"
 ROS_OPERATOR = "ros"  # the operator id of ROS 2 Twist commands, which carry none
 ANONYMOUS_OPERATOR = "anonymous"  # the operator id of JSON commands without "operator"

@@ -18,9 +18,6 @@ import zenoh
 
 from teleop_vf.errors import TeleopVFError, first_line
 
-DEFAULT_ENDPOINT = "tcp/127.0.0.1:7447"  # where a station listens and operators connect by default
-
-
 MODES = ("peer", "client", "router")
 
 
