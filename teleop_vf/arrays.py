@@ -18,6 +18,14 @@ def readonly(a: Any) -> Any:
     return a
 
 
+def readonly_contiguous(a: Any, dtype: Any = None) -> np.ndarray:
+    """``a`` as a read-only C-contiguous array (of ``dtype`` when given), copied only when it is
+    not one already: what the compiled kernels read. numba compiles one version of a kernel per
+    argument type and types read-only and writeable arrays apart, so inputs handed over this
+    way compile once whoever passes them."""
+    return readonly(np.ascontiguousarray(a, dtype=dtype))
+
+
 def readonly_copy(a: Any, dtype: Any = None) -> np.ndarray:
     """A contiguous, read-only copy of ``a`` (as ``dtype`` when given) that nobody else holds."""
     out = np.array(a, dtype=dtype, copy=True, order="C")

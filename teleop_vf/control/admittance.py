@@ -29,6 +29,8 @@ from dataclasses import dataclass, field
 import numba
 import numpy as np
 
+from teleop_vf.arrays import readonly_contiguous
+
 __all__ = [
     "APPROACH",
     "CONTACT",
@@ -229,7 +231,7 @@ class HybridForceMotionLaw:
         """
         x_next = np.empty(self.layout.size) if out is None else out
         _law_step(
-            np.asarray(x, np.float64),
+            readonly_contiguous(x, np.float64),
             np.asarray(velocity_command, np.float64),
             float(force_setpoint),
             np.asarray(surface_normal, np.float64),

@@ -413,7 +413,8 @@ class FixtureField:
             distance, direction, radius = math.inf, np.zeros(3), math.inf
         elif inside:
             distance, radius = 0.0, 0.0
-            direction = flow if flow.any() else _tangent_unit(self.obstacle_toward[i], n)
+            toward = self.obstacle_toward[i].copy()  # writeable, as every _tangent_unit input
+            direction = flow if flow.any() else _tangent_unit(toward, n)
         else:
             facets, radius = self._facets(y, i)
             smooth = np.empty(4)
@@ -835,7 +836,7 @@ def filter_command(
         return _hold("disabled", sample, config, last_force, lift)
     force, speed = sample.force, sample.speed
     try:
-        cmd = np.asarray(cmd_linear, dtype=np.float64).reshape(3)
+        cmd = np.array(cmd_linear, dtype=np.float64).reshape(3)  # a copy: one type for _law
         alpha = float(config.assist if assist is None else assist)
         finite = (force is None or math.isfinite(force)) and (speed is None or math.isfinite(speed))
     except (TypeError, ValueError):

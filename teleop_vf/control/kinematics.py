@@ -8,6 +8,8 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
+from teleop_vf.arrays import readonly_contiguous
+
 
 @dataclass(frozen=True)
 class SerialChain:
@@ -38,7 +40,7 @@ class SerialChain:
         (6 × n), its spatial-velocity Jacobian (rows: angular, then translational)."""
         p, z = np.empty(3), np.empty(3)
         _chain_kinematics(
-            np.asarray(q, np.float64),
+            readonly_contiguous(q, np.float64),
             self.fixed,
             self.axes,
             self.q_index,

@@ -9,7 +9,7 @@ from dataclasses import dataclass
 import numba
 import numpy as np
 
-from teleop_vf.arrays import freeze_fields
+from teleop_vf.arrays import freeze_fields, readonly_contiguous
 from teleop_vf.field.neighbors import Neighbors, Search, knn_of
 from teleop_vf.field.tangent import TangentFrames, in_tangent_plane, pseudo_angle, tangent_frames
 
@@ -51,7 +51,7 @@ def open_boundary(
     only the few still flagged are asked for the full count. ``frames``: the tangent bases of
     ``normals``, when already at hand.
     """
-    points = np.ascontiguousarray(points, dtype=np.float64)
+    points = readonly_contiguous(points, np.float64)
     frames = tangent_frames(normals) if frames is None else frames
     rows = np.arange(len(points))
     mask, outward = _widest_gap(points, frames, rows, neighbors, max_gap)
@@ -79,7 +79,7 @@ def _widest_gap(
         frames.e1,
         frames.e2,
         np.ascontiguousarray(rows, dtype=np.int64),
-        np.ascontiguousarray(neighbors.index),
+        readonly_contiguous(neighbors.index, np.int64),
         float(max_gap),
     )
 

@@ -7,6 +7,7 @@ from __future__ import annotations
 import numba
 import numpy as np
 
+from teleop_vf.arrays import readonly_contiguous
 from teleop_vf.field.cloud import CloudError
 from teleop_vf.field.neighbors import Neighbors, local_spacing
 
@@ -27,8 +28,8 @@ def connected_components(
     spacing = local_spacing(neighbors, min(6, neighbors.k))
     factor = np.inf if max_edge_factor is None else float(max_edge_factor)
     labels, count = _union_components(
-        np.ascontiguousarray(neighbors.index, dtype=np.int64),
-        np.ascontiguousarray(neighbors.distance, dtype=np.float64),
+        readonly_contiguous(neighbors.index, np.int64),
+        readonly_contiguous(neighbors.distance, np.float64),
         spacing,
         factor,
     )

@@ -10,6 +10,7 @@ import numba
 import numpy as np
 import scipy.sparse as sp
 
+from teleop_vf.arrays import readonly_contiguous
 from teleop_vf.field.neighbors import Neighbors
 from teleop_vf.field.tangent import TangentFrames, in_tangent_plane, tangent_frames
 
@@ -53,7 +54,7 @@ def tangent_gradient(
 ) -> TangentGradient:
     """The least-squares tangent gradient over the ``k`` nearest neighbours of each point
     (``frames``: the tangent bases of ``normals``, when already at hand)."""
-    points = np.ascontiguousarray(points, dtype=np.float64)
+    points = readonly_contiguous(points, np.float64)
     nb = neighbors.first(min(k, neighbors.k))
     n, kk = nb.index.shape
     frames = tangent_frames(normals) if frames is None else frames
@@ -61,8 +62,8 @@ def tangent_gradient(
         points,
         frames.e1,
         frames.e2,
-        np.ascontiguousarray(nb.index),
-        np.ascontiguousarray(nb.distance),
+        readonly_contiguous(nb.index, np.int64),
+        readonly_contiguous(nb.distance, np.float64),
     )
     # Rows of the three blocks share the neighbour pattern: build the CSR arrays directly, with
     # the 32-bit indices scipy would otherwise convert them to (a copy of 3·N·k entries).

@@ -31,7 +31,7 @@ import numba
 import numpy as np
 import scipy.sparse as sp
 
-from teleop_vf.arrays import freeze_fields
+from teleop_vf.arrays import freeze_fields, readonly_contiguous
 from teleop_vf.field.boundary import OPEN_GAP_ANGLE
 from teleop_vf.field.neighbors import Neighbors, Search, knn_of, search_index
 from teleop_vf.field.sparse import symmetric_laplacian
@@ -99,7 +99,7 @@ def laplace_beltrami(
     boundary closes the dual cell of a boundary vertex; a cell that no candidate bounds in some
     direction is open too. ``frames``: the tangent bases of ``normals``, when already at hand.
     """
-    points = np.asarray(points, dtype=np.float64)
+    points = readonly_contiguous(points, np.float64)
     n, k = neighbors.index.shape
     frames = tangent_frames(normals) if frames is None else frames
     spacing = np.mean(neighbors.distance[:, : min(6, k)], axis=1)
@@ -115,12 +115,13 @@ def laplace_beltrami(
     used = np.full(n, np.nan)
     for attempt in range(3):
         last = attempt == 2 or nb.k >= n - 1
+        index = readonly_contiguous(nb.index, np.int64)
         w, a, reach, far, clip_used = _voronoi_cells(
             points,
             frames.e1,
             frames.e2,
             rows,
-            np.ascontiguousarray(nb.index),
+            index,
             spacing,
             clip[rows],
             last,
@@ -131,7 +132,7 @@ def laplace_beltrami(
         )
         certain = ~far & (2.0 * reach <= nb.distance[:, -1])
         done = np.ones(len(rows), dtype=bool) if last else certain
-        parts.append(_triplets(rows, np.ascontiguousarray(nb.index), w, done))
+        parts.append(_triplets(rows, index, w, done))
         area[rows[done]] = a[done]
         used[rows[done]] = clip_used[done]
         rows = rows[~done]

@@ -7,6 +7,7 @@ from __future__ import annotations
 import numba
 import numpy as np
 
+from teleop_vf.arrays import readonly_contiguous
 from teleop_vf.field.cloud import CloudError
 from teleop_vf.field.neighbors import Neighbors
 
@@ -17,7 +18,7 @@ ORIENT_NEIGHBORS = 8
 def _pca_normals(points: np.ndarray, index: np.ndarray) -> np.ndarray:
     """Unit normals: smallest-eigenvalue eigenvector of each point's neighbourhood covariance."""
     return _pca_kernel(
-        np.ascontiguousarray(points, dtype=np.float64), np.ascontiguousarray(index, dtype=np.int64)
+        readonly_contiguous(points, np.float64), readonly_contiguous(index, np.int64)
     )
 
 
@@ -123,9 +124,9 @@ def _orient_by_propagation(
     """Signs propagated along the minimum spanning forest of the symmetric kNN graph, by
     Kruskal's algorithm with a parity union-find (each node keeps whether it is flipped relative
     to its set's root, so no tree is walked afterwards); then one global sign per component."""
-    points = np.ascontiguousarray(points, dtype=np.float64)
-    normals = np.ascontiguousarray(normals, dtype=np.float64)
-    index = np.ascontiguousarray(neighbors.index, dtype=np.int64)
+    points = readonly_contiguous(points, np.float64)
+    normals = readonly_contiguous(normals, np.float64)
+    index = readonly_contiguous(neighbors.index, np.int64)
     weight, flip = _edge_weights(points, normals, index)
     sign, component, count = _kruskal_signs(index, flip, _bucket_order(weight.ravel(), 1 << 16))
     normals = normals * sign[:, None]

@@ -179,7 +179,7 @@ class FieldQuery:
 
     def at(self, x: np.ndarray) -> SurfaceSample:
         """The field at one point (a controller's per-step query)."""
-        x = np.asarray(x, dtype=np.float64).reshape(3)
+        x = np.array(x, dtype=np.float64).reshape(3)  # a copy: one type for the kernels
         if not np.isfinite(x).all():
             raise ValueError("query point must be finite")
         idx, d2 = self._nearest(x)

@@ -24,7 +24,7 @@ import numba
 import numpy as np
 import scipy.sparse as sp
 
-from teleop_vf.arrays import freeze_fields
+from teleop_vf.arrays import freeze_fields, readonly_contiguous
 from teleop_vf.errors import TeleopVFError
 from teleop_vf.field.diffusion import DiffusionProblem, SolverCache, heat_log_response
 from teleop_vf.field.gradient import TangentGradient
@@ -54,8 +54,8 @@ def tangent_gradient_of(
     their neighbour pattern, so each neighbour is read once for the three components."""
     c = gradient.C
     n = gradient.n
-    u = np.ascontiguousarray(u, dtype=np.float64)
-    inside = np.ones(n, dtype=np.bool_) if domain is None else np.ascontiguousarray(domain, bool)
+    u = readonly_contiguous(u, np.float64)
+    inside = readonly_contiguous(np.ones(n, np.bool_) if domain is None else domain, np.bool_)
     m = c.indptr[n]
     if not _blocks_share_pattern(c, n):
         with np.errstate(all="ignore"):  # callers check for overflow

@@ -11,7 +11,7 @@ import numpy as np
 import scipy.sparse as sp
 from scipy.spatial import cKDTree
 
-from teleop_vf.arrays import freeze_fields
+from teleop_vf.arrays import freeze_fields, readonly_contiguous
 from teleop_vf.field.boundary import OpenBoundary, open_boundary
 from teleop_vf.field.cloud import CloudError
 from teleop_vf.field.components import connected_components
@@ -78,7 +78,7 @@ def build_surface(
     """
     lap = Stopwatch(stages=timings).lap
 
-    points = np.ascontiguousarray(points, dtype=np.float64)
+    points = readonly_contiguous(points, np.float64)
     surface_rank_check(points, name=name)
     lap("rank check")
     search = search_index(points)
@@ -88,7 +88,7 @@ def build_surface(
         normals = estimate_normals(
             points, nb.first(min(NORMAL_NEIGHBORS, nb.k)), viewpoint=viewpoint
         )
-    normals = np.ascontiguousarray(normals, dtype=np.float64)
+    normals = readonly_contiguous(normals, np.float64)
     frames = tangent_frames(normals)
     lap("normals")
     op = laplace_beltrami(points, normals, nb, tree=search, first=OPERATOR_NEIGHBORS, frames=frames)
