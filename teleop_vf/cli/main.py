@@ -65,16 +65,25 @@ def _cmd_field(args: argparse.Namespace) -> int:
 
 
 def _cmd_bench(args: argparse.Namespace) -> int:
-    from teleop_vf.experiments.bench import run_bench
-
-    sizes = tuple(int(s) for s in args.sizes)
+    sizes = tuple(args.sizes or ((100_000,) if args.whole_process else ()))
     if any(s < 100 for s in sizes):
         raise UsageError("--sizes: each size must be at least 100 points")
-    report = run_bench(
-        sizes=sizes,
-        repeats=args.repeats,
-        progress=lambda line: print(line, file=sys.stderr, flush=True),
-    )
+    if args.repeats < 1:
+        raise UsageError("--repeats must be at least 1")
+
+    def progress(line: str) -> None:
+        print(line, file=sys.stderr, flush=True)
+
+    if args.whole_process:
+        from teleop_vf.experiments.whole_process import run_whole_process
+
+        report = run_whole_process(sizes, rounds=args.repeats, progress=progress)
+    else:
+        from teleop_vf.experiments.bench import run_bench
+
+        report = run_bench(
+            sizes=sizes or (10_000, 30_000, 100_000), repeats=args.repeats, progress=progress
+        )
     text = report.to_markdown()
     print(text)
     if args.out:
@@ -260,8 +269,18 @@ def build_parser() -> argparse.ArgumentParser:
     f.set_defaults(run=_cmd_field)
 
     b = sub.add_parser("bench", help="time the field pipeline against the reference stack")
-    b.add_argument("--sizes", nargs="+", default=["10000", "30000", "100000"])
-    b.add_argument("--repeats", type=int, default=3)
+    b.add_argument(
+        "--sizes",
+        nargs="+",
+        type=int,
+        help="cloud sizes (default 10000 30000 100000; --whole-process 100000)",
+    )
+    b.add_argument("--repeats", type=int, default=3, help="timed runs (rounds) per size")
+    b.add_argument(
+        "--whole-process",
+        action="store_true",
+        help="time `teleop-vf field` and the reference as a script, each a process start to exit",
+    )
     b.add_argument("--out", help="also write the markdown report here")
     b.set_defaults(run=_cmd_bench)
 

@@ -47,6 +47,8 @@ __all__ = [
     "BenchRow",
     "Machine",
     "bench_regions",
+    "load_average",
+    "machine",
     "run_bench",
     "sphere_errors",
     "sphere_points",
@@ -249,7 +251,7 @@ def _cores() -> int:
         return os.cpu_count() or 1
 
 
-def _load() -> float:
+def load_average() -> float:
     try:
         return os.getloadavg()[0]
     except OSError:
@@ -264,7 +266,8 @@ def _solver() -> str:
     return f"SuperLU (scipy {scipy.__version__})"
 
 
-def _machine(load_before: float) -> Machine:
+def machine(load_before: float) -> Machine:
+    """This machine, with the load average ``load_before`` a run began with and the present."""
     return Machine(
         cores=_cores(),
         cpu=_cpu_model(),
@@ -272,7 +275,7 @@ def _machine(load_before: float) -> Machine:
         numpy=np.__version__,
         scipy=scipy.__version__,
         system=f"{platform.system()} {platform.release()}",
-        load=(load_before, _load()),
+        load=(load_before, load_average()),
         solver=_solver(),
     )
 
@@ -517,7 +520,7 @@ def run_bench(
         raise ValueError(f"repeats must be at least 1, got {repeats}")
     if not sizes or min(sizes) < 100:
         raise ValueError(f"sizes must be at least 100 points, got {list(sizes)}")
-    load_before = _load()
+    load_before = load_average()
     regions = bench_regions()
     warmup = min(WARMUP_POINTS, min(sizes))
     _say(progress, f"warm-up on {warmup:,} points (not timed)")
@@ -527,7 +530,7 @@ def run_bench(
         rows=rows,
         repeats=repeats,
         seed=seed,
-        machine=_machine(load_before),
+        machine=machine(load_before),
         command=command or _default_command(sizes, repeats, seed),
         warmup_points=warmup,
     )

@@ -39,10 +39,13 @@ __all__ = [
     "ReferenceGradient",
     "ReferenceResult",
     "ReferenceUnavailable",
+    "behaviour_laplace",
     "clean_cloud",
     "dirichlet_solve",
+    "edge_weights",
     "estimate_normals",
     "gradient_operator",
+    "label_points",
     "laplacian",
     "mean_edge_length",
     "open_boundary",
@@ -156,7 +159,7 @@ def gradient_operator(points: np.ndarray, k: int = K) -> ReferenceGradient:
 # Solves
 
 
-def _weights(L: sp.csr_matrix) -> sp.csr_matrix:
+def edge_weights(L: sp.csr_matrix) -> sp.csr_matrix:
     """W = −offdiag(L), the edge weights."""
     W = -(L - sp.diags(L.diagonal())).tocsr()
     W.eliminate_zeros()
@@ -251,7 +254,7 @@ class ReferenceResult:
     stages: dict[str, float]
 
 
-def _label(points: np.ndarray, spheres: Sequence[tuple[np.ndarray, float]]) -> np.ndarray:
+def label_points(points: np.ndarray, spheres: Sequence[tuple[np.ndarray, float]]) -> np.ndarray:
     """Region r (1-based) for points within sphere r; later spheres do not overwrite earlier."""
     region = np.zeros(len(points), dtype=np.int64)
     for r, (center, radius) in enumerate(spheres, start=1):
@@ -260,7 +263,7 @@ def _label(points: np.ndarray, spheres: Sequence[tuple[np.ndarray, float]]) -> n
     return region
 
 
-def _behaviour_laplace(W: sp.csr_matrix, region: np.ndarray, values: np.ndarray) -> np.ndarray:
+def behaviour_laplace(W: sp.csr_matrix, region: np.ndarray, values: np.ndarray) -> np.ndarray:
     """Region values on the marked regions, Laplace's equation on Ω0 ∪ ∂Ω (Dirichlet on ∂Ω)."""
     dirichlet = _region_borders(region, W)
     inside = region > 0
@@ -315,12 +318,12 @@ def run_pipeline(
     lap("laplacian")
     gradient = gradient_operator(points)
     lap("gradient operator")
-    region = _label(points, spheres)
+    region = label_points(points, spheres)
     h = mean_edge_length(points)
-    W = _weights(L)
+    W = edge_weights(L)
     lap("regions")
     g = np.asarray(values, dtype=np.float64)
-    fields = {"laplace": _behaviour_laplace(W, region, g)}
+    fields = {"laplace": behaviour_laplace(W, region, g)}
     lap("laplace field")
     fields["heat"] = _behaviour_heat(W, mass, region, g, h * h)
     lap("heat field")
