@@ -24,7 +24,6 @@ import math
 
 import numpy as np
 import scipy.sparse as sp
-from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from teleop_vf.field.neighbors import knn
@@ -162,6 +161,8 @@ def _without_specks(points: np.ndarray, core: np.ndarray) -> np.ndarray:
     graph = sp.coo_matrix(
         (np.ones(int(both.sum())), (where[rows[both]], where[cols[both]])), shape=(m, m)
     )
+    from scipy.sparse.csgraph import connected_components  # (imported where used)
+
     _, label = connected_components(graph, directed=False)
     big = np.bincount(label)[label] >= MIN_CREASE_POINTS
     out = core.copy()

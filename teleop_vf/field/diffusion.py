@@ -43,7 +43,6 @@ from dataclasses import dataclass, field
 import numba
 import numpy as np
 import scipy.sparse as sp
-from scipy.sparse.linalg import splu
 
 from teleop_vf.errors import TeleopVFError
 from teleop_vf.field import cholmod
@@ -159,6 +158,8 @@ class SuperLUFactor:
     backend = "superlu"
 
     def __init__(self, matrix: sp.spmatrix | LowerTriangle) -> None:
+        from scipy.sparse.linalg import splu  # (imported where used: CHOLMOD needs none of it)
+
         if isinstance(matrix, LowerTriangle):
             matrix = matrix.full()
         self._lu = splu(

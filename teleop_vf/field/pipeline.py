@@ -205,7 +205,7 @@ def write_result(result: FieldResult, path: str | Path) -> Path:
     if p.parent and not p.parent.exists():
         raise CloudError(f"{p}: the folder {p.parent} does not exist")
     if suffix == ".npz":
-        np.savez_compressed(p, **arrays)
+        np.savez(p, **arrays)  # uncompressed: zlib would cost more than the write (performance.md)
     else:
         props = {k: v for k, v in arrays.items() if k not in ("points", "colors")}
         props["region"] = props["region"].astype(np.int32)
