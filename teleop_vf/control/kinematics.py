@@ -118,16 +118,48 @@ def tool_force_from_joint_torques(J: np.ndarray, tau: np.ndarray) -> np.ndarray:
     this is the force a wrist sensor would read, from what a torque-sensing arm such as the
     iiwa measures at its joints."""
     out = np.empty(3)
-    _tool_force(np.asarray(J, np.float64), np.asarray(tau, np.float64), out)
+    _tool_force(readonly_contiguous(J, np.float64), readonly_contiguous(tau, np.float64), out)
     return out
 
 
 @numba.njit(cache=True)
 def _tool_force(J, tau, out):  # pragma: no cover
-    """:func:`tool_force_from_joint_torques` into ``out``."""
-    A = J @ J.T
-    b = J @ tau
-    w = np.linalg.solve(A, b)
+    """:func:`tool_force_from_joint_torques` into ``out``: J Jᵀ w = J τ by Gaussian
+    elimination with partial pivoting, as LAPACK's gesv, written out (numba's ``@`` and
+    ``np.linalg.solve`` compile bindings to BLAS and LAPACK: the dearest compile of the package,
+    for a 6 × 6 system). A zero pivot (a singular J) raises, as ``np.linalg.solve`` does."""
+    m, n = J.shape
+    A = np.empty((m, m + 1))  # [J Jᵀ | J τ]
+    for r in range(m):
+        for s in range(m):
+            acc = 0.0
+            for c in range(n):
+                acc += J[r, c] * J[s, c]
+            A[r, s] = acc
+        acc = 0.0
+        for c in range(n):
+            acc += J[r, c] * tau[c]
+        A[r, m] = acc
+    for c in range(m):
+        p = c
+        for r in range(c + 1, m):
+            if abs(A[r, c]) > abs(A[p, c]):
+                p = r
+        if A[p, c] == 0.0:
+            raise FloatingPointError("J Jᵀ is singular: the tool's force is not determined")
+        if p != c:
+            for k in range(c, m + 1):
+                A[c, k], A[p, k] = A[p, k], A[c, k]
+        for r in range(c + 1, m):
+            f = A[r, c] / A[c, c]
+            for k in range(c + 1, m + 1):
+                A[r, k] -= f * A[c, k]
+    w = np.empty(m)
+    for r in range(m - 1, -1, -1):
+        acc = A[r, m]
+        for k in range(r + 1, m):
+            acc -= A[r, k] * w[k]
+        w[r] = acc / A[r, r]
     out[0] = w[3]
     out[1] = w[4]
     out[2] = w[5]

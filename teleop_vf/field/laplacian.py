@@ -307,7 +307,7 @@ def _voronoi_cells(
         vy = np.empty(cap)
         for i in range(c * chunk, min(n, (c + 1) * chunk)):
             p = rows[i]
-            m = 0
+            m = np.int64(0)  # not the literal 0: _cell would first be compiled for Literal[int]
             s = spacing[p]
             rmax = 0.0
             for j in range(k):

@@ -84,12 +84,12 @@ def _blocks_share_pattern(c: sp.csr_matrix, n: int) -> bool:
     return shared
 
 
-@numba.njit(cache=True, parallel=True)
+@numba.njit(cache=True)
 def _gradient(indptr, indices, data, u, inside):  # pragma: no cover - compiled
     """Point i: row i of each block (``data`` (3, nnz per block)) against the same neighbours."""
     n = len(u)
     out = np.empty((n, 3))
-    for i in numba.prange(n):
+    for i in range(n):
         ui = u[i]
         gx = 0.0
         gy = 0.0

@@ -1,5 +1,5 @@
 """Sparse assembly kernels: the symmetric weights W = (A + Aᵀ)/2 of one-sided triplets and the
-graph Laplacian L = diag(W·1) − W, merged row by row on all cores straight into CSR."""
+graph Laplacian L = diag(W·1) − W, merged row by row straight into CSR."""
 
 from __future__ import annotations
 
@@ -13,7 +13,7 @@ def symmetric_laplacian(
 ) -> tuple[sp.csr_matrix, sp.csr_matrix]:
     """W = (A + Aᵀ)/2 of the one-sided weights A (triplets) and L = diag(W·1) − W, as CSR with
     sorted indices: A and Aᵀ bucketed by row (Aᵀ comes out sorted), then each row of W merged
-    from the two on all cores (no COO conversion or sum of matrices)."""
+    from the two (no COO conversion or sum of matrices)."""
     ap, ai, av, tp = _rows_of(n, rows, cols, weights)
     _sort_rows(ap, ai, av)
     ti, tv = _transpose(n, ap, ai, av, tp)
@@ -48,10 +48,10 @@ def _rows_of(n, rows, cols, vals):  # pragma: no cover - compiled
     return ap, ai, av, tp
 
 
-@numba.njit(cache=True, parallel=True)
+@numba.njit(cache=True)
 def _sort_rows(ap, ai, av):  # pragma: no cover - compiled
     """Each CSR row sorted by column in place (insertion sort: rows are short)."""
-    for i in numba.prange(len(ap) - 1):
+    for i in range(len(ap) - 1):
         a = ap[i]
         for t in range(a + 1, ap[i + 1]):
             c = ai[t]
@@ -81,13 +81,13 @@ def _transpose(n, ap, ai, av, tp):  # pragma: no cover - compiled
     return ti, tv
 
 
-@numba.njit(cache=True, parallel=True)
+@numba.njit(cache=True)
 def _merge_halves(n, ap, ai, av, tp, ti, tv):  # pragma: no cover - compiled
     """CSR arrays of W = (A + Aᵀ)/2 and of L = diag(W·1) − W, each row the merge of the sorted
     rows of A and Aᵀ (an edge given from both sides summed). A point without weights (isolated)
     gets no diagonal entry either."""
     wp = np.zeros(n + 1, np.int64)
-    for i in numba.prange(n):
+    for i in range(n):
         a, b, c, d = ap[i], ap[i + 1], tp[i], tp[i + 1]
         count = 0
         while a < b or c < d:
@@ -108,7 +108,7 @@ def _merge_halves(n, ap, ai, av, tp, ti, tv):  # pragma: no cover - compiled
     wd = np.empty(wp[n])
     li = np.empty(lp[n], np.int64)
     ld = np.empty(lp[n])
-    for i in numba.prange(n):
+    for i in range(n):
         a, b, c, d = ap[i], ap[i + 1], tp[i], tp[i + 1]
         o = wp[i]
         total = 0.0
