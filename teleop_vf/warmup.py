@@ -27,7 +27,9 @@ import argparse
 import hashlib
 import importlib
 import inspect
+import os
 import pkgutil
+import subprocess
 import sys
 import time
 import types
@@ -56,6 +58,8 @@ KERNEL_PACKAGES = ("teleop_vf.field", "teleop_vf.control")
 RECORD = Path(teleop_vf.__file__).parent / "__pycache__" / "kernels.tsv"
 
 Log = Callable[[str], None]
+#: Kernels to compile from which the warm-up starts a second compiling process.
+HELPER_THRESHOLD = 8
 
 
 # ----------------------------------------------------------------------------------------------
@@ -207,8 +211,9 @@ class _Progress(event.Listener):
     """One line per kernel compiled: ``compiling kernels 12/35: field.laplacian._cell (4.1 s)``,
     its own time (kernels it compiles on the way are timed on their own lines)."""
 
-    def __init__(self, expected: int, log: Log) -> None:
-        self.expected = expected
+    def __init__(self, expected: int | None, log: Log, tag: str = "") -> None:
+        self.expected = expected  # None: not counted (two processes compile at once)
+        self.tag = tag
         self.log = log
         self.done: list[tuple[str, float]] = []
         self._stack: list[list[float]] = []  # [start, time spent in nested compiles]
@@ -232,8 +237,12 @@ class _Progress(event.Listener):
             self._stack[-1][1] += took
         own = took - nested
         self.done.append((_name(ev.data["dispatcher"]), own))
-        total = max(self.expected, len(self.done))
-        self.log(f"compiling kernels {len(self.done)}/{total}: {self.done[-1][0]} ({own:.1f} s)")
+        name = self.done[-1][0]
+        if self.expected is None:
+            self.log(f"compiling kernels{self.tag}: {name} ({own:.1f} s)")
+        else:
+            total = max(self.expected, len(self.done))
+            self.log(f"compiling kernels {len(self.done)}/{total}: {name} ({own:.1f} s)")
 
 
 # ----------------------------------------------------------------------------------------------
@@ -385,7 +394,7 @@ def _control() -> None:
     tip = np.eye(4)
     tip[2, 3] = 0.1
     chain = SerialChain(fixed=fixed, axes=axes, q_index=np.arange(n), tip=tip)
-    q = np.linspace(-0.5, 0.5, n)
+    q = np.array([0.1, 0.5, 0.2, -1.2, 0.3, 1.0, 0.4])  # away from singular poses
     J = np.empty((6, n))
     p, z, _ = chain.kinematics(q, J)
     chain.kinematics(q)
@@ -406,13 +415,39 @@ def run_code_paths() -> None:
     _fixture(_fields(*_clouds()))
 
 
+def _helper_paths() -> None:
+    """What a second process compiles while the first runs :func:`run_code_paths`: the
+    surface operators on a kd-tree's neighbours (not the grid search the pipeline starts with),
+    in the order the pipeline needs them after its kNN and normals, then the control law. The
+    types are the pipeline's, so the first process loads what this one has compiled."""
+    from scipy.spatial import cKDTree
+
+    from teleop_vf.field.boundary import open_boundary
+    from teleop_vf.field.gradient import tangent_gradient
+    from teleop_vf.field.laplacian import laplace_beltrami
+    from teleop_vf.field.neighbors import knn_of
+    from teleop_vf.field.surface import GRADIENT_NEIGHBORS, NEIGHBORS, OPERATOR_NEIGHBORS
+    from teleop_vf.field.tangent import tangent_frames
+
+    points = _sphere(600, 3)
+    normals = points / np.linalg.norm(points, axis=1, keepdims=True)
+    tree = cKDTree(points)
+    nb = knn_of(tree, points, np.arange(len(points)), NEIGHBORS)
+    frames = tangent_frames(normals)
+    laplace_beltrami(points, normals, nb, tree=tree, first=OPERATOR_NEIGHBORS, frames=frames)
+    open_boundary(points, normals, nb, tree=tree, frames=frames)
+    tangent_gradient(points, normals, nb, k=GRADIENT_NEIGHBORS, frames=frames)
+    _control()
+
+
 # ----------------------------------------------------------------------------------------------
 # The command
 
 
-def warm_up(*, record: Path | None = RECORD, log: Log = print) -> list[str]:
-    """Compile (or load) every kernel; returns the names of the kernels that had to be
-    compiled. Raises RuntimeError if a kernel of the package was not reached."""
+def warm_up(*, record: Path | None = RECORD, log: Log = print, prefix: str = "") -> list[str]:
+    """Compile (or load) every kernel; returns the names of the kernels this process compiled
+    (a second one, started when many are missing, reports its own with ``prefix``). Raises
+    RuntimeError if a kernel of the package was not reached."""
     found = kernels(import_modules())
     previous = _read_record(record) if record is not None else {}
     dropped = drop_stale(found, previous)
@@ -421,10 +456,28 @@ def warm_up(*, record: Path | None = RECORD, log: Log = print) -> list[str]:
     expected = sum(1 for k in found.values() if not _inlined(k) and not _cached(k))
     if expected:
         log(f"compiling {expected} of the package's {len(found)} kernels (numba, once)")
-    progress = _Progress(expected, log)
     start = time.perf_counter()
-    with event.install_listener("numba:compile", progress):
-        run_code_paths()
+    # Compiling is single-threaded: a second process compiles the operators and the control law
+    # meanwhile (a head start; this process still runs every path itself).
+    helper = None
+    if expected >= HELPER_THRESHOLD and (os.cpu_count() or 1) > 1:
+        helper = subprocess.Popen(
+            [sys.executable, "-m", "teleop_vf.warmup", "--helper", "--log-prefix", prefix],
+            stdout=subprocess.PIPE,
+            text=True,
+        )
+    progress = _Progress(None if helper else expected, log)
+    helped = 0
+    try:
+        with event.install_listener("numba:compile", progress):
+            run_code_paths()
+    finally:
+        if helper is not None:
+            out, _ = helper.communicate()
+            if helper.returncode == 0 and out.strip().isdigit():
+                helped = int(out)
+            else:
+                log("the second compiling process failed (this one compiled what it needed)")
     missed = unreached(found)
     if missed:
         raise RuntimeError(f"the warm-up does not reach {', '.join(missed)}")
@@ -432,7 +485,11 @@ def warm_up(*, record: Path | None = RECORD, log: Log = print) -> list[str]:
         _write_record(record, found)
     took = time.perf_counter() - start
     compiled = [name for name, _ in progress.done]
-    if compiled:
+    if helped:
+        log(
+            f"compiled {len(compiled) + helped} kernels in {took:.1f} s ({helped} of them in a second process)"
+        )
+    elif compiled:
         log(f"compiled {len(compiled)} kernels in {took:.1f} s")
     else:
         log(f"all {len(found)} kernels were compiled already ({took:.1f} s to load them)")
@@ -449,13 +506,20 @@ def main(argv: list[str] | None = None) -> int:
         "--record", type=Path, default=RECORD, help=f"the kernels' record (default {RECORD})"
     )
     parser.add_argument("--log-prefix", default="", help="text put before each line on stderr")
+    parser.add_argument("--helper", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args(argv)
 
     def log(line: str) -> None:
         print(f"{args.log_prefix}{line}", file=sys.stderr, flush=True)
 
+    if args.helper:  # the second process of warm_up
+        progress = _Progress(None, log, " (second process)")
+        with event.install_listener("numba:compile", progress):
+            _helper_paths()
+        print(len(progress.done))  # for the first process's summary
+        return 0
     try:
-        warm_up(record=args.record, log=log)
+        warm_up(record=args.record, log=log, prefix=args.log_prefix)
     except RuntimeError as e:
         log(f"error: {e}")
         return 1
