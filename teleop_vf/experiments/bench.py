@@ -175,6 +175,8 @@ def _machine_lines(report: BenchReport) -> list[str]:
         f"- Python {m.python}, numpy {m.numpy}, scipy {m.scipy}",
         f"- our sparse factorization: {m.solver}",
         f"- load average (1 min) before / after: {m.load[0]:.2f} / {m.load[1]:.2f}",
+        f"- OpenMP wait policy (both stacks share the process): "
+        f"{os.environ.get('OMP_WAIT_POLICY', 'the runtime default')}",
         f"- median of {report.repeats} interleaved runs per size (ours, reference, …), "
         f"`time.perf_counter`, bunny resampled with seed {report.seed}; one untimed warm-up run "
         f"of both stacks on {report.warmup_points:,} points first (numba JIT / cache load and the imports "
@@ -520,6 +522,11 @@ def run_bench(
         raise ValueError(f"repeats must be at least 1, got {repeats}")
     if not sizes or min(sizes) < 100:
         raise ValueError(f"sizes must be at least 100 points, got {list(sizes)}")
+    # Both stacks run in this process and share its OpenMP runtime (our parallel kernels, Open3D
+    # in the reference): waiting OpenMP threads sleep instead of spinning on the cores the other
+    # stack needs next (docs/performance.md). Read when the runtime starts, before the first
+    # parallel loop; an explicit setting wins.
+    os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
     load_before = load_average()
     regions = bench_regions()
     warmup = min(WARMUP_POINTS, min(sizes))
