@@ -127,10 +127,12 @@ def _ours_command() -> list[str]:
     return [str(script)] if script.is_file() else [sys.executable, "-m", "teleop_vf"]
 
 
-def _timed(command: list[str]) -> tuple[float, float]:
+def _timed(command: list[str], cwd: Path) -> tuple[float, float]:
     """Wall seconds of ``command`` from start to exit and the compute seconds it printed."""
     start = time.perf_counter()
-    done = subprocess.run(command, capture_output=True, text=True, check=False)
+    # (In ``cwd``, the inputs' folder: ``python -m`` puts its working directory first on the
+    # path, where a checkout's own ``teleop_vf`` folder would shadow the installed package.)
+    done = subprocess.run(command, capture_output=True, text=True, check=False, cwd=cwd)
     wall = time.perf_counter() - start
     if done.returncode != 0:
         tail = (done.stderr.strip().splitlines() or ["(no output)"])[-1]
@@ -198,9 +200,9 @@ def run_whole_process(
             for r in range(rounds + 1):
                 first = r % 2 == 0
                 if first:
-                    a, b = _timed(mine), _timed(theirs)
+                    a, b = _timed(mine, folder), _timed(theirs, folder)
                 else:
-                    b, a = _timed(theirs), _timed(mine)
+                    b, a = _timed(theirs, folder), _timed(mine, folder)
                 runs.append(WholeProcessRun(int(n), r, a[0], b[0], a[1], b[1], first))
                 if progress is not None:
                     progress(
