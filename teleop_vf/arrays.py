@@ -33,6 +33,14 @@ def readonly_copy(a: Any, dtype: Any = None) -> np.ndarray:
     return out
 
 
+def set_state_readonly(obj: Any, state: dict[str, Any]) -> None:
+    """``__setstate__`` of an immutable object: its attributes from ``state``, arrays read-only
+    again. Unpickled arrays come back writeable (a field computed in a worker process and sent
+    to the control loop would otherwise be writeable there, and its kernels compiled anew)."""
+    for name, value in state.items():
+        object.__setattr__(obj, name, readonly(value))
+
+
 def freeze_fields(obj: Any) -> None:
     """Replace every ndarray attribute of a frozen dataclass by a read-only view (call from
     ``__post_init__``)."""

@@ -28,6 +28,7 @@ import hashlib
 import importlib
 import inspect
 import os
+import pickle
 import pkgutil
 import subprocess
 import sys
@@ -355,6 +356,8 @@ def _fixture(results: dict) -> None:
     force, speed, guidance = results["view force"], results["view speed"], results["view guidance"]
     crease = results["crease"]
     fields = [
+        # As the station's loop gets it: pickled in the field worker, unpickled in the loop.
+        pickle.loads(pickle.dumps(FixtureField.from_results(force=force, guidance=guidance))),
         FixtureField.from_results(force=force, speed=speed, guidance=guidance),
         FixtureField.from_results(
             force=force,
@@ -411,8 +414,8 @@ def _control() -> None:
 
 def run_code_paths() -> None:
     """Run every code path that calls a kernel, on tiny inputs."""
-    _control()
     _fixture(_fields(*_clouds()))
+    _control()
 
 
 def _helper_paths() -> None:

@@ -34,7 +34,7 @@ import numba
 import numpy as np
 from scipy.spatial import cKDTree
 
-from teleop_vf.arrays import freeze_fields
+from teleop_vf.arrays import freeze_fields, set_state_readonly
 from teleop_vf.field.grid import UniformGrid
 from teleop_vf.field.pipeline import FieldResult
 from teleop_vf.field.query import FieldQuery, query_grid
@@ -270,6 +270,9 @@ class FixtureField:
 
     def __post_init__(self) -> None:
         freeze_fields(self)
+
+    def __setstate__(self, state: dict) -> None:  # (sent from the field worker: read-only again)
+        set_state_readonly(self, state)
 
     @classmethod
     def from_results(

@@ -12,7 +12,7 @@ from dataclasses import dataclass
 
 import numpy as np
 
-from teleop_vf.arrays import freeze_fields
+from teleop_vf.arrays import freeze_fields, set_state_readonly
 
 __all__ = ["UniformGrid"]
 
@@ -33,6 +33,9 @@ class UniformGrid:
 
     def __post_init__(self) -> None:
         freeze_fields(self)
+
+    def __setstate__(self, state: dict) -> None:
+        set_state_readonly(self, state)
 
     @classmethod
     def build(cls, points: np.ndarray, cell: float, dims: np.ndarray | None = None) -> UniformGrid:

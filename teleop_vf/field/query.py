@@ -15,7 +15,7 @@ import numba
 import numpy as np
 from scipy.spatial import cKDTree
 
-from teleop_vf.arrays import readonly_copy
+from teleop_vf.arrays import readonly_copy, set_state_readonly
 from teleop_vf.field.grid import UniformGrid
 
 if TYPE_CHECKING:
@@ -151,6 +151,9 @@ class FieldQuery:
         self.spacing = float(spacing)
         self._tree = cKDTree(self.points)
         self._grid = query_grid(self.points, self.spacing)
+
+    def __setstate__(self, state: dict) -> None:
+        set_state_readonly(self, state)
 
     @classmethod
     def from_result(cls, result: FieldResult) -> FieldQuery:
