@@ -24,7 +24,6 @@ import math
 
 import numpy as np
 import scipy.sparse as sp
-from scipy.spatial import cKDTree
 
 from teleop_vf.field.neighbors import knn
 
@@ -115,6 +114,8 @@ def tip_penetration(
     if len(p) == 0:
         return np.zeros(0)
     p = smooth_along_normals(p, n, smoothing) if smoothing > 0 else p
+    from scipy.spatial import cKDTree  # (imported where used: its import is dear)
+
     distance, _ = cKDTree(p).query(p + r * n, k=1, workers=-1)
     return np.clip(r - distance, 0.0, r)
 
@@ -139,6 +140,8 @@ def crease_mask(
     core = _without_specks(p, tip_penetration(p, n, r, smoothing=smoothing) > tol)
     if grow == 0.0 or not core.any():
         return core
+    from scipy.spatial import cKDTree
+
     distance, _ = cKDTree(p[core]).query(p, k=1, distance_upper_bound=grow * (1 + 1e-12))
     return core | (distance <= grow)
 

@@ -9,13 +9,16 @@ the grid cannot bucket evenly (a few far outliers stretching it) go to a kd-tree
 from __future__ import annotations
 
 from dataclasses import dataclass
+from typing import TYPE_CHECKING, TypeAlias
 
 import numba
 import numpy as np
-from scipy.spatial import cKDTree
 
 from teleop_vf.arrays import freeze_fields
 from teleop_vf.field.grid import UniformGrid, cell_numbers
+
+if TYPE_CHECKING:
+    from scipy.spatial import cKDTree
 
 #: Points per occupied grid cell the grid is sized for: cells about as wide as the distance to
 #: the 16th neighbour on a surface, so that most queries end after the first shell.
@@ -142,14 +145,20 @@ def _fit(extent: np.ndarray, cell: float, n: int) -> tuple[np.ndarray, float]:
     return dims, cell
 
 
-Search = PointGrid | cKDTree
+#: What :func:`knn_of` searches. (A name for annotations only: scipy.spatial, whose import
+#: costs as much as a field's kNN search, is imported where a kd-tree is built.)
+Search: TypeAlias = "PointGrid | cKDTree"
 
 
 def search_index(points: np.ndarray) -> Search:
     """The structure :func:`knn_of` searches: a :class:`PointGrid`, or a kd-tree where the
     cloud does not bucket evenly."""
     grid = point_grid(points)
-    return cKDTree(points) if grid is None else grid
+    if grid is None:
+        from scipy.spatial import cKDTree
+
+        return cKDTree(points)
+    return grid
 
 
 def knn(points: np.ndarray, k: int, tree: Search | None = None) -> Neighbors:

@@ -13,7 +13,6 @@ from typing import TYPE_CHECKING
 
 import numba
 import numpy as np
-from scipy.spatial import cKDTree
 
 from teleop_vf.arrays import readonly_copy, set_state_readonly
 from teleop_vf.field.grid import UniformGrid
@@ -149,6 +148,8 @@ class FieldQuery:
         self.gradient = readonly_copy(gradient, np.float64)
         self.flow = readonly_copy(np.zeros_like(self.points) if flow is None else flow, np.float64)
         self.spacing = float(spacing)
+        from scipy.spatial import cKDTree  # (imported where used: its import is dear)
+
         self._tree = cKDTree(self.points)
         self._grid = query_grid(self.points, self.spacing)
 

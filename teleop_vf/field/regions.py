@@ -12,7 +12,6 @@ from dataclasses import dataclass
 
 import numpy as np
 import scipy.sparse as sp
-from scipy.spatial import cKDTree
 
 from teleop_vf.arrays import freeze_fields
 from teleop_vf.errors import TeleopVFError
@@ -247,6 +246,8 @@ def clear_of(
     mask = np.asarray(mask, dtype=bool)
     if not (clearance > 0 and mask.any() and np.any(others)):
         return mask
+    from scipy.spatial import cKDTree  # (imported where used: its import is dear)
+
     gap, _ = cKDTree(points[others]).query(points[mask], k=1, distance_upper_bound=clearance)
     out = mask.copy()
     out[np.flatnonzero(mask)[gap <= clearance]] = False

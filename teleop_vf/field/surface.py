@@ -6,10 +6,10 @@ from __future__ import annotations
 
 from dataclasses import dataclass
 from functools import cached_property
+from typing import TYPE_CHECKING
 
 import numpy as np
 import scipy.sparse as sp
-from scipy.spatial import cKDTree
 
 from teleop_vf.arrays import freeze_fields, readonly_contiguous
 from teleop_vf.field.boundary import OpenBoundary, open_boundary
@@ -21,6 +21,9 @@ from teleop_vf.field.neighbors import Neighbors, Search, knn, mean_spacing, sear
 from teleop_vf.field.normals import estimate_normals
 from teleop_vf.field.tangent import tangent_frames
 from teleop_vf.timing import Stopwatch
+
+if TYPE_CHECKING:
+    from scipy.spatial import cKDTree
 
 #: Neighbours queried once per cloud and shared by normals, operator, gradient and boundary;
 #: the operator and the boundary test ask the tree for more only where these do not suffice.
@@ -59,6 +62,8 @@ class Surface:
     def tree(self) -> cKDTree:
         """A kd-tree of the points, for nearest-point queries of arbitrary positions (built on
         first use: the surface itself needs only ``search``)."""
+        from scipy.spatial import cKDTree
+
         return cKDTree(self.points)
 
 
