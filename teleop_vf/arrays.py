@@ -18,11 +18,27 @@ def readonly(a: Any) -> Any:
     return a
 
 
+def readonly_contiguous(a: Any, dtype: Any = None) -> np.ndarray:
+    """``a`` as a read-only C-contiguous array (of ``dtype`` when given), copied only when it is
+    not one already: what the compiled kernels read. numba compiles one version of a kernel per
+    argument type and types read-only and writeable arrays apart, so inputs handed over this
+    way compile once whoever passes them."""
+    return readonly(np.ascontiguousarray(a, dtype=dtype))
+
+
 def readonly_copy(a: Any, dtype: Any = None) -> np.ndarray:
     """A contiguous, read-only copy of ``a`` (as ``dtype`` when given) that nobody else holds."""
     out = np.array(a, dtype=dtype, copy=True, order="C")
     out.setflags(write=False)
     return out
+
+
+def set_state_readonly(obj: Any, state: dict[str, Any]) -> None:
+    """``__setstate__`` of an immutable object: its attributes from ``state``, arrays read-only
+    again. Unpickled arrays come back writeable (a field computed in a worker process and sent
+    to the control loop would otherwise be writeable there, and its kernels compiled anew)."""
+    for name, value in state.items():
+        object.__setattr__(obj, name, readonly(value))
 
 
 def freeze_fields(obj: Any) -> None:

@@ -34,7 +34,7 @@ import numba
 import numpy as np
 from scipy.spatial import cKDTree
 
-from teleop_vf.arrays import freeze_fields
+from teleop_vf.arrays import freeze_fields, set_state_readonly
 from teleop_vf.field.grid import UniformGrid
 from teleop_vf.field.pipeline import FieldResult
 from teleop_vf.field.query import FieldQuery, query_grid
@@ -271,6 +271,9 @@ class FixtureField:
     def __post_init__(self) -> None:
         freeze_fields(self)
 
+    def __setstate__(self, state: dict) -> None:  # (sent from the field worker: read-only again)
+        set_state_readonly(self, state)
+
     @classmethod
     def from_results(
         cls,
@@ -413,7 +416,8 @@ class FixtureField:
             distance, direction, radius = math.inf, np.zeros(3), math.inf
         elif inside:
             distance, radius = 0.0, 0.0
-            direction = flow if flow.any() else _tangent_unit(self.obstacle_toward[i], n)
+            toward = self.obstacle_toward[i].copy()  # writeable, as every _tangent_unit input
+            direction = flow if flow.any() else _tangent_unit(toward, n)
         else:
             facets, radius = self._facets(y, i)
             smooth = np.empty(4)
@@ -835,7 +839,7 @@ def filter_command(
         return _hold("disabled", sample, config, last_force, lift)
     force, speed = sample.force, sample.speed
     try:
-        cmd = np.asarray(cmd_linear, dtype=np.float64).reshape(3)
+        cmd = np.array(cmd_linear, dtype=np.float64).reshape(3)  # a copy: one type for _law
         alpha = float(config.assist if assist is None else assist)
         finite = (force is None or math.isfinite(force)) and (speed is None or math.isfinite(speed))
     except (TypeError, ValueError):

@@ -60,6 +60,8 @@ __all__ = [
     "bench_regions",
     "fibonacci_sphere_points",
     "flat_checks",
+    "load_average",
+    "machine",
     "meridian_transport",
     "run_bench",
     "sphere_direction_comparison",
@@ -240,6 +242,8 @@ def _machine_lines(report: BenchReport) -> list[str]:
         f"- Python {m.python}, numpy {m.numpy}, scipy {m.scipy}",
         f"- our sparse factorization: {m.solver}",
         f"- load average (1 min) before / after: {m.load[0]:.2f} / {m.load[1]:.2f}",
+        f"- OpenMP wait policy (both stacks share the process): "
+        f"{os.environ.get('OMP_WAIT_POLICY', 'the runtime default')}",
         f"- median of {report.repeats} interleaved runs per size (ours, reference, …), "
         f"`time.perf_counter`, bunny resampled with seed {report.seed}; one untimed warm-up run "
         f"of both stacks on {report.warmup_points:,} points first (numba JIT / cache load and the imports "
@@ -382,7 +386,7 @@ def _cores() -> int:
         return os.cpu_count() or 1
 
 
-def _load() -> float:
+def load_average() -> float:
     try:
         return os.getloadavg()[0]
     except OSError:
@@ -397,7 +401,8 @@ def _solver() -> str:
     return f"SuperLU (scipy {scipy.__version__})"
 
 
-def _machine(load_before: float) -> Machine:
+def machine(load_before: float) -> Machine:
+    """This machine, with the load average ``load_before`` a run began with and the present."""
     return Machine(
         cores=_cores(),
         cpu=_cpu_model(),
@@ -405,7 +410,7 @@ def _machine(load_before: float) -> Machine:
         numpy=np.__version__,
         scipy=scipy.__version__,
         system=f"{platform.system()} {platform.release()}",
-        load=(load_before, _load()),
+        load=(load_before, load_average()),
         solver=_solver(),
     )
 
@@ -819,7 +824,12 @@ def run_bench(
         raise ValueError(f"repeats must be at least 1, got {repeats}")
     if not sizes or min(sizes) < 100:
         raise ValueError(f"sizes must be at least 100 points, got {list(sizes)}")
-    load_before = _load()
+    # Both stacks run in this process and share its OpenMP runtime (our parallel kernels, Open3D
+    # in the reference): waiting OpenMP threads sleep instead of spinning on the cores the other
+    # stack needs next (docs/performance.md). Read when the runtime starts, before the first
+    # parallel loop; an explicit setting wins.
+    os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+    load_before = load_average()
     regions = bench_regions()
     warmup = min(WARMUP_POINTS, min(sizes))
     _say(progress, f"warm-up on {warmup:,} points (not timed)")
@@ -832,7 +842,7 @@ def run_bench(
         rows=rows,
         repeats=repeats,
         seed=seed,
-        machine=_machine(load_before),
+        machine=machine(load_before),
         command=command or _default_command(sizes, repeats, seed),
         warmup_points=warmup,
         flat_checks=checks,

@@ -24,8 +24,6 @@ import math
 
 import numpy as np
 import scipy.sparse as sp
-from scipy.sparse.csgraph import connected_components
-from scipy.spatial import cKDTree
 
 from teleop_vf.field.neighbors import knn
 
@@ -116,6 +114,8 @@ def tip_penetration(
     if len(p) == 0:
         return np.zeros(0)
     p = smooth_along_normals(p, n, smoothing) if smoothing > 0 else p
+    from scipy.spatial import cKDTree  # (imported where used: its import is dear)
+
     distance, _ = cKDTree(p).query(p + r * n, k=1, workers=-1)
     return np.clip(r - distance, 0.0, r)
 
@@ -140,6 +140,8 @@ def crease_mask(
     core = _without_specks(p, tip_penetration(p, n, r, smoothing=smoothing) > tol)
     if grow == 0.0 or not core.any():
         return core
+    from scipy.spatial import cKDTree
+
     distance, _ = cKDTree(p[core]).query(p, k=1, distance_upper_bound=grow * (1 + 1e-12))
     return core | (distance <= grow)
 
@@ -162,6 +164,8 @@ def _without_specks(points: np.ndarray, core: np.ndarray) -> np.ndarray:
     graph = sp.coo_matrix(
         (np.ones(int(both.sum())), (where[rows[both]], where[cols[both]])), shape=(m, m)
     )
+    from scipy.sparse.csgraph import connected_components  # (imported where used)
+
     _, label = connected_components(graph, directed=False)
     big = np.bincount(label)[label] >= MIN_CREASE_POINTS
     out = core.copy()

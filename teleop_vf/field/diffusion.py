@@ -53,7 +53,6 @@ from dataclasses import dataclass, field
 import numba
 import numpy as np
 import scipy.sparse as sp
-from scipy.sparse.linalg import splu
 
 from teleop_vf.errors import TeleopVFError
 from teleop_vf.field import cholmod
@@ -181,6 +180,8 @@ class SuperLUFactor:
     backend = "superlu"
 
     def __init__(self, matrix: sp.spmatrix | LowerTriangle) -> None:
+        from scipy.sparse.linalg import splu  # (imported where used: CHOLMOD needs none of it)
+
         if isinstance(matrix, LowerTriangle):
             matrix = matrix.full()
         self._lu = splu(

@@ -13,9 +13,8 @@ from typing import TYPE_CHECKING
 
 import numba
 import numpy as np
-from scipy.spatial import cKDTree
 
-from teleop_vf.arrays import readonly_copy
+from teleop_vf.arrays import readonly_copy, set_state_readonly
 from teleop_vf.field.grid import UniformGrid
 
 if TYPE_CHECKING:
@@ -149,8 +148,13 @@ class FieldQuery:
         self.gradient = readonly_copy(gradient, np.float64)
         self.flow = readonly_copy(np.zeros_like(self.points) if flow is None else flow, np.float64)
         self.spacing = float(spacing)
+        from scipy.spatial import cKDTree  # (imported where used: its import is dear)
+
         self._tree = cKDTree(self.points)
         self._grid = query_grid(self.points, self.spacing)
+
+    def __setstate__(self, state: dict) -> None:
+        set_state_readonly(self, state)
 
     @classmethod
     def from_result(cls, result: FieldResult) -> FieldQuery:
@@ -179,7 +183,7 @@ class FieldQuery:
 
     def at(self, x: np.ndarray) -> SurfaceSample:
         """The field at one point (a controller's per-step query)."""
-        x = np.asarray(x, dtype=np.float64).reshape(3)
+        x = np.array(x, dtype=np.float64).reshape(3)  # a copy: one type for the kernels
         if not np.isfinite(x).all():
             raise ValueError("query point must be finite")
         idx, d2 = self._nearest(x)
