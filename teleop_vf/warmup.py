@@ -53,6 +53,10 @@ __all__ = [
     "warm_up",
 ]
 
+#: Kernels that serve more than one argument type on purpose, with how many: the assembly of
+#: the diffusion systems is real for scalar fields and complex for direction fields.
+SIGNATURES: dict[str, int] = {"field.diffusion._assemble": 2}
+
 #: The packages that hold the compiled kernels (the pure layers that import numba).
 KERNEL_PACKAGES = ("teleop_vf.field", "teleop_vf.control")
 #: Where the warm-up keeps its record: kernel, cache index, digest of its sources.

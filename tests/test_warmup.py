@@ -10,6 +10,8 @@ import sys
 import textwrap
 from pathlib import Path
 
+from teleop_vf import warmup
+
 ROOT = Path(__file__).resolve().parents[1]
 
 
@@ -28,7 +30,8 @@ def _python(script: str, cwd: Path | None = None, timeout: float = 600) -> str:
 def test_the_warm_up_reaches_every_kernel_with_one_signature():
     """Every numba kernel of every module of the package (the Drake layers included, so a kernel
     put there is found too) is compiled or loaded by the warm-up's code paths, or called from
-    one that is; each kernel the code calls from Python gets exactly one signature (numba
+    one that is; each kernel the code calls from Python gets exactly one signature, or the
+    number ``warmup.SIGNATURES`` gives it (numba
     compiles a kernel again for each new argument type, read-only arrays included)."""
     out = _python(
         """
@@ -51,7 +54,11 @@ def test_the_warm_up_reaches_every_kernel_with_one_signature():
     result = json.loads(out.splitlines()[-1])
     assert result["count"] >= 30, result
     assert result["unreached"] == [], f"kernels the warm-up does not reach: {result['unreached']}"
-    several = {name: sigs for name, sigs in result["signatures"].items() if len(sigs) != 1}
+    several = {
+        name: sigs
+        for name, sigs in result["signatures"].items()
+        if len(sigs) != warmup.SIGNATURES.get(name, 1)
+    }
     assert not several, f"kernels with other than one signature after the warm-up: {several}"
 
 
