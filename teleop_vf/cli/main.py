@@ -301,6 +301,46 @@ def _cmd_sim(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_stress(args: argparse.Namespace) -> int:
+    import math
+
+    from teleop_vf.experiments.stress.campaign import DEFAULT_SCENARIOS, Campaign, run_campaign
+    from teleop_vf.experiments.stress.operators import parse_operators
+    from teleop_vf.experiments.stress.promises import Limits
+
+    if args.runs < 1:
+        raise UsageError("--runs must be at least 1")
+    if not (math.isfinite(args.seconds) and args.seconds > 0):
+        raise UsageError("--seconds must be positive")
+    if args.seed < 0:
+        raise UsageError("--seed must not be negative")
+    try:
+        operators = parse_operators(args.operators)
+    except ValueError as e:
+        raise UsageError(f"--operators {args.operators}: {first_line(e)}") from None
+    configs = tuple(args.config or DEFAULT_SCENARIOS)
+    for config in configs:
+        if not Path(config).is_file():
+            raise UsageError(f"--config {config}: no such file")
+        try:
+            Limits.from_scenario(config)
+        except ValueError as e:
+            raise UsageError(f"--config {first_line(e)}") from None
+    report = Path(args.report)
+    if report.exists() and not report.is_dir():
+        raise UsageError(f"--report {report}: not a folder")
+    campaign = Campaign(configs, operators, args.runs, args.seconds, args.seed, report)
+    results, text = run_campaign(
+        campaign, progress=lambda line: print(line, file=sys.stderr, flush=True)
+    )
+    print(text)
+    broken = [r for r in results if not r.held]
+    if broken:
+        print(f"{len(broken)} of {len(results)} runs broke a promise", file=sys.stderr)
+        return 1
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog="teleop-vf", description="Diffusion-based virtual fixtures on surfaces.")
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
@@ -380,6 +420,27 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--zenoh-config", metavar="FILE", help="json5 zenoh configuration")
     s.add_argument("--report", metavar="DIR", help="write metrics.json, the log and plots here")
     s.set_defaults(run=_cmd_sim)
+
+    st = sub.add_parser(
+        "stress",
+        help="drive scenarios over zenoh with random and adversarial operators; check promises",
+    )
+    st.add_argument(
+        "--config",
+        action="append",
+        metavar="FILE",
+        help="scenario (repeatable; default: configs/bunny_{force,speed,guidance}.yaml)",
+    )
+    st.add_argument(
+        "--operators",
+        default="all",
+        help="random, adversarial, all (default) or a comma-separated list of operator names",
+    )
+    st.add_argument("--runs", type=int, default=1, help="runs per scenario and operator")
+    st.add_argument("--seconds", type=float, default=30.0, help="station seconds per run")
+    st.add_argument("--seed", type=int, default=0, help="base seed of the operators")
+    st.add_argument("--report", default="out/stress", help="report folder (default out/stress)")
+    st.set_defaults(run=_cmd_stress)
 
     try:
         from teleop_vf.cli.operator import add_operator_commands
