@@ -170,6 +170,31 @@ def _error_text(payload: bytes) -> str:
         return payload[:200].decode("utf-8", "replace").splitlines()[0] if payload else "error"
 
 
+class StationClock:
+    """The station's clock as an operator sees it: the newest ``state``'s ``t`` (seconds).
+
+    An operator's timeline on this clock means the same however slowly the station runs (a
+    station below real time publishes its states further apart in wall time). Before the first
+    state it reads ``start``; :class:`LinkError` once no new state has arrived for ``stale``
+    wall seconds (a station that stopped would otherwise stop the clock for ever).
+    """
+
+    def __init__(self, client: StationClient, stale: float = 10.0, start: float = 0.0) -> None:
+        self._client = client
+        self._stale = float(stale)
+        self._t = float(start)
+        self._seen = time.monotonic()
+
+    def __call__(self) -> float:
+        state = self._client.latest_state()
+        now = time.monotonic()
+        if state is not None and float(state["t"]) != self._t:
+            self._t, self._seen = float(state["t"]), now
+        elif now - self._seen > self._stale:
+            raise LinkError(f"no new state from the station for {self._stale:g} s")
+        return self._t
+
+
 class OperatorLink(StationClient):
     """An operator: a :class:`StationClient` that declares ``alive/operator/<id>`` and commands.
 

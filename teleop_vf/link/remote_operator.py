@@ -14,7 +14,9 @@ parent, one at a time:
 
 Each job first waits for the station, ends when its time is up or :meth:`RemoteOperator.stop` is
 called, and always finishes with one disabled command (the station holds at once). The parent
-gets a :class:`JobReport` back.
+gets a :class:`JobReport` back. A job's times are on the station's clock (the newest state's
+``t``, :class:`teleop_vf.link.client.StationClock`), as the simulation's run limits are, so a
+station slower than real time gets its whole script or push.
 """
 
 from __future__ import annotations
@@ -23,10 +25,10 @@ import math
 import multiprocessing
 import queue
 import time
-from collections.abc import Sequence
+from collections.abc import Callable, Sequence
 from dataclasses import dataclass
 
-from teleop_vf.link.client import OperatorLink
+from teleop_vf.link.client import OperatorLink, StationClock
 from teleop_vf.link.protocol import Keys
 from teleop_vf.link.script import OperatorScript, play_script
 from teleop_vf.link.session import SessionOptions, open_session
@@ -51,7 +53,8 @@ class ScriptJob:
 class PushJob:
     """Once the station reports contact (at most ``settle`` s of waiting, holding still), command
     ``speed`` (m/s) toward ``toward`` (world, m) from the tool's reported position, at
-    ``rate_hz``, with assistance ``assist`` and the deadman held; ``duration`` s in all.
+    ``rate_hz``, with assistance ``assist`` and the deadman held, for ``duration`` s of the
+    station's clock.
     ``speed`` 0 sends zero velocity (an operator who only holds the deadman)."""
 
     toward: tuple[float, float, float]
@@ -94,13 +97,21 @@ def _settle(link: OperatorLink, settle: float, rate_hz: float, stop, steady: flo
     return sent
 
 
+def _clock(link: OperatorLink, stop) -> Callable[[], float]:
+    """The station's clock, which jumps to infinity once the job is asked to stop (a script
+    ends at once, the station's last state notwithstanding)."""
+    clock = StationClock(link)
+    return lambda: math.inf if stop.is_set() else clock()
+
+
 def _push(link: OperatorLink, job: PushJob, stop) -> int:
-    start = time.monotonic()
     sent = _settle(link, min(job.settle, job.duration), job.rate_hz, stop, steady=0.0)
+    clock = _clock(link, stop)
+    start = clock()
     period = 1.0 / job.rate_hz
     begin, pushed = time.monotonic(), 0
     goal = [float(v) for v in job.toward]
-    while not stop.is_set() and time.monotonic() - start < job.duration:
+    while not stop.is_set() and clock() - start < job.duration:
         linear = (0.0, 0.0, 0.0)
         state = link.latest_state()
         if job.speed > 0 and state is not None:
@@ -129,7 +140,7 @@ def _serve(options: SessionOptions, station: str, operator: str, jobs, reports, 
                         raise TimeoutError(f"station {station!r} did not appear within 10 s")
                     if isinstance(job, ScriptJob):
                         sent = _settle(link, job.settle, job.script.rate_hz, stop, job.steady)
-                        sent += play_script(link, job.script).sent
+                        sent += play_script(link, job.script, clock=_clock(link, stop)).sent
                     else:
                         sent = _push(link, job, stop) + 1
                         link.send((0.0, 0.0, 0.0), enable=False)
