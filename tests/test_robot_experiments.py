@@ -239,3 +239,41 @@ def test_a_script_waits_for_steady_contact_on_the_station_clock() -> None:
     assert first_move is not None
     # Contact from t = 0.1 s; steady for 0.5 s of station time: not before t = 0.6 s (6 s wall).
     assert first_move >= 0.6 - 0.01
+
+
+def test_a_job_runs_on_the_station_clock() -> None:
+    """A station at 0.25× real time gets a script's whole second (4 s of wall time) and a push's
+    whole duration, both on its own clock; a job asked to stop ends at once."""
+    from teleop_vf.link.remote_operator import ScriptJob
+    from teleop_vf.link.script import OperatorScript, ScriptStep
+
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    keys = Keys("clocktest")
+    script = OperatorScript((ScriptStep(1.0, (0.02, 0.0, 0.0)),), 50.0)
+    push = push_toward((1.0, 0.0, 0.0), 0.02, 0.0, duration=1.0)
+    with open_session(SessionOptions(listen=(endpoint,))) as session:
+        link = StationLink(session, keys)
+        with RemoteOperator(SessionOptions(connect=(endpoint,), lease_ms=1000), "clocktest") as op:
+            for job in (ScriptJob(script, steady=0.0), push):
+                op.start(job)
+                wall0 = time.monotonic()
+                moving = []  # station times of moving commands
+                while not op.done() and time.monotonic() - wall0 < 30.0:
+                    t = 0.25 * (time.monotonic() - wall0)
+                    link.publish_state(station_state(t, contact=True))
+                    command, _ = link.poll(time.monotonic())
+                    if command is not None and any(command.linear):
+                        moving.append(t)
+                    time.sleep(0.01)
+                assert op.finish().error is None
+                assert moving and max(moving) - min(moving) >= 0.9, (job, moving[:3], moving[-3:])
+                assert time.monotonic() - wall0 >= 3.5
+            long = push_toward((1.0, 0.0, 0.0), 0.02, 0.0, duration=600.0)
+            op.start(long)
+            for i in range(20):
+                link.publish_state(station_state(0.01 * i, contact=True))
+                time.sleep(0.01)
+            op.stop()
+            wall0 = time.monotonic()
+            assert op.finish(timeout=5.0).error is None and time.monotonic() - wall0 < 2.0
+        link.close()
