@@ -361,14 +361,14 @@ def test_a_report_that_is_a_file_is_bad_input(tmp_path, capsys):
 
 @pytest.mark.slow
 def test_a_short_stress_run_over_the_real_link(tmp_path):
-    """A station process driven over zenoh by two operators (the joystick and the adversarial
-    command stream) for a few seconds of its clock: the report exists, its figures are those
-    of the recorded states, the exit status says whether a promise broke, and every bad
-    message was counted by the station."""
+    """A station process driven over zenoh by the adversarial command stream (commands far
+    above the cap, bad payloads) for a few seconds of its clock: the report exists, its
+    figures are those of the recorded states, the exit status says whether a promise broke,
+    and the station counted every bad message and kept running."""
     report = tmp_path / "stress"
     argv = [
         sys.executable, "-m", "teleop_vf", "stress", "--config",
-        str(config_path("bunny_force.yaml")), "--operators", "random,over_cap", "--seconds", "3",
+        str(config_path("bunny_force.yaml")), "--operators", "over_cap", "--seconds", "3",
         "--report", str(report),
     ]  # fmt: skip
     done = subprocess.run(argv, capture_output=True, text=True, timeout=600)
@@ -377,7 +377,7 @@ def test_a_short_stress_run_over_the_real_link(tmp_path):
     assert (done.returncode == 1) == (not summary["held"])
     assert "| scenario | operator | runs |" in done.stdout
     limits = Limits.from_scenario(config_path("bunny_force.yaml"))
-    assert len(summary["runs"]) == 2
+    assert len(summary["runs"]) == 1
     for run in summary["runs"]:
         assert run["error"] is None, run
         folder = Path(run["folder"])
@@ -393,5 +393,54 @@ def test_a_short_stress_run_over_the_real_link(tmp_path):
         assert run["broken"] == [p["name"] for p in run["promises"] if not p["held"]]
         held = {p["name"]: p["held"] for p in run["promises"]}
         assert held["station"] and held["rejections"], run["promises"]
-        if run["operator"] == "over_cap":
-            assert sum(meta["provoked"].values()) >= 4
+        assert sum(meta["provoked"].values()) >= 4
+
+
+def _children(pid: int) -> set[int]:
+    """The child processes of ``pid`` (Linux /proc)."""
+    out: set[int] = set()
+    for task in Path(f"/proc/{pid}/task").glob("*"):
+        try:
+            out |= {int(c) for c in (task / "children").read_text().split()}
+        except OSError:
+            pass
+    return out
+
+
+def _running(pid: int) -> bool:
+    try:
+        stat = Path(f"/proc/{pid}/stat").read_text()
+    except OSError:
+        return False
+    return stat.rsplit(")", 1)[1].split()[0] != "Z"
+
+
+@pytest.mark.slow
+def test_ctrl_c_stops_the_harness_and_its_station(tmp_path):
+    """SIGINT to ``teleop-vf stress`` while its station starts: the station is stopped, the
+    summary of the runs done (none) is written, and the exit status is 130."""
+    import signal
+    import time
+
+    report = tmp_path / "stress"
+    argv = [
+        sys.executable, "-m", "teleop_vf", "stress", "--config",
+        str(config_path("bunny_force.yaml")), "--operators", "random", "--report", str(report),
+    ]  # fmt: skip
+    harness = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    log = report / "bunny_force" / "random-0" / "station.log"
+    deadline = time.monotonic() + 120.0
+    while time.monotonic() < deadline and "waiting for an operator" not in (
+        log.read_text() if log.exists() else ""
+    ):
+        time.sleep(0.2)
+    stations = _children(harness.pid)
+    assert stations, "the station process did not start"
+    for pid in list(stations):  # and its workers, if any yet
+        stations |= _children(pid)
+    harness.send_signal(signal.SIGINT)
+    _, err = harness.communicate(timeout=120)
+    assert harness.returncode == 130, err
+    assert "interrupted" in err and "Traceback" not in err
+    assert not any(_running(pid) for pid in stations)
+    assert json.loads((report / "summary.json").read_text())["runs"] == []

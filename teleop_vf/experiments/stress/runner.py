@@ -22,7 +22,7 @@ import threading
 import time
 import zlib
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from pathlib import Path
 from typing import Any
 
@@ -110,7 +110,6 @@ class RunRecord:
     sent: int
     error: str | None = None
     command: str = ""
-    notes: tuple[str, ...] = field(default_factory=tuple)
 
 
 def run_seed(seed: int, run: int, operator: str, config: str) -> list[int]:
@@ -124,7 +123,6 @@ class _Recorder:
     def __init__(self, session: zenoh.Session, keys: Keys) -> None:
         self.states: list[dict[str, Any]] = []
         self.diags: list[dict[str, Any]] = []
-        self.new_state = threading.Event()
         self._lock = threading.Lock()
         self._arrival = time.monotonic()
         self._subs = [
@@ -142,7 +140,6 @@ class _Recorder:
                 into.append(msg)
                 if into is self.states:
                     self._arrival = time.monotonic()
-                    self.new_state.set()
 
         return callback
 
@@ -211,6 +208,10 @@ class _Station:
                 except subprocess.TimeoutExpired:
                     self.process.kill()
                     self.process.wait(timeout=30.0)
+                except KeyboardInterrupt:  # a second Ctrl-C: no waiting
+                    self.process.kill()
+                    self.process.wait(timeout=30.0)
+                    raise
             return self.process.returncode
         finally:
             self._log.close()
