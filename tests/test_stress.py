@@ -444,3 +444,33 @@ def test_ctrl_c_stops_the_harness_and_its_station(tmp_path):
     assert "interrupted" in err and "Traceback" not in err
     assert not any(_running(pid) for pid in stations)
     assert json.loads((report / "summary.json").read_text())["runs"] == []
+
+
+def test_the_harness_does_not_import_pydrake():
+    """The station runs in a process of its own; the harness stays a pure layer."""
+    script = (
+        "import sys\n"
+        "import teleop_vf.experiments.stress.campaign, teleop_vf.cli.main\n"
+        "print(sorted(m for m in sys.modules if m.split('.')[0] == 'pydrake'))\n"
+    )
+    run = subprocess.run(
+        [sys.executable, "-c", script], capture_output=True, text=True, timeout=120
+    )
+    assert run.returncode == 0, run.stderr
+    assert run.stdout.strip() == "[]"
+
+
+@pytest.mark.parametrize("name", ["reversal", "link"])
+def test_operators_rearm_a_protective_stop(name):
+    """Half a second into a protective stop an operator releases the deadman for 0.3 s (the
+    stop's re-arm rule), then commands again."""
+    op = make_operator(name, np.random.default_rng(0), 10.0, 0.1, Targets.none())
+    released = []
+    for t in np.arange(0.0, 4.0, 0.005):
+        stopped = 1.0 <= t < 3.0
+        state = {"tool_position": [0.6, 0.0, 0.2], "protective_stop": stopped}
+        for m in op.messages(float(t), state, float(t)):
+            if isinstance(m, Send) and not m.enable:
+                released.append(float(t))
+    assert released and min(released) >= 1.5 - 1e-9 and max(released) < 3.0
+    assert not [t for t in released if 1.8 + 0.02 <= t < 2.3 - 1e-9]  # re-armed, then again

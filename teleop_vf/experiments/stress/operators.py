@@ -7,7 +7,8 @@ An operator is asked every few milliseconds of wall time for the messages to sen
 :class:`Raw` (a payload published as it is), :class:`Replay` (the operator's own command again
 with an old ``seq``) or :class:`Intrude` (a command from a second operator, not in charge); an
 empty list is silence. Everything an operator draws comes from the generator it is given, so a
-seed gives the same timeline on every machine.
+seed gives the same timeline on every machine. Every operator re-arms a protective stop, where
+the station reports one, as a person would: it releases the deadman after half a second of it.
 
 - ``random``: a joystick: smooth random world-frame horizontal velocities up to 8 cm/s, every
   3–6 s a 1 s silence (the watchdog must hold) or a 1 s deadman release;
@@ -58,6 +59,10 @@ JOYSTICK_SPEED = 0.08
 #: slowly the station runs.
 SEND_PERIOD = 0.02
 SEND_PERIOD_WALL = 0.04
+#: A protective stop lasts until the deadman is released and pressed again: an operator waits
+#: this long into a stop (station seconds), then releases the deadman for the second time given.
+REARM_AFTER = 0.5
+REARM_RELEASE = 0.3
 
 
 @dataclass(frozen=True)
@@ -162,13 +167,31 @@ class StressOperator:
         self.targets = targets
         self._last_t = -math.inf
         self._last_wall = -math.inf
+        self._stop_since: float | None = None
 
     def messages(self, t: float, state: Mapping[str, Any], wall: float) -> list[Message]:
         """What to send now (see the module docstring)."""
         if t - self._last_t < SEND_PERIOD and wall - self._last_wall < SEND_PERIOD_WALL:
             return []
         self._last_t, self._last_wall = t, wall
-        return self.command(t, state)
+        return self.rearm(t, state) or self.command(t, state)
+
+    def rearm(self, t: float, state: Mapping[str, Any]) -> list[Message]:
+        """What an operator does about a protective stop (latched until the deadman has been
+        released and pressed again): after :data:`REARM_AFTER` s of a stop, release the deadman
+        for :data:`REARM_RELEASE` s, then go on; [] when there is nothing to do."""
+        if not state.get("protective_stop"):
+            self._stop_since = None
+            return []
+        if self._stop_since is None:
+            self._stop_since = t
+        into = t - self._stop_since
+        if into < REARM_AFTER:
+            return []  # go on commanding: the stop holds anyway
+        if into < REARM_AFTER + REARM_RELEASE:
+            return [Send((0.0, 0.0, 0.0), enable=False)]
+        self._stop_since = None
+        return []
 
     def command(self, t: float, state: Mapping[str, Any]) -> list[Message]:
         raise NotImplementedError
@@ -463,7 +486,7 @@ class LinkOperator(StressOperator):
             return []
         self._next_wall = wall + float(self.gaps[self._gap % len(self.gaps)])
         self._gap += 1
-        return self.command(t, state)
+        return self.rearm(t, state) or self.command(t, state)
 
     def command(self, t: float, state: Mapping[str, Any]) -> list[Message]:
         out: list[Message] = [Send(self.joystick(t))]
