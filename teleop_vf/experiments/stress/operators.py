@@ -129,21 +129,27 @@ class Targets:
 def targets_from_samples(
     queries: np.ndarray,
     points: np.ndarray,
+    normals: np.ndarray,
     regions: Sequence[str | None],
     creases: Sequence[str],
     obstacles: Sequence[str],
     edge_regions: Sequence[str] = (),
-    edge_gap: float = 0.01,
+    edge_cos: float = 0.8,
 ) -> Targets:
-    """:class:`Targets` from ``field`` queries at ``queries`` (above the surface) that returned
-    the surface points ``points`` and their ``regions``. A query whose surface point lies more
-    than ``edge_gap`` away horizontally is beyond the scanned surface: its point is on the
-    surface's open boundary, as is every point of a region in ``edge_regions``."""
+    """:class:`Targets` from ``field`` queries at ``queries`` (off the surface) that returned
+    the surface points ``points``, their ``normals`` and ``regions``. Inside a surface the
+    nearest point of a query lies along the normal from it; a query whose offset from its point
+    makes a larger angle with the normal (cosine under ``edge_cos``) is beyond the scanned
+    surface, and its point is on the surface's open boundary, as is every point of a region in
+    ``edge_regions``."""
     q = np.asarray(queries, float).reshape(-1, 3)
     p = np.asarray(points, float).reshape(-1, 3)
+    n = np.asarray(normals, float).reshape(-1, 3)
     names = np.array([r if r is not None else "" for r in regions], dtype=object)
-    gap = np.linalg.norm((p - q)[:, :2], axis=1)
-    edge = (gap > edge_gap) | np.isin(names, list(edge_regions))
+    offset = q - p
+    length = np.linalg.norm(offset, axis=1) * np.maximum(np.linalg.norm(n, axis=1), 1e-12)
+    cos = np.abs(np.einsum("ij,ij->i", offset, n)) / np.maximum(length, 1e-12)
+    edge = (cos < edge_cos) | np.isin(names, list(edge_regions))
     return Targets(
         crease=p[np.isin(names, list(creases))],
         obstacle=p[np.isin(names, list(obstacles))],

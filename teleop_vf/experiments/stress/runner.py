@@ -253,7 +253,7 @@ def map_targets(
     axis = np.arange(-MAP_HALF_SIDE, MAP_HALF_SIDE + 1e-9, MAP_STEP)
     gx, gy = np.meshgrid(center[0] + axis, center[1] + axis, indexing="ij")
     queries = np.stack([gx.ravel(), gy.ravel(), np.full(gx.size, center[2] + MAP_HEIGHT)], axis=1)
-    kept_q, points, regions = [], [], []
+    kept_q, points, normals, regions = [], [], [], []
     for a in range(0, len(queries), MAP_BATCH):
         link.send((0.0, 0.0, 0.0), enable=True, assist=0.0)
         batch = queries[a : a + MAP_BATCH]
@@ -265,15 +265,18 @@ def map_targets(
                 try:
                     got = decode_json(reply.ok.payload.to_bytes())
                     point = np.asarray(got["point"], float).reshape(3)
+                    normal = np.asarray(got["normal"], float).reshape(3)
                 except (Rejected, KeyError, TypeError, ValueError):
                     continue
                 kept_q.append(q)
                 points.append(point)
+                normals.append(normal)
                 regions.append(got.get("region") if isinstance(got.get("region"), str) else None)
     obstacles = [r for r in limits.forbidden if r not in (CREASE, SCAN_EDGE)]
     return targets_from_samples(
         np.array(kept_q).reshape(-1, 3),
         np.array(points).reshape(-1, 3),
+        np.array(normals).reshape(-1, 3),
         regions,
         creases=(CREASE,),
         obstacles=obstacles,
@@ -427,6 +430,9 @@ def run_one(
                     session, keys, link, np.asarray(touch["tool_position"], float), limits
                 )
                 targets = found.counts()
+                (folder / "targets.json").write_text(
+                    json.dumps({k: getattr(found, k).tolist() for k in targets}) + "\n"
+                )
                 rng = np.random.default_rng(run_seed(seed, run, operator, config))
                 op = make_operator(operator, rng, seconds, limits.max_speed, found)
                 t_start, t_end = _play(station, recorder, sender, op, seconds, settings, stop)
@@ -467,7 +473,9 @@ def run_one(
 
 
 def write_record(record: RunRecord, folder: Path) -> None:
-    """``states.jsonl``, ``diag.jsonl`` and ``run.json`` (everything else) in ``folder``."""
+    """``states.jsonl``, ``diag.jsonl`` and ``run.json`` (everything else) in ``folder``
+    (beside ``station.log`` and ``targets.json``, the points the operator had, written as the
+    run goes)."""
     with open(folder / "states.jsonl", "w") as fh:
         for s in record.states:
             fh.write(json.dumps(s) + "\n")
