@@ -3,8 +3,10 @@
 Clouds and their cleaning, kNN graphs, normals, the discrete Laplace–Beltrami operator and
 tangent gradient, regions and boundaries, diffusion solvers, the fields themselves, queries.
 
-Pure numerics: imports numpy, scipy, numba and the package's foundation modules
-(:mod:`teleop_vf.arrays`) only — never another layer, never pydrake.
+Pure numerics: imports numpy, scipy and numba, the file-format libraries (PyYAML for specs,
+plyfile and open3d for clouds, cvxopt's CHOLMOD when installed) and the package's foundation
+modules (:mod:`teleop_vf.arrays`, :mod:`teleop_vf.errors`, :mod:`teleop_vf.timing`) — never
+another layer, never pydrake.
 """
 
 import numba
