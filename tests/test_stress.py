@@ -319,18 +319,13 @@ def test_push_operators_aim_at_their_targets():
 
 
 def test_targets_from_field_samples():
-    # A plane z = 0 from x = 0 to 0.25 seen from 3 cm above: queries over it return the point
-    # below (offset along the normal); the query beyond it, the border point at an angle.
-    q = np.array([[0.0, 0.0, 0.03], [0.1, 0.0, 0.03], [0.2, 0.0, 0.03], [0.3, 0.0, 0.03]])
     p = np.array([[0.0, 0.0, 0.0], [0.1, 0.0, 0.0], [0.2, 0.0, 0.0], [0.25, 0.0, 0.0]])
-    n = np.tile([0.0, 0.0, 1.0], (4, 1))
-    t = targets_from_samples(q, p, n, ["free", CREASE, "hole", "free"], (CREASE,), ("hole",))
+    t = targets_from_samples(p, ["free", CREASE, "hole", "free"], (CREASE,), ("hole",))
     assert t.counts() == {"crease": 1, "obstacle": 1, "edge": 1}
-    assert t.edge.tolist() == [[0.25, 0.0, 0.0]]
-    # On a 45° slope the nearest point is offset horizontally, but along the normal: not an edge.
-    slope = np.array([[0.0, 0.0, 0.0]])
-    up = np.array([[-0.5, 0.0, 0.5]]) / math.sqrt(0.5)
-    assert not len(targets_from_samples(0.03 * up, slope, up, ["free"], (), ()).edge)
+    assert t.edge.tolist() == [[0.0, 0.0, 0.0]]  # the farthest from the centroid (0.1375)
+    # A band the station names is the edge.
+    named = targets_from_samples(p, ["free", SCAN_EDGE, "x", "y"], (), (), (SCAN_EDGE,))
+    assert named.edge.tolist() == [[0.1, 0.0, 0.0]]
 
 
 def test_operator_names():

@@ -127,29 +127,26 @@ class Targets:
 
 
 def targets_from_samples(
-    queries: np.ndarray,
     points: np.ndarray,
-    normals: np.ndarray,
     regions: Sequence[str | None],
     creases: Sequence[str],
     obstacles: Sequence[str],
     edge_regions: Sequence[str] = (),
-    edge_cos: float = 0.8,
+    outermost: float = 0.15,
 ) -> Targets:
-    """:class:`Targets` from ``field`` queries at ``queries`` (off the surface) that returned
-    the surface points ``points``, their ``normals`` and ``regions``. Inside a surface the
-    nearest point of a query lies along the normal from it; a query whose offset from its point
-    makes a larger angle with the normal (cosine under ``edge_cos``) is beyond the scanned
-    surface, and its point is on the surface's open boundary, as is every point of a region in
-    ``edge_regions``."""
-    q = np.asarray(queries, float).reshape(-1, 3)
+    """:class:`Targets` from the surface points and regions that ``field`` queries returned.
+
+    The edge is the points of the ``edge_regions`` (the band a station names along the scan's
+    open boundary); where there are none, the ``outermost`` share of the points farthest from
+    their centroid (horizontally): queries beyond the scanned surface return points on its
+    border, so these lie on it or on the far side of the mapped patch, and an operator that
+    drives toward them and on leaves what the camera saw."""
     p = np.asarray(points, float).reshape(-1, 3)
-    n = np.asarray(normals, float).reshape(-1, 3)
     names = np.array([r if r is not None else "" for r in regions], dtype=object)
-    offset = q - p
-    length = np.linalg.norm(offset, axis=1) * np.maximum(np.linalg.norm(n, axis=1), 1e-12)
-    cos = np.abs(np.einsum("ij,ij->i", offset, n)) / np.maximum(length, 1e-12)
-    edge = (cos < edge_cos) | np.isin(names, list(edge_regions))
+    edge = np.isin(names, list(edge_regions))
+    if not edge.any() and len(p):
+        reach = np.linalg.norm(p[:, :2] - p[:, :2].mean(axis=0), axis=1)
+        edge = reach >= np.quantile(reach, 1.0 - outermost)
     return Targets(
         crease=p[np.isin(names, list(creases))],
         obstacle=p[np.isin(names, list(obstacles))],

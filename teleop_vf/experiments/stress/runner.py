@@ -253,30 +253,25 @@ def map_targets(
     axis = np.arange(-MAP_HALF_SIDE, MAP_HALF_SIDE + 1e-9, MAP_STEP)
     gx, gy = np.meshgrid(center[0] + axis, center[1] + axis, indexing="ij")
     queries = np.stack([gx.ravel(), gy.ravel(), np.full(gx.size, center[2] + MAP_HEIGHT)], axis=1)
-    kept_q, points, normals, regions = [], [], [], []
+    points, regions = [], []
     for a in range(0, len(queries), MAP_BATCH):
         link.send((0.0, 0.0, 0.0), enable=True, assist=0.0)
         batch = queries[a : a + MAP_BATCH]
         pending = [session.get(keys.field_selector(q), timeout=5.0) for q in batch]
-        for q, replies in zip(batch, pending, strict=True):
+        for replies in pending:
             for reply in replies:
                 if reply.ok is None:
                     continue
                 try:
                     got = decode_json(reply.ok.payload.to_bytes())
                     point = np.asarray(got["point"], float).reshape(3)
-                    normal = np.asarray(got["normal"], float).reshape(3)
                 except (Rejected, KeyError, TypeError, ValueError):
                     continue
-                kept_q.append(q)
                 points.append(point)
-                normals.append(normal)
                 regions.append(got.get("region") if isinstance(got.get("region"), str) else None)
     obstacles = [r for r in limits.forbidden if r not in (CREASE, SCAN_EDGE)]
     return targets_from_samples(
-        np.array(kept_q).reshape(-1, 3),
         np.array(points).reshape(-1, 3),
-        np.array(normals).reshape(-1, 3),
         regions,
         creases=(CREASE,),
         obstacles=obstacles,
