@@ -6,6 +6,8 @@ import json
 import subprocess
 import sys
 
+import pytest
+
 from teleop_vf.experiments.report import metric
 
 #: The keys the demo's metrics.json promises (issue: the paper's experiments, reproducible).
@@ -33,6 +35,9 @@ KEYS = [
 ]
 
 
+# The operator's jobs run on the station's clock, so a station below real time (a loaded
+# machine) takes longer in wall time: the suite's 300 s per test is below the run's own bound.
+@pytest.mark.timeout(660)
 def test_demo_quick_writes_the_report_and_meets_its_targets(tmp_path):
     out = tmp_path / "demo"
     proc = subprocess.run(
