@@ -241,6 +241,8 @@ def build_station(
 
     for name in ("tool_velocity_command", "force_setpoint", "surface_normal"):
         builder.ExportInput(controller.GetInputPort(name), name)
+    for name in ("hold", "protective_stop"):  # optional: unconnected, never
+        builder.ExportInput(controller.GetInputPort(name), name)
     builder.ExportOutput(plant.get_state_output_port(iiwa), "iiwa_state")
     for name in (
         "iiwa_desired_state",

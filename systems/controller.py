@@ -101,6 +101,14 @@ class HybridForceMotionController(LeafSystem):
         :data:`teleop_vf.control.admittance.RETREAT_SETPOINT`): lift off along the outward part of the
         velocity command, never approaching nor pressing (see :mod:`teleop_vf.control.admittance`).
       - ``surface_normal`` (3): outward surface normal at the contact point, world.
+      - ``hold`` (1, optional; unconnected: never): above 0.5 the law holds the tip where the
+        hold began (the fixture's hold, see :mod:`teleop_vf.control.admittance`).
+      - ``protective_stop`` (3, optional; unconnected: never): [active, cause, brake time (s)]
+        from a safety monitor. While active the law is left alone: the joint setpoint follows
+        the measured arm with the lag it had, ramped out over the brake time (the joint PD
+        damps the arm to rest and lets go of the pressing force gradually), then holds that
+        configuration (a category-2 stop); the law restarts from rest (approaching, nothing
+        stored) when the stop ends.
       - ``contact_force`` (3): measured force on the tool from the surface, world, N; or,
         with ``contact_input="joint_torques"``, ``contact_joint_torques`` (n): the arm's joint
         torques due to contact (the plant's generalized contact forces of ``iiwa``), from
@@ -186,15 +194,17 @@ class HybridForceMotionController(LeafSystem):
         # (instead of three calls into the plant every step).
         self._chain = serial_chain(plant, tool_frame, iiwa)
         self._J = np.empty((6, n))
+        self._J_measured = np.empty((6, n))
 
         self._iiwa_state = self.DeclareVectorInputPort("iiwa_state", 2 * n)
+        self._hold = self.DeclareVectorInputPort("hold", 1)
+        self._stop = self.DeclareVectorInputPort("protective_stop", 3)
         self._velocity_command = self.DeclareVectorInputPort("tool_velocity_command", 3)
         self._force_setpoint = self.DeclareVectorInputPort("force_setpoint", 1)
         self._surface_normal = self.DeclareVectorInputPort("surface_normal", 3)
         if self._from_torques:
             self._contact_torques = self.DeclareVectorInputPort("contact_joint_torques", n)
             self._force = self.DeclareDiscreteState(3)
-            self._J_measured = np.empty((6, n))
         else:
             self._contact_force = self.DeclareVectorInputPort("contact_force", 3)
 
@@ -203,6 +213,8 @@ class HybridForceMotionController(LeafSystem):
         self._state = self.DeclareDiscreteState(s.size)
         self._desired = self.DeclareDiscreteState(2 * n)
         self._torque = self.DeclareDiscreteState(n)
+        # A protective stop: [active, start time, q held (n), q_d − q when it began (n)].
+        self._stopping = self.DeclareDiscreteState(2 + 2 * n)
         self.DeclareInitializationDiscreteUpdateEvent(self._initialize)
         self.DeclarePeriodicDiscreteUpdateEvent(time_step, 0.0, self._update)
 
@@ -286,30 +298,37 @@ class HybridForceMotionController(LeafSystem):
         p, z, _, tau = self._kinematics(q)
         self._store(discrete_state, self.law.initial_state(q, p, z, tau))
 
-    def _measured_force(self, context, discrete_state) -> np.ndarray:
-        """The contact force on the tool from the joint torques, at the measured q (stored)."""
-        q = self._iiwa_state.Eval(context)[: self._n]
+    def _measured_kinematics(self, q: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The tip position and the Jacobian (6 × n) at the measured q."""
         if self._chain is not None:
-            _, _, J = self._chain.kinematics(q, self._J_measured)
-        else:
-            self._plant.SetPositions(self._measured, self._iiwa, q)
-            J = self._plant.CalcJacobianSpatialVelocity(
-                self._measured, JacobianWrtVariable.kV, self._frame, self._zero3, self._world,
-                self._world,
-            )  # fmt: skip
-            J = J if self._columns is None else J[:, self._columns]
-        f = tool_force_from_joint_torques(J, self._contact_torques.Eval(context))
-        discrete_state.set_value(self._force, f)
-        return f
+            p, _, J = self._chain.kinematics(q, self._J_measured)
+            return p, J
+        self._plant.SetPositions(self._measured, self._iiwa, q)
+        J = self._plant.CalcJacobianSpatialVelocity(
+            self._measured, JacobianWrtVariable.kV, self._frame, self._zero3, self._world,
+            self._world,
+        )  # fmt: skip
+        J = J if self._columns is None else J[:, self._columns]
+        return self._frame.CalcPoseInWorld(self._measured).translation(), J
 
     def _update(self, context, discrete_state) -> None:
+        n = self._n
+        measured = self._iiwa_state.Eval(context)
+        q_m, v_m = measured[:n], measured[n:]
+        p_m, J_m = self._measured_kinematics(q_m)
+        if self._from_torques:
+            force = tool_force_from_joint_torques(J_m, self._contact_torques.Eval(context))
+            discrete_state.set_value(self._force, force)
+        else:
+            force = self._contact_force.Eval(context)
+        stop = self._stop.Eval(context) if self._stop.HasValue(context) else None
+        if stop is not None and stop[0] > 0.5:
+            self._protective_stop(context, discrete_state, q_m, float(stop[2]))
+            return
+        discrete_state.get_mutable_value(self._stopping)[0] = 0.0
+        hold = self._hold.HasValue(context) and self._hold.Eval(context)[0] > 0.5
         x = context.get_discrete_state(self._state).get_value()
-        p, z, J, tau = self._kinematics(x[: self._n])
-        force = (
-            self._measured_force(context, discrete_state)
-            if self._from_torques
-            else self._contact_force.Eval(context)
-        )
+        p, z, J, tau = self._kinematics(x[:n])
         x_next = discrete_state.get_mutable_value(self._state)  # written in place
         self.law.step(
             x,
@@ -322,11 +341,35 @@ class HybridForceMotionController(LeafSystem):
             J,
             tau,
             out=x_next,
+            q=q_m,
+            v=v_m,
+            p_measured=p_m,
+            J_measured=J_m,
+            hold=hold,
         )
-        n = self._n
         discrete_state.set_value(self._desired, x_next[: 2 * n])
         if self._gravity:  # else τ_ff stays zero
             discrete_state.set_value(self._torque, x_next[2 * n : 3 * n])
+
+    def _protective_stop(self, context, discrete_state, q_m: np.ndarray, brake: float) -> None:
+        """One step of a protective stop: q_held = q + (1 − s) (q_d − q)|_start, s = t/T_brake
+        ramping from 0 to 1, then held; the law's state restarts from rest there."""
+        n = self._n
+        stopping = discrete_state.get_mutable_value(self._stopping)
+        t = context.get_time()
+        if stopping[0] < 0.5:
+            stopping[0], stopping[1] = 1.0, t
+            lag = context.get_discrete_state(self._state).get_value()[:n] - q_m
+            stopping[2 + n :] = lag
+        s = min((t - stopping[1]) / brake, 1.0) if brake > 0 else 1.0
+        if s < 1.0 or stopping[0] < 1.5:
+            held = q_m + (1.0 - s) * stopping[2 + n :]
+            stopping[2 : 2 + n] = np.clip(held, self.law.lower, self.law.upper)
+            if s >= 1.0:
+                stopping[0] = 2.0  # braked: hold this configuration from now on
+        q_hold = stopping[2 : 2 + n].copy()
+        p, z, _, tau = self._kinematics(q_hold)
+        self._store(discrete_state, self.law.initial_state(q_hold, p, z, tau))
 
     # -- outputs ------------------------------------------------------------------------------
 

@@ -102,7 +102,8 @@ class FixtureFilter(LeafSystem):
       - ``tool_velocity_command`` (3, m/s, world), ``force_setpoint`` (1, N;
         :data:`teleop_vf.control.admittance.RETREAT_SETPOINT` during a retreat hold, which the controller
         takes as "lift off along the command"), ``surface_normal`` (3, the cloud's normal at the
-        contact point) for the controller;
+        contact point) and ``hold`` (1: 1 while the fixture holds, so the controller holds the
+        tip where the hold began) for the controller;
       - ``fixture_status`` (:data:`STATUS_FIELDS`).
 
     The normal sent on is the cloud's, low-pass filtered with ``normal_time_constant`` (s; the
@@ -146,6 +147,7 @@ class FixtureFilter(LeafSystem):
             ("force_setpoint", 1, self.CalcForceSetpoint),
             ("surface_normal", 3, self.CalcSurfaceNormal),
             ("fixture_status", len(STATUS_FIELDS), self.CalcFixtureStatus),
+            ("hold", 1, self.CalcHold),
         ):
             self.DeclareVectorOutputPort(name, size, calc, prerequisites_of_calc=ticket)
 
@@ -229,6 +231,9 @@ class FixtureFilter(LeafSystem):
 
     def CalcSurfaceNormal(self, context, output: BasicVector) -> None:
         output.SetFromVector(self._get(context)[_N])
+
+    def CalcHold(self, context, output: BasicVector) -> None:
+        output.SetAtIndex(0, self._get(context)[_S["hold"]])
 
     def CalcFixtureStatus(self, context, output: BasicVector) -> None:
         output.SetFromVector(self._get(context)[_STATUS])

@@ -15,7 +15,9 @@ from hypothesis import strategies as st
 
 from teleop_vf.control.admittance import (
     APPROACH,
+    BRAKE_LAG_RATIO,
     CONTACT,
+    LIMITS,
     RETREAT,
     RETREAT_SETPOINT,
     AdmittanceGains,
@@ -269,9 +271,15 @@ def test_any_input_keeps_the_joint_setpoints_finite_and_within_the_limits(
     step = np.abs(q_d - x[s.q_d]) / DT
     assert np.all(step <= 0.9 * SPEED * (1 + 1e-9))
     assert np.all(np.abs(x1[s.v_d]) <= 0.9 * SPEED * (1 + 1e-9))
+    # Towards a limit no joint moves faster than it could stop within its room.
+    g = law.gains
+    room = np.where(q_d > x[s.q_d], law.upper - x[s.q_d], x[s.q_d] - law.lower)
+    reach = np.sqrt(2 * g.joint_braking * np.maximum(room, 0.0))
+    assert np.all(step <= reach * (1 + 1e-9) + 1e-12)
     np.testing.assert_allclose(np.linalg.norm(x1[s.normal]), 1.0)
     assert np.linalg.norm(x1[s.v_t]) <= 0.15 + 1e-12
-    assert np.linalg.norm(x1[s.v_t] - x[s.v_t]) <= 0.5 * DT + 1e-12
+    # Speed-ups at the acceleration bound; slow-downs may be faster.
+    assert np.linalg.norm(x1[s.v_t]) <= np.linalg.norm(x[s.v_t]) + 0.5 * DT + 1e-12
 
 
 @given(
@@ -303,6 +311,217 @@ def test_a_retreat_never_moves_the_setpoint_into_the_surface(
     assert x1[s.mode] == RETREAT
     lift = (x1[s.p_d] - x[s.p_d]) @ x1[s.normal]
     assert -1e-15 <= lift <= law.gains.max_normal_speed * DT * (1 + 1e-9)
+
+
+def unit(v):
+    return np.asarray(v, float) / np.linalg.norm(v)
+
+
+unit_vector = (
+    st.lists(st.floats(-1, 1), min_size=3, max_size=3)
+    .filter(lambda v: np.linalg.norm(v) > 0.1)
+    .map(unit)
+)
+command_vector = st.lists(st.floats(-2.0, 2.0), min_size=3, max_size=3).map(np.array)
+
+
+def settled(law, rng, normal, mode, v_t_scale=0.15):
+    """A state at a random configuration on the normal ``normal`` (filtered normal = input, no
+    lead stored), in ``mode``, with a random tangential velocity up to ``v_t_scale``."""
+    s = law.layout
+    q = rng.uniform(-0.4, 0.4, 7)
+    p, z = toy_kinematics(q)
+    x = law.initial_state(q, p, z, np.zeros(7))
+    x[s.normal] = normal
+    x[s.mode] = mode
+    v = rng.standard_normal(3)
+    v -= (v @ normal) * normal
+    x[s.v_t] = v_t_scale * rng.uniform() * unit(v) if np.linalg.norm(v) > 1e-6 else 0.0
+    return x, p, z
+
+
+@given(
+    normal=unit_vector,
+    command=command_vector,
+    force=st.floats(0.0, 100.0),
+    setpoint=st.floats(0.0, 40.0),
+    mode=st.sampled_from([APPROACH, CONTACT]),
+    travel=st.floats(0.0, 0.05),
+    seed=st.integers(0, 2**16),
+)
+def test_the_normal_velocity_is_bounded_and_an_approach_ends(
+    normal, command, force, setpoint, mode, travel, seed
+):
+    """The setpoint moves inward at most ``max_normal_speed``; no faster than the approach
+    while the force is below the contact threshold (the surface dropped away: it follows at
+    that speed); not at all once an approach has travelled ``max_approach_travel``."""
+    law = make_law(normal_filter_time=0.0)
+    s, g = law.layout, law.gains
+    rng = np.random.default_rng(seed)
+    x, p, z = settled(law, rng, normal, mode)
+    x[s.travel] = travel
+    f = force * normal
+    x1 = law.step(x, command, setpoint, normal, f, p, z, J_TOY, np.zeros(7))
+    # The tangential part is tangent to n (same normal before and after): what moves along
+    # −n is the normal velocity alone.
+    inward = (x1[s.p_d] - x[s.p_d]) @ -normal / DT
+    assert inward <= g.max_normal_speed * (1 + 1e-9)
+    if force < g.contact_threshold:
+        assert inward <= g.approach_speed * (1 + 1e-9)
+    if x1[s.mode] == APPROACH:
+        assert x1[s.travel] <= max(travel, g.max_approach_travel) + 1e-12
+        if travel >= g.max_approach_travel:
+            assert abs(inward) < 1e-9
+
+
+def test_an_approach_into_nothing_stops_after_its_travel():
+    law = make_law(approach_speed=0.03, max_approach_travel=0.01)
+    s = law.layout
+    x = start(law, z0=0.5)
+    log = []
+    x = run(law, x, 1000, force=5.0, log=log)
+    z_d = np.array([e[0][s.p_d][2] for e in log])
+    assert 0.5 - z_d[-1] == pytest.approx(0.01, abs=1e-9)
+    assert np.all(np.diff(z_d[-300:]) == 0.0)
+    assert x[s.mode] == APPROACH and LIMITS[int(x[s.limit])] == "approach"
+
+
+@given(
+    normal=unit_vector,
+    command=command_vector,
+    force=st.floats(0.0, 60.0),
+    setpoint=st.floats(0.0, 40.0),
+    mode=st.sampled_from([APPROACH, CONTACT]),
+    tip_speed=st.floats(0.0, 0.5),
+    seed=st.integers(0, 2**16),
+)
+def test_the_tip_speed_is_capped_and_a_fast_tip_brakes(
+    normal, command, force, setpoint, mode, tip_speed, seed
+):
+    """|v_t|² + w² ≤ max_tip_speed² for any command; a tip measured above the cap brakes:
+    no velocity setpoint, the setpoint's lag within BRAKE_LAG_RATIO of its bound."""
+    law = make_law(normal_filter_time=0.0)
+    s, g = law.layout, law.gains
+    rng = np.random.default_rng(seed)
+    x, p, z = settled(law, rng, normal, mode)
+    q = x[s.q_d].copy()
+    v = np.zeros(7)
+    v[:3] = tip_speed * unit(rng.standard_normal(3))  # the toy tip's velocity is v[:3]
+    f = force * normal
+    x1 = law.step(x, command, setpoint, normal, f, p, z, J_TOY, np.zeros(7), q=q, v=v)
+    w = (x1[s.p_d] - x[s.p_d]) @ -normal / DT - (x1[s.v_t] @ -normal)
+    assert x1[s.v_t] @ x1[s.v_t] + w * w <= g.max_tip_speed**2 * (1 + 1e-9)
+    if tip_speed > g.max_tip_speed:
+        assert np.all(x1[s.v_d] == 0.0)
+        offset = J_TOY[3:] @ (x1[s.q_d] - q)
+        assert np.linalg.norm(offset) <= 2**0.5 * BRAKE_LAG_RATIO * g.max_tangential_lag + 1e-12
+
+
+@given(
+    normal=unit_vector,
+    command=command_vector,
+    force=st.floats(0.0, 60.0),
+    lag=st.lists(st.floats(-0.05, 0.05), min_size=7, max_size=7).map(np.array),
+    lead=st.lists(st.floats(-0.05, 0.05), min_size=3, max_size=3).map(np.array),
+    mode=st.sampled_from([APPROACH, CONTACT, RETREAT]),
+    seed=st.integers(0, 2**16),
+)
+def test_nothing_is_stored_beyond_the_lag_and_lead_bounds(
+    normal, command, force, lag, lead, mode, seed
+):
+    """Whatever the setpoint's lag behind the measured arm and its lead over the tip, the next
+    joint setpoint is within the lag bounds of the measured arm (tangential and normal tip
+    offsets, rotation, per joint) and the tip setpoint within the lead bound of p(q_d)."""
+    law = make_law(normal_filter_time=0.0)
+    s, g = law.layout, law.gains
+    rng = np.random.default_rng(seed)
+    x, p, _ = settled(law, rng, normal, mode)
+    q = x[s.q_d].copy()
+    x[s.q_d] = np.clip(q + lag, law.lower, law.upper)
+    p_d, z_d = toy_kinematics(x[s.q_d])
+    x[s.p_d] = p_d + lead
+    f = force * normal
+    x1 = law.step(x, command, 10.0, normal, f, p_d, z_d, J_TOY, np.zeros(7), q=q, p_measured=p)
+    dq = x1[s.q_d] - q
+    offset = J_TOY[3:] @ dq
+    along = offset @ normal
+    tol = 1e-12
+    assert abs(along) <= g.max_normal_lag + tol
+    assert np.linalg.norm(offset - along * normal) <= g.max_tangential_lag + tol
+    assert np.linalg.norm(J_TOY[:3] @ dq) <= g.max_rotation_lag + tol
+    assert np.abs(dq).max() <= g.max_joint_lag + tol
+    assert np.linalg.norm(x1[s.p_d] - p_d) <= g.max_setpoint_offset + tol
+
+
+@given(
+    normal=unit_vector,
+    other=unit_vector,
+    command=command_vector,
+    drift=st.lists(st.floats(-0.02, 0.02), min_size=3, max_size=3).map(np.array),
+    seed=st.integers(0, 2**16),
+)
+def test_a_hold_returns_to_where_it_began_and_ignores_the_normal(
+    normal, other, command, drift, seed
+):
+    """In a hold the tangential velocity points back to where the hold began, at most
+    ``hold_speed``, whatever the command; the normal stays the one latched, whatever comes in."""
+    law = make_law(normal_filter_time=0.0)
+    s, g = law.layout, law.gains
+    rng = np.random.default_rng(seed)
+    x, p, z = settled(law, rng, normal, CONTACT, v_t_scale=0.0)
+    f = 10.0 * normal
+    x = law.step(x, command, 10.0, normal, f, p, z, J_TOY, np.zeros(7), hold=True)
+    np.testing.assert_allclose(x[s.p_hold], p)
+    moved = p + drift
+    for _ in range(3):
+        x = law.step(
+            x, command, 10.0, other, f, p, z, J_TOY, np.zeros(7), p_measured=moved, hold=True
+        )
+        np.testing.assert_array_equal(x[s.normal], normal)
+        v_t = x[s.v_t]
+        assert np.linalg.norm(v_t) <= g.hold_speed * (1 + 1e-9)
+        back = (p - moved) - ((p - moved) @ normal) * normal
+        assert v_t @ back >= -1e-15
+        assert np.linalg.norm(np.cross(v_t, back)) <= 1e-9 * max(np.linalg.norm(back), 1e-9)
+
+
+@given(
+    normal=unit_vector,
+    command=command_vector,
+    force=st.floats(0.0, 0.99),
+    seed=st.integers(0, 2**16),
+)
+def test_no_tangential_motion_without_contact(normal, command, force, seed):
+    """Approaching (below the contact threshold) the tangential velocity only slows down, at
+    the deceleration bound, whatever the command."""
+    law = make_law(normal_filter_time=0.0)
+    s, g = law.layout, law.gains
+    rng = np.random.default_rng(seed)
+    x, p, z = settled(law, rng, normal, APPROACH)
+    x1 = law.step(x, command, 10.0, normal, force * normal, p, z, J_TOY, np.zeros(7))
+    before, after = np.linalg.norm(x[s.v_t]), np.linalg.norm(x1[s.v_t])
+    assert after <= max(before - g.max_tangential_deceleration * DT, 0.0) + 1e-12
+
+
+def test_near_a_joint_limit_the_tool_stops_and_the_force_is_still_regulated():
+    """Driving into the edge of the arm's reach: the tangential motion fades out before the
+    limit (direction kept, no joint clipped), while the force loop keeps regulating."""
+    law = make_law()
+    s = law.layout
+    x = run(law, start(law), 1000, force=5.0)
+    log = []
+    x = run(law, x, 15000, command=(0.1, 0.0, 0.0), force=5.0, log=log)
+    q = np.array([e[0][s.q_d] for e in log])
+    forces = np.array([e[1] for e in log])
+    # Joints 1 and 7 carry x: they slow down over the last reach_wall of their room and come
+    # to rest there, never pushed past; so does the tip, nothing stored behind it.
+    assert np.all(q <= law.upper + 1e-12)
+    tip_speed = np.abs(np.diff(q[:, 0] + q[:, 6])) / DT
+    assert tip_speed[:5000].max() == pytest.approx(0.1, rel=0.01)
+    assert tip_speed[-1000:].max() < 1e-3
+    assert LIMITS[int(x[s.limit])] == "joint"
+    assert np.linalg.norm(x[s.v_t]) < 1e-3
+    np.testing.assert_allclose(forces[-500:], 5.0, atol=0.05)
 
 
 # ---------------------------------------------------------------------------------------------
@@ -385,6 +604,8 @@ def test_controller_and_sensor_ports_are_named_for_what_flows(station):
     }
     assert inputs == {
         "iiwa_state": 14,
+        "hold": 1,
+        "protective_stop": 3,
         "tool_velocity_command": 3,
         "force_setpoint": 1,
         "surface_normal": 3,

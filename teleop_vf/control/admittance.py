@@ -4,9 +4,9 @@ Admittance around a joint-position controller: the tool-tip
 setpoint p_d slides along the surface with the commanded tangential velocity and moves along the
 surface normal n by the normal-force error,
 
-    ṗ_d = v_t − k_f (f_d − f_n) n          (in contact)
-    ṗ_d = v_t − v_approach n               (approaching, until f_n exceeds a threshold)
-    ṗ_d = max(0, v·n) n                    (retreating: a negative force setpoint)
+    ṗ_d = s v_t − w n,   w = clip(k_f (f_d − f_n), −v_n,max, v_n,max)   (in contact)
+    ṗ_d = − v_approach n                                  (approaching, for max_approach_travel)
+    ṗ_d = max(0, v·n) n                                   (retreating: a negative force setpoint)
 
 with f_n = f·n the measured force pushing the tool out of the surface. A negative force setpoint
 (no contact can pull, so it has no other meaning; :data:`RETREAT_SETPOINT`) asks to lift off: the
@@ -15,12 +15,50 @@ setpoint follows only the outward normal part of the velocity command (bounded b
 never presses, until a setpoint of zero or more sends it back to approaching. The tool axis is turned
 towards −n. A damped pseudo-inverse of the tip's spatial-velocity Jacobian turns the task velocity
 into joint velocities, a posture term acts in its null space, and the integrated joint setpoint
-q_d (clipped to the joint position and velocity limits) goes to the plant's own joint PD, with
-gravity feed-forward added on the actuation input by the caller.
+q_d goes to the plant's own joint PD, with gravity feed-forward added on the actuation input by
+the caller.
 
+The law is built so that it cannot cause a violation of the station's limits whatever the
+command, from the *measured* arm (q, v, its tip p and Jacobian J(q), u = J_v(q) v the measured tip
+velocity, P = I − n nᵀ):
+
+1. Bounded normal velocity. While f_n is below ``contact_threshold`` the setpoint moves inward no
+   faster than ``approach_speed`` (when the surface drops away the tool follows at that speed and
+   re-acquires contact at it); an approach stops (w = 0) once the setpoint has moved
+   ``max_approach_travel`` inward since the last contact: there is nothing to touch there.
+2. The measured tangential speed under ``max_tip_speed``. The command's tangential part is
+   scaled by s = min(s_contact, s_tilt, s_speed, s_force) ∈ [0, 1]:
+   s_contact = 0 without contact and (f_n − f_release)/(f_contact − f_release) in light contact
+   (no tangential motion unless in contact); s_tilt = clip((θ_stop − θ)/(θ_stop − θ_slow), 0, 1)
+   with θ the tool axis' angle off −n (over a convex edge or a steep slope the tool waits for its
+   orientation, so it follows the surface or stops at the edge); s_speed = clip((V − |P u|) /
+   (V/4), 0, 1) and s_force = clip((F − f_n)/(F/4), 0, 1) slow it before the caps V =
+   ``max_tip_speed`` and F = ``max_contact_force``. Then |v_t|² + w² ≤ V² (the normal motion has
+   priority); slow-downs may change v_t at ``max_tangential_deceleration``, speed-ups at
+   ``max_tangential_acceleration``. A tip measured above V brakes: v_d = 0 and the setpoint's
+   lag shrinks to :data:`BRAKE_LAG_RATIO` of its bound, so the joint PD damps the arm.
+3. Nothing stored that could be released. The lead |p_d − p(q_d)| ≤ ``max_setpoint_offset``
+   and its feedback |k_p e| ≤ ``max_feedback_speed``; the joint setpoint's lag δq = q_d − q,
+   as δp = J_v(q) δq, is bounded tangentially (|P δp| ≤ ``max_tangential_lag``), along the
+   normal (|δp·n| ≤ ``max_normal_lag``), as a rotation (|J_ω(q) δq| ≤ ``max_rotation_lag``)
+   and per joint (‖δq‖_∞ ≤ ``max_joint_lag``), by scaling δq.
+4. Direction-preserving joint limits. A joint moving towards a limit may go no faster than
+   r_i = min(``joint_velocity_fraction`` v_lim,i, sqrt(2 a_brake room_i)) (it could stop within
+   its room at ``joint_braking``). The joint motion is q̇ = q̇_keep + α q̇_move with *keep* the
+   force loop's normal motion and the lead's feedback and *move* the tangential motion, the
+   orientation and the posture; α ∈ [0, 1] is the largest share that keeps every joint within
+   its bounds, where over the last ``reach_wall`` of a joint's room *move* may drive it towards
+   that limit at no more than v_lim · room / ``reach_wall``: near the edge of the arm's reach
+   the tool stops there while the force is still regulated.
+5. A hold holds a position. With the ``hold`` input set the law latches, on its first step, the
+   measured tip p_h, the filtered normal n_h and the tool axis z_h; during the hold the normal
+   input is ignored, the tool axis is kept at z_h, v_t = sat_{hold_speed}(k_h P (p_h − p)) and
+   the force loop runs along n_h with ``hold_force_ratio`` times its gain.
+
+What slowed the last step most is kept in the state as an index of :data:`LIMITS`.
 :class:`HybridForceMotionLaw` holds the gains and limits and advances a flat state vector
-(:class:`StateLayout`) by one control period given the kinematics at q_d, in one compiled
-(numba) kernel, as it runs at 1 kHz inside the simulation loop.
+(:class:`StateLayout`) by one control period (a parameter, not assumed) given the kinematics at
+q_d and at the measured q, in one compiled (numba) kernel, as it runs inside the simulation loop.
 """
 
 import math
@@ -33,7 +71,9 @@ from teleop_vf.arrays import readonly_contiguous
 
 __all__ = [
     "APPROACH",
+    "BRAKE_LAG_RATIO",
     "CONTACT",
+    "LIMITS",
     "RETREAT",
     "RETREAT_SETPOINT",
     "AdmittanceGains",
@@ -49,6 +89,16 @@ RETREAT = 2.0
 #: The force setpoint that asks the law to retreat (any negative value does).
 RETREAT_SETPOINT = -1.0
 
+#: What slowed a step most (the state's ``limit`` entry indexes it): nothing, light or no
+#: contact, the tool's tilt, the measured tip speed, a joint near its limit, an approach that
+#: found nothing, the force cap.
+LIMITS = ("none", "contact", "tilt", "speed", "joint", "approach", "force")
+_NONE, _CONTACT, _TILT, _SPEED, _JOINT, _APPROACH, _FORCE = range(len(LIMITS))
+
+#: A tip measured above ``max_tip_speed`` brakes: the setpoint's lag behind the measured arm may
+#: then be this fraction of ``max_tangential_lag`` in every direction.
+BRAKE_LAG_RATIO = 0.1
+
 
 @dataclass
 class AdmittanceGains:
@@ -56,12 +106,15 @@ class AdmittanceGains:
 
     Read from YAML with pydrake's ``yaml_load_typed`` as part of a scenario. ``posture`` is the
     joint configuration the null-space term pulls towards (empty: the initial configuration).
+    The bounds 1–5 of the module docstring have the defaults below; each is a limit the tool
+    must keep, not a tuning for speed.
     """
 
     #: Admittance k_f: normal setpoint speed per newton of force error, m/(N·s) (0.03–0.1 tracked
     #: well on the bunny; the loop tolerated a 50× range).
     force_gain: float = 0.05
-    #: Fixed approach speed along −n until the force exceeds ``contact_threshold``, m/s.
+    #: Fixed approach speed along −n until the force exceeds ``contact_threshold``, m/s; also
+    #: the fastest the setpoint moves inward while the force is below that threshold.
     approach_speed: float = 0.03
     #: Measured normal force that ends the approach, N.
     contact_threshold: float = 1.0
@@ -70,13 +123,27 @@ class AdmittanceGains:
     release_time: float = 0.2
     #: Bound on the admittance's normal setpoint speed, m/s.
     max_normal_speed: float = 0.1
+    #: An approach without contact stops after the setpoint has moved this far inward since
+    #: the last contact, m.
+    max_approach_travel: float = 0.03
     #: Bound on the tangential speed taken from the command, m/s.
     max_tangential_speed: float = 0.15
     #: Bound on the change of the tangential setpoint velocity, m/s² (a stepped command would
-    #: jolt the arm and the force with it).
+    #: jolt the arm and the force with it); a slow-down may change it at the deceleration.
     max_tangential_acceleration: float = 0.5
-    #: Task-space feedback of the setpoint error of the integrated joint setpoint, 1/s.
+    max_tangential_deceleration: float = 2.0
+    #: The measured tip speed the law keeps under, m/s (the fixture's ``max_speed``).
+    max_tip_speed: float = 0.1
+    #: The measured normal force the law slows down before, N (the fixture's ``max_force``).
+    max_contact_force: float = 30.0
+    #: Tool axis off the inward normal: the tangential speed falls linearly from full at
+    #: ``tilt_slow`` to zero at ``tilt_stop``, rad.
+    tilt_slow: float = 0.2
+    tilt_stop: float = 0.45
+    #: Task-space feedback of the setpoint error of the integrated joint setpoint, 1/s, and the
+    #: largest speed that feedback may ask for, m/s.
     position_gain: float = 50.0
+    max_feedback_speed: float = 0.01
     #: Turns the tool axis towards −n, rad/s per rad.
     orientation_gain: float = 10.0
     #: Weight of the orientation task against the tip's position (1: equal; smaller lets the
@@ -90,14 +157,33 @@ class AdmittanceGains:
     #: Time constant of the first-order filter on the surface-normal input (0: none), s.
     normal_filter_time: float = 0.02
     #: p_d stays within this distance of the tip at q_d (anti-windup), m.
-    max_setpoint_offset: float = 0.02
+    max_setpoint_offset: float = 0.003
+    #: The joint setpoint's lag behind the measured arm, as tip offsets tangent to and along
+    #: the normal (m; the normal one leaves room for the pressing deflection F/K), as a
+    #: rotation of the tool (rad) and per joint (rad).
+    max_tangential_lag: float = 0.0015
+    max_normal_lag: float = 0.006
+    max_rotation_lag: float = 0.02
+    max_joint_lag: float = 0.01
+    #: A hold regulates the tip back to where it began at this gain, 1/s, at most at
+    #: ``hold_speed``, m/s, with the force gain times ``hold_force_ratio``.
+    hold_gain: float = 2.0
+    hold_speed: float = 0.004
+    hold_force_ratio: float = 0.5
     #: q_d stays this far inside the joint position limits, rad.
     joint_position_margin: float = 0.05
-    #: q̇_d is scaled to stay within this fraction of the joint velocity limits.
+    #: q̇_d stays within this fraction of the joint velocity limits.
     joint_velocity_fraction: float = 0.9
     #: Within this distance of a position limit (beyond the margin) a joint takes a smaller
     #: share of the motion, in proportion to its distance, rad.
     joint_limit_distance: float = 0.3
+    #: A joint moving towards its limit goes no faster than it could stop at this
+    #: deceleration, rad/s².
+    joint_braking: float = 4.0
+    #: Over the last ``reach_wall`` of a joint's room (rad) the tangential motion and the
+    #: orientation may drive it towards that limit ever slower: the tool stops at the edge
+    #: of reach.
+    reach_wall: float = 0.15
 
 
 class StateLayout:
@@ -113,7 +199,35 @@ class StateLayout:
         self.v_t = slice(3 * n + 6, 3 * n + 9)  # tangential setpoint velocity, world
         self.mode = 3 * n + 9  # APPROACH, CONTACT or RETREAT
         self.timer = 3 * n + 10  # time spent below the release threshold in contact
-        self.size = 3 * n + 11
+        self.travel = 3 * n + 11  # inward setpoint travel since the last contact
+        self.limit = 3 * n + 12  # what slowed the last step most (index in LIMITS)
+        self.holding = 3 * n + 13  # 1 during a hold
+        self.p_hold = slice(3 * n + 14, 3 * n + 17)  # the measured tip when the hold began
+        self.z_hold = slice(3 * n + 17, 3 * n + 20)  # the tool axis when the hold began
+        self.size = 3 * n + 20
+
+
+#: Gains that must be positive.
+_POSITIVE = (
+    "force_gain",
+    "approach_speed",
+    "max_normal_speed",
+    "max_approach_travel",
+    "position_gain",
+    "max_tangential_acceleration",
+    "max_tangential_deceleration",
+    "max_tip_speed",
+    "max_contact_force",
+    "max_feedback_speed",
+    "max_setpoint_offset",
+    "max_tangential_lag",
+    "max_normal_lag",
+    "max_rotation_lag",
+    "max_joint_lag",
+    "hold_speed",
+    "joint_limit_distance",
+    "joint_braking",
+)
 
 
 class HybridForceMotionLaw:
@@ -147,16 +261,14 @@ class HybridForceMotionLaw:
         posture = np.asarray(gains.posture if gains.posture else posture, float)
         if posture.shape != (n,):
             raise ValueError(f"the posture has shape {posture.shape}, expected ({n},)")
-        for name in (
-            "force_gain",
-            "approach_speed",
-            "max_normal_speed",
-            "position_gain",
-            "max_tangential_acceleration",
-            "joint_limit_distance",
-        ):
+        for name in _POSITIVE:
             if not getattr(gains, name) > 0:
                 raise ValueError(f"{name} must be positive, got {getattr(gains, name)}")
+        if not 0 <= gains.tilt_slow < gains.tilt_stop:
+            raise ValueError("tilt_slow must be in [0, tilt_stop)")
+        for name in ("hold_gain", "hold_force_ratio", "reach_wall"):
+            if not getattr(gains, name) >= 0:
+                raise ValueError(f"{name} must not be negative, got {getattr(gains, name)}")
         self.gains = gains
         self.layout = StateLayout(n)
         self.dt = float(time_step)
@@ -164,6 +276,8 @@ class HybridForceMotionLaw:
         self.upper = upper - gains.joint_position_margin
         self.inverse_speed_limit = 1.0 / (gains.joint_velocity_fraction * velocity_limit)
         self.posture = np.clip(posture, self.lower, self.upper)
+        self._rest = np.zeros(n)
+        self._rest.setflags(write=False)
         tau = gains.normal_filter_time
         g = gains
         self._params = np.array(
@@ -185,20 +299,41 @@ class HybridForceMotionLaw:
                 g.posture_gain,
                 1.0 / g.joint_limit_distance,
                 g.damping**2,
+                g.max_tangential_deceleration * self.dt,
+                g.max_tip_speed,
+                g.max_contact_force,
+                g.tilt_slow,
+                g.tilt_stop,
+                g.max_approach_travel,
+                g.max_feedback_speed,
+                g.max_tangential_lag,
+                g.max_normal_lag,
+                g.max_rotation_lag,
+                g.max_joint_lag,
+                g.hold_gain,
+                g.hold_speed,
+                g.hold_force_ratio,
+                g.joint_braking,
+                g.reach_wall,
             ]
         )
+        self._params.setflags(write=False)
 
     def initial_state(
         self, q: np.ndarray, p_tip: np.ndarray, tool_axis: np.ndarray, tau_ff: np.ndarray
     ) -> np.ndarray:
-        """Hold the measured configuration q, approaching along the current tool axis."""
+        """Hold the measured configuration q, approaching along the current tool axis, with
+        nothing stored (no lead, no tangential velocity, no approach travelled)."""
         s = self.layout
         x = np.zeros(s.size)
         x[s.q_d] = np.clip(q, self.lower, self.upper)
         x[s.tau_ff] = tau_ff
         x[s.p_d] = p_tip
+        x[s.p_hold] = p_tip
         axis = np.asarray(tool_axis, float)
-        x[s.normal] = -axis / np.linalg.norm(axis)
+        axis = axis / np.linalg.norm(axis)
+        x[s.normal] = -axis
+        x[s.z_hold] = axis
         x[s.mode] = APPROACH
         return x
 
@@ -219,27 +354,43 @@ class HybridForceMotionLaw:
         J: np.ndarray,
         tau_ff: np.ndarray,
         out: np.ndarray | None = None,
+        *,
+        q: np.ndarray | None = None,
+        v: np.ndarray | None = None,
+        p_measured: np.ndarray | None = None,
+        J_measured: np.ndarray | None = None,
+        hold: bool = False,
     ) -> np.ndarray:
         """The next state from the state ``x``, the inputs and the kinematics at x's q_d.
 
         ``p_tip`` and ``tool_axis`` (unit, pointing from the flange out of the tip) and the
         6 × n spatial-velocity Jacobian ``J`` (rows: angular, then translational, world) are
         evaluated at q_d; ``tau_ff`` (the gravity compensation at q_d) is stored for output.
+        The measured arm — ``q``, ``v``, its tip ``p_measured`` and Jacobian ``J_measured`` —
+        bounds the setpoint's lag and the tip's speed (module docstring); each defaults to the
+        setpoint's, at rest. ``hold`` holds the tip where the hold began.
         A zero or non-finite normal keeps the previous one; a non-finite velocity command or
         force setpoint commands zero. A negative ``force_setpoint`` retreats (module docstring).
         The result is written into ``out`` (not ``x``) when given, else into a new array.
         """
         x_next = np.empty(self.layout.size) if out is None else out
+        x = readonly_contiguous(x, np.float64)
+        n = self.layout.n
         _law_step(
-            readonly_contiguous(x, np.float64),
-            np.asarray(velocity_command, np.float64),
+            x,
+            readonly_contiguous(velocity_command, np.float64),
             float(force_setpoint),
-            np.asarray(surface_normal, np.float64),
-            np.asarray(contact_force, np.float64),
-            np.asarray(p_tip, np.float64),
-            np.asarray(tool_axis, np.float64),
-            np.asarray(J, np.float64),
-            np.asarray(tau_ff, np.float64),
+            readonly_contiguous(surface_normal, np.float64),
+            readonly_contiguous(contact_force, np.float64),
+            readonly_contiguous(p_tip, np.float64),
+            readonly_contiguous(tool_axis, np.float64),
+            readonly_contiguous(J, np.float64),
+            readonly_contiguous(tau_ff, np.float64),
+            x[:n] if q is None else readonly_contiguous(q, np.float64),
+            self._rest if v is None else readonly_contiguous(v, np.float64),
+            readonly_contiguous(p_tip if p_measured is None else p_measured, np.float64),
+            readonly_contiguous(J if J_measured is None else J_measured, np.float64),
+            bool(hold),
             self.lower,
             self.upper,
             self.inverse_speed_limit,
@@ -248,6 +399,42 @@ class HybridForceMotionLaw:
             x_next,
         )
         return x_next
+
+
+@numba.njit(cache=True)
+def _solve_task(Jw, h, B, damping2):  # pragma: no cover
+    """B ← (J_w H J_wᵀ + λ² I)⁻¹ B for each column of B (6 × m), H = diag(h): a Cholesky
+    factorisation A = L Lᵀ (lower triangle, in place), then L Lᵀ Y = B."""
+    n = Jw.shape[1]
+    A = np.empty((6, 6))
+    for r in range(6):
+        for s in range(r + 1):
+            acc = 0.0
+            for c in range(n):
+                acc += Jw[r, c] * h[c] * Jw[s, c]
+            A[r, s] = acc + (damping2 if r == s else 0.0)
+    for r in range(6):
+        for s in range(r + 1):
+            acc = A[r, s]
+            for m in range(s):
+                acc -= A[r, m] * A[s, m]
+            if r == s:
+                if not acc > 0.0:
+                    raise FloatingPointError("the damped Jacobian system is not positive definite")
+                A[r, r] = math.sqrt(acc)
+            else:
+                A[r, s] = acc / A[s, s]
+    for col in range(B.shape[1]):
+        for r in range(6):
+            acc = B[r, col]
+            for m in range(r):
+                acc -= A[r, m] * B[m, col]
+            B[r, col] = acc / A[r, r]
+        for r in range(5, -1, -1):
+            acc = B[r, col]
+            for m in range(r + 1, 6):
+                acc -= A[m, r] * B[m, col]
+            B[r, col] = acc / A[r, r]
 
 
 @numba.njit(cache=True)
@@ -261,6 +448,11 @@ def _law_step(
     z,
     J,
     tau_ff,
+    q_m,
+    v_m,
+    p_m,
+    J_m,
+    hold,
     lower,
     upper,
     inverse_speed,
@@ -269,21 +461,36 @@ def _law_step(
     out,
 ):  # pragma: no cover
     """:meth:`HybridForceMotionLaw.step` into ``out`` (compiled, as it runs every control
-    step). ``prm`` is the law's packed gains."""
+    step). ``prm`` is the law's packed gains; ``q_m``, ``v_m``, ``p_m``, ``J_m`` the measured
+    arm. The numbered comments are the bounds of the module docstring."""
     n = len(lower)
-    i, j, k, mode_at = 3 * n + 3, 3 * n + 6, 3 * n, 3 * n + 9
+    k, i, j = 3 * n, 3 * n + 3, 3 * n + 6  # p_d, normal, v_t
+    mode_at, timer_at, travel_at, limit_at = 3 * n + 9, 3 * n + 10, 3 * n + 11, 3 * n + 12
+    holding_at, ph, zh = 3 * n + 13, 3 * n + 14, 3 * n + 17
     dt, blend = prm[0], prm[1]
     contact_threshold, release_threshold, release_time = prm[2], prm[3], prm[4]
     max_speed, max_change, max_normal = prm[5], prm[6], prm[7]
     force_gain, approach, max_offset = prm[8], prm[9], prm[10]
     kr, kp, weight, posture_gain = prm[11], prm[12], prm[13], prm[14]
-    inverse_distance, damping2 = prm[15], prm[16]
+    inverse_distance, damping2, max_slow = prm[15], prm[16], prm[17]
+    tip_cap, force_cap, tilt_slow, tilt_stop = prm[18], prm[19], prm[20], prm[21]
+    max_travel, max_feedback = prm[22], prm[23]
+    lag_t, lag_n, lag_r, lag_q = prm[24], prm[25], prm[26], prm[27]
+    hold_gain, hold_speed, hold_ratio = prm[28], prm[29], prm[30]
+    braking, wall = prm[31], prm[32]
 
-    # Surface normal: unit, filtered, and kept if the input is unusable.
+    # 5. A hold latches, on its first step, the measured tip and the tool axis.
+    hx, hy, hz = x[ph], x[ph + 1], x[ph + 2]
+    ax, ay, az = x[zh], x[zh + 1], x[zh + 2]
+    if hold and not x[holding_at] > 0.5:
+        hx, hy, hz = p_m[0], p_m[1], p_m[2]
+        ax, ay, az = z[0], z[1], z[2]
+
+    # Surface normal: unit, filtered, and kept if the input is unusable or during a hold.
     mx, my, mz = x[i], x[i + 1], x[i + 2]
     nx, ny, nz = surface_normal[0], surface_normal[1], surface_normal[2]
     norm = math.sqrt(nx * nx + ny * ny + nz * nz)
-    if 1e-9 < norm < math.inf:
+    if 1e-9 < norm < math.inf and not hold:
         a = blend / norm
         mx, my, mz = (
             (1.0 - blend) * mx + a * nx,
@@ -301,7 +508,7 @@ def _law_step(
     if not math.isfinite(f_d):
         f_d = 0.0
     retreat = f_d < 0.0
-    mode, timer = x[mode_at], x[mode_at + 1]
+    mode, timer, travel = x[mode_at], x[timer_at], x[travel_at]
     if retreat:
         mode, timer = RETREAT, 0.0
     elif mode != CONTACT:  # approaching, or ending a retreat
@@ -314,9 +521,22 @@ def _law_step(
             mode, timer = APPROACH, 0.0
     else:
         timer = 0.0
+    if mode == CONTACT:
+        travel = 0.0
 
-    # Tangential setpoint velocity: the command's tangential part, bounded in speed and rate of
-    # change.
+    # The measured tip velocity u = J_v(q) v and its part tangent to the normal.
+    ux = uy = uz = 0.0
+    for c in range(n):
+        ux += J_m[3, c] * v_m[c]
+        uy += J_m[4, c] * v_m[c]
+        uz += J_m[5, c] * v_m[c]
+    tip_speed = math.sqrt(ux * ux + uy * uy + uz * uz)
+    un = ux * mx + uy * my + uz * mz
+    tangential_speed = math.sqrt(max(tip_speed * tip_speed - un * un, 0.0))
+
+    # 2. Tangential setpoint velocity: the command's tangential part, bounded, times s; in a
+    # hold, back to where the hold began.
+    limit = _NONE
     vx, vy, vz = command[0], command[1], command[2]
     if not math.isfinite(vx + vy + vz):
         vx = vy = vz = 0.0
@@ -328,130 +548,247 @@ def _law_step(
     if speed > max_speed:
         c = max_speed / speed
         tx, ty, tz = c * tx, c * ty, c * tz
+    if hold:
+        ex, ey, ez = hx - p_m[0], hy - p_m[1], hz - p_m[2]
+        d = ex * mx + ey * my + ez * mz
+        tx, ty, tz = hold_gain * (ex - d * mx), hold_gain * (ey - d * my), hold_gain * (ez - d * mz)
+        speed = math.sqrt(tx * tx + ty * ty + tz * tz)
+        if speed > hold_speed:
+            c = hold_speed / speed
+            tx, ty, tz = c * tx, c * ty, c * tz
+    else:
+        scale = 1.0
+        if mode != CONTACT:
+            scale, limit = 0.0, _CONTACT
+        elif f_n < contact_threshold:
+            s = max(f_n - release_threshold, 0.0) / (contact_threshold - release_threshold)
+            if s < scale:
+                scale, limit = s, _CONTACT
+        cos_tilt = -(z[0] * mx + z[1] * my + z[2] * mz)
+        tilt = math.acos(min(max(cos_tilt, -1.0), 1.0))
+        s = min(max((tilt_stop - tilt) / (tilt_stop - tilt_slow), 0.0), 1.0)
+        if s < scale:
+            scale, limit = s, _TILT
+        s = min(max((force_cap - f_n) / (0.25 * force_cap), 0.0), 1.0)
+        if s < scale:
+            scale, limit = s, _FORCE
+        s = min(max((tip_cap - tangential_speed) / (0.25 * tip_cap), 0.0), 1.0)
+        if s < scale:
+            scale, limit = s, _SPEED
+        tx, ty, tz = scale * tx, scale * ty, scale * tz
     ox, oy, oz = x[j], x[j + 1], x[j + 2]
     dx, dy, dz = tx - ox, ty - oy, tz - oz
     change = math.sqrt(dx * dx + dy * dy + dz * dz)
-    if change > max_change:
-        c = max_change / change
+    slowing = tx * tx + ty * ty + tz * tz < ox * ox + oy * oy + oz * oz
+    bound = max_slow if slowing else max_change
+    if change > bound:
+        c = bound / change
         tx, ty, tz = ox + c * dx, oy + c * dy, oz + c * dz
 
-    # Normal setpoint velocity: admittance in contact, a fixed speed while approaching, the
-    # command's outward part while retreating (net of what the ramping tangential velocity,
-    # tangent to an earlier normal, carries along this one: the setpoint never moves inward).
+    # 1. Normal setpoint velocity w: admittance in contact (no faster inward than the approach
+    # while the force is below the contact threshold), the approach speed for at most
+    # max_travel, the command's outward part while retreating (net of what the ramping
+    # tangential velocity, tangent to an earlier normal, carries along this one: the setpoint
+    # never moves inward).
     if retreat:
         inward = tx * mx + ty * my + tz * mz - min(max(dot, 0.0), max_normal)
     elif mode == CONTACT:
-        inward = min(max(force_gain * (f_d - f_n), -max_normal), max_normal)
+        gain = force_gain * hold_ratio if hold else force_gain
+        inward = min(max(gain * (f_d - f_n), -max_normal), max_normal)
+        if f_n < contact_threshold:
+            inward = min(inward, approach)
+    elif travel < max_travel:
+        inward = min(approach, (max_travel - travel) / dt)
     else:
-        inward = approach
+        inward, limit = 0.0, _APPROACH
+    travel += inward * dt
+    # 2. |v_t|² + w² ≤ V²: the normal motion has priority.
+    if not retreat:
+        room = tip_cap * tip_cap - inward * inward
+        tt = tx * tx + ty * ty + tz * tz
+        if tt > room:
+            c = math.sqrt(max(room, 0.0) / tt)
+            tx, ty, tz = c * tx, c * ty, c * tz
     px, py, pz = tx - inward * mx, ty - inward * my, tz - inward * mz
+
+    # 3. The lead over the tip at q_d, and what its feedback may ask for.
     ex = x[k] + dt * px - p_tip[0]
     ey = x[k + 1] + dt * py - p_tip[1]
     ez = x[k + 2] + dt * pz - p_tip[2]
-    # Anti-windup: the setpoint may lead the tip at q_d by at most max_setpoint_offset.
     lead = math.sqrt(ex * ex + ey * ey + ez * ez)
     if lead > max_offset:
         c = max_offset / lead
         ex, ey, ez = c * ex, c * ey, c * ez
+        lead = max_offset
+    gain_e = kp if kp * lead <= max_feedback else max_feedback / lead
 
-    # Task velocities [ω; v], orientation rows weighted: the tool axis turns towards −n,
-    # ω = k (z × (−n)); the tip follows p_d (column 0); column 2 is the feed-forward of the
-    # commanded motion alone; column 1 is J_w z for the posture's null-space term.
-    zx, zy, zz = z[0], z[1], z[2]
-    wx = weight * kr * (zz * my - zy * mz)
-    wy = weight * kr * (zx * mz - zz * mx)
-    wz = weight * kr * (zy * mx - zx * my)
-    B = np.empty((6, 3))
-    B[0, 0] = B[0, 2] = wx
-    B[1, 0] = B[1, 2] = wy
-    B[2, 0] = B[2, 2] = wz
-    B[3, 0], B[4, 0], B[5, 0] = px + kp * ex, py + kp * ey, pz + kp * ez
-    B[3, 2], B[4, 2], B[5, 2] = tx, ty, tz
+    # Task velocities [ω; v], orientation rows weighted: the tool axis turns towards −n (in a
+    # hold, stays at the latched axis), ω = k (z × g).
+    gx, gy, gz = (-ax, -ay, -az) if hold else (mx, my, mz)
+    wx = weight * kr * (z[2] * gy - z[1] * gz)
+    wy = weight * kr * (z[0] * gz - z[2] * gx)
+    wz = weight * kr * (z[1] * gx - z[0] * gy)
 
     # Damped weighted least squares: J⁺ = H J_wᵀ (J_w H J_wᵀ + λ² I)⁻¹ with H = diag(h), the
     # orientation rows weighted (the tip's position has priority where both cannot be met);
-    # q̇ = J⁺ B₀ + (I − J⁺ J_w) z with z the posture pull, and the feed-forward J⁺ B₂. Joints
-    # near a position limit are used less: h_i is the joint's distance to the nearer limit over
-    # joint_limit_distance, in [0.02, 1] (weighted least norm, which hands its share of the task
-    # smoothly to the others; a plain clip at the limit would stop it dead and jolt the tool).
+    # joints near a position limit are used less: h_i is the joint's distance to the nearer
+    # limit over joint_limit_distance, in [0.02, 1] (weighted least norm). Four right-hand
+    # sides: 0 the motion that may be slowed (tangential and orientation), 1 the posture's
+    # task-space part (q̇ = J⁺ B₀ + (I − J⁺ J_w) pull), 2 the feed-forward of the commanded
+    # motion, 3 the kept motion (the force loop's normal motion and the lead's feedback).
     Jw = np.empty((6, n))
     pull = np.empty(n)
     h = np.empty(n)
     for c in range(n):
-        q = x[c]
-        pull[c] = posture_gain * (posture[c] - q)
-        room = min(q - lower[c], upper[c] - q)
-        h[c] = min(max(room * inverse_distance, 0.02), 1.0)
+        qc = x[c]
+        pull[c] = posture_gain * (posture[c] - qc)
+        h[c] = min(max(min(qc - lower[c], upper[c] - qc) * inverse_distance, 0.02), 1.0)
         for r in range(6):
             Jw[r, c] = J[r, c] * (weight if r < 3 else 1.0)
-    for r in range(6):
-        acc = 0.0
-        for c in range(n):
-            acc += Jw[r, c] * pull[c]
-        B[r, 1] = acc
-    A = np.empty((6, 6))
-    for r in range(6):
-        for s in range(r + 1):
+    move = np.empty(n)
+    keep = np.empty(n)
+    v_ff = np.empty(n)
+    B = np.empty((6, 4))
+    turn = 1.0  # the orientation's share, reduced where a joint would outrun its braking reach
+    for attempt in range(2):
+        B[0, 0] = B[0, 2] = turn * wx
+        B[1, 0] = B[1, 2] = turn * wy
+        B[2, 0] = B[2, 2] = turn * wz
+        B[3, 0], B[4, 0], B[5, 0] = tx, ty, tz
+        B[3, 2], B[4, 2], B[5, 2] = tx, ty, tz
+        B[0, 3] = B[1, 3] = B[2, 3] = 0.0
+        B[3, 3] = gain_e * ex - inward * mx
+        B[4, 3] = gain_e * ey - inward * my
+        B[5, 3] = gain_e * ez - inward * mz
+        for r in range(6):
             acc = 0.0
             for c in range(n):
-                acc += Jw[r, c] * h[c] * Jw[s, c]
-            A[r, s] = acc + (damping2 if r == s else 0.0)
-    # Cholesky A = L Lᵀ (lower triangle, in place), then L Lᵀ Y = B.
-    for r in range(6):
-        for s in range(r + 1):
-            acc = A[r, s]
-            for m in range(s):
-                acc -= A[r, m] * A[s, m]
-            if r == s:
-                if not acc > 0.0:
-                    raise FloatingPointError("the damped Jacobian system is not positive definite")
-                A[r, r] = math.sqrt(acc)
-            else:
-                A[r, s] = acc / A[s, s]
-    for col in range(3):
-        for r in range(6):
-            acc = B[r, col]
-            for m in range(r):
-                acc -= A[r, m] * B[m, col]
-            B[r, col] = acc / A[r, r]
-        for r in range(5, -1, -1):
-            acc = B[r, col]
-            for m in range(r + 1, 6):
-                acc -= A[m, r] * B[m, col]
-            B[r, col] = acc / A[r, r]
-    q_dot = np.empty(n)
-    v_ff = np.empty(n)
-    excess_q = 0.0
-    excess_v = 0.0
-    nan_q = False
-    nan_v = False
+                acc += Jw[r, c] * pull[c]
+            B[r, 1] = acc
+        _solve_task(Jw, h, B, damping2)
+        # 4. A joint asked to outrun its braking reach takes a smaller share (solved once more).
+        again = False
+        for c in range(n):
+            y0 = y1 = y2 = y3 = 0.0
+            for r in range(6):
+                y0 += Jw[r, c] * B[r, 0]
+                y1 += Jw[r, c] * B[r, 1]
+                y2 += Jw[r, c] * B[r, 2]
+                y3 += Jw[r, c] * B[r, 3]
+            move[c] = h[c] * (y0 - y1) + pull[c]
+            keep[c] = h[c] * y3
+            v_ff[c] = h[c] * y2
+            total = move[c] + keep[c]
+            room = upper[c] - x[c] if total > 0.0 else x[c] - lower[c]
+            reach = math.sqrt(2.0 * braking * max(room, 0.0))
+            if attempt == 0 and abs(total) > reach:
+                ratio = reach / abs(total)
+                h[c] = max(h[c] * ratio * ratio, 1e-6)
+                turn = min(turn, ratio)
+                again = True
+        if not again:
+            break
+
+    # 4. q̇ = keep + α move: every joint within −r⁻ ≤ q̇ ≤ r⁺ (velocity limit and braking
+    # reach), the kept motion scaled down only if it alone breaks a bound; within the last
+    # ``wall`` of a joint's room the speed the slowable motion may drive it towards that limit
+    # falls linearly to zero (v_lim · room / wall).
+    up = np.empty(n)
+    down = np.empty(n)
+    keep_scale = 1.0
+    unusable = False
     for c in range(n):
-        y0 = y1 = y2 = 0.0
-        for r in range(6):
-            y0 += Jw[r, c] * B[r, 0]
-            y1 += Jw[r, c] * B[r, 1]
-            y2 += Jw[r, c] * B[r, 2]
-        q_dot[c] = h[c] * (y0 - y1) + pull[c]
-        v_ff[c] = h[c] * y2
-        e = abs(q_dot[c]) * inverse_speed[c]
-        nan_q |= math.isnan(e)
-        excess_q = max(excess_q, e)
-        e = abs(v_ff[c]) * inverse_speed[c]
-        nan_v |= math.isnan(e)
-        excess_v = max(excess_v, e)
+        v_lim = 1.0 / inverse_speed[c]
+        up[c] = min(v_lim, math.sqrt(2.0 * braking * max(upper[c] - x[c], 0.0)))
+        down[c] = min(v_lim, math.sqrt(2.0 * braking * max(x[c] - lower[c], 0.0)))
+        unusable |= not math.isfinite(keep[c] + move[c])
+        if keep[c] > up[c]:
+            keep_scale = min(keep_scale, up[c] / keep[c])
+        elif keep[c] < -down[c]:
+            keep_scale = min(keep_scale, down[c] / -keep[c])
+    alpha = 1.0
+    for c in range(n):
+        a0, b0 = keep_scale * keep[c], move[c]
+        v_lim = 1.0 / inverse_speed[c]
+        if b0 > 1e-15:
+            bound = up[c]
+            if wall > 0.0:
+                bound = min(bound, v_lim * max(upper[c] - x[c], 0.0) / wall)
+            alpha = min(alpha, max((bound - a0) / b0, 0.0))
+        elif b0 < -1e-15:
+            bound = down[c]
+            if wall > 0.0:
+                bound = min(bound, v_lim * max(x[c] - lower[c], 0.0) / wall)
+            alpha = min(alpha, max((-bound - a0) / b0, 0.0))
+    if alpha < 0.999:
+        limit = _JOINT
     # The velocity setpoint carries only the feed-forward of the commanded motion, not the
     # admittance's normal motion nor the error feedback: the PD's damping kd·v_d would
-    # otherwise turn each admittance correction into an immediate force step (a Cartesian
-    # damping of thousands of N·s/m times k_f is far above one) and the loop chatters.
-    scale_q = excess_q if excess_q > 1.0 and not nan_q else 1.0
-    scale_v = excess_v if excess_v > 1.0 and not nan_v else 1.0
+    # otherwise turn each admittance correction into an immediate force step.
+    excess = 0.0
     for c in range(n):
-        q_next = min(max(x[c] + dt * (q_dot[c] / scale_q), lower[c]), upper[c])
+        v_ff[c] *= alpha
+        e = abs(v_ff[c]) * inverse_speed[c]
+        if not math.isfinite(e):
+            unusable = True
+        excess = max(excess, e)
+    v_scale = 1.0 / excess if excess > 1.0 else 1.0
+
+    # 3. The joint setpoint's lag δq = q_d,next − q behind the measured arm, bounded as a
+    # tangential and a normal tip offset J_v(q) δq, a rotation J_ω(q) δq and per joint.
+    braking_now = tip_speed > tip_cap
+    lt, ln = lag_t, lag_n
+    if braking_now:
+        lt = ln = BRAKE_LAG_RATIO * lag_t
+        limit = _SPEED
+    dq = np.empty(n)
+    worst = 0.0
+    for c in range(n):
+        q_next = x[c] if unusable else x[c] + dt * (keep_scale * keep[c] + alpha * move[c])
+        dq[c] = min(max(q_next, lower[c]), upper[c]) - q_m[c]
+        worst = max(worst, abs(dq[c]))
+    rx = ry = rz = ox = oy = oz = 0.0
+    for c in range(n):
+        rx += J_m[0, c] * dq[c]
+        ry += J_m[1, c] * dq[c]
+        rz += J_m[2, c] * dq[c]
+        ox += J_m[3, c] * dq[c]
+        oy += J_m[4, c] * dq[c]
+        oz += J_m[5, c] * dq[c]
+    on = ox * mx + oy * my + oz * mz
+    ot = math.sqrt(max(ox * ox + oy * oy + oz * oz - on * on, 0.0))
+    rot = math.sqrt(rx * rx + ry * ry + rz * rz)
+    c_lag = 1.0
+    if ot > lt:
+        c_lag = lt / ot
+    if abs(on) > ln:
+        c_lag = min(c_lag, ln / abs(on))
+    if rot > lag_r:
+        c_lag = min(c_lag, lag_r / rot)
+    if worst > lag_q:
+        c_lag = min(c_lag, lag_q / worst)
+
+    for c in range(n):
+        q_next = min(max(q_m[c] + c_lag * dq[c], lower[c]), upper[c])
         out[c] = q_next
-        out[n + c] = 0.0 if q_next <= lower[c] or q_next >= upper[c] else v_ff[c] / scale_v
+        at_limit = q_next <= lower[c] or q_next >= upper[c]
+        out[n + c] = 0.0 if at_limit or braking_now or unusable else v_ff[c] * v_scale
         out[2 * n + c] = tau_ff[c]
+    # The setpoint advances, and the tangential velocity is kept, by the share the joints
+    # carry out (nothing stored against a limit; it ramps up again from there).
+    cut = (1.0 - alpha) * dt
+    ex, ey, ez = ex - cut * tx, ey - cut * ty, ez - cut * tz
+    lead = math.sqrt(ex * ex + ey * ey + ez * ez)
+    if lead > max_offset:
+        c = max_offset / lead
+        ex, ey, ez = c * ex, c * ey, c * ez
     out[k], out[k + 1], out[k + 2] = p_tip[0] + ex, p_tip[1] + ey, p_tip[2] + ez
     out[i], out[i + 1], out[i + 2] = mx, my, mz
-    out[j], out[j + 1], out[j + 2] = tx, ty, tz
+    out[j], out[j + 1], out[j + 2] = alpha * tx, alpha * ty, alpha * tz
     out[mode_at] = mode
-    out[mode_at + 1] = timer
+    out[timer_at] = timer
+    out[travel_at] = travel
+    out[limit_at] = limit
+    out[holding_at] = 1.0 if hold else 0.0
+    out[ph], out[ph + 1], out[ph + 2] = hx, hy, hz
+    out[zh], out[zh + 1], out[zh + 2] = ax, ay, az
