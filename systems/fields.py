@@ -18,14 +18,21 @@ from collections.abc import Mapping
 import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import LeafSystem
+from scipy.spatial import cKDTree
 
-from teleop_vf.control.fixture import FixtureField
+from teleop_vf.control.fixture import SCAN_EDGE, FixtureField
 from teleop_vf.field.cloud import PointCloud
 from teleop_vf.field.pipeline import compute_field
 from teleop_vf.field.regions import CreaseSelector
 from teleop_vf.field.spec import FieldSpec, RegionSpec, with_region
 
-__all__ = ["CREASE_REGION", "FIXTURE_ROLES", "FieldComputation", "fixture_field_from_cloud"]
+__all__ = [
+    "CREASE_REGION",
+    "FIXTURE_ROLES",
+    "FieldComputation",
+    "edge_band_mask",
+    "fixture_field_from_cloud",
+]
 
 log = logging.getLogger(__name__)
 
@@ -40,6 +47,7 @@ def fixture_field_from_cloud(
     specs: Mapping[str, FieldSpec],
     reach: float = 0.02,
     crease: CreaseSelector | None = None,
+    edge_band: float = 0.0,
 ) -> FixtureField:
     """Compute every spec of ``specs`` (role → world-frame spec) on ``cloud`` and bundle them.
     Runs in the worker process too: it must stay picklable by reference (module level).
@@ -47,7 +55,10 @@ def fixture_field_from_cloud(
     ``crease`` keeps the tool off the creases its tip cannot follow: with a guidance field they
     are one more obstacle region of it, :data:`CREASE_REGION` (so the flow goes around them);
     without, the same points are forbidden in the fixture
-    (:meth:`FixtureField.from_results`). Either way a region of the specs keeps its points."""
+    (:meth:`FixtureField.from_results`). Either way a region of the specs keeps its points.
+    ``edge_band`` (m, 0: none) makes the points within that distance of the scan's open
+    boundary (``Surface.edge``, the border of what the camera saw) the forbidden region
+    :data:`SCAN_EDGE`: a wall the tool slides along or stops at."""
     specs = dict(specs)
     guided = "guidance" in specs
     if crease is not None and guided:
@@ -55,17 +66,27 @@ def fixture_field_from_cloud(
             specs["guidance"], RegionSpec(CREASE_REGION, crease, role="obstacle")
         )
     results = {role: compute_field(cloud, spec, name=role) for role, spec in specs.items()}
-    forbidden = None
+    base = next(results[r] for r in ("guidance", "force", "speed") if r in results)
+    forbidden, clearance = {}, {}
     if crease is not None and not guided:
-        base = results["force"] if "force" in results else results["speed"]
-        forbidden = crease.mask(base.cloud, base.surface.normals)
+        behaviour = results["force"] if "force" in results else results["speed"]
+        forbidden[CREASE_REGION] = crease.mask(behaviour.cloud, behaviour.surface.normals)
+        clearance[CREASE_REGION] = crease.clearance
+    if edge_band > 0:
+        forbidden[SCAN_EDGE] = edge_band_mask(
+            base.surface.points, base.surface.edge.mask, edge_band
+        )
     return FixtureField.from_results(
-        reach=reach,
-        forbidden=forbidden,
-        forbidden_name=CREASE_REGION,
-        forbidden_clearance=0.0 if crease is None else crease.clearance,
-        **results,
+        reach=reach, forbidden=forbidden, forbidden_clearance=clearance, **results
     )
+
+
+def edge_band_mask(points: np.ndarray, edge: np.ndarray, width: float) -> np.ndarray:
+    """The points within ``width`` (m) of the boundary points ``edge`` (bool, N)."""
+    if not np.any(edge):
+        return np.zeros(len(points), bool)
+    gap, _ = cKDTree(points[edge]).query(points, distance_upper_bound=width, workers=-1)
+    return gap <= width
 
 
 def _warm_up() -> None:  # starts the worker (and its imports) while the simulation initialises
@@ -112,7 +133,8 @@ class FieldComputation(LeafSystem):
 
     ``specs`` maps fixture roles (:data:`FIXTURE_ROLES`) to world-frame field specs;
     ``crease`` (a :class:`CreaseSelector`, world metres) makes every field keep the tool off the
-    creases its tip cannot follow (see :func:`fixture_field_from_cloud`).
+    creases its tip cannot follow, and ``edge_band`` (m) off the band along the scan's edge
+    (see :func:`fixture_field_from_cloud`).
 
     The first field. An initialisation event computes it synchronously when the cloud on the
     input already holds points. The station's camera captures in its own initialisation event,
@@ -142,8 +164,11 @@ class FieldComputation(LeafSystem):
         asynchronous: bool = True,
         reach: float = 0.02,
         crease: CreaseSelector | None = None,
+        edge_band: float = 0.0,
     ) -> None:
         super().__init__()
+        if not edge_band >= 0:
+            raise ValueError(f"edge_band must not be negative, got {edge_band}")
         unknown = set(specs) - set(FIXTURE_ROLES)
         if unknown or not specs:
             raise ValueError(f"fixture fields need roles among {FIXTURE_ROLES}, got {list(specs)}")
@@ -154,7 +179,8 @@ class FieldComputation(LeafSystem):
         self.latest: FixtureField | None = None
         self._specs = dict(specs)
         self._reach = float(reach)
-        self._crease = crease
+        # What fixture_field_from_cloud takes beside the cloud.
+        self._arguments = (self._specs, self._reach, crease, float(edge_band))
         self._executor: cf.Executor | None = None
         self._future: cf.Future | None = None
         self._pending_stamp = 0
@@ -184,9 +210,7 @@ class FieldComputation(LeafSystem):
 
     def _compute_now(self, context, state) -> None:
         stamp = int(self._stamp.Eval(context)[0])
-        field = fixture_field_from_cloud(
-            self._cloud.Eval(context), self._specs, self._reach, self._crease
-        )
+        field = fixture_field_from_cloud(self._cloud.Eval(context), *self._arguments)
         self.computations += 1
         self.latest = field
         state.get_mutable_abstract_state(self._field).set_value(_Held(field, stamp))
@@ -229,14 +253,10 @@ class FieldComputation(LeafSystem):
             return
         self._pending_stamp = stamp
         try:
-            self._future = self._executor.submit(
-                fixture_field_from_cloud, cloud, self._specs, self._reach, self._crease
-            )
+            self._future = self._executor.submit(fixture_field_from_cloud, cloud, *self._arguments)
         except cf.process.BrokenProcessPool as e:
             self._fall_back_to_thread(e)
-            self._future = self._executor.submit(
-                fixture_field_from_cloud, cloud, self._specs, self._reach, self._crease
-            )
+            self._future = self._executor.submit(fixture_field_from_cloud, cloud, *self._arguments)
 
     def _fall_back_to_thread(self, error: BaseException) -> None:
         # A worker process that cannot start (e.g. a main script without the

@@ -398,8 +398,11 @@ def _fixture(results: dict) -> None:
         FixtureField.from_results(force=force, speed=speed, guidance=guidance),
         FixtureField.from_results(
             force=force,
-            forbidden=crease.mask(force.cloud, force.surface.normals) | (force.value > 19.0),
-            forbidden_clearance=crease.clearance,
+            forbidden={
+                "crease": crease.mask(force.cloud, force.surface.normals) | (force.value > 19.0),
+                "scan_edge": force.surface.edge.mask,
+            },
+            forbidden_clearance={"crease": crease.clearance},
         ),
     ]
     configs = [FixtureConfig(), FixtureConfig(on_hold="retreat", speed_regulation=False)]

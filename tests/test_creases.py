@@ -403,7 +403,7 @@ def test_a_forbidden_mask_makes_an_obstacle_region_of_its_own():
     pts, normals = result.surface.points, result.surface.normals
     forbidden = CreaseSelector(R_TIP, 0.0005).mask(result.cloud, normals)
     assert forbidden.any()
-    field = FixtureField.from_results(force=result, forbidden=forbidden)
+    field = FixtureField.from_results(force=result, forbidden={"crease": forbidden})
     assert field.region_names == ("free", "soft", "firm", "crease")
     assert np.array_equal(field.obstacle, forbidden & (result.segmentation.region == 0))
     # Inside: the filter only lets the tool out. Outside, next to it: no motion toward it.
@@ -419,13 +419,13 @@ def test_a_forbidden_mask_makes_an_obstacle_region_of_its_own():
     assert cmd.reason == "obstacle"
     assert float(cmd.velocity @ sample.obstacle_direction) <= 1e-12
     with pytest.raises(ValueError, match="forbidden"):
-        FixtureField.from_results(force=result, forbidden=forbidden[:-1])
+        FixtureField.from_results(force=result, forbidden={"crease": forbidden[:-1]})
     # A clearance keeps the forbidden points that far from the regions of the fields.
     regions = pts[result.segmentation.region > 0]
     gap = np.linalg.norm(pts[:, None] - regions[None], axis=2).min(axis=1)
     clearance = float(np.median(gap[field.obstacle])) + 0.001  # between grid distances
     cleared = FixtureField.from_results(
-        force=result, forbidden=forbidden, forbidden_clearance=clearance
+        force=result, forbidden={"crease": forbidden}, forbidden_clearance={"crease": clearance}
     )
     assert np.array_equal(cleared.obstacle, field.obstacle & (gap > clearance))
     assert 0 < cleared.obstacle.sum() < field.obstacle.sum()

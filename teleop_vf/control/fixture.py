@@ -27,6 +27,7 @@ from __future__ import annotations
 
 import functools
 import math
+from collections.abc import Mapping
 from dataclasses import dataclass
 from typing import Literal, get_args
 
@@ -45,8 +46,14 @@ CLEARANCE_FREE = 4
 #: Facets (nearest obstacle half-spaces) per sample.
 OBSTACLE_FACETS = 6
 
-#: Why a command was limited or held (``FilteredCommand.reason``).
-LIMIT_REASONS = ("free", "obstacle", "escape", "non_finite", "disabled")
+#: Why a command was limited or held (``FilteredCommand.reason``): "scan_edge" when the
+#: nearest forbidden region limiting or escaping is the scan's edge (:data:`SCAN_EDGE`),
+#: "off_scan" a hold of a tool farther than ``off_scan_distance`` from the scanned surface.
+LIMIT_REASONS = ("free", "obstacle", "escape", "non_finite", "disabled", "scan_edge", "off_scan")
+
+#: The name of the band along the scan's open boundary that the tool must stay out of (the
+#: camera did not see beyond it): a forbidden region like the others, a wall at the scan's edge.
+SCAN_EDGE = "scan_edge"
 
 #: What a hold does (``FixtureConfig.on_hold``): stand still in contact, or lift off and stay.
 OnHold = Literal["hold", "retreat"]
@@ -73,6 +80,11 @@ class FixtureConfig:
     setpoint; "retreat" lifts the tool off along the surface normal at ``retreat_speed`` (m/s)
     until it has risen ``retreat_distance`` (m) since the hold began, and then stands still,
     pressing nothing (see :func:`filter_command`).
+
+    ``off_scan_distance`` (m): a tool farther than that from the scanned surface holds (reason
+    "off_scan"). ``backstop_margin`` (m): the hard backstop keeps at least this, and one period
+    at ``max_speed``, from an obstacle cell — what the arm's own bounded motion and a new
+    cloud's border noise may add to the commanded step.
     """
 
     default_force: float = 10.0
@@ -90,6 +102,8 @@ class FixtureConfig:
     on_hold: OnHold = "hold"
     retreat_distance: float = 0.03
     retreat_speed: float = 0.02
+    off_scan_distance: float = 0.03
+    backstop_margin: float = 0.0015
 
     def __post_init__(self) -> None:
         for name in (
@@ -103,6 +117,8 @@ class FixtureConfig:
             "control_period",
             "retreat_distance",
             "retreat_speed",
+            "off_scan_distance",
+            "backstop_margin",
         ):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
@@ -114,6 +130,7 @@ class FixtureConfig:
             "escape_speed",
             "control_period",
             "retreat_speed",
+            "off_scan_distance",
         ):
             if getattr(self, name) <= 0:
                 raise ValueError(f"FixtureConfig.{name} must be positive")
@@ -121,6 +138,8 @@ class FixtureConfig:
             raise ValueError(
                 f"FixtureConfig.on_hold must be one of {', '.join(ON_HOLD)}, got {self.on_hold!r}"
             )
+        if self.backstop_margin < 0:
+            raise ValueError("FixtureConfig.backstop_margin must not be negative")
         if self.retreat_distance < 0:
             raise ValueError("FixtureConfig.retreat_distance must not be negative")
         if self.retreat_speed > self.max_speed:
@@ -154,7 +173,8 @@ class FixtureSample:
     outward inside one; zero without obstacles). The hard backstop: ``obstacle_facets`` holds
     rows (b, u) of the nearest obstacle half-spaces {y + δ : δ·u ≥ b} (see the module
     docstring), nearest first, and no other obstacle cell lies within ``obstacle_free_radius``
-    of the point (0 inside an obstacle, inf without obstacles).
+    of the point (0 inside an obstacle, inf without obstacles). ``obstacle_region`` names the
+    obstacle region nearest to the point (the one it is in, inside one; "" without obstacles).
     """
 
     index: int
@@ -170,6 +190,7 @@ class FixtureSample:
     obstacle_direction: np.ndarray
     obstacle_facets: np.ndarray  # (k, 4): b, u
     obstacle_free_radius: float
+    obstacle_region: str = ""
 
     def __post_init__(self) -> None:
         freeze_fields(self)
@@ -249,7 +270,10 @@ class FixtureField:
     guidance, force and speed specs; a point takes the first that holds it). For the obstacles
     (see :meth:`sample`): their border points ∂Ω_obstacle; for the backstop, the obstacle points, each one's nearest non-obstacle points and,
     per cloud point, the distance to the nearest obstacle point and the unit tangent toward it
-    (inside obstacles: toward the nearest non-obstacle point).
+    (inside obstacles: toward the nearest non-obstacle point); per cloud point the region code of
+    the nearest obstacle point (``obstacle_region``) and how deep the point lies in the obstacle
+    territory (``obstacle_depth``: its distance to the nearest non-obstacle point less half a
+    spacing, 0 outside), which an independent monitor compares with its tolerance.
     """
 
     query: FieldQuery
@@ -263,6 +287,8 @@ class FixtureField:
     obstacle_free_points: np.ndarray  # (No, CLEARANCE_FREE, 3)
     obstacle_gap: np.ndarray  # (N,)
     obstacle_toward: np.ndarray  # (N, 3)
+    obstacle_region: np.ndarray  # (N,) region code
+    obstacle_depth: np.ndarray  # (N,) m
     reach: float
     #: The obstacle points' uniform grid (:func:`teleop_vf.field.query.query_grid`); the obstacle
     #: points and their free points are stored in its cell order.
@@ -282,20 +308,20 @@ class FixtureField:
         speed: FieldResult | None = None,
         guidance: FieldResult | None = None,
         reach: float = 0.02,
-        forbidden: np.ndarray | None = None,
-        forbidden_name: str = "crease",
-        forbidden_clearance: float = 0.0,
+        forbidden: Mapping[str, np.ndarray] | None = None,
+        forbidden_clearance: Mapping[str, float] | None = None,
     ) -> FixtureField:
         """Bundle computed fields (each optional, at least one): ``force`` and ``speed`` with a
         behaviour field (N, m/s), ``guidance`` with a guidance field. Facets are computed for
         contact points whose clearance may be below ``reach`` (m); farther away a sample
         carries one looser facet.
 
-        ``forbidden`` (bool, one per point of the base cloud) adds obstacle points without a
-        guidance field, e.g. the creases a tool tip cannot follow (:class:`CreaseSelector`):
-        those not in another field's region, nor within ``forbidden_clearance`` (m) of one (see
-        :class:`CreaseSelector`), form a region of their own, ``forbidden_name``, and the
-        obstacle constraints keep the tool out of it like any obstacle."""
+        ``forbidden`` maps region names to masks (bool, one per point of the base cloud) of
+        obstacle points beyond the guidance field's, e.g. the creases a tool tip cannot follow
+        (:class:`CreaseSelector`) or the band along the scan's edge (:data:`SCAN_EDGE`): the
+        points of each mask not in another region, nor within its ``forbidden_clearance`` (m,
+        by name; 0 if not given) of one of the specs' regions, form a region of that name, and
+        the obstacle constraints keep the tool out of it like any obstacle."""
         for name, r, kind in (
             ("force", force, "behaviour"),
             ("speed", speed, "behaviour"),
@@ -323,16 +349,19 @@ class FixtureField:
         obstacle = np.zeros(n, dtype=bool)
         if guidance is not None:
             obstacle = np.asarray(guidance.guidance.obstacle, dtype=bool).copy()
-        if forbidden is not None:
-            extra = np.asarray(forbidden, dtype=bool)
+        forbidden = dict(forbidden or {})
+        clearance = dict(forbidden_clearance or {})
+        regions = code > 0  # the specs' regions, which forbidden masks keep clear of
+        for name, mask in forbidden.items():
+            extra = np.asarray(mask, dtype=bool)
             if extra.shape != (n,):
-                raise ValueError(f"forbidden must be one bool per point ({n}), got {extra.shape}")
-            extra = clear_of(points, extra & (code == 0), code > 0, forbidden_clearance)
+                raise ValueError(f"forbidden {name!r} must be one bool per point ({n})")
+            if name in names:
+                raise ValueError(f"the forbidden region {name!r} is already a region")
+            extra = clear_of(points, extra & (code == 0), regions, clearance.get(name, 0.0))
             if extra.any():
-                if forbidden_name in names:
-                    raise ValueError(f"forbidden_name '{forbidden_name}' is already a region")
                 code[extra] = len(names)
-                names.append(forbidden_name)
+                names.append(name)
                 obstacle |= extra
         zeros3 = np.zeros((n, 3))
         flow = None if guidance is None else guidance.flow
@@ -343,21 +372,25 @@ class FixtureField:
 
         inside, outside = np.flatnonzero(obstacle), np.flatnonzero(~obstacle)
         border = inside
-        if forbidden is not None:
-            edge = boundary_of(obstacle.astype(np.int64), 1, base.surface.operator.weights)
-            if (obstacle & edge).any():
-                border = np.flatnonzero(obstacle & edge)
+        if forbidden:
+            rim = boundary_of(obstacle.astype(np.int64), 1, base.surface.operator.weights)
+            if (obstacle & rim).any():
+                border = np.flatnonzero(obstacle & rim)
         elif guidance is not None and (obstacle & guidance.boundary).any():
             border = np.flatnonzero(obstacle & guidance.boundary)
         gap, toward = np.full(n, np.inf), np.zeros((n, 3))
         free_of = np.zeros((0, CLEARANCE_FREE), dtype=np.int64)
+        nearest_region, depth = np.zeros(n, np.int64), np.zeros(n)
         if len(inside) and len(outside):
             k = min(CLEARANCE_FREE, len(outside))
-            _, j = cKDTree(points[outside]).query(points[inside], k=k, workers=-1)
+            dist, j = cKDTree(points[outside]).query(points[inside], k=k, workers=-1)
+            dist = np.asarray(dist).reshape(len(inside), k)[:, 0]
+            depth[inside] = np.maximum(dist - 0.5 * h, 0.0)
             free_of = outside[np.asarray(j).reshape(len(inside), k)]
             free_of = np.concatenate([free_of, free_of[:, -1:].repeat(CLEARANCE_FREE - k, 1)], 1)
             gap, j = cKDTree(points[inside]).query(points, workers=-1)
             gap[inside] = 0.0
+            nearest_region = code[inside[j]]
             ahead = points[inside[j]]
             ahead[inside] = points[free_of[:, 0]]
             d = ahead - points
@@ -381,6 +414,8 @@ class FixtureField:
             obstacle_free_points=points[free_of][by_cell],
             obstacle_gap=gap,
             obstacle_toward=toward,
+            obstacle_region=nearest_region,
+            obstacle_depth=depth,
             reach=float(reach),
             obstacle_grid=grid,
         )
@@ -439,6 +474,9 @@ class FixtureField:
             obstacle_direction=direction,
             obstacle_facets=facets,
             obstacle_free_radius=radius,
+            obstacle_region=(
+                self.region_names[self.obstacle_region[i]] if len(self.obstacle_points) else ""
+            ),
         )
 
     def _facets(self, y: np.ndarray, i: int) -> tuple[np.ndarray, float]:
@@ -566,6 +604,8 @@ def _facet_cells(
 
 # Reason codes of the compiled law, in the order of LIMIT_REASONS.
 _FREE, _OBSTACLE, _ESCAPE, _NON_FINITE = 0, 1, 2, 3
+_AT_OBSTACLE = (_OBSTACLE, _ESCAPE)
+_EDGE_REASON = "scan_edge"
 
 
 @numba.njit(cache=True)
@@ -626,7 +666,7 @@ def _law(
     """Steps 1–5 of :func:`filter_command` into out = [v (3), speed setpoint, α, flow (3)];
     returns a reason code. params = [default_speed, max_speed, obstacle_margin, escape_speed,
     control_period, regulate speed (0/1; the field's speed unless NaN), guide (0/1),
-    forbid (0/1)]."""
+    forbid (0/1), backstop_margin]."""
     for a in range(3):
         if not (
             np.isfinite(cmd[a])
@@ -650,6 +690,7 @@ def _law(
     n = normal / nn
     v_ref, v_max, margin, escape, period = params[0], params[1], params[2], params[3], params[4]
     regulate, guide, forbid = params[5] > 0, params[6] > 0, params[7] > 0
+    backstop = params[8]
     c = cmd.copy()
     top = max(abs(c[0]), abs(c[1]), abs(c[2]))
     if top > _COMMAND_CEILING:
@@ -693,7 +734,7 @@ def _law(
         lim[0] = max(0.0, distance - margin) / period
         for j in range(k):
             U[j + 1] = facets[j, 1:] - _dot(facets[j, 1:], n) * n
-            lim[j + 1] = max(0.0, facets[j, 0] - v_max * period) / period
+            lim[j + 1] = max(0.0, facets[j, 0] - max(v_max * period, backstop)) / period
         w = _closest_feasible(v, U, lim)
         if _dot(w - v, w - v) > 1e-24:
             reason = _OBSTACLE
@@ -783,6 +824,7 @@ def _law_params(config: FixtureConfig, guided: bool) -> np.ndarray:
             float(config.speed_regulation),
             float(config.guidance and guided),
             float(config.forbidden),
+            config.backstop_margin,
         ]
     )
     params.setflags(write=False)
@@ -798,6 +840,7 @@ def filter_command(
     enabled: bool = True,
     last_force: float | None = None,
     lift: float = 0.0,
+    gap: float = 0.0,
 ) -> FilteredCommand:
     """The fixture's command for one control step (a pure function of its arguments).
 
@@ -817,7 +860,8 @@ def filter_command(
        ν the sample's smooth distance and direction: v·ν ≤ max(0, d − m)/T — one period cannot
        cross the remaining distance, and within the margin nothing goes toward the obstacle.
        The backstop: for each facet (b, u) (a half-space b away along u, see the module
-       docstring) v·u ≤ max(0, b − m_h)/T with m_h = max_speed·T, and |v|·T ≤ r/2 with r the
+       docstring) v·u ≤ max(0, b − m_h)/T with m_h = max(max_speed·T, ``backstop_margin``),
+       and |v|·T ≤ r/2 with r the
        free radius. v becomes the closest velocity that meets them all (it slides along the
        border; one constraint alone would let it slip, at a corner, through the next), so it is
        never longer than before (the feasible set is convex and holds 0). Inside an obstacle
@@ -826,7 +870,10 @@ def filter_command(
     6. force: clip(force field if regulated, else ``default_force``, 0, max_force).
 
     Non-finite input (command, assist or sample; also a zero normal) → hold with reason
-    "non_finite"; ``enabled=False`` → hold with reason "disabled". A hold has zero velocity and
+    "non_finite"; ``enabled=False`` → hold with reason "disabled"; ``gap`` (m, the tool's
+    distance from the sample's surface point) beyond ``off_scan_distance`` or non-finite → hold
+    with reason "off_scan": the tool is off the surface the camera saw. Limits and escapes at
+    the scan's edge have the reason "scan_edge" instead of "obstacle" or "escape". A hold has zero velocity and
     keeps ``last_force`` (clipped; the default if None or non-finite) as the force setpoint.
 
     With ``on_hold: retreat`` a hold retreats instead: ``lift`` is the previous step's
@@ -837,6 +884,8 @@ def filter_command(
     """
     if not enabled:
         return _hold("disabled", sample, config, last_force, lift)
+    if not gap <= config.off_scan_distance:
+        return _hold("off_scan", sample, config, last_force, lift)
     force, speed = sample.force, sample.speed
     try:
         cmd = np.array(cmd_linear, dtype=np.float64).reshape(3)  # a copy: one type for _law
@@ -865,6 +914,7 @@ def filter_command(
     )
     if code == _NON_FINITE:
         return _hold("non_finite", sample, config, last_force, lift)
+    edge = sample.obstacle_region == SCAN_EDGE
     setpoint = config.default_force
     if config.force_regulation and force is not None:
         setpoint = float(force)
@@ -875,6 +925,6 @@ def filter_command(
         assist=float(out[4]),
         region=sample.region,
         hold=False,
-        reason=LIMIT_REASONS[code],
+        reason=_EDGE_REASON if code in _AT_OBSTACLE and edge else LIMIT_REASONS[code],
         guidance=out[5:8],
     )
