@@ -30,6 +30,7 @@ from pydrake.systems.framework import Diagram, DiagramBuilder
 from pydrake.systems.primitives import Multiplexer, VectorLogSink
 
 from teleop_vf.control.fixture import FixtureConfig
+from teleop_vf.control.safety import SafetyConfig
 from teleop_vf.control.schedule import SetpointSchedule
 from teleop_vf.experiments.metrics import RunLog, json_ready, teleop_metrics, write_plots
 from teleop_vf.field.creases import check_crease_parameters
@@ -42,6 +43,7 @@ from teleop_vf.systems.fixture import (
     STATUS_INDEX,
     FixtureFilter,
 )
+from teleop_vf.systems.safety import SafetyMonitor
 from teleop_vf.systems.scripted_operator import ScriptedOperator
 
 from .models import TOOL_TIP_RADIUS
@@ -51,6 +53,7 @@ from .station import StationHandles, build_station
 __all__ = [
     "AssistKnot",
     "FixtureParams",
+    "SafetyParams",
     "TeleopHandles",
     "TeleopScenario",
     "build_teleop",
@@ -73,6 +76,9 @@ CREASE_MARGIN = 0.005
 #: points as its nearest from one noisy cloud to the next. Without it, a guidance run that saw a
 #: fourth cloud counted 18–21 control steps "in the crease" while resting in the target.
 CREASE_CLEARANCE = TOOL_TIP_RADIUS
+#: The band along the scan's edge kept free of the tool: the tip's radius, so the contact point
+#: stays a tip radius inside what the camera saw.
+SCAN_EDGE_BAND = TOOL_TIP_RADIUS
 
 
 @dc.dataclass
@@ -88,7 +94,12 @@ class FixtureParams:
     within ``crease_clearance`` of a region of the scenario's specs. With a
     guidance field they are an obstacle region of it, named ``crease``, so the flow goes
     around; otherwise they are forbidden in the fixture. A region of the scenario's specs keeps
-    its points."""
+    its points.
+
+    ``scan_edge_band`` (m; 0: none) makes the points within that distance of the scan's open
+    boundary the forbidden region ``scan_edge``: the tool slides along the edge of what the
+    camera saw or stops there. ``off_scan_distance`` (m): farther than that from the scanned
+    surface the fixture holds (reason ``off_scan``)."""
 
     default_force: float = FixtureConfig.default_force
     max_force: float = FixtureConfig.max_force
@@ -104,6 +115,9 @@ class FixtureParams:
     on_hold: str = FixtureConfig.on_hold  # an OnHold
     retreat_distance: float = FixtureConfig.retreat_distance
     retreat_speed: float = FixtureConfig.retreat_speed
+    off_scan_distance: float = FixtureConfig.off_scan_distance
+    backstop_margin: float = FixtureConfig.backstop_margin
+    scan_edge_band: float = SCAN_EDGE_BAND
     crease_guard: bool = True
     crease_radius: float = CREASE_PROBE_FACTOR * TOOL_TIP_RADIUS
     crease_tolerance: float = CREASE_TOLERANCE
@@ -111,7 +125,11 @@ class FixtureParams:
     crease_clearance: float = CREASE_CLEARANCE
 
     def config(self, control_period: float) -> FixtureConfig:
-        law = {k: v for k, v in dc.asdict(self).items() if not k.startswith("crease_")}
+        law = {
+            k: v
+            for k, v in dc.asdict(self).items()
+            if not k.startswith("crease_") and k != "scan_edge_band"
+        }
         return FixtureConfig(control_period=control_period, **law)
 
     def crease(self) -> CreaseSelector | None:
@@ -123,6 +141,29 @@ class FixtureParams:
         names = ("crease_radius", "crease_tolerance", "crease_margin", "crease_clearance")
         check_crease_parameters(*values, names=tuple(f"fixture.{n}" for n in names))
         return CreaseSelector(*values)
+
+
+@dc.dataclass
+class SafetyParams:
+    """The safety monitor's own limits (:class:`teleop_vf.control.safety.SafetyConfig`, with
+    its defaults), as a scenario's ``safety:`` block sets them; ``enabled`` false leaves the
+    monitor out of the diagram."""
+
+    enabled: bool = True
+    max_speed: float = SafetyConfig.max_speed
+    max_force: float = SafetyConfig.max_force
+    joint_margin: float = SafetyConfig.joint_margin
+    joint_velocity_fraction: float = SafetyConfig.joint_velocity_fraction
+    forbidden: bool = SafetyConfig.forbidden
+    off_scan: bool = SafetyConfig.off_scan
+    off_scan_distance: float = SafetyConfig.off_scan_distance
+    region_tolerance: float = SafetyConfig.region_tolerance
+    on_stop: str = SafetyConfig.on_stop  # an OnStop
+    brake_time: float = SafetyConfig.brake_time
+    period: float = SafetyConfig.period
+
+    def config(self) -> SafetyConfig:
+        return SafetyConfig(**{k: v for k, v in dc.asdict(self).items() if k != "enabled"})
 
 
 @dc.dataclass
@@ -141,6 +182,7 @@ class TeleopScenario(Scenario):
 
     fixture_fields: typing.Mapping[str, FieldSource] = dc.field(default_factory=dict)
     fixture: FixtureParams = dc.field(default_factory=FixtureParams)
+    safety: SafetyParams = dc.field(default_factory=SafetyParams)
     assist: list[AssistKnot] = dc.field(default_factory=list)
     #: How often the field computation looks for a finished field or a new cloud, s.
     field_check_period: float = 0.05
@@ -185,6 +227,7 @@ class TeleopHandles:
     operator: object
     logger: VectorLogSink
     extra: list = dc.field(default_factory=list)  # systems with a close() (zenoh link, ...)
+    monitor: SafetyMonitor | None = None
 
     def close(self) -> None:
         self.fields.close()
@@ -227,6 +270,7 @@ def build_teleop(
         raise ValueError("the teleoperation diagram needs the camera (camera_enabled: true)")
     specs = scenario.fixture_specs()
     config = scenario.fixture_config()
+    safety = scenario.safety.config() if scenario.safety.enabled else None
     builder = DiagramBuilder()
     # The cloud's colours are rendered only for fields that select regions by colour.
     colors = any(
@@ -242,6 +286,7 @@ def build_teleop(
             check_period=scenario.field_check_period,
             asynchronous=asynchronous,
             crease=scenario.fixture.crease(),
+            edge_band=scenario.fixture.scan_edge_band,
         ),
     )
     try:
@@ -261,7 +306,7 @@ def build_teleop(
         builder.Connect(
             station.GetOutputPort("tool_position"), fixture.GetInputPort("tool_position")
         )
-        for name in ("tool_velocity_command", "force_setpoint", "surface_normal"):
+        for name in ("tool_velocity_command", "force_setpoint", "surface_normal", "hold"):
             builder.Connect(fixture.GetOutputPort(name), station.GetInputPort(name))
 
         extra = []
@@ -302,6 +347,13 @@ def build_teleop(
         builder.Connect(
             source.GetOutputPort("operator_command"), fixture.GetInputPort("operator_command")
         )
+        monitor = None
+        if safety is not None:
+            monitor = _add_monitor(builder, safety, handles, station, fields, source)
+            if operator == "zenoh":
+                builder.Connect(
+                    monitor.GetOutputPort("safety_status"), publisher.GetInputPort("safety_status")
+                )
 
         if meshcat is not None:
             from teleop_vf.systems.visualization import FixtureVisualizer, MeshcatFixtureControls
@@ -352,7 +404,33 @@ def build_teleop(
         raise
     diagram = builder.Build()
     diagram.set_name("teleop")
-    return diagram, TeleopHandles(handles, fields, fixture, source, logger, extra)
+    return diagram, TeleopHandles(handles, fields, fixture, source, logger, extra, monitor)
+
+
+def _add_monitor(builder, config: SafetyConfig, handles, station, fields, source) -> SafetyMonitor:
+    """The safety monitor on the station's measured outputs, the field and the operator's
+    enable, acting on the controller's ``protective_stop`` input."""
+    plant, iiwa = handles.plant, handles.iiwa
+    monitor = builder.AddNamedSystem(
+        "safety_monitor",
+        SafetyMonitor(
+            config,
+            plant.GetPositionsFromArray(iiwa, plant.GetPositionLowerLimits()),
+            plant.GetPositionsFromArray(iiwa, plant.GetPositionUpperLimits()),
+            plant.GetVelocitiesFromArray(iiwa, plant.GetVelocityUpperLimits()),
+        ),
+    )
+    for name in ("iiwa_state", "tool_velocity", "contact_force", "tool_position"):
+        builder.Connect(station.GetOutputPort(name), monitor.GetInputPort(name))
+    builder.Connect(fields.GetOutputPort("fixture_field"), monitor.GetInputPort("fixture_field"))
+    builder.Connect(
+        source.GetOutputPort("operator_command"), monitor.GetInputPort("operator_command")
+    )
+    builder.Connect(
+        monitor.GetOutputPort("protective_stop"), station.GetInputPort("protective_stop")
+    )
+    builder.ExportOutput(monitor.GetOutputPort("safety_status"), "safety_status")
+    return monitor
 
 
 def script_timeline(script) -> tuple[SetpointSchedule, list[tuple[float, float, bool]]]:

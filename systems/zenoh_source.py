@@ -20,6 +20,7 @@ from teleop_vf.control.fixture import LIMIT_REASONS
 from teleop_vf.link.protocol import HOLD_REASONS
 from teleop_vf.link.station_link import StationLink
 from teleop_vf.systems.fixture import OPERATOR_COMMAND, OPERATOR_COMMAND_SIZE, STATUS_FIELDS
+from teleop_vf.systems.safety import SAFETY_STATUS_FIELDS, safety_status_stops
 
 __all__ = ["LINK_STATUS_FIELDS", "StatePublisher", "ZenohCommandSource"]
 
@@ -125,8 +126,11 @@ class StatePublisher(LeafSystem):
     ``normal_force``, ``in_contact``, ``force_setpoint`` (1 each), ``fixture_status``
     (:data:`teleop_vf.systems.fixture.STATUS_FIELDS`), ``link_status`` (the applied sequence
     number and the link's hold reason, :data:`LINK_STATUS_FIELDS`) and ``fixture_field`` (for
-    region names). Beyond the protocol's
-    fields, ``state`` carries ``retreat`` (a hold that lifts the tool off, ``on_hold: retreat``).
+    region names); ``safety_status`` (optional: the safety monitor's,
+    :data:`teleop_vf.systems.safety.SAFETY_STATUS_FIELDS`). Beyond the protocol's fields,
+    ``state`` carries ``retreat`` (a hold that lifts the tool off, ``on_hold: retreat``) and
+    ``protective_stop`` (the monitor's stop: then ``hold_reason`` is its cause, before the link's
+    and the fixture's reasons); ``diag`` carries ``protective_stops`` ({cause: count}).
     """
 
     def __init__(
@@ -150,6 +154,7 @@ class StatePublisher(LeafSystem):
         ):
             self._ports[name] = self.DeclareVectorInputPort(name, size)
         self._field = self.DeclareAbstractInputPort("fixture_field", AbstractValue.Make(None))
+        self._safety = self.DeclareVectorInputPort("safety_status", len(SAFETY_STATUS_FIELDS))
         self.DeclarePeriodicPublishEvent(state_period, 0.0, self._publish_state)
         self.DeclarePeriodicPublishEvent(diag_period, 0.0, self._publish_diag)
 
@@ -163,6 +168,11 @@ class StatePublisher(LeafSystem):
         reason = int(status["reason"])
         if hold is None and status["hold"] > 0.5:
             hold = LIMIT_REASONS[reason] if reason >= 0 else "no_field"
+        stop = None
+        if self._safety.HasValue(context):
+            stop, stops = safety_status_stops(self._safety.Eval(context))
+            self._link.set_diag(protective_stops=stops)
+            hold = stop or hold
         t = context.get_time()
         self._link.publish_state(
             {
@@ -180,6 +190,7 @@ class StatePublisher(LeafSystem):
                 "hold": hold is not None,
                 "hold_reason": hold,
                 "retreat": bool(status["retreat"] > 0.5),
+                "protective_stop": stop is not None,
             }
         )
         self._link.publish_feedback(

@@ -121,6 +121,8 @@ class StationLink:
         self._query_errors: dict[str, int] = {}
         self._published = {"state": 0, "feedback": 0, "diag": 0}
         self._hold: str | None = "no_command"
+        # What the station beyond the link adds to ``diag`` (set_diag), e.g. protective stops.
+        self._station_diag: dict[str, Any] = {}
         self._closed = False
         k = self.keys
         ring = zenoh.handlers.RingChannel
@@ -285,9 +287,16 @@ class StationLink:
         (t0, w0), (t1, w1) = self._clocks[0], self._clocks[-1]
         return (t1 - t0) / (w1 - w0) if w1 > w0 else None
 
+    def set_diag(self, **fields: Any) -> None:
+        """Entries the station adds to every later ``diag`` message (JSON-ready values), e.g.
+        ``protective_stops={cause: count}``; they cannot replace the link's own."""
+        self._station_diag.update(fields)
+
     def diag(self, now: float) -> dict[str, Any]:
-        """The ``diag`` message at ``now``: the gate's counters and the link's."""
+        """The ``diag`` message at ``now``: the station's entries (:meth:`set_diag`), the gate's
+        counters and the link's."""
         return {
+            **self._station_diag,
             "t": now,
             "realtime_factor": self.realtime_factor(),
             **self.gate.stats(),

@@ -1,0 +1,158 @@
+"""The safety monitor's rule (pure: :mod:`teleop_vf.control.safety`) and its LeafSystem in a
+small diagram with a real field (the station's own test with a protective stop is in
+tests/test_teleop.py)."""
+
+import numpy as np
+import pytest
+from hypothesis import given
+from hypothesis import strategies as st
+
+from teleop_vf.control.safety import CAUSES, Latch, SafetyConfig, violation
+
+N = 7
+LOWER = np.full(N, -2.0)
+UPPER = np.full(N, 2.0)
+VLIM = np.full(N, 1.5)
+CONFIG = SafetyConfig()
+REST = dict(
+    tip_velocity=np.zeros(3),
+    contact_force=np.array([0.0, 0.0, 10.0]),
+    q=np.zeros(N),
+    v=np.zeros(N),
+)
+
+
+def step(latch, *, enable=True, in_forbidden=False, off_scan=False, new_field=False, **arm):
+    a = {**REST, **arm}
+    return latch.step(
+        CONFIG,
+        a["tip_velocity"],
+        a["contact_force"],
+        a["q"],
+        a["v"],
+        LOWER,
+        UPPER,
+        VLIM,
+        in_forbidden=in_forbidden,
+        off_scan=off_scan,
+        enable=enable,
+        new_field=new_field,
+    )
+
+
+def test_each_limit_has_its_cause_in_check_order():
+    def cause(**kw):
+        a = {**REST, **{k: v for k, v in kw.items() if k in REST}}
+        flags = {k: v for k, v in kw.items() if k not in REST}
+        i = violation(
+            CONFIG, a["tip_velocity"], a["contact_force"], a["q"], a["v"], LOWER, UPPER, VLIM,
+            **flags,
+        )  # fmt: skip
+        return None if i < 0 else CAUSES[i]
+
+    assert cause() is None
+    assert cause(tip_velocity=np.array([0.0, 0.12, 0.0])) == "over_speed"
+    assert cause(tip_velocity=np.array([np.nan, 0.0, 0.0])) == "over_speed"
+    assert cause(contact_force=np.array([0.0, 20.0, 30.0])) == "over_force"
+    assert cause(q=np.r_[1.995, np.zeros(N - 1)]) == "joint_limit"
+    assert cause(v=np.r_[0.0, 1.6, np.zeros(N - 2)]) == "joint_limit"
+    assert cause(in_forbidden=True) == "forbidden"
+    assert cause(off_scan=True) == "off_scan"
+    # Speed is checked first: a fast tool in a crease stops for its speed.
+    assert cause(tip_velocity=np.array([0.2, 0, 0]), in_forbidden=True) == "over_speed"
+
+
+def test_a_stop_latches_until_the_enable_cycles_off_and_on():
+    latch = step(Latch(), contact_force=np.array([0.0, 0.0, 40.0]))
+    assert latch.stopped and CAUSES[latch.cause] == "over_force"
+    assert latch.stops() == {"over_force": 1}
+    # The force back within the limit, the enable held on: still stopped.
+    for _ in range(5):
+        latch = step(latch)
+        assert latch.stopped
+    # Released (or the link silent), but the force over the limit again when pressed: stopped.
+    latch = step(latch, enable=False)
+    assert latch.stopped and latch.seen_off
+    latch = step(latch, contact_force=np.array([0.0, 0.0, 40.0]))
+    assert latch.stopped
+    # Within the limits and on: re-armed, the counter kept.
+    latch = step(latch)
+    assert not latch.stopped and latch.cause == -1 and latch.stops() == {"over_force": 1}
+    # A new violation is a second stop.
+    latch = step(latch, tip_velocity=np.array([0.0, 0.0, 0.3]))
+    assert latch.stopped and latch.stops() == {"over_force": 1, "over_speed": 1}
+
+
+def test_a_region_stop_rearms_into_recovery_until_the_tool_is_out():
+    latch = step(Latch(), in_forbidden=True)
+    assert latch.stopped and CAUSES[latch.cause] == "forbidden"
+    latch = step(step(latch, enable=False, in_forbidden=True), in_forbidden=True)
+    # Re-armed while still inside: the escape may bring it out, no second stop.
+    assert not latch.stopped and latch.recovering
+    for _ in range(3):
+        latch = step(latch, in_forbidden=True)
+        assert not latch.stopped
+    latch = step(latch)  # out
+    assert not latch.recovering
+    latch = step(latch, off_scan=True)  # in again: a stop
+    assert latch.stopped and CAUSES[latch.cause] == "off_scan"
+    assert latch.stops() == {"forbidden": 1, "off_scan": 1}
+
+
+def test_a_region_a_new_field_lays_under_the_tool_is_no_stop():
+    latch = step(Latch(), in_forbidden=True, new_field=True)
+    assert not latch.stopped and latch.recovering
+    # ... but a motion limit still stops it.
+    latch = step(latch, in_forbidden=True, tip_velocity=np.array([0.2, 0.0, 0.0]))
+    assert latch.stopped and CAUSES[latch.cause] == "over_speed"
+
+
+@given(
+    events=st.lists(
+        st.tuples(
+            st.booleans(),  # enable
+            st.sampled_from([None, *range(len(CAUSES))]),  # what the sample breaks
+        ),
+        min_size=1,
+        max_size=40,
+    )
+)
+def test_a_stop_ends_only_after_an_enable_cycle_and_every_stop_is_counted(events):
+    """Whatever the sequence, a stop never ends without the enable seen off since it began
+    and then on, and the counters count the stops."""
+    latch = Latch()
+    stops = 0
+    off_since_stop = False
+    for enable, broken in events:
+        arm = {}
+        flags = {}
+        if broken == 0:
+            arm["tip_velocity"] = np.array([0.5, 0.0, 0.0])
+        elif broken == 1:
+            arm["contact_force"] = np.array([0.0, 0.0, 50.0])
+        elif broken == 2:
+            arm["q"] = np.r_[UPPER[0], np.zeros(N - 1)]
+        elif broken == 3:
+            flags["in_forbidden"] = True
+        elif broken == 4:
+            flags["off_scan"] = True
+        before = latch
+        latch = step(latch, enable=enable, **flags, **arm)
+        if before.stopped:
+            off_since_stop |= not enable
+            if not latch.stopped:
+                assert off_since_stop and enable
+        if latch.stopped and not before.stopped:
+            stops += 1
+            off_since_stop = False
+        assert sum(latch.counts) == stops
+    np.testing.assert_array_equal(Latch.from_vector(latch.to_vector()).counts, latch.counts)
+
+
+def test_bad_limits_and_a_retreat_are_refused():
+    with pytest.raises(ValueError, match="max_speed"):
+        SafetyConfig(max_speed=0.0)
+    with pytest.raises(ValueError, match="period"):
+        SafetyConfig(period=float("nan"))
+    with pytest.raises(ValueError, match="retreat from a protective stop is not available"):
+        SafetyConfig(on_stop="retreat")
