@@ -18,9 +18,8 @@ from collections.abc import Mapping
 import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import LeafSystem
-from scipy.spatial import cKDTree
 
-from teleop_vf.control.fixture import SCAN_EDGE, FixtureField
+from teleop_vf.control.fixture import SCAN_EDGE, FixtureField, scan_edge_band
 from teleop_vf.field.cloud import PointCloud
 from teleop_vf.field.pipeline import compute_field
 from teleop_vf.field.regions import CreaseSelector
@@ -30,7 +29,6 @@ __all__ = [
     "CREASE_REGION",
     "FIXTURE_ROLES",
     "FieldComputation",
-    "edge_band_mask",
     "fixture_field_from_cloud",
 ]
 
@@ -73,20 +71,10 @@ def fixture_field_from_cloud(
         forbidden[CREASE_REGION] = crease.mask(behaviour.cloud, behaviour.surface.normals)
         clearance[CREASE_REGION] = crease.clearance
     if edge_band > 0:
-        forbidden[SCAN_EDGE] = edge_band_mask(
-            base.surface.points, base.surface.edge.mask, edge_band
-        )
+        forbidden[SCAN_EDGE] = scan_edge_band(base.surface, edge_band)
     return FixtureField.from_results(
         reach=reach, forbidden=forbidden, forbidden_clearance=clearance, **results
     )
-
-
-def edge_band_mask(points: np.ndarray, edge: np.ndarray, width: float) -> np.ndarray:
-    """The points within ``width`` (m) of the boundary points ``edge`` (bool, N)."""
-    if not np.any(edge):
-        return np.zeros(len(points), bool)
-    gap, _ = cKDTree(points[edge]).query(points, distance_upper_bound=width, workers=-1)
-    return gap <= width
 
 
 def _warm_up() -> None:  # starts the worker (and its imports) while the simulation initialises

@@ -17,11 +17,13 @@ from hypothesis import strategies as st
 
 from teleop_vf.control.fixture import (
     LIMIT_REASONS,
+    SCAN_EDGE,
     FilteredCommand,
     FixtureConfig,
     FixtureField,
     FixtureSample,
     filter_command,
+    scan_edge_band,
 )
 from teleop_vf.field.cloud import PointCloud
 from teleop_vf.field.pipeline import FieldResult, compute_field
@@ -764,3 +766,67 @@ def test_meshcat_sliders_override_the_filters_assist_and_switches(plane):
             alone.GetInputPort("fixture_overrides").FixValue(ctx, overrides)
         update = alone.EvalUniquePeriodicDiscreteUpdate(ctx).get_vector().get_value()
         np.testing.assert_allclose(update[0:3], expected.velocity, atol=1e-15)
+
+
+# ------------------------------------------------------------------------------------------------
+# The scan's edge is a wall
+
+
+@pytest.fixture(scope="module")
+def walled(plane) -> FixtureField:
+    """The plane's force field with the band along its open boundary (the square's border: the
+    scan's edge) forbidden, one tip radius wide."""
+    band = scan_edge_band(plane.force.surface, 0.01)
+    return FixtureField.from_results(force=plane.force, forbidden={SCAN_EDGE: band})
+
+
+def test_the_band_along_the_scans_edge_is_a_forbidden_region(plane, walled):
+    p = walled.points
+    border = np.minimum(
+        p[:, :2].min(axis=1) - p[:, :2].min(), p[:, :2].max() - p[:, :2].max(axis=1)
+    )
+    in_band = np.array([walled.region_names[c] == SCAN_EDGE for c in walled.query.region])
+    assert in_band.any() and walled.obstacle[in_band].all()
+    # The square's border, a band of about 1 cm (jittered grid, 4 mm spacing).
+    assert border[in_band].max() < 0.012 and border[~in_band].min() > 0.006
+    s = walled.sample(p[np.argmin(border)])
+    out = filter_command(np.array([0.05, 0.0, 0.0]), s, CONFIG, assist=0.0)
+    assert s.region == SCAN_EDGE and out.region == SCAN_EDGE and out.reason == "scan_edge"
+    assert out.velocity @ s.obstacle_direction > 0  # out of the band, inward
+
+
+@settings(max_examples=60, deadline=None)
+@given(
+    start=st.tuples(st.floats(0.03, 0.17), st.floats(0.03, 0.17)),
+    heading=st.floats(0.0, 2 * math.pi),
+    turns=st.lists(st.floats(-1.0, 1.0), min_size=1, max_size=6),
+    speed=st.floats(0.01, 0.5),
+)
+def test_no_command_sequence_crosses_the_scans_edge(walled, start, heading, turns, speed):
+    """An operator heading anywhere (towards the edge too), turning now and then, at up to five
+    times the cap: the contact point slides along the band's border or stops there, never
+    entering it nor leaving the scanned square."""
+    config = FixtureConfig(max_speed=0.1, control_period=0.004)
+    x = np.array([*start, 0.0])
+    for turn in turns:
+        heading += turn
+        cmd = speed * np.array([math.cos(heading), math.sin(heading), 0.0])
+        for _ in range(100):
+            s = walled.sample(x)
+            out = filter_command(cmd, s, config, assist=0.0)
+            assert s.region != SCAN_EDGE
+            x = s.point + out.velocity * config.control_period
+    assert walled.sample(x).region != SCAN_EDGE
+    assert np.all(x[:2] > 0.0) and np.all(x[:2] < 0.2)
+
+
+def test_a_tool_far_from_the_scanned_surface_holds_off_scan(walled):
+    x = walled.points[len(walled.points) // 2]
+    s = walled.sample(x + np.array([0.0, 0.0, 0.05]))
+    out = filter_command(np.array([0.05, 0.0, 0.0]), s, CONFIG, gap=0.05, last_force=7.0)
+    assert out.hold and out.reason == "off_scan" and not out.velocity.any()
+    assert out.force_setpoint == 7.0
+    inside = filter_command(np.array([0.05, 0.0, 0.0]), s, CONFIG, gap=0.01)
+    assert not inside.hold
+    nan = filter_command(np.array([0.05, 0.0, 0.0]), s, CONFIG, gap=math.nan)
+    assert nan.hold and nan.reason == "off_scan"

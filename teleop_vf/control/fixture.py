@@ -245,6 +245,17 @@ def _tangent_unit(v, n):  # pragma: no cover
     return t / tt
 
 
+def scan_edge_band(surface, width: float) -> np.ndarray:
+    """The points of ``surface`` (a :class:`teleop_vf.field.surface.Surface`) within ``width``
+    (m) of its open boundary ``surface.edge`` (bool, N): the :data:`SCAN_EDGE` region."""
+    edge = np.asarray(surface.edge.mask, dtype=bool)
+    points = surface.points
+    if not edge.any():
+        return np.zeros(len(points), bool)
+    gap, _ = cKDTree(points[edge]).query(points, distance_upper_bound=width, workers=-1)
+    return gap <= width
+
+
 def _on_points(result: FieldResult, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """A result's values and regions at given points: its own arrays when they are its cloud,
     else interpolated by its query (a field computed on another cleaning of the same view)."""
