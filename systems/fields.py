@@ -24,6 +24,7 @@ from teleop_vf.field.cloud import PointCloud
 from teleop_vf.field.pipeline import compute_field
 from teleop_vf.field.regions import CreaseSelector
 from teleop_vf.field.spec import FieldSpec, RegionSpec, with_region
+from teleop_vf.processes import exit_with_parent
 
 __all__ = [
     "CREASE_REGION",
@@ -87,8 +88,10 @@ WORKER_NICENESS = 10
 
 
 def _init_worker() -> None:
-    # Ctrl-C reaches the whole process group: the simulation's process stops the worker.
+    # Ctrl-C reaches the whole process group: the simulation's process stops the worker. A
+    # parent that dies otherwise (SIGKILL) takes the worker with it.
     signal.signal(signal.SIGINT, signal.SIG_IGN)
+    exit_with_parent()
     try:
         os.nice(WORKER_NICENESS)
     except OSError:  # not permitted here: run at the same priority

@@ -435,3 +435,93 @@ def test_the_real_time_watch_warns_once_per_slow_spell():
         warnings.append(watch.warn())
     assert [k + 1 for k, w in enumerate(warnings) if w] == [3, 10]
     assert not any(_teleop().RealTimeWatch(0.0).warn() for _ in range(3))  # no target
+
+
+# ---------------------------------------------------------------------------------------------
+# Clean shutdown, with real processes
+
+
+def _descendants(pid: int) -> set[int]:
+    """The live (not zombie) processes below ``pid``, from /proc."""
+    children: dict[int, list[int]] = {}
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if fields[0] != "Z":
+            children.setdefault(int(fields[1]), []).append(int(stat.parent.name))
+    found, todo = set(), [pid]
+    while todo:
+        for child in children.get(todo.pop(), []):
+            found.add(child)
+            todo.append(child)
+    return found
+
+
+def _alive(pids: set[int]) -> set[int]:
+    alive = set()
+    for pid in pids:
+        try:
+            state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+        except OSError:
+            continue
+        if state != "Z":  # a zombie has exited; it only waits to be reaped
+            alive.add(pid)
+    return alive
+
+
+def _running_station(tmp_path):
+    """A `teleop-vf sim --operator zenoh` run well into its simulation (its field worker
+    started), and its descendant processes."""
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    command = [sys.executable, "-m", "teleop_vf", "sim", "--config"]
+    command += [str(CONFIGS / "bunny_force.yaml"), "--operator", "zenoh", "--listen", endpoint]
+    command += ["--duration", "60", "--no-meshcat", "--report", str(tmp_path / "report")]
+    sim = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    lines = []
+    for line in sim.stderr:
+        lines.append(line)
+        if line.startswith("t =   1.0 s"):
+            break
+    else:
+        raise AssertionError("".join(lines))
+    children = _descendants(sim.pid)
+    assert children, "the station started no worker"
+    return sim, children
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGHUP])
+def test_sigterm_and_sighup_stop_a_station_as_ctrl_c_does(tmp_path, signum):
+    """The report is written, the zenoh session closed and every worker gone; the exit status
+    is 128 + the signal's number."""
+    sim, children = _running_station(tmp_path)
+    try:
+        sim.send_signal(signum)
+        _, stderr = sim.communicate(timeout=120)
+    finally:
+        if sim.poll() is None:
+            sim.kill()
+    assert sim.returncode == 128 + signum, stderr
+    metrics = json.loads((tmp_path / "report" / "metrics.json").read_text())
+    assert metrics["interrupted"] is True
+    deadline = time.monotonic() + 10.0
+    while _alive(children) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert not _alive(children)
+
+
+@pytest.mark.slow
+def test_a_station_killed_outright_leaves_no_orphan(tmp_path):
+    """SIGKILL skips every clean-up: the field worker sees its parent gone and exits, and the
+    resource tracker follows it."""
+    sim, children = _running_station(tmp_path)
+    sim.kill()
+    sim.wait(timeout=60)  # (not communicate: an orphan would hold the pipes open)
+    sim.stdout.close()
+    sim.stderr.close()
+    deadline = time.monotonic() + 10.0
+    while _alive(children) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert not _alive(children)

@@ -7,7 +7,9 @@ Each subcommand imports what it needs when it runs, so ``field`` and ``bench`` n
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
+import threading
 from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -390,17 +392,42 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+class _Stopped:
+    """The signal that stopped the command (0: none)."""
+
+    signum = 0
+
+
+def _stop_on_signals() -> None:
+    """SIGTERM and SIGHUP stop a command as Ctrl-C does: a KeyboardInterrupt in the main thread
+    (a run writes its report, the zenoh session is closed, the workers are stopped); the exit
+    status is then 128 + the signal's number, so a supervisor can tell them apart."""
+
+    def interrupt(signum: int, _frame) -> None:
+        _Stopped.signum = signum
+        raise KeyboardInterrupt(signal.Signals(signum).name)
+
+    _Stopped.signum = 0
+    if threading.current_thread() is not threading.main_thread():
+        return  # (only the main thread may set handlers: a caller's own thread keeps its own)
+    for name in ("SIGTERM", "SIGHUP"):
+        if hasattr(signal, name):
+            signal.signal(getattr(signal, name), interrupt)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``teleop-vf`` console script."""
+    _stop_on_signals()
     try:
         args = build_parser().parse_args(argv)
-        return int(args.run(args) or 0)
+        status = int(args.run(args) or 0)
+        return 128 + _Stopped.signum if _Stopped.signum else status
     except UsageError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
-        return 130
+        return 128 + (_Stopped.signum or signal.SIGINT)
     except TeleopVFError as e:  # every error of the package: a bad cloud, spec, file, ...
         print(f"error: {first_line(e)}", file=sys.stderr)
         return 2

@@ -30,6 +30,7 @@ from teleop_vf.link.client import OperatorLink
 from teleop_vf.link.protocol import Keys
 from teleop_vf.link.script import OperatorScript, play_script
 from teleop_vf.link.session import SessionOptions, open_session
+from teleop_vf.processes import exit_with_parent
 
 __all__ = ["JobReport", "PushJob", "RemoteOperator", "ScriptJob"]
 
@@ -116,7 +117,8 @@ def _push(link: OperatorLink, job: PushJob, stop) -> int:
 
 
 def _serve(options: SessionOptions, station: str, operator: str, jobs, reports, stop) -> None:
-    """The operator process: play jobs until a ``None`` job arrives."""
+    """The operator process: play jobs until a ``None`` job arrives (or the parent is gone)."""
+    exit_with_parent()
     with open_session(options) as session:
         link = OperatorLink(session, Keys(station), operator)
         reports.put("ready")
