@@ -1,5 +1,5 @@
 """The independent safety monitor: :class:`SafetyMonitor` watches the measured arm and tool and
-makes protective stops (the rule is :class:`teleop_vf.control.safety.Latch`)."""
+makes protective stops (the rule is :meth:`teleop_vf.control.safety.SafetyCheck.step`)."""
 
 from __future__ import annotations
 
@@ -10,7 +10,7 @@ from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, LeafSystem
 
 from teleop_vf.control.fixture import SCAN_EDGE
-from teleop_vf.control.safety import CAUSES, Latch, SafetyConfig
+from teleop_vf.control.safety import CAUSES, LATCH_SIZE, Latch, SafetyCheck, SafetyConfig
 from teleop_vf.systems.fixture import OPERATOR_COMMAND, OPERATOR_COMMAND_SIZE
 
 __all__ = ["SAFETY_STATUS_FIELDS", "SafetyMonitor", "safety_status_stops"]
@@ -19,7 +19,7 @@ __all__ = ["SAFETY_STATUS_FIELDS", "SafetyMonitor", "safety_status_stops"]
 SAFETY_STATUS_FIELDS = ("stopped", "cause", *(f"stops_{c}" for c in CAUSES))
 
 # Discrete state: the latch's vector, then the identity of the field of the last check.
-_FIELD = Latch.SIZE
+_FIELD = LATCH_SIZE
 
 
 def safety_status_stops(status: np.ndarray) -> tuple[str | None, dict[str, int]]:
@@ -39,7 +39,7 @@ class SafetyMonitor(LeafSystem):
     the controller and
     ``safety_status`` (:data:`SAFETY_STATUS_FIELDS`).
 
-    Every ``config.period`` it checks the measured arm (:meth:`Latch.step`). The tool is in a
+    Every ``config.period`` it checks the measured arm (:meth:`SafetyCheck.step`). The tool is in a
     forbidden region when its nearest cloud point is an obstacle point deeper than
     ``region_tolerance`` in the obstacle territory (``FixtureField.obstacle_depth``); off the
     scan when that region is the scan's edge (:data:`SCAN_EDGE`) or the tool is farther than
@@ -57,10 +57,8 @@ class SafetyMonitor(LeafSystem):
     ) -> None:
         super().__init__()
         self.config = config
-        self._lower = np.asarray(lower, float)
-        self._upper = np.asarray(upper, float)
-        self._velocity_limit = np.asarray(velocity_limit, float)
-        n = len(self._lower)
+        self._check = SafetyCheck(config, lower, upper, velocity_limit)
+        n = len(lower)
         self._n = n
         self._forbidden = None if forbidden_regions is None else frozenset(forbidden_regions)
         self._iiwa_state = self.DeclareVectorInputPort("iiwa_state", 2 * n)
@@ -102,22 +100,19 @@ class SafetyMonitor(LeafSystem):
         identity = float(id(field)) if field is not None else 0.0
         x = self._iiwa_state.Eval(context)
         n = self._n
-        latch = Latch.from_vector(old[:_FIELD]).step(
-            self.config,
+        new = discrete_state.get_mutable_value(self._state)
+        self._check.step(
+            old[:_FIELD],
             self._velocity.Eval(context),
             self._force.Eval(context),
             x[:n],
             x[n:],
-            self._lower,
-            self._upper,
-            self._velocity_limit,
             in_forbidden=forbidden,
             off_scan=off_scan,
             enable=bool(self._command.Eval(context)[OPERATOR_COMMAND.enable] > 0.5),
             new_field=identity != old[_FIELD],
+            out=new[:_FIELD],
         )
-        new = discrete_state.get_mutable_value(self._state)
-        new[:_FIELD] = latch.to_vector()
         new[_FIELD] = identity
 
     def CalcProtectiveStop(self, context, output: BasicVector) -> None:

@@ -424,9 +424,11 @@ def _fixture(results: dict) -> None:
 
 
 def _control() -> None:
-    """The admittance law, the serial chain and τ → f, as the station's controller runs them."""
+    """The admittance law, the serial chain and τ → f, as the station's controller runs them,
+    and the safety monitor's check."""
     from teleop_vf.control.admittance import AdmittanceGains, HybridForceMotionLaw
     from teleop_vf.control.kinematics import SerialChain, tool_force_from_joint_torques
+    from teleop_vf.control.safety import LATCH_SIZE, SafetyCheck, SafetyConfig
 
     n = 7
     fixed = np.tile(np.eye(4), (n, 1, 1))
@@ -450,6 +452,15 @@ def _control() -> None:
         out = np.empty_like(x)
         law.step(x, np.array([0.01, 0.0, 0.0]), setpoint, -z, force, p, z, J, np.zeros(n), out)
         x = out
+    # The safety monitor's check, as its LeafSystem runs it (into a slice of its state).
+    check = SafetyCheck(SafetyConfig(), np.full(n, -2.9), np.full(n, 2.9), np.full(n, 1.5))
+    state = np.zeros(LATCH_SIZE + 1)
+    for enable in (True, False):
+        check.step(
+            state[:LATCH_SIZE], np.zeros(3), force, q, np.zeros(n),
+            in_forbidden=False, off_scan=False, enable=enable, out=state[:LATCH_SIZE],
+        )  # fmt: skip
+    check.violation(np.zeros(3), force, q, np.zeros(n))
 
 
 def run_code_paths() -> None:

@@ -7,13 +7,14 @@ import pytest
 from hypothesis import given
 from hypothesis import strategies as st
 
-from teleop_vf.control.safety import CAUSES, Latch, SafetyConfig, violation
+from teleop_vf.control.safety import CAUSES, Latch, SafetyCheck, SafetyConfig
 
 N = 7
 LOWER = np.full(N, -2.0)
 UPPER = np.full(N, 2.0)
 VLIM = np.full(N, 1.5)
 CONFIG = SafetyConfig()
+CHECK = SafetyCheck(CONFIG, LOWER, UPPER, VLIM)
 REST = dict(
     tip_velocity=np.zeros(3),
     contact_force=np.array([0.0, 0.0, 10.0]),
@@ -24,15 +25,12 @@ REST = dict(
 
 def step(latch, *, enable=True, in_forbidden=False, off_scan=False, new_field=False, **arm):
     a = {**REST, **arm}
-    return latch.step(
-        CONFIG,
+    return CHECK.latch(
+        latch,
         a["tip_velocity"],
         a["contact_force"],
         a["q"],
         a["v"],
-        LOWER,
-        UPPER,
-        VLIM,
         in_forbidden=in_forbidden,
         off_scan=off_scan,
         enable=enable,
@@ -44,10 +42,7 @@ def test_each_limit_has_its_cause_in_check_order():
     def cause(**kw):
         a = {**REST, **{k: v for k, v in kw.items() if k in REST}}
         flags = {k: v for k, v in kw.items() if k not in REST}
-        i = violation(
-            CONFIG, a["tip_velocity"], a["contact_force"], a["q"], a["v"], LOWER, UPPER, VLIM,
-            **flags,
-        )  # fmt: skip
+        i = CHECK.violation(a["tip_velocity"], a["contact_force"], a["q"], a["v"], **flags)
         return None if i < 0 else CAUSES[i]
 
     assert cause() is None

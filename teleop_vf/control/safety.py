@@ -6,9 +6,9 @@ apart from the law's and the fixture's, and a violation makes a protective stop 
 latched until the operator re-enables: releases the deadman (or the link goes silent) and
 presses it again.
 
-:class:`SafetyConfig` holds the limits; :func:`violation` checks one sample of the measured arm
-and the tool's place on the scanned surface against them; :class:`Latch` is the protective
-stop's state and :meth:`Latch.step` its rule:
+:class:`SafetyConfig` holds the limits; :class:`SafetyCheck` checks one sample of the measured
+arm and the tool's place on the scanned surface against them (:meth:`SafetyCheck.violation`) and
+advances the protective stop's state, a :class:`Latch`, by its rule (:meth:`SafetyCheck.step`):
 
 - a violation latches a stop with its cause and counts it;
 - the stop ends when the operator's enable has been seen off since the stop and is on again,
@@ -21,12 +21,15 @@ stop's state and :meth:`Latch.step` its rule:
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, field, replace
+from dataclasses import dataclass, field
 from typing import Literal, get_args
 
+import numba
 import numpy as np
 
-__all__ = ["CAUSES", "ON_STOP", "Latch", "SafetyConfig", "violation"]
+from teleop_vf.arrays import readonly_contiguous
+
+__all__ = ["CAUSES", "LATCH_SIZE", "ON_STOP", "Latch", "SafetyCheck", "SafetyConfig"]
 
 #: Why a protective stop was made (``hold_reason`` on ``state``), in the order they are checked.
 CAUSES = ("over_speed", "over_force", "joint_limit", "forbidden", "off_scan")
@@ -86,60 +89,18 @@ class SafetyConfig:
             )
 
 
-def violation(
-    config: SafetyConfig,
-    tip_velocity: np.ndarray,
-    contact_force: np.ndarray,
-    q: np.ndarray,
-    v: np.ndarray,
-    lower: np.ndarray,
-    upper: np.ndarray,
-    velocity_limit: np.ndarray,
-    *,
-    in_forbidden: bool = False,
-    off_scan: bool = False,
-    joints: bool = True,
-) -> int:
-    """The index in :data:`CAUSES` of the first limit this sample breaks, or −1.
-
-    Non-finite measurements break the speed limit (nothing measured, nothing promised).
-    ``in_forbidden``/``off_scan`` are where the monitor found the tool (each counts only if
-    ``config`` checks it); ``joints`` false skips the joint limits (a recovery from a
-    joint-limit stop, while the arm is brought back)."""
-    u = np.asarray(tip_velocity, float)
-    if not math.sqrt(float(u @ u)) <= config.max_speed:
-        return 0
-    f = np.asarray(contact_force, float)
-    if not math.sqrt(float(f @ f)) <= config.max_force:
-        return 1
-    if joints:
-        m = config.joint_margin
-        q, v = np.asarray(q, float), np.asarray(v, float)
-        inside = np.all(q >= lower + m) and np.all(q <= upper - m)
-        slow = np.all(np.abs(v) <= config.joint_velocity_fraction * velocity_limit)
-        if not (inside and slow):
-            return 2
-    if config.forbidden and in_forbidden:
-        return 3
-    if config.off_scan and off_scan:
-        return 4
-    return -1
-
-
 @dataclass(frozen=True)
 class Latch:
     """The monitor's state: ``stopped`` with its ``cause`` (index in :data:`CAUSES`, −1 none),
     whether the enable was ``seen_off`` since the stop, ``recovering`` (the region and joint
-    checks wait until the tool is out) and the stops so far per cause (``counts``)."""
+    checks wait until the tool is out) and the stops so far per cause (``counts``). As a
+    vector (:meth:`to_vector`, :data:`LATCH_SIZE` entries) it is the monitor's state."""
 
     stopped: bool = False
     cause: int = -1
     seen_off: bool = False
     recovering: bool = False
     counts: tuple[int, ...] = field(default=(0,) * len(CAUSES))
-
-    #: Entries of :meth:`to_vector`.
-    SIZE = 4 + len(CAUSES)
 
     def to_vector(self) -> np.ndarray:
         return np.array(
@@ -150,60 +111,178 @@ class Latch:
     @classmethod
     def from_vector(cls, x: np.ndarray) -> Latch:
         x = np.asarray(x, float)
-        return cls(
-            bool(x[0] > 0.5),
-            int(x[1]),
-            bool(x[2] > 0.5),
-            bool(x[3] > 0.5),
-            tuple(int(c) for c in x[4 : 4 + len(CAUSES)]),
-        )
+        counts = tuple(int(c) for c in x[_COUNTS : _COUNTS + len(CAUSES)])
+        return cls(bool(x[0] > 0.5), int(x[1]), bool(x[2] > 0.5), bool(x[3] > 0.5), counts)
 
     def stops(self) -> dict[str, int]:
         """The stops so far by cause (causes without one left out)."""
         return {c: n for c, n in zip(CAUSES, self.counts, strict=True) if n}
 
-    def step(
+
+#: Entries of a latch vector: stopped, cause, seen off, recovering, then a count per cause.
+_COUNTS = 4
+LATCH_SIZE = _COUNTS + len(CAUSES)
+
+
+class SafetyCheck:
+    """The monitor's checks for one arm: ``config``'s limits with the arm's joint position
+    limits ``lower``/``upper`` and velocity limits ``velocity_limit`` (n,). Compiled, as it runs
+    every monitor period inside the simulation loop."""
+
+    def __init__(
         self,
         config: SafetyConfig,
+        lower: np.ndarray,
+        upper: np.ndarray,
+        velocity_limit: np.ndarray,
+    ) -> None:
+        lower, upper = np.asarray(lower, float), np.asarray(upper, float)
+        velocity_limit = np.asarray(velocity_limit, float)
+        if not lower.shape == upper.shape == velocity_limit.shape:
+            raise ValueError("joint limits must all have the same length")
+        self.config = config
+        self._low = readonly_contiguous(lower + config.joint_margin)
+        self._high = readonly_contiguous(upper - config.joint_margin)
+        self._fast = readonly_contiguous(config.joint_velocity_fraction * velocity_limit)
+        self._limits = readonly_contiguous(
+            [
+                config.max_speed**2,
+                config.max_force**2,
+                float(config.forbidden),
+                float(config.off_scan),
+            ]
+        )
+
+    def violation(
+        self,
         tip_velocity: np.ndarray,
         contact_force: np.ndarray,
         q: np.ndarray,
         v: np.ndarray,
-        lower: np.ndarray,
-        upper: np.ndarray,
-        velocity_limit: np.ndarray,
+        *,
+        in_forbidden: bool = False,
+        off_scan: bool = False,
+        joints: bool = True,
+    ) -> int:
+        """The index in :data:`CAUSES` of the first limit this sample breaks, or −1.
+
+        Non-finite measurements break the speed limit (nothing measured, nothing promised).
+        ``in_forbidden``/``off_scan`` are where the monitor found the tool (each counts only if
+        the config checks it); ``joints`` false skips the joint limits (a recovery from a
+        joint-limit stop, while the arm is brought back)."""
+        return _violation(
+            self._limits,
+            self._low,
+            self._high,
+            self._fast,
+            readonly_contiguous(tip_velocity, np.float64),
+            readonly_contiguous(contact_force, np.float64),
+            readonly_contiguous(q, np.float64),
+            readonly_contiguous(v, np.float64),
+            bool(in_forbidden),
+            bool(off_scan),
+            bool(joints),
+        )
+
+    def step(
+        self,
+        latch: np.ndarray,
+        tip_velocity: np.ndarray,
+        contact_force: np.ndarray,
+        q: np.ndarray,
+        v: np.ndarray,
         *,
         in_forbidden: bool,
         off_scan: bool,
         enable: bool,
         new_field: bool = False,
-    ) -> Latch:
-        """The latch after one check (the rule of the module docstring). ``enable`` is the
-        operator's deadman as the station applies it (a silent link counts as off);
-        ``new_field`` marks the first check on a new field."""
-        arm = (tip_velocity, contact_force, q, v, lower, upper, velocity_limit)
-        m = config.joint_margin
-        at_limit = not (np.all(q >= lower + m) and np.all(q <= upper - m))
-        in_region = (config.forbidden and in_forbidden) or (config.off_scan and off_scan)
-        if self.stopped:
-            seen_off = self.seen_off or not enable
-            if seen_off and enable and violation(config, *arm, joints=False) < 0:
-                return replace(
-                    self, stopped=False, cause=-1, seen_off=False, recovering=in_region or at_limit
-                )
-            return replace(self, seen_off=seen_off)
-        recovering = self.recovering or (new_field and in_region)
-        if recovering and not (in_region or at_limit):
-            recovering = False
-        cause = violation(
-            config,
-            *arm,
-            in_forbidden=in_forbidden and not recovering,
-            off_scan=off_scan and not recovering,
-            joints=not recovering,
+        out: np.ndarray | None = None,
+    ) -> np.ndarray:
+        """The latch vector after one check (the rule of the module docstring), into ``out``
+        when given. ``enable`` is the operator's deadman as the station applies it (a silent
+        link counts as off); ``new_field`` marks the first check on a new field."""
+        out = np.empty(LATCH_SIZE) if out is None else out
+        _latch_step(
+            readonly_contiguous(latch, np.float64),
+            self._limits,
+            self._low,
+            self._high,
+            self._fast,
+            readonly_contiguous(tip_velocity, np.float64),
+            readonly_contiguous(contact_force, np.float64),
+            readonly_contiguous(q, np.float64),
+            readonly_contiguous(v, np.float64),
+            bool(in_forbidden),
+            bool(off_scan),
+            bool(enable),
+            bool(new_field),
+            out,
         )
-        if cause < 0:
-            return replace(self, recovering=recovering)
-        counts = list(self.counts)
-        counts[cause] += 1
-        return Latch(True, cause, False, recovering, tuple(counts))
+        return out
+
+    def latch(self, latch: Latch, *args, **kwargs) -> Latch:
+        """:meth:`step` on a :class:`Latch`."""
+        return Latch.from_vector(self.step(latch.to_vector(), *args, **kwargs))
+
+
+@numba.njit(cache=True)
+def _violation(
+    limits, low, high, fast, u, f, q, v, in_forbidden, off_scan, joints
+):  # pragma: no cover
+    """:meth:`SafetyCheck.violation`; ``limits`` = [max_speed², max_force², forbidden (0/1),
+    off_scan (0/1)], ``low``/``high``/``fast`` the joint bounds with the margin and fraction."""
+    if not u[0] * u[0] + u[1] * u[1] + u[2] * u[2] <= limits[0]:
+        return 0
+    if not f[0] * f[0] + f[1] * f[1] + f[2] * f[2] <= limits[1]:
+        return 1
+    if joints:
+        for i in range(len(low)):
+            if not (low[i] <= q[i] <= high[i] and abs(v[i]) <= fast[i]):
+                return 2
+    if limits[2] > 0.0 and in_forbidden:
+        return 3
+    if limits[3] > 0.0 and off_scan:
+        return 4
+    return -1
+
+
+@numba.njit(cache=True)
+def _latch_step(
+    x, limits, low, high, fast, u, f, q, v, in_forbidden, off_scan, enable, new_field, out
+):  # pragma: no cover
+    """:meth:`SafetyCheck.step` into ``out`` (``x`` the latch vector before)."""
+    for i in range(len(x)):
+        out[i] = x[i]
+    at_limit = False
+    for i in range(len(low)):
+        if not low[i] <= q[i] <= high[i]:
+            at_limit = True
+    in_region = (limits[2] > 0.0 and in_forbidden) or (limits[3] > 0.0 and off_scan)
+    if x[0] > 0.5:  # stopped: re-armed by an enable cycle, with speed and force in limits
+        seen_off = x[2] > 0.5 or not enable
+        out[2] = 1.0 if seen_off else 0.0
+        motion = _violation(limits, low, high, fast, u, f, q, v, False, False, False)
+        if seen_off and enable and motion < 0:
+            out[0], out[1], out[2] = 0.0, -1.0, 0.0
+            out[3] = 1.0 if in_region or at_limit else 0.0
+        return
+    recovering = x[3] > 0.5 or (new_field and in_region)
+    if recovering and not (in_region or at_limit):
+        recovering = False
+    out[3] = 1.0 if recovering else 0.0
+    cause = _violation(
+        limits,
+        low,
+        high,
+        fast,
+        u,
+        f,
+        q,
+        v,
+        in_forbidden and not recovering,
+        off_scan and not recovering,
+        not recovering,
+    )
+    if cause >= 0:
+        out[0], out[1], out[2] = 1.0, float(cause), 0.0
+        out[_COUNTS + cause] += 1.0
