@@ -44,6 +44,13 @@ fixture:
   default_force: 5.0
   default_speed: 0.05
   max_speed: 0.1
+# The safety monitor's own limits (docs/safety.md), apart from the fixture's caps: a
+# violation makes a protective stop, latched until the operator's enable cycles off and on.
+safety:
+  max_speed: 0.11
+  max_force: 33.0
+  joint_margin: 0.01
+  on_stop: hold
 operator:
   twists:
     - {t: 0.0, v: [0.0, 0.0, 0.0]}

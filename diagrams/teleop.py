@@ -420,8 +420,13 @@ def _add_monitor(builder, config: SafetyConfig, handles, station, fields, source
             plant.GetVelocitiesFromArray(iiwa, plant.GetVelocityUpperLimits()),
         ),
     )
-    for name in ("iiwa_state", "tool_velocity", "contact_force", "tool_position"):
+    for name in ("iiwa_state", "tool_velocity", "tool_position"):
         builder.Connect(station.GetOutputPort(name), monitor.GetInputPort(name))
+    # The contact force from the plant's contact results, not the controller's estimate from
+    # the joint torques: a sensor of its own.
+    builder.Connect(
+        station.GetOutputPort("contact_force_sensed"), monitor.GetInputPort("contact_force")
+    )
     builder.Connect(fields.GetOutputPort("fixture_field"), monitor.GetInputPort("fixture_field"))
     builder.Connect(
         source.GetOutputPort("operator_command"), monitor.GetInputPort("operator_command")

@@ -525,3 +525,50 @@ def test_a_station_killed_outright_leaves_no_orphan(tmp_path):
     while _alive(children) and time.monotonic() < deadline:
         time.sleep(0.1)
     assert not _alive(children)
+
+
+@pytest.mark.slow
+def test_a_protective_stop_shows_on_state_and_diag(tmp_path):
+    """A station whose monitor allows 3 N stops as soon as the tool presses its 5 N: over the
+    real link, state holds with hold_reason over_force and protective_stop, diag counts the
+    stop, and the stop stays while the enable stays on (the re-arm needs an off-on cycle)."""
+    from teleop_vf.link.client import OperatorLink
+    from teleop_vf.link.session import SessionOptions, open_session
+
+    text = (CONFIGS / "bunny_force.yaml").read_text()
+    text = text.replace("spec: field_force_back.yaml", f"spec: {CONFIGS / 'field_force_back.yaml'}")
+    text = text.replace("  max_force: 33.0", "  max_force: 3.0")
+    assert "max_force: 3.0" in text
+    config = tmp_path / "strict.yaml"
+    config.write_text(text)
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    command = [sys.executable, "-m", "teleop_vf", "sim", "--config", str(config)]
+    command += ["--operator", "zenoh", "--listen", endpoint, "--duration", "60", "--no-meshcat"]
+    sim = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    stopped, diag = [], None
+    try:
+        with (
+            open_session(SessionOptions(connect=(endpoint,), lease_ms=1000)) as session,
+            OperatorLink(session, operator="tester") as link,
+        ):
+            assert link.wait_for_station(120.0)
+            deadline = time.monotonic() + 240.0
+            while time.monotonic() < deadline and sim.poll() is None:
+                link.send([0.0, 0.0, 0.0], enable=True, assist=0.0)
+                state = link.latest_state()
+                if state is not None and state["protective_stop"]:
+                    stopped.append((state["t"], state["hold"], state["hold_reason"]))
+                d = link.latest_diag()
+                if stopped and d is not None and d["t"] > stopped[0][0] + 1.0:
+                    diag = d
+                    break
+                time.sleep(0.02)
+        sim.send_signal(signal.SIGINT)
+        sim.communicate(timeout=120)
+    finally:
+        if sim.poll() is None:
+            sim.kill()
+    assert stopped, "no protective stop was reported"
+    assert all(hold and reason == "over_force" for _, hold, reason in stopped)
+    assert stopped[-1][0] - stopped[0][0] >= 0.9  # latched with the enable held on
+    assert diag is not None and diag["protective_stops"] == {"over_force": 1}
