@@ -209,6 +209,9 @@ def test_bench_sim_prints_a_table_of_real_time_and_stages(tmp_path):
         "fixture_fields: {force: {spec: missing.yaml}}\n",
         "fixture: {max_speed: fast}\n",
         "fixture_fields: {pressure: {spec: field_force_back.yaml}}\n",
+        # A retreat from a protective stop is not built: refused, not ignored.
+        f"fixture_fields: {{force: {{spec: {CONFIGS / 'field_force_back.yaml'}}}}}\n"
+        "safety: {on_stop: retreat}\n",
     ],
 )
 def test_sim_command_rejects_a_bad_config_with_one_line(tmp_path, text):
