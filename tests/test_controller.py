@@ -352,7 +352,7 @@ def settled(law, rng, normal, mode, v_t_scale=0.15):
 def test_the_normal_velocity_is_bounded_and_an_approach_ends(
     normal, command, force, setpoint, mode, travel, seed
 ):
-    """The setpoint moves inward at most ``max_normal_speed``; no faster than the approach
+    """The setpoint moves inward at most ``max_inward_speed``; no faster than the approach
     while the force is below the contact threshold (the surface dropped away: it follows at
     that speed); not at all once an approach has travelled ``max_approach_travel``."""
     law = make_law(normal_filter_time=0.0)
@@ -365,7 +365,7 @@ def test_the_normal_velocity_is_bounded_and_an_approach_ends(
     # The tangential part is tangent to n (same normal before and after): what moves along
     # −n is the normal velocity alone.
     inward = (x1[s.p_d] - x[s.p_d]) @ -normal / DT
-    assert inward <= g.max_normal_speed * (1 + 1e-9)
+    assert inward <= g.max_inward_speed * (1 + 1e-9)
     if force < g.contact_threshold:
         assert inward <= g.approach_speed * (1 + 1e-9)
     if x1[s.mode] == APPROACH:

@@ -4,7 +4,7 @@ Admittance around a joint-position controller: the tool-tip
 setpoint p_d slides along the surface with the commanded tangential velocity and moves along the
 surface normal n by the normal-force error,
 
-    ṗ_d = s v_t − w n,   w = clip(k_f (f_d − f_n), −v_n,max, v_n,max)   (in contact)
+    ṗ_d = s v_t − w n,   w = clip(k_f (f_d − f_n), −v_n,max, v_in,max)  (in contact)
     ṗ_d = − v_approach n                                  (approaching, for max_approach_travel)
     ṗ_d = max(0, v·n) n                                   (retreating: a negative force setpoint)
 
@@ -22,7 +22,8 @@ The law is built so that it cannot cause a violation of the station's limits wha
 command, from the *measured* arm (q, v, its tip p and Jacobian J(q), u = J_v(q) v the measured tip
 velocity, P = I − n nᵀ):
 
-1. Bounded normal velocity. While f_n is below ``contact_threshold`` the setpoint moves inward no
+1. Bounded normal velocity. The setpoint presses in no faster than ``max_inward_speed`` (and lets
+   go at up to ``max_normal_speed``); while f_n is below ``contact_threshold`` it moves inward no
    faster than ``approach_speed`` (when the surface drops away the tool follows at that speed and
    re-acquires contact at it); an approach stops (w = 0) once the setpoint has moved
    ``max_approach_travel`` inward since the last contact: there is nothing to touch there.
@@ -121,8 +122,11 @@ class AdmittanceGains:
     #: Below this force for ``release_time`` the controller goes back to approaching, N and s.
     release_threshold: float = 0.2
     release_time: float = 0.2
-    #: Bound on the admittance's normal setpoint speed, m/s.
+    #: Bound on the admittance's normal setpoint speed, m/s, and on its inward part (pressing
+    #: in: the force rises at about this times the contact's stiffness, and overshoots by
+    #: that rate times the loop's delay), m/s.
     max_normal_speed: float = 0.1
+    max_inward_speed: float = 0.03
     #: An approach without contact stops after the setpoint has moved this far inward since
     #: the last contact, m.
     max_approach_travel: float = 0.03
@@ -212,6 +216,7 @@ _POSITIVE = (
     "force_gain",
     "approach_speed",
     "max_normal_speed",
+    "max_inward_speed",
     "max_approach_travel",
     "position_gain",
     "max_tangential_acceleration",
@@ -315,6 +320,7 @@ class HybridForceMotionLaw:
                 g.hold_force_ratio,
                 g.joint_braking,
                 g.reach_wall,
+                g.max_inward_speed,
             ]
         )
         self._params.setflags(write=False)
@@ -477,7 +483,7 @@ def _law_step(
     max_travel, max_feedback = prm[22], prm[23]
     lag_t, lag_n, lag_r, lag_q = prm[24], prm[25], prm[26], prm[27]
     hold_gain, hold_speed, hold_ratio = prm[28], prm[29], prm[30]
-    braking, wall = prm[31], prm[32]
+    braking, wall, max_inward = prm[31], prm[32], prm[33]
 
     # 5. A hold latches, on its first step, the measured tip and the tool axis.
     hx, hy, hz = x[ph], x[ph + 1], x[ph + 2]
@@ -595,6 +601,7 @@ def _law_step(
     elif mode == CONTACT:
         gain = force_gain * hold_ratio if hold else force_gain
         inward = min(max(gain * (f_d - f_n), -max_normal), max_normal)
+        inward = min(inward, max_inward)
         if f_n < contact_threshold:
             inward = min(inward, approach)
     elif travel < max_travel:
