@@ -390,7 +390,13 @@ def test_the_station_builds_with_its_command_inputs_exported():
         diagram.get_input_port(i).get_name(): diagram.get_input_port(i).size()
         for i in range(diagram.num_input_ports())
     }
-    assert inputs == {"tool_velocity_command": 3, "force_setpoint": 1, "surface_normal": 3}
+    assert inputs == {
+        "tool_velocity_command": 3,
+        "force_setpoint": 1,
+        "surface_normal": 3,
+        "hold": 1,  # optional: the fixture's hold
+        "protective_stop": 3,  # optional: the safety monitor's stop
+    }
     outputs = {diagram.get_output_port(i).get_name() for i in range(diagram.num_output_ports())}
     assert {
         "iiwa_state",

@@ -351,10 +351,25 @@ def test_scenario_fixture_params_mirror_the_fixture_config():
     from teleop_vf.diagrams.teleop import FixtureParams
 
     config = {f.name: f.default for f in dc.fields(FixtureConfig) if f.name != "control_period"}
-    # The crease guard's fields are the field computation's, not the control law's.
-    params = {f.name: f.default for f in dc.fields(FixtureParams) if f.name[:7] != "crease_"}
+    # The crease guard's fields and the scan's edge band are the field computation's, not the
+    # control law's.
+    params = {
+        f.name: f.default
+        for f in dc.fields(FixtureParams)
+        if f.name[:7] != "crease_" and f.name != "scan_edge_band"
+    }
     assert params == config
     assert FixtureParams().config(0.002) == FixtureConfig(control_period=0.002)
+
+
+def test_the_scenarios_safety_block_mirrors_the_safety_config():
+    """SafetyParams (the scenario's safety: block) is SafetyConfig's YAML-loadable twin."""
+    from teleop_vf.control.safety import SafetyConfig
+
+    teleop = _teleop()
+    params = {f.name: f.default for f in dc.fields(teleop.SafetyParams) if f.name != "enabled"}
+    assert params == {f.name: f.default for f in dc.fields(SafetyConfig)}
+    assert teleop.SafetyParams().config() == SafetyConfig()
 
 
 def test_the_scenarios_fixture_constants_are_the_laws_with_its_defaults():
