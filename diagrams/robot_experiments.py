@@ -27,7 +27,7 @@ from pydrake.geometry import Meshcat
 from pydrake.systems.analysis import Simulator
 from scipy.spatial import cKDTree
 
-from teleop_vf.control.fixture import FixtureField
+from teleop_vf.control.fixture import SCAN_EDGE, FixtureField
 from teleop_vf.experiments.agents import farthest_point_sample, integrate_flow
 from teleop_vf.experiments.metrics import RunLog, teleop_metrics
 from teleop_vf.link.protocol import Keys
@@ -208,10 +208,12 @@ def _codes(names: Sequence[str], wanted: Sequence[str]) -> np.ndarray:
 
 
 def scenario_obstacle_points(field: FixtureField) -> np.ndarray:
-    """The obstacle points of the scenario's own regions, without the crease guard's: what
-    "behind the obstacle" and "toward the obstacle" refer to in experiment 2."""
+    """The obstacle points of the scenario's own regions, without the crease guard's and the
+    scan's edge band: what "behind the obstacle" and "toward the obstacle" refer to in
+    experiment 2."""
     code = field.query.region
-    own = field.obstacle & ~np.isin(code, _codes(field.region_names, [CREASE_REGION]))
+    added = _codes(field.region_names, [CREASE_REGION, SCAN_EDGE])
+    own = field.obstacle & ~np.isin(code, added)
     return field.query.points[own]
 
 
