@@ -401,6 +401,16 @@ def _case_inf_value(d):
     return [_small_cloud(d), "--spec", spec], ["north", "finite"]
 
 
+def _case_unknown_denoising(d):
+    spec = _spec_file(d, "denoise.yaml", CAPS + "cleaning: {denoise: median}\n")
+    return [_small_cloud(d), "--spec", spec], ["cleaning.denoise", "median"]
+
+
+def _case_denoising_support_too_small(d):
+    spec = _spec_file(d, "support.yaml", CAPS + "cleaning: {denoise: mls, denoise_neighbors: 3}\n")
+    return [_small_cloud(d), "--spec", spec], ["cleaning.denoise_neighbors"]
+
+
 def _case_malformed_yaml(d):
     spec = _spec_file(d, "bad.yaml", "regions:\n  - {name: a, select: {label: 1}, value: 1\n")
     return [_small_cloud(d), "--spec", spec], ["bad.yaml", "YAML"]

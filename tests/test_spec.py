@@ -96,7 +96,7 @@ def test_defaults_of_a_minimal_spec():
     assert spec.field == "laplace"
     assert spec.heat_time_factor == 1.0
     assert spec.fallback is None
-    assert spec.cleaning == CleaningSpec(None, None, 2.0)
+    assert spec.cleaning == CleaningSpec(None, None, 2.0, "auto")
     assert spec.viewpoint is None
     assert spec.values == [5.0]
     assert isinstance(spec.regions[0].value, float)
@@ -376,7 +376,7 @@ def test_viewpoint_must_be_three_finite_numbers(viewpoint):
 
 
 @pytest.mark.parametrize("cleaning", [{"voxel": 0.003}, {"outliers": 16}, [0.003], "voxel"])
-def test_cleaning_takes_only_its_three_options(cleaning):
+def test_cleaning_takes_only_its_options(cleaning):
     _error(_spec(_region(), cleaning=cleaning), "cleaning", "voxel_size")
 
 
@@ -396,6 +396,34 @@ def test_cleaning_takes_only_its_three_options(cleaning):
     ],
 )
 def test_cleaning_options_must_be_positive_numbers(cleaning, where):
+    _error(_spec(_region(), cleaning=cleaning), where)
+
+
+def test_denoising_defaults_to_auto_and_can_be_fixed_by_hand():
+    assert parse_spec(_spec(_region())).cleaning.denoise == "auto"
+    fixed = parse_spec(
+        _spec(_region(), cleaning={"denoise": "mls", "denoise_neighbors": 40, "denoise_passes": 3})
+    ).cleaning
+    assert (fixed.denoise, fixed.denoise_neighbors, fixed.denoise_passes) == ("mls", 40, 3)
+    # YAML reads a bare `no` or `false` as a boolean: both mean no denoising.
+    for off in ("none", False):
+        assert parse_spec(_spec(_region(), cleaning={"denoise": off})).cleaning.denoise == "none"
+
+
+@pytest.mark.parametrize(
+    ("cleaning", "where"),
+    [
+        ({"denoise": "median"}, "cleaning.denoise"),
+        ({"denoise": True}, "cleaning.denoise"),
+        ({"denoise": "mls", "denoise_neighbors": 4}, "cleaning.denoise_neighbors"),
+        ({"denoise": "mls", "denoise_neighbors": 1000}, "cleaning.denoise_neighbors"),
+        ({"denoise": "mls", "denoise_neighbors": 32.5}, "cleaning.denoise_neighbors"),
+        ({"denoise_passes": 0}, "cleaning.denoise_passes"),
+        ({"denoise_passes": 9}, "cleaning.denoise_passes"),
+        ({"denoise": "none", "denoise_neighbors": 32}, "denoise_neighbors"),
+    ],
+)
+def test_denoising_options_are_checked(cleaning, where):
     _error(_spec(_region(), cleaning=cleaning), where)
 
 

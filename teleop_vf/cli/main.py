@@ -51,7 +51,8 @@ def _cmd_field(args: argparse.Namespace) -> int:
     )
     print(
         f"{out}: {len(result.cloud)} points (h = {result.surface.spacing:.4g}), "
-        f"{_kind(result)}, regions: {counts}; computed in {elapsed:.2f} s"
+        f"{_kind(result)}, regions: {counts}; denoising: {result.denoising.describe()}; "
+        f"computed in {elapsed:.2f} s"
     )
     if result.behaviour is not None and result.behaviour.unconstrained.any():
         print(
@@ -108,6 +109,10 @@ def _kind(result: FieldResult) -> str:
 
 
 def _cmd_bench(args: argparse.Namespace) -> int:
+    if args.accuracy:
+        return _bench_accuracy(args)
+    if args.quick:
+        raise UsageError("--quick goes with --accuracy")
     sizes = tuple(args.sizes or ((100_000,) if args.whole_process else ()))
     if any(s < 100 for s in sizes):
         raise UsageError("--sizes: each size must be at least 100 points")
@@ -131,6 +136,35 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     print(text)
     if args.out:
         Path(args.out).write_text(text + "\n")
+    return 0
+
+
+def _bench_accuracy(args: argparse.Namespace) -> int:
+    """``bench --accuracy``: agents along the guidance flow and the force field's error on
+    noisy camera views, ours and the reference stack (a report folder: --out, default
+    out/accuracy)."""
+    if args.sizes or args.whole_process:
+        raise UsageError("--accuracy takes neither --sizes nor --whole-process")
+    from teleop_vf.experiments.accuracy import quick_shapes, run_accuracy, write_accuracy
+
+    out = Path(args.out or "out/accuracy")
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"--out {out}: not a folder (--accuracy writes a report folder)")
+    if not out.parent.is_dir():
+        raise UsageError(f"--out {out}: the folder {out.parent} does not exist")
+
+    def progress(line: str) -> None:
+        print(line, file=sys.stderr, flush=True)
+
+    if args.quick:
+        report = run_accuracy(
+            shapes=quick_shapes(), sigmas_mm=(0.0, 2.0), agents=20, progress=progress
+        )
+    else:
+        report = run_accuracy(progress=progress)
+    paths = write_accuracy(report, out)
+    print(report.to_markdown())
+    print(f"wrote {', '.join(str(p) for p in paths)}", file=sys.stderr)
     return 0
 
 
@@ -324,7 +358,14 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="time `teleop-vf field` and the reference as a script, each a process start to exit",
     )
-    b.add_argument("--out", help="also write the markdown report here")
+    b.add_argument(
+        "--accuracy",
+        action="store_true",
+        help="agents along the flow and force errors on noisy camera views, ours and the "
+        "reference stack (a report folder, default out/accuracy)",
+    )
+    b.add_argument("--quick", action="store_true", help="with --accuracy: the short setting")
+    b.add_argument("--out", help="also write the markdown report here (--accuracy: a folder)")
     b.set_defaults(run=_cmd_bench)
 
     bl = sub.add_parser(

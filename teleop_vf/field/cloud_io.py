@@ -277,6 +277,7 @@ def write_cloud_ply(
     *,
     viewpoint: np.ndarray | None = None,
     double: bool = False,
+    comments: tuple[str, ...] = (),
     **vertex_properties: np.ndarray | None,
 ) -> None:
     """Write a binary little-endian PLY with per-vertex properties, for MeshLab or CloudCompare.
@@ -284,7 +285,8 @@ def write_cloud_ply(
     Each property is (N,) — float, int, uint8 or bool (stored as uchar) — or (N, 3), split into
     ``<name>_x/_y/_z``; ``colors`` becomes ``red/green/blue`` uchar. ``None`` values are skipped.
     Coordinates and floats are float32 unless ``double``. ``viewpoint`` is kept as a
-    ``comment viewpoint x y z`` line, which :func:`read_cloud` understands.
+    ``comment viewpoint x y z`` line, which :func:`read_cloud` understands; ``comments`` are
+    further comment lines.
     """
     from plyfile import PlyData, PlyElement
 
@@ -322,7 +324,7 @@ def write_cloud_ply(
     table = np.empty(n, dtype=[(col, "<" + dtype) for col, _, dtype in columns])
     for col, values, _ in columns:
         table[col] = values
-    comments = []
+    comments = [str(c).replace("\n", " ") for c in comments]
     if viewpoint is not None:
         vp = np.asarray(viewpoint, dtype=np.float64).reshape(-1)
         if vp.shape != (3,) or not np.isfinite(vp).all():

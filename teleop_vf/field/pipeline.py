@@ -1,6 +1,6 @@
 """From a cloud and a field specification to a computed fixture field, and its export.
 
-cleaning → surface (normals, spacing, operators, open boundary) → regions and boundaries →
+cleaning → denoising → surface (normals, spacing, operators, open boundary) → regions and boundaries →
 field (behaviour, guidance, distance, direction or orientation) → per-point values, gradients
 and flow.
 """
@@ -19,6 +19,7 @@ from teleop_vf.arrays import freeze_fields
 from teleop_vf.field.cleaning import clean
 from teleop_vf.field.cloud import CloudError, PointCloud
 from teleop_vf.field.cloud_io import write_cloud_ply
+from teleop_vf.field.denoise import NO_DENOISING, Denoising, denoise
 from teleop_vf.field.diffusion import SolverCache
 from teleop_vf.field.query import FieldQuery, SurfaceSample
 from teleop_vf.field.regions import Segmentation, region_boundaries, segment
@@ -44,7 +45,8 @@ from teleop_vf.field.vector_fields import (
 class FieldResult:
     """A computed field on a cleaned cloud: everything a controller or a file needs.
 
-    ``source_index`` maps each point back to the input cloud. Exactly one of ``behaviour``,
+    ``source_index`` maps each point back to the input cloud; ``cloud`` holds the cleaned and
+    denoised points (``denoising`` says what was applied). Exactly one of ``behaviour``,
     ``guidance``, ``distance``, ``direction`` and ``orientation`` is set, by the spec's field
     kind. Immutable (its arrays are read-only), so it can be handed across threads and ports;
     :meth:`query` answers the field at any point near the surface.
@@ -61,6 +63,7 @@ class FieldResult:
     distance: GeodesicDistance | None = None
     direction: DirectionField | None = None
     orientation: OrientationField | None = None
+    denoising: Denoising = NO_DENOISING
 
     def __post_init__(self) -> None:
         freeze_fields(self)
@@ -136,6 +139,15 @@ def compute_field(
         outlier_std_ratio=spec.cleaning.outlier_std_ratio,
     )
     viewpoint = spec.viewpoint if spec.viewpoint is not None else cleaned.viewpoint
+    points, denoising = denoise(
+        cleaned.points,
+        None if viewpoint is None else np.asarray(viewpoint, dtype=np.float64),
+        method=spec.cleaning.denoise,
+        neighbors=spec.cleaning.denoise_neighbors,
+        passes=spec.cleaning.denoise_passes,
+    )
+    if denoising.method != "none":
+        cleaned = PointCloud(points, cleaned.colors, cleaned.labels, cleaned.viewpoint)
     surface = build_surface(cleaned.points, viewpoint=viewpoint, name=name)
     seg = segment(cleaned, [(r.name, r.select) for r in spec.regions], normals=surface.normals)
     cache = cache if cache is not None else SolverCache()
@@ -181,6 +193,7 @@ def compute_field(
         distance=distance,
         direction=direction,
         orientation=orientation,
+        denoising=denoising,
     )
 
 
@@ -287,7 +300,8 @@ def value_colors(value: np.ndarray) -> np.ndarray:
 
 
 def write_result(result: FieldResult, path: str | Path) -> Path:
-    """Write a result as .npz (arrays by name) or .ply (vertex properties, coloured by value)."""
+    """Write a result as .npz (arrays by name) or .ply (vertex properties, coloured by value);
+    both say what denoising was applied (the NPZ's ``denoising`` string, a PLY comment)."""
     p = Path(path)
     arrays = result_arrays(result)
     suffix = p.suffix.lower()
@@ -296,10 +310,19 @@ def write_result(result: FieldResult, path: str | Path) -> Path:
     if p.parent and not p.parent.exists():
         raise CloudError(f"{p}: the folder {p.parent} does not exist")
     if suffix == ".npz":
-        np.savez(p, **arrays)  # uncompressed: zlib would cost more than the write (performance.md)
+        text = np.array(result.denoising.describe())
+        np.savez(
+            p, denoising=text, **arrays
+        )  # uncompressed: zlib would cost more than the write (performance.md)
     else:
         props = {k: v for k, v in arrays.items() if k not in ("points", "colors")}
         props["region"] = props["region"].astype(np.int32)
         props["source_index"] = props["source_index"].astype(np.int32)
-        write_cloud_ply(p, arrays["points"], colors=value_colors(arrays["value"]), **props)
+        write_cloud_ply(
+            p,
+            arrays["points"],
+            colors=value_colors(arrays["value"]),
+            comments=(f"denoising {result.denoising.describe()}",),
+            **props,
+        )
     return p

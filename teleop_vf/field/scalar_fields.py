@@ -26,6 +26,7 @@ import scipy.sparse as sp
 
 from teleop_vf.arrays import freeze_fields, readonly_contiguous
 from teleop_vf.errors import TeleopVFError
+from teleop_vf.field.barrier import BAND_SPACINGS, BarrierStats, flow_barrier
 from teleop_vf.field.diffusion import DiffusionProblem, SolverCache, heat_log_response
 from teleop_vf.field.gradient import TangentGradient
 from teleop_vf.field.regions import Segmentation, boundary_of, conormal_toward, region_boundaries
@@ -202,7 +203,9 @@ class GuidanceField:
     0 far from targets; the flow does not). ``flow`` is a unit tangent direction per point:
     toward the nearest target on Ω0, outward inside obstacles, zero inside targets and where no
     target is reachable (``unreached``). It never points into an obstacle or off the scan's
-    edge. ``strength`` is |∇ log u|·h, the gradient's magnitude kept apart from its direction.
+    edge, and within ``barrier.band`` of an obstacle it points away from every nearby obstacle
+    point (:func:`~teleop_vf.field.barrier.flow_barrier`); it is finite everywhere.
+    ``strength`` is |∇ log u|·h, the gradient's magnitude kept apart from its direction.
     """
 
     target_potential: np.ndarray  # (N,)
@@ -215,6 +218,7 @@ class GuidanceField:
     target: np.ndarray  # (N,) bool
     unreached: np.ndarray  # (N,) bool
     time: float
+    barrier: BarrierStats | None = None
 
     def __post_init__(self) -> None:
         freeze_fields(self)
@@ -227,8 +231,10 @@ def guidance_field(
     *,
     heat_time_factor: float = 1.0,
     cache: SolverCache | None = None,
+    barrier_spacings: float = BAND_SPACINGS,
 ) -> GuidanceField:
-    """Obstacle and target potentials by one heat step each (t_D = c·h²) and their flow."""
+    """Obstacle and target potentials by one heat step each (t_D = c·h²) and their flow, with
+    the flow barrier in a band of ``barrier_spacings``·h around obstacles (0: none)."""
     if len(roles) != segmentation.count:
         raise FieldError(f"{len(roles)} roles for {segmentation.count} regions")
     bad = [r for r in roles if r not in ("obstacle", "target")]
@@ -284,6 +290,17 @@ def guidance_field(
         unreached | target,
         1e-12 / surface.spacing,
     )
+    stats = None
+    if barrier_spacings > 0:
+        flow, stats = flow_barrier(
+            surface.points,
+            surface.normals,
+            flow,
+            obstacle,
+            free,
+            barrier_spacings * surface.spacing,
+        )
+    flow[~np.isfinite(flow).all(axis=1)] = 0.0
     u_t = np.exp(log_t)
     return GuidanceField(
         target_potential=u_t,
@@ -296,6 +313,7 @@ def guidance_field(
         target=target,
         unreached=unreached,
         time=time,
+        barrier=stats,
     )
 
 

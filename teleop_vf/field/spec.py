@@ -18,6 +18,7 @@ import yaml
 
 from teleop_vf.errors import TeleopVFError
 from teleop_vf.field.creases import check_crease_parameters
+from teleop_vf.field.denoise import DENOISE_METHODS, PASSES, DenoiseMethod
 from teleop_vf.field.regions import (
     COLOR_SPACES,
     BoxSelector,
@@ -42,6 +43,9 @@ ROLES: tuple[Role, ...] = get_args(Role)
 DEFAULT_DIFFUSION: dict[str, Diffusion] = {"direction": "heat", "orientation": "laplace"}
 #: The spec kinds a tilt direction can come from.
 TILT_DIRECTION_KINDS = ("direction", "guidance")
+#: Bounds of a spec's denoising support (neighbours) and passes.
+MIN_NEIGHBORS, MAX_NEIGHBORS = 8, 128
+MAX_PASSES = 5
 #: Region keys of every kind, and the behaviour keys of each kind. The scalar kinds accept
 #: both ``value`` and ``role`` (and use their own); the others take only their own.
 _REGION_KEYS = {"name", "select", "color"}
@@ -80,9 +84,17 @@ class RegionSpec:
 
 @dataclass(frozen=True)
 class CleaningSpec:
+    """How a cloud is cleaned and denoised before the fields (docs/field-spec.md): ``denoise``
+    ``auto`` measures the depth noise against the spacing and projects the points by moving
+    least squares where it matters (:mod:`teleop_vf.field.denoise`); ``denoise_neighbors`` fixes
+    the projection's support (None: chosen from the noise), ``denoise_passes`` its passes."""
+
     voxel_size: float | None = None
     outlier_neighbors: int | None = None
     outlier_std_ratio: float = 2.0
+    denoise: DenoiseMethod = "auto"
+    denoise_neighbors: int | None = None
+    denoise_passes: int = PASSES
 
 
 @dataclass(frozen=True)
@@ -375,24 +387,7 @@ def parse_spec(data: Any, base: str | Path | None = None) -> FieldSpec:
         raise SpecError("region names must be unique")
     if kind == "guidance" and not any(r.role == "target" for r in regions):
         raise SpecError("guidance needs at least one region with role target (no Dirichlet region)")
-    c = data.get("cleaning") or {}
-    if not isinstance(c, Mapping) or set(c) - {
-        "voxel_size",
-        "outlier_neighbors",
-        "outlier_std_ratio",
-    }:
-        raise SpecError("cleaning takes voxel_size, outlier_neighbors and outlier_std_ratio")
-    cleaning = CleaningSpec(
-        voxel_size=None
-        if c.get("voxel_size") is None
-        else _number(c["voxel_size"], "cleaning.voxel_size", positive=True),
-        outlier_neighbors=None
-        if c.get("outlier_neighbors") is None
-        else _count(c["outlier_neighbors"], "cleaning.outlier_neighbors"),
-        outlier_std_ratio=_number(
-            c.get("outlier_std_ratio", 2.0), "cleaning.outlier_std_ratio", positive=True
-        ),
-    )
+    cleaning = _cleaning(data.get("cleaning") or {})
     viewpoint = (
         None if data.get("viewpoint") is None else _vector(data["viewpoint"], 3, "viewpoint")
     )
@@ -414,6 +409,55 @@ def parse_spec(data: Any, base: str | Path | None = None) -> FieldSpec:
         viewpoint=viewpoint,  # type: ignore[arg-type]
         diffusion=diffusion,
         tilt_direction=tilt_direction,
+    )
+
+
+_CLEANING_KEYS = (
+    "voxel_size",
+    "outlier_neighbors",
+    "outlier_std_ratio",
+    "denoise",
+    "denoise_neighbors",
+    "denoise_passes",
+)
+
+
+def _cleaning(c: Any) -> CleaningSpec:
+    if not isinstance(c, Mapping) or set(c) - set(_CLEANING_KEYS):
+        raise SpecError(f"cleaning takes {', '.join(_CLEANING_KEYS[:-1])} and {_CLEANING_KEYS[-1]}")
+    denoise = c.get("denoise", "auto")
+    if denoise is False:  # YAML reads a bare `none`/`off` as a string, `no`/`false` as False
+        denoise = "none"
+    if denoise not in DENOISE_METHODS:
+        raise SpecError(
+            f"cleaning.denoise must be one of {', '.join(DENOISE_METHODS)}, got {denoise!r}"
+        )
+    neighbors = c.get("denoise_neighbors")
+    if neighbors is not None:
+        neighbors = _count(neighbors, "cleaning.denoise_neighbors")
+        if not MIN_NEIGHBORS <= neighbors <= MAX_NEIGHBORS:
+            raise SpecError(
+                f"cleaning.denoise_neighbors must be in {MIN_NEIGHBORS}..{MAX_NEIGHBORS}, "
+                f"got {neighbors}"
+            )
+    passes = _count(c.get("denoise_passes", PASSES), "cleaning.denoise_passes")
+    if passes > MAX_PASSES:
+        raise SpecError(f"cleaning.denoise_passes must be at most {MAX_PASSES}, got {passes}")
+    if denoise == "none" and (neighbors is not None or "denoise_passes" in c):
+        raise SpecError("cleaning: denoise_neighbors and denoise_passes need denoise auto or mls")
+    return CleaningSpec(
+        voxel_size=None
+        if c.get("voxel_size") is None
+        else _number(c["voxel_size"], "cleaning.voxel_size", positive=True),
+        outlier_neighbors=None
+        if c.get("outlier_neighbors") is None
+        else _count(c["outlier_neighbors"], "cleaning.outlier_neighbors"),
+        outlier_std_ratio=_number(
+            c.get("outlier_std_ratio", 2.0), "cleaning.outlier_std_ratio", positive=True
+        ),
+        denoise=denoise,
+        denoise_neighbors=neighbors,
+        denoise_passes=passes,
     )
 
 

@@ -1,0 +1,160 @@
+"""The flow barrier: outside an obstacle, within a band around it, the guidance flow has no
+component toward any nearby obstacle point, on random clouds at any noise; the flow is finite
+everywhere and zero where no target is reached."""
+
+from __future__ import annotations
+
+import numpy as np
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
+
+from teleop_vf.field.barrier import BAND_SPACINGS, flow_barrier, flow_toward_obstacles
+from teleop_vf.field.cloud import PointCloud
+from teleop_vf.field.pipeline import compute_field
+
+TOL = 1e-9
+
+
+def _guidance(obstacle: dict, target: dict) -> dict:
+    return {
+        "field": "guidance",
+        "regions": [
+            {"name": "o", "select": {"sphere": obstacle}, "role": "obstacle"},
+            {"name": "t", "select": {"sphere": target}, "role": "target"},
+        ],
+    }
+
+
+def _unit(v: np.ndarray) -> np.ndarray:
+    return v / np.linalg.norm(v)
+
+
+@settings(max_examples=12, deadline=None, suppress_health_check=[HealthCheck.too_slow])
+@given(
+    n=st.integers(800, 3000),
+    seed=st.integers(0, 2**31 - 1),
+    noise=st.floats(0.0, 1.5),
+    along_rays=st.booleans(),
+    obstacle_radius=st.floats(0.25, 0.6),
+)
+def test_on_random_noisy_clouds_the_flow_never_points_into_an_obstacle(
+    n, seed, noise, along_rays, obstacle_radius
+):
+    rng = np.random.default_rng(seed)
+    p = rng.normal(size=(n, 3))
+    p /= np.linalg.norm(p, axis=1, keepdims=True)
+    h = np.sqrt(4 * np.pi / n)
+    viewpoint = None
+    if along_rays:  # a camera's view: the half facing it, depth noise along the rays
+        viewpoint = np.array([0.0, 0.0, 4.0])
+        p = p[p[:, 2] > -0.2]
+        ray = p - viewpoint
+        ray /= np.linalg.norm(ray, axis=1, keepdims=True)
+        p = p + rng.normal(scale=noise * h, size=(len(p), 1)) * ray
+    else:
+        p = p * (1.0 + rng.normal(scale=noise * h, size=(len(p), 1)))
+    unit = p / np.linalg.norm(p, axis=1, keepdims=True)
+    centre = unit[rng.choice(np.flatnonzero(unit[:, 2] > 0.2))]
+    # The target: a point of the cloud well away from the obstacle.
+    away = unit[unit @ centre < np.cos(obstacle_radius + 0.5)]
+    target = _unit(away[rng.integers(len(away))])
+    spec = _guidance(
+        {"center": centre.tolist(), "radius": obstacle_radius},
+        {"center": target.tolist(), "radius": 0.3},
+    )
+    result = compute_field(PointCloud(p, viewpoint=viewpoint), spec)
+    g = result.guidance
+    s = result.surface
+    flow = np.asarray(g.flow)
+    assert np.isfinite(flow).all()
+    norm = np.linalg.norm(flow, axis=1)
+    assert np.all((np.abs(norm - 1) < 1e-9) | (norm == 0))
+    np.testing.assert_array_equal(flow[g.unreached | g.target], 0.0)
+    assert g.barrier is not None and g.barrier.band == BAND_SPACINGS * s.spacing
+    free = (result.segmentation.region == 0) & ~g.barrier.pocket
+    toward = flow_toward_obstacles(s.points, s.normals, flow, g.obstacle, free, g.barrier.band)
+    assert toward.max(initial=-1.0) <= TOL, f"{int((toward > TOL).sum())} pairs point inward"
+
+
+@settings(max_examples=40, deadline=None)
+@given(
+    seed=st.integers(0, 2**31 - 1),
+    obstacle_count=st.integers(1, 12),
+    margin=st.floats(0.0, 0.9),
+)
+def test_the_barrier_keeps_a_feasible_flow_and_turns_the_rest_the_least(
+    seed, obstacle_count, margin
+):
+    """A plane z = 0 (normals +z): free points with random flows, obstacle points around them.
+    Every turned flow meets all constraints (outside pockets), a flow that met them is kept,
+    and the turned flow is the feasible direction nearest the original (checked against a dense
+    scan of directions)."""
+    rng = np.random.default_rng(seed)
+    m = 50
+    free_points = np.column_stack([rng.uniform(-1, 1, size=(m, 2)), np.zeros(m)])
+    obstacle_points = np.column_stack(
+        [
+            rng.uniform(-1.5, 1.5, size=(obstacle_count, 2)),
+            rng.normal(scale=0.05, size=obstacle_count),
+        ]
+    )
+    points = np.vstack([free_points, obstacle_points])
+    normals = np.tile([0.0, 0.0, 1.0], (len(points), 1))
+    angle = rng.uniform(0, 2 * np.pi, size=m)
+    flow = np.zeros((len(points), 3))
+    flow[:m, 0], flow[:m, 1] = np.cos(angle), np.sin(angle)
+    obstacle = np.arange(len(points)) >= m
+    free = ~obstacle
+    band = 1.0
+    out, stats = flow_barrier(points, normals, flow, obstacle, free, band, margin=margin, count=12)
+    assert np.isfinite(out).all()
+    np.testing.assert_allclose(np.linalg.norm(out[:m], axis=1), 1.0)
+    np.testing.assert_array_equal(out[m:], flow[m:])
+    # The constraints of every free point: f·u_j ≤ −β_j for its obstacle points within the band.
+    scan = np.linspace(0, 2 * np.pi, 7200, endpoint=False)
+    dirs = np.column_stack([np.cos(scan), np.sin(scan)])
+    for i in range(m):
+        v = obstacle_points[:, :2] - free_points[i, :2]
+        d = np.linalg.norm(obstacle_points - free_points[i], axis=1)
+        near = (d < band) & (np.abs(obstacle_points[:, 2]) <= 0.7 * d)
+        u = v[near] / np.linalg.norm(v[near], axis=1, keepdims=True)
+        beta = margin * (1 - d[near] / band)
+        if stats.pocket[i]:
+            continue
+        assert np.all(out[i, :2] @ u.T <= -beta + 1e-9), i
+        if np.all(flow[i, :2] @ u.T <= -beta):
+            np.testing.assert_array_equal(out[i], flow[i])
+            continue
+        ok = np.all(dirs @ u.T <= -beta + 1e-12, axis=1)
+        if ok.any():  # the nearest feasible direction of the scan is no nearer than ours
+            best = np.max(dirs[ok] @ flow[i, :2])
+            assert out[i, :2] @ flow[i, :2] >= best - 1e-3, i
+
+
+def test_a_pocket_points_out_of_it():
+    """A free point inside a ring of obstacle points can meet no constraint: it is counted as a
+    pocket and its flow points away from the weighted obstacle directions."""
+    ring = np.linspace(0, 2 * np.pi, 9, endpoint=False)
+    obstacle_points = np.column_stack([0.5 * np.cos(ring), 0.5 * np.sin(ring), np.zeros(9)])
+    obstacle_points[0] *= 0.5  # nearer on +x: out of the pocket means toward −x
+    points = np.vstack([[0.0, 0.0, 0.0], obstacle_points])
+    normals = np.tile([0.0, 0.0, 1.0], (len(points), 1))
+    flow = np.zeros_like(points)
+    flow[0] = [1.0, 0.0, 0.0]
+    obstacle = np.arange(len(points)) > 0
+    out, stats = flow_barrier(points, normals, flow, obstacle, ~obstacle, 1.0, count=9)
+    assert stats.pocket[0] and stats.in_band == 1
+    assert out[0, 0] < -0.5
+
+
+def test_zero_flow_stays_zero_and_no_obstacle_changes_nothing():
+    points = np.array([[0.0, 0, 0], [0.1, 0, 0], [0.2, 0, 0]])
+    normals = np.tile([0.0, 0.0, 1.0], (3, 1))
+    flow = np.array([[0.0, 0, 0], [1.0, 0, 0], [0.0, 0, 0]])
+    obstacle = np.array([False, False, True])
+    out, _ = flow_barrier(points, normals, flow, obstacle, ~obstacle, 1.0)
+    np.testing.assert_array_equal(out[0], 0.0)
+    assert out[1, 0] < 0  # it pointed at the obstacle point: now away
+    same, stats = flow_barrier(points, normals, flow, np.zeros(3, bool), np.ones(3, bool), 1.0)
+    np.testing.assert_array_equal(same, flow)
+    assert stats.in_band == 0
