@@ -86,9 +86,9 @@ def test_the_barrier_keeps_a_feasible_flow_and_turns_the_rest_the_least(
     seed, obstacle_count, margin
 ):
     """A plane z = 0 (normals +z): free points with random flows, obstacle points around them.
-    Every turned flow meets all constraints (outside pockets), a flow that met them is kept,
-    and the turned flow is the feasible direction nearest the original (checked against a dense
-    scan of directions)."""
+    Outside pockets no turned flow points toward an obstacle point; where some direction meets
+    every constraint with the full margin, the flow does, and it is the one nearest the original
+    (against a dense scan of directions); a flow that met them is kept."""
     rng = np.random.default_rng(seed)
     m = 50
     free_points = np.column_stack([rng.uniform(-1, 1, size=(m, 2)), np.zeros(m)])
@@ -110,7 +110,6 @@ def test_the_barrier_keeps_a_feasible_flow_and_turns_the_rest_the_least(
     assert np.isfinite(out).all()
     np.testing.assert_allclose(np.linalg.norm(out[:m], axis=1), 1.0)
     np.testing.assert_array_equal(out[m:], flow[m:])
-    # The constraints of every free point: f·u_j ≤ −β_j for its obstacle points within the band.
     scan = np.linspace(0, 2 * np.pi, 7200, endpoint=False)
     dirs = np.column_stack([np.cos(scan), np.sin(scan)])
     for i in range(m):
@@ -119,14 +118,15 @@ def test_the_barrier_keeps_a_feasible_flow_and_turns_the_rest_the_least(
         near = (d < band) & (np.abs(obstacle_points[:, 2]) <= 0.7 * d)
         u = v[near] / np.linalg.norm(v[near], axis=1, keepdims=True)
         beta = margin * (1 - d[near] / band)
-        if stats.pocket[i]:
-            continue
-        assert np.all(out[i, :2] @ u.T <= -beta + 1e-9), i
         if np.all(flow[i, :2] @ u.T <= -beta):
             np.testing.assert_array_equal(out[i], flow[i])
             continue
+        if stats.pocket[i]:
+            continue
+        assert np.all(out[i, :2] @ u.T <= 1e-9), i
         ok = np.all(dirs @ u.T <= -beta + 1e-12, axis=1)
-        if ok.any():  # the nearest feasible direction of the scan is no nearer than ours
+        if ok.any():  # the full margin is possible: ours meets it and is the nearest
+            assert np.all(out[i, :2] @ u.T <= -beta + 1e-9), i
             best = np.max(dirs[ok] @ flow[i, :2])
             assert out[i, :2] @ flow[i, :2] >= best - 1e-3, i
 

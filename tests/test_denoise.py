@@ -90,8 +90,8 @@ def test_along_the_rays_a_point_returns_near_where_the_camera_saw_it():
 def test_a_spec_fixes_the_support_and_the_passes():
     cloud = noisy(_sphere(4000), seed=3, scale=0.5)
     _, done = denoise(cloud.points, method="mls", neighbors=30, passes=1)
-    assert (done.method, done.neighbors, done.passes, done.noise) == ("mls", 30, 1, None)
-    assert done.describe() == "mls k=30 x1 normal"
+    assert (done.method, done.neighbors, done.passes) == ("mls", 30, 1)
+    assert done.describe().startswith("mls k=30 x1 normal (noise ")
 
 
 def test_the_support_grows_with_the_noise_within_its_bounds():

@@ -11,6 +11,7 @@ import numpy as np
 import pytest
 
 from teleop_vf.experiments.data import load_bunny_mesh, synthetic_partial_view
+from teleop_vf.field.denoise import MAX_SHIFT_SIGMAS
 from teleop_vf.field.pipeline import FieldResult, compute_field, result_arrays, write_result
 from teleop_vf.field.query import FieldQuery
 from teleop_vf.field.spec import load_spec
@@ -65,9 +66,12 @@ def test_guidance_result_layout(guidance, view):
     src = arrays["source_index"]
     assert src.min() >= 0 and src.max() < len(view)
     assert len(np.unique(src)) == n
-    # every cleaned point is a 3 mm voxel's mean, near the input point it comes from
+    # every cleaned point is a 3 mm voxel's mean, near the input point it comes from, then moved
+    # by the denoising (at most MAX_SHIFT_SIGMAS σ_n a pass)
     gap = np.linalg.norm(arrays["points"] - view.points[src], axis=1)
-    assert gap.max() <= np.sqrt(3) * 0.003
+    d = guidance.denoising
+    shift = 0.0 if d.method == "none" else d.passes * MAX_SHIFT_SIGMAS * d.noise.sigma
+    assert gap.max() <= np.sqrt(3) * 0.003 + shift
 
 
 @pytest.mark.parametrize("name", GUIDANCE_ARRAYS)

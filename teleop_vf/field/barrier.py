@@ -11,10 +11,13 @@ tangent vector f′ nearest to it in angle with
 
 In the tangent plane each constraint is an arc of directions centred on −u_j of half-width
 arccos β_j ≤ π/2; such arcs meet in one arc or not at all. f′ = f when f lies in it, else the
-nearer end of the arc. Where the arcs do not meet (p sits in a pocket of the obstacle),
-f′ = −Σ w_j u_j / |·| with w_j = 1 − d_j / B, out of the pocket. Zero flow (targets, unreached
-points) stays zero. As the flow is tangent, f′ · (q_j − p) = |(q_j − p)_t| f′ · u_j < 0: no
-component toward any of them, strictly away within the band.
+nearer end of the arc. Where the arcs do not meet (a narrow passage between obstacle points on
+either side) the margin is halved, quartered, then 0: with β = 0 the arcs are half-circles,
+which still meet along a passage. Where even those do not meet (p sits in a pocket of the
+obstacle) f′ is the direction whose largest component toward the q_j is the least, and the
+point is marked. Zero flow (targets, unreached points) stays zero. As f′ is tangent,
+f′ · (q_j − p) = |(q_j − p)_t| f′ · u_j ≤ 0 outside pockets: no component toward any of them,
+strictly away with the full margin unless in a passage.
 """
 
 from __future__ import annotations
@@ -27,8 +30,9 @@ import numpy as np
 from teleop_vf.arrays import freeze_fields, readonly_contiguous
 from teleop_vf.field.tangent import tangent_frames
 
-#: Obstacle points per free point the barrier considers.
-BARRIER_POINTS = 8
+#: Obstacle points per free point the barrier considers (its nearest): more would forbid moving
+#: along an obstacle's edge, as points ahead along it would count too.
+BARRIER_POINTS = 4
 #: The band around obstacles, in spacings h.
 BAND_SPACINGS = 3.0
 #: The margin β₀ at an obstacle point's own position (the constraint fades to 0 at the band).
@@ -41,27 +45,51 @@ ACROSS = 0.7
 @dataclass(frozen=True)
 class BarrierStats:
     """What :func:`flow_barrier` did: the band (m), the free points within it, the points whose
-    flow it turned, and ``pocket`` (N,) the points it pointed out of an obstacle's pocket."""
+    flow it turned, those of them where only a smaller margin was possible (narrow passages),
+    and ``pocket`` (N,) the points where no direction meets every constraint."""
 
     band: float
     in_band: int
     turned: int
+    relaxed: int
     pocket: np.ndarray
 
     def __post_init__(self) -> None:
         freeze_fields(self)
 
 
+@numba.njit(cache=True)
+def _arc(centre, weight, count, margin):  # pragma: no cover - compiled
+    """The intersection [lo, hi] of the arcs of (*) with β_j = margin·weight_j (empty: lo > hi)."""
+    lo = -1e300
+    hi = 1e300
+    two_pi = 2.0 * np.pi
+    for j in range(count):
+        half = np.arccos(margin * weight[j])
+        c = centre[j]
+        if j > 0:
+            c += two_pi * np.round((0.5 * (lo + hi) - c) / two_pi)
+            lo = max(lo, c - half)
+            hi = min(hi, c + half)
+        else:
+            lo = c - half
+            hi = c + half
+        if lo > hi:
+            break
+    return lo, hi
+
+
 @numba.njit(cache=True, parallel=True)
 def _barrier(
     points, normals, e1, e2, flow, rows, near, distance, obstacle_points, band, beta0, across
-):  # pragma: no cover
+):  # pragma: no cover - compiled
     """The flow with (*) of the module docstring on ``rows``; per row 0 untouched, 1 turned,
-    2 pointed out of a pocket."""
+    2 turned with a smaller margin (a passage), 3 a pocket."""
     n_rows, m = near.shape
     out = flow.copy()
     status = np.zeros(n_rows, np.int64)
     two_pi = 2.0 * np.pi
+    scan = 180
     for r in numba.prange(n_rows):
         i = rows[r]
         fx, fy, fz = flow[i, 0], flow[i, 1], flow[i, 2]
@@ -69,13 +97,12 @@ def _barrier(
             continue
         f1 = fx * e1[i, 0] + fy * e1[i, 1] + fz * e1[i, 2]
         f2 = fx * e2[i, 0] + fy * e2[i, 1] + fz * e2[i, 2]
-        lo = 0.0
-        hi = 0.0
-        have = False
-        empty = False
+        ux = np.empty(m)
+        uy = np.empty(m)
+        centre = np.empty(m)
+        weight = np.empty(m)
+        count = 0
         feasible = True
-        ax = 0.0
-        ay = 0.0
         for j in range(m):
             d = distance[r, j]
             if not d < band:
@@ -92,45 +119,47 @@ def _barrier(
             t = np.sqrt(x * x + y * y)
             if t == 0.0:
                 continue
-            weight = 1.0 - d / band
-            beta = beta0 * weight
-            ax += weight * x / t
-            ay += weight * y / t
-            if (f1 * x + f2 * y) / t > -beta:
+            ux[count] = x / t
+            uy[count] = y / t
+            centre[count] = np.arctan2(-y, -x)
+            weight[count] = 1.0 - d / band
+            if f1 * ux[count] + f2 * uy[count] > -beta0 * weight[count]:
                 feasible = False
-            centre = np.arctan2(-y, -x)
-            half = np.arccos(beta)
-            if not have:
-                lo = centre - half
-                hi = centre + half
-                have = True
-            elif not empty:
-                mid = 0.5 * (lo + hi)
-                c = centre + two_pi * np.round((mid - centre) / two_pi)
-                lo = max(lo, c - half)
-                hi = min(hi, c + half)
-                if lo > hi:
-                    empty = True
-        if not have or feasible:
+            count += 1
+        if count == 0 or feasible:
             continue
-        if empty:
-            an = np.sqrt(ax * ax + ay * ay)
-            if an == 0.0:
-                continue
-            g1 = -ax / an
-            g2 = -ay / an
-            status[r] = 2
-        else:
-            th = np.arctan2(f2, f1)
-            mid = 0.5 * (lo + hi)
-            th = th + two_pi * np.round((mid - th) / two_pi)
-            if th < lo:
-                th = lo if (lo - th) <= (th + two_pi - hi) else hi
-            elif th > hi:
-                th = hi if (th - hi) <= (lo + two_pi - th) else lo
-            g1 = np.cos(th)
-            g2 = np.sin(th)
-            status[r] = 1
+        g1 = 0.0
+        g2 = 0.0
+        for level in range(4):  # the margin β₀, then β₀/2, β₀/4 and 0 (a passage)
+            margin = 0.0 if level == 3 else beta0 / 2.0**level
+            lo, hi = _arc(centre, weight, count, margin)
+            if lo <= hi:
+                th = np.arctan2(f2, f1)
+                th += two_pi * np.round((0.5 * (lo + hi) - th) / two_pi)
+                if th < lo:
+                    th = lo if (lo - th) <= (th + two_pi - hi) else hi
+                elif th > hi:
+                    th = hi if (th - hi) <= (lo + two_pi - th) else lo
+                g1 = np.cos(th)
+                g2 = np.sin(th)
+                status[r] = 1 if level == 0 else 2
+                break
+        if status[r] == 0:
+            # A pocket: the direction whose largest component toward the obstacle points is
+            # the least (ties to the one nearest the flow).
+            best = -1e300
+            for a in range(scan):
+                c = np.cos(two_pi * a / scan)
+                s = np.sin(two_pi * a / scan)
+                worst = 1e300
+                for j in range(count):
+                    worst = min(worst, -(c * ux[j] + s * uy[j]))
+                score = worst + 1e-6 * (c * f1 + s * f2)
+                if score > best:
+                    best = score
+                    g1 = c
+                    g2 = s
+            status[r] = 3
         for a in range(3):
             out[i, a] = g1 * e1[i, a] + g2 * e2[i, a]
     return out, status
@@ -172,7 +201,7 @@ def flow_barrier(
     flow = np.ascontiguousarray(flow, dtype=np.float64)
     pocket = np.zeros(len(points), dtype=bool)
     if not obstacle.any() or not band > 0:
-        return flow.copy(), BarrierStats(float(band), 0, 0, pocket)
+        return flow.copy(), BarrierStats(float(band), 0, 0, 0, pocket)
     obstacle_points, rows, near, distance = _obstacle_neighbours(
         points, obstacle, np.flatnonzero(free), band, count
     )
@@ -192,8 +221,9 @@ def flow_barrier(
         float(margin),
         float(across),
     )
-    pocket[rows[status == 2]] = True
-    return out, BarrierStats(float(band), len(rows), int((status == 1).sum()), pocket)
+    pocket[rows[status == 3]] = True
+    turned = int(((status == 1) | (status == 2)).sum())
+    return out, BarrierStats(float(band), len(rows), turned, int((status == 2).sum()), pocket)
 
 
 def flow_toward_obstacles(

@@ -43,6 +43,9 @@ RAY_COS = 0.3
 #: neighbourhood's RMS radius); 0 fits a full quadric, large values a plane. 5 (a weak
 #: quadric) guides best on the bunny's views at σ = 2–3 mm (docs/accuracy.md).
 RIDGE = 5.0
+#: A pass moves a point by at most this many σ_n (a point at the scan's edge or an outlier
+#: fits badly; the noise itself is within a few σ_n).
+MAX_SHIFT_SIGMAS = 6.0
 #: The support's bounds (neighbours).
 MIN_SUPPORT, MAX_SUPPORT = 24, 64
 
@@ -68,8 +71,8 @@ class NoiseLevel:
 @dataclass(frozen=True)
 class Denoising:
     """What :func:`denoise` did: the method applied (``none`` or ``mls``), its support and
-    passes, whether points moved along their rays, the noise it measured (None when a spec
-    fixed the method and gave the support) and the seconds it took."""
+    passes, whether points moved along their rays, the noise it measured (None when it was
+    not asked to denoise) and the seconds it took."""
 
     method: Literal["none", "mls"]
     neighbors: int = 0
@@ -119,13 +122,15 @@ def _solve6(A, b, x):  # pragma: no cover - compiled
 
 
 @numba.njit(cache=True, parallel=True)
-def _quadric_fit(points, rows, index, viewpoint, along_ray, ray_cos, ridge):  # pragma: no cover
+def _quadric_fit(
+    points, rows, index, viewpoint, along_ray, ray_cos, ridge, max_shift
+):  # pragma: no cover
     """Per row r (point i = rows[r], neighbours index[r]): a weighted PCA frame of i and its
     neighbours (weights e^{-d²/s²}, s² their mean squared distance), a weighted quadric height
     fit in that frame centred at p_i (a ridge of ``ridge`` on its second-order terms, in units
     of the neighbourhood's size), and p_i moved onto it (along its ray from ``viewpoint``
     where ``along_ray`` and the ray is steep enough, else along the frame's normal). Returns
-    the moved points and the fit's weighted residual RMS."""
+    the moved points (by at most ``max_shift``) and the fit's weighted residual RMS."""
     n, k = index.shape
     out = np.empty((n, 3))
     resid = np.empty(n)
@@ -268,13 +273,18 @@ def _quadric_fit(points, rows, index, viewpoint, along_ray, ray_cos, ridge):  # 
                         t -= g / dg
                     if abs(t) <= 4.0 * abs(a[0]):
                         sx, sy, sz = t * rx, t * ry, t * rz
+            shift = np.sqrt(sx * sx + sy * sy + sz * sz)
+            if shift > max_shift:
+                sx *= max_shift / shift
+                sy *= max_shift / shift
+                sz *= max_shift / shift
             out[r0, 0] = px + sx
             out[r0, 1] = py + sy
             out[r0, 2] = pz + sz
     return out, resid
 
 
-def _fit(points, rows, index, viewpoint, along_ray, ridge=0.0):
+def _fit(points, rows, index, viewpoint, along_ray, ridge=0.0, max_shift=np.inf):
     """The compiled fit on read-only contiguous inputs (one signature whoever calls)."""
     vp = np.zeros(0) if viewpoint is None else np.asarray(viewpoint, dtype=np.float64).reshape(3)
     return _quadric_fit(
@@ -285,6 +295,7 @@ def _fit(points, rows, index, viewpoint, along_ray, ridge=0.0):
         bool(along_ray),
         float(RAY_COS),
         float(ridge),
+        float(max_shift),
     )
 
 
@@ -317,7 +328,8 @@ def denoise(
 
     ``auto`` measures the noise and projects where σ_n / h > :data:`NOISE_RATIO_THRESHOLD`;
     ``mls`` always projects; ``none`` leaves the points. ``neighbors`` fixes the support
-    (default: :func:`support_for` the measured ratio). Points keep their order and count."""
+    (default: :func:`support_for` the measured ratio). Points keep their order and count; a
+    pass moves a point by at most :data:`MAX_SHIFT_SIGMAS` σ_n."""
     start = time.perf_counter()
     points = np.asarray(points, dtype=np.float64)
     if method not in DENOISE_METHODS:
@@ -325,18 +337,24 @@ def denoise(
     if method == "none" or len(points) < MIN_SUPPORT + 2:
         return points, Denoising("none", seconds=time.perf_counter() - start)
     search = search_index(points)
-    noise = None
-    if method == "auto" or neighbors is None:
-        noise = noise_level(points, search=search)
-        if method == "auto" and not noise.ratio > NOISE_RATIO_THRESHOLD:
-            return points, Denoising("none", noise=noise, seconds=time.perf_counter() - start)
-    k = int(neighbors) if neighbors is not None else support_for(noise.ratio)  # type: ignore[union-attr]
+    noise = noise_level(points, search=search)
+    if method == "auto" and not noise.ratio > NOISE_RATIO_THRESHOLD:
+        return points, Denoising("none", noise=noise, seconds=time.perf_counter() - start)
+    k = int(neighbors) if neighbors is not None else support_for(noise.ratio)
     k = min(k, len(points) - 1)
     index = knn_of(search, points, np.arange(len(points)), k).index
     rows = np.arange(len(points), dtype=np.int64)
     moved = points
     for _ in range(passes):
-        moved, _ = _fit(moved, rows, index, viewpoint, viewpoint is not None, ridge)
+        moved, _ = _fit(
+            moved,
+            rows,
+            index,
+            viewpoint,
+            viewpoint is not None,
+            ridge,
+            MAX_SHIFT_SIGMAS * noise.sigma,
+        )
     return moved, Denoising(
         "mls", k, passes, viewpoint is not None, noise, time.perf_counter() - start
     )
