@@ -82,3 +82,82 @@ def farthest_point_sample(
         step = np.linalg.norm(points - points[chosen[k]], axis=1)
         d = step if (k == 0 and fresh) else np.minimum(d, step)  # the centroid is no centre
     return chosen
+
+
+#: Neighbours whose flow and normals a :func:`follow_flow` step averages.
+FOLLOW_NEIGHBORS = 4
+
+
+@dataclass(frozen=True)
+class FlowWalk:
+    """Outcomes of m agents that followed a per-point flow (:func:`follow_flow`): ``reached`` a
+    target without entering an obstacle, ``entered`` an obstacle (some step's nearest point is an
+    obstacle point), ``lost`` (neither: zero flow or out of steps); the path length until then."""
+
+    reached: np.ndarray  # (m,) bool
+    entered: np.ndarray  # (m,) bool
+    lost: np.ndarray  # (m,) bool
+    length: np.ndarray  # (m,) m
+    steps: np.ndarray  # (m,) int
+
+    def __post_init__(self) -> None:
+        freeze_fields(self)
+
+
+def follow_flow(
+    points: np.ndarray,
+    normals: np.ndarray,
+    flow: np.ndarray,
+    obstacle: np.ndarray,
+    target: np.ndarray,
+    starts: np.ndarray,
+    *,
+    step: float,
+    max_steps: int,
+) -> FlowWalk:
+    """Agents along a per-point flow as a planner reading only ``flow`` would: each step moves
+    by ``step`` along the mean flow of the :data:`FOLLOW_NEIGHBORS` nearest points, then onto
+    the local tangent plane (through the nearest point, with their mean normal). Each agent
+    starts at the free point nearest to its start."""
+    from scipy.spatial import cKDTree
+
+    tree = cKDTree(points)
+    free = ~obstacle & ~target
+    _, at = cKDTree(points[free]).query(np.asarray(starts, dtype=np.float64))
+    k = min(FOLLOW_NEIGHBORS, len(points))
+
+    def project(x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        _, idx = tree.query(x, k=k, workers=-1)
+        idx = idx.reshape(len(x), k)
+        n = normals[idx].mean(axis=1)
+        n /= np.maximum(np.linalg.norm(n, axis=1, keepdims=True), 1e-300)
+        r = x - points[idx[:, 0]]
+        return x - np.einsum("ij,ij->i", r, n)[:, None] * n, idx
+
+    x, idx = project(points[free][at])
+    m = len(x)
+    entered = obstacle[idx[:, 0]].copy()
+    reached = target[idx[:, 0]] & ~entered
+    active = ~reached & ~entered
+    steps = np.zeros(m, dtype=np.int64)
+    length = np.zeros(m)
+    for _ in range(max_steps):
+        a = np.flatnonzero(active)
+        if not len(a):
+            break
+        f = flow[idx[a]].mean(axis=1)
+        norm = np.linalg.norm(f, axis=1)
+        moving = norm > 1e-9
+        active[a[~moving]] = False
+        a, f, norm = a[moving], f[moving], norm[moving]
+        xn, idn = project(x[a] + step * f / norm[:, None])
+        length[a] += np.linalg.norm(xn - x[a], axis=1)
+        x[a], idx[a] = xn, idn
+        steps[a] += 1
+        hit_obstacle = obstacle[idn[:, 0]]
+        hit_target = target[idn[:, 0]] & ~hit_obstacle
+        entered[a[hit_obstacle]] = True
+        reached[a[hit_target]] = True
+        active[a[hit_obstacle | hit_target]] = False
+    lost = ~reached & ~entered
+    return FlowWalk(reached, entered, lost, length, steps)

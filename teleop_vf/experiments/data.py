@@ -133,26 +133,14 @@ def _first_hit_distance(
     return scene.cast_rays(o3d.core.Tensor(rays))["t_hit"].numpy().astype(np.float64)
 
 
-def synthetic_partial_view(
-    vertices: np.ndarray,
-    faces: np.ndarray,
-    viewpoint: np.ndarray,
-    n: int,
-    *,
-    noise_std: float = 0.0,
-    seed: int = 0,
-) -> PointCloud:
-    """The part of ``n`` uniform surface samples that a depth camera at ``viewpoint`` sees.
-
-    A sample is kept when its triangle faces the camera and the ray from the camera meets no other
-    surface first (ray casting on the mesh). Each kept point moves along its view ray by Gaussian
-    noise of std ``noise_std``, like a depth error. The cloud's ``viewpoint`` is set; its size is
-    ``n`` times the fraction of the surface in view.
-    """
+def visible_samples(
+    vertices: np.ndarray, faces: np.ndarray, viewpoint: np.ndarray, n: int, *, seed: int = 0
+) -> tuple[np.ndarray, np.ndarray]:
+    """The ``n`` uniform surface samples a depth camera at ``viewpoint`` sees, and their unit
+    view rays: a sample is kept when its triangle faces the camera and the ray from the camera
+    meets no other surface first (ray casting on the mesh)."""
     vertices, faces = _triangles(vertices, faces)
     viewpoint = np.asarray(viewpoint, dtype=np.float64).reshape(3)
-    if noise_std < 0:
-        raise ValueError(f"noise_std must be non-negative, got {noise_std}")
     points, face_index = sample_surface(vertices, faces, n, seed=seed)
     normal, _ = _face_normals(vertices, faces)
     ray = points - viewpoint
@@ -164,8 +152,28 @@ def synthetic_partial_view(
     scale = float(np.ptp(vertices, axis=0).max())
     visible = np.zeros(len(points), dtype=bool)
     visible[facing] = hit >= distance[facing] - (1e-5 * distance[facing] + 1e-6 * scale)
+    return points[visible], direction[visible]
+
+
+def synthetic_partial_view(
+    vertices: np.ndarray,
+    faces: np.ndarray,
+    viewpoint: np.ndarray,
+    n: int,
+    *,
+    noise_std: float = 0.0,
+    seed: int = 0,
+) -> PointCloud:
+    """The part of ``n`` uniform surface samples that a depth camera at ``viewpoint`` sees
+    (:func:`visible_samples`), each moved along its view ray by Gaussian noise of std
+    ``noise_std``, like a depth error. The cloud's ``viewpoint`` is set; its size is ``n`` times
+    the fraction of the surface in view.
+    """
+    if noise_std < 0:
+        raise ValueError(f"noise_std must be non-negative, got {noise_std}")
+    viewpoint = np.asarray(viewpoint, dtype=np.float64).reshape(3)
+    seen, direction = visible_samples(vertices, faces, viewpoint, n, seed=seed)
     rng = np.random.default_rng([seed, 1])
-    seen = points[visible]
     if noise_std > 0:
-        seen = seen + rng.normal(scale=noise_std, size=(len(seen), 1)) * direction[visible]
+        seen = seen + rng.normal(scale=noise_std, size=(len(seen), 1)) * direction
     return PointCloud(seen, viewpoint=viewpoint)
