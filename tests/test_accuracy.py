@@ -91,6 +91,7 @@ def test_an_agent_follows_a_uniform_flow_along_the_surface():
     starts = p[(np.abs(n[:, 2]) < 0.1) & (n[:, 0] > 0.9)][:10]
     w = follow_flow(p, n, flow, obstacle, target, starts, step=0.002, max_steps=200)
     assert w.reached.all() and not w.entered.any()
-    # Along a meridian from the equator to latitude asin(0.8): the arc R·0.93.
-    assert np.allclose(w.length, 0.08 * np.arcsin(0.8), rtol=0.1), w.length
+    # Along a meridian from the start's latitude to asin(0.8), within a step.
+    arc = 0.08 * (np.arcsin(0.8) - np.arcsin(starts[:, 2] / 0.08))
+    np.testing.assert_allclose(w.length, arc, rtol=0.05, atol=0.002)
     assert set(CONFIGS) >= {"ours", "authors"}

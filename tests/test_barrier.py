@@ -133,18 +133,24 @@ def test_the_barrier_keeps_a_feasible_flow_and_turns_the_rest_the_least(
 
 def test_a_pocket_points_out_of_it():
     """A free point inside a ring of obstacle points can meet no constraint: it is counted as a
-    pocket and its flow points away from the weighted obstacle directions."""
-    ring = np.linspace(0, 2 * np.pi, 9, endpoint=False)
-    obstacle_points = np.column_stack([0.5 * np.cos(ring), 0.5 * np.sin(ring), np.zeros(9)])
-    obstacle_points[0] *= 0.5  # nearer on +x: out of the pocket means toward −x
+    pocket and its flow is the direction whose largest component toward them (weighted by
+    closeness) is the least: through a gap of the ring."""
+    ring = np.linspace(0, 2 * np.pi, 8, endpoint=False)
+    obstacle_points = np.column_stack([0.5 * np.cos(ring), 0.5 * np.sin(ring), np.zeros(8)])
+    obstacle_points[0] *= 0.5  # nearer on +x
     points = np.vstack([[0.0, 0.0, 0.0], obstacle_points])
     normals = np.tile([0.0, 0.0, 1.0], (len(points), 1))
     flow = np.zeros_like(points)
     flow[0] = [1.0, 0.0, 0.0]
     obstacle = np.arange(len(points)) > 0
-    out, stats = flow_barrier(points, normals, flow, obstacle, ~obstacle, 1.0, count=9)
+    out, stats = flow_barrier(points, normals, flow, obstacle, ~obstacle, 1.0, count=8)
     assert stats.pocket[0] and stats.in_band == 1
-    assert out[0, 0] < -0.5
+    u = obstacle_points[:, :2] / np.linalg.norm(obstacle_points[:, :2], axis=1, keepdims=True)
+    w = 1.0 - np.linalg.norm(obstacle_points, axis=1)
+    scan = np.linspace(0, 2 * np.pi, 3600, endpoint=False)
+    dirs = np.column_stack([np.cos(scan), np.sin(scan)])
+    least = np.min(np.max((dirs @ u.T) * w, axis=1))
+    assert np.max((out[0, :2] @ u.T) * w) <= least + 1e-3
 
 
 def test_zero_flow_stays_zero_and_no_obstacle_changes_nothing():

@@ -14,8 +14,8 @@ arccos β_j ≤ π/2; such arcs meet in one arc or not at all. f′ = f when f l
 nearer end of the arc. Where the arcs do not meet (a narrow passage between obstacle points on
 either side) the margin is halved, quartered, then 0: with β = 0 the arcs are half-circles,
 which still meet along a passage. Where even those do not meet (p sits in a pocket of the
-obstacle) f′ is the direction whose largest component toward the q_j is the least, and the
-point is marked. Zero flow (targets, unreached points) stays zero. As f′ is tangent,
+obstacle) f′ is the direction whose largest component toward the q_j, weighted by
+w_j = 1 − d_j / B, is the least, and the point is marked. Zero flow (targets, unreached points) stays zero. As f′ is tangent,
 f′ · (q_j − p) = |(q_j − p)_t| f′ · u_j ≤ 0 outside pockets: no component toward any of them,
 strictly away with the full margin unless in a passage.
 """
@@ -145,15 +145,15 @@ def _barrier(
                 status[r] = 1 if level == 0 else 2
                 break
         if status[r] == 0:
-            # A pocket: the direction whose largest component toward the obstacle points is
-            # the least (ties to the one nearest the flow).
+            # A pocket: the direction whose largest weighted component toward the obstacle
+            # points is the least (ties to the one nearest the flow).
             best = -1e300
             for a in range(scan):
                 c = np.cos(two_pi * a / scan)
                 s = np.sin(two_pi * a / scan)
                 worst = 1e300
                 for j in range(count):
-                    worst = min(worst, -(c * ux[j] + s * uy[j]))
+                    worst = min(worst, -(c * ux[j] + s * uy[j]) * weight[j])
                 score = worst + 1e-6 * (c * f1 + s * f2)
                 if score > best:
                     best = score
