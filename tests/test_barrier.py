@@ -150,7 +150,7 @@ def test_a_pocket_points_out_of_it():
     scan = np.linspace(0, 2 * np.pi, 3600, endpoint=False)
     dirs = np.column_stack([np.cos(scan), np.sin(scan)])
     least = np.min(np.max((dirs @ u.T) * w, axis=1))
-    assert np.max((out[0, :2] @ u.T) * w) <= least + 1e-3
+    assert np.max((out[0, :2] @ u.T) * w) <= least + 0.01  # the kernel scans every 2°
 
 
 def test_zero_flow_stays_zero_and_no_obstacle_changes_nothing():
