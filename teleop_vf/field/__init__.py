@@ -1,7 +1,8 @@
 """The surface-field core: from a point cloud and a field specification to diffused fields.
 
-Clouds and their cleaning, kNN graphs, normals, the discrete Laplace–Beltrami operator and
-tangent gradient, regions and boundaries, diffusion solvers, the fields themselves, queries.
+Clouds, their cleaning and denoising, kNN graphs, normals, the discrete Laplace–Beltrami
+operator and tangent gradient, regions and boundaries, diffusion solvers, the fields themselves
+(the guidance flow with its barrier near obstacles), queries.
 
 Pure numerics: imports numpy, scipy and numba, the file-format libraries (PyYAML for specs,
 plyfile and open3d for clouds, cvxopt's CHOLMOD when installed) and the package's foundation
