@@ -111,8 +111,8 @@ def _kind(result: FieldResult) -> str:
 def _cmd_bench(args: argparse.Namespace) -> int:
     if args.accuracy:
         return _bench_accuracy(args)
-    if args.quick:
-        raise UsageError("--quick goes with --accuracy")
+    if args.quick or args.sigmas:
+        raise UsageError("--quick and --sigmas go with --accuracy")
     sizes = tuple(args.sizes or ((100_000,) if args.whole_process else ()))
     if any(s < 100 for s in sizes):
         raise UsageError("--sizes: each size must be at least 100 points")
@@ -145,6 +145,9 @@ def _bench_accuracy(args: argparse.Namespace) -> int:
     out/accuracy)."""
     if args.sizes or args.whole_process:
         raise UsageError("--accuracy takes neither --sizes nor --whole-process")
+    sigmas = tuple(args.sigmas) if args.sigmas else None
+    if sigmas is not None and not all(0 <= s <= 20 for s in sigmas):
+        raise UsageError("--sigmas: each depth noise must be in 0..20 mm")
     from teleop_vf.experiments.accuracy import quick_shapes, run_accuracy, write_accuracy
 
     out = Path(args.out or "out/accuracy")
@@ -158,8 +161,10 @@ def _bench_accuracy(args: argparse.Namespace) -> int:
 
     if args.quick:
         report = run_accuracy(
-            shapes=quick_shapes(), sigmas_mm=(0.0, 2.0), agents=20, progress=progress
+            shapes=quick_shapes(), sigmas_mm=sigmas or (0.0, 2.0), agents=20, progress=progress
         )
+    elif sigmas is not None:
+        report = run_accuracy(sigmas_mm=sigmas, progress=progress)
     else:
         report = run_accuracy(progress=progress)
     paths = write_accuracy(report, out)
@@ -365,6 +370,12 @@ def build_parser() -> argparse.ArgumentParser:
         "reference stack (a report folder, default out/accuracy)",
     )
     b.add_argument("--quick", action="store_true", help="with --accuracy: the short setting")
+    b.add_argument(
+        "--sigmas",
+        nargs="+",
+        type=float,
+        help="with --accuracy: depth noise levels in mm (default 0 0.5 1 2 3)",
+    )
     b.add_argument("--out", help="also write the markdown report here (--accuracy: a folder)")
     b.set_defaults(run=_cmd_bench)
 

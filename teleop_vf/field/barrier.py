@@ -31,8 +31,8 @@ from teleop_vf.arrays import freeze_fields, readonly_contiguous
 from teleop_vf.field.tangent import tangent_frames
 
 #: Obstacle points per free point the barrier considers (its nearest): more would forbid moving
-#: along an obstacle's edge, as points ahead along it would count too.
-BARRIER_POINTS = 4
+#: along an obstacle's edge and into a passage, as points ahead along it would count too.
+BARRIER_POINTS = 2
 #: The band around obstacles, in spacings h.
 BAND_SPACINGS = 3.0
 #: The margin β₀ at an obstacle point's own position (the constraint fades to 0 at the band).
