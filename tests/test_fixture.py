@@ -252,7 +252,9 @@ def test_many_random_starts_and_commands_never_enter_the_obstacle(scene):
             limited += out.reason == "obstacle"
             entered += scene.region(x) == 1
     assert entered == 0
-    assert limited > 200  # the constraint did act, and often
+    # the constraint did act, and often (the flow barrier keeps guided commands off the border,
+    # so less often than the commands alone would)
+    assert limited > 150
     assert closest < 2 * config.obstacle_margin  # and the tool came right to the margin
 
 
