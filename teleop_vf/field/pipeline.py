@@ -139,10 +139,14 @@ def compute_field(
         outlier_std_ratio=spec.cleaning.outlier_std_ratio,
     )
     viewpoint = spec.viewpoint if spec.viewpoint is not None else cleaned.viewpoint
+    # A voxel size is the spec's own choice of denoising: `auto` then leaves the points alone.
+    method = spec.cleaning.denoise
+    if method == "auto" and spec.cleaning.voxel_size is not None:
+        method = "none"
     points, denoising = denoise(
         cleaned.points,
         None if viewpoint is None else np.asarray(viewpoint, dtype=np.float64),
-        method=spec.cleaning.denoise,
+        method=method,
         neighbors=spec.cleaning.denoise_neighbors,
         passes=spec.cleaning.denoise_passes,
     )
