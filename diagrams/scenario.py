@@ -42,7 +42,7 @@ from teleop_vf.field.regions import (
     SphereSelector,
     chromaticity,
 )
-from teleop_vf.field.spec import CleaningSpec, FieldSpec, load_spec
+from teleop_vf.field.spec import FieldSpec, load_spec
 from teleop_vf.systems.camera import CloudAcquisitionConfig
 
 from .models import BUNNY_COLOR, BUNNY_SCALE
@@ -453,10 +453,6 @@ def field_spec_in_world(spec: FieldSpec, transform: ScanToWorld) -> FieldSpec:
         regions.append(dc.replace(region, select=select))
     cleaning = spec.cleaning
     if cleaning.voxel_size is not None:
-        cleaning = CleaningSpec(
-            transform.scale * cleaning.voxel_size,
-            cleaning.outlier_neighbors,
-            cleaning.outlier_std_ratio,
-        )
+        cleaning = dc.replace(cleaning, voxel_size=transform.scale * cleaning.voxel_size)
     viewpoint = None if spec.viewpoint is None else tuple(transform(spec.viewpoint))
     return dc.replace(spec, regions=tuple(regions), cleaning=cleaning, viewpoint=viewpoint)
