@@ -481,9 +481,10 @@ def build_parser() -> argparse.ArgumentParser:
     )
     st.add_argument(
         "--config",
-        action="append",
+        action="extend",
+        nargs="+",
         metavar="FILE",
-        help="scenario (repeatable; default: configs/bunny_{force,speed,guidance}.yaml)",
+        help="scenarios (one or more, repeatable; default: configs/bunny_{force,speed,guidance}.yaml)",
     )
     st.add_argument(
         "--operators",
