@@ -8,13 +8,14 @@ from __future__ import annotations
 import itertools
 import json
 import math
+import random
 import subprocess
 import sys
 from pathlib import Path
 
 import numpy as np
 import pytest
-from hypothesis import given
+from hypothesis import example, given
 from hypothesis import strategies as st
 
 from teleop_vf.cli.main import main
@@ -204,6 +205,7 @@ def test_hold_spans_cover_exactly_the_held_states(hold):
     ),
     st.randoms(use_true_random=False),
 )
+@example(rows=[(2.2250738585e-313, 0.0, True, "free")], rnd=random.Random(0))  # a subnormal speed
 def test_figures_count_what_a_direct_count_finds_in_any_order(rows, rnd):
     states = [
         {

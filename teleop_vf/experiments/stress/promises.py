@@ -214,7 +214,9 @@ class StateTrace:
 
     @property
     def speed(self) -> np.ndarray:
-        return np.linalg.norm(self.velocity, axis=1)
+        # hypot, not the root of a sum of squares: no underflow to 0 for tiny components.
+        v = self.velocity
+        return np.hypot(np.hypot(v[:, 0], v[:, 1]), v[:, 2])
 
 
 def _number(value: object) -> float:
