@@ -175,10 +175,7 @@ class SafetyCheck:
             self._low,
             self._high,
             self._fast,
-            readonly_contiguous(tip_velocity, np.float64),
-            readonly_contiguous(contact_force, np.float64),
-            readonly_contiguous(q, np.float64),
-            readonly_contiguous(v, np.float64),
+            *_measured(tip_velocity, contact_force, q, v),
             bool(in_forbidden),
             bool(off_scan),
             bool(joints),
@@ -208,10 +205,7 @@ class SafetyCheck:
             self._low,
             self._high,
             self._fast,
-            readonly_contiguous(tip_velocity, np.float64),
-            readonly_contiguous(contact_force, np.float64),
-            readonly_contiguous(q, np.float64),
-            readonly_contiguous(v, np.float64),
+            *_measured(tip_velocity, contact_force, q, v),
             bool(in_forbidden),
             bool(off_scan),
             bool(enable),
@@ -223,6 +217,11 @@ class SafetyCheck:
     def latch(self, latch: Latch, *args, **kwargs) -> Latch:
         """:meth:`step` on a :class:`Latch`."""
         return Latch.from_vector(self.step(latch.to_vector(), *args, **kwargs))
+
+
+def _measured(*signals: np.ndarray) -> tuple[np.ndarray, ...]:
+    """The measured signals as the kernels read them: read-only, contiguous float64."""
+    return tuple(readonly_contiguous(signal, np.float64) for signal in signals)
 
 
 @numba.njit(cache=True)
