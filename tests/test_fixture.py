@@ -678,9 +678,20 @@ def test_bad_bundles_and_configs_are_rejected(plane):
         {"retreat_speed": 0.0},
         {"retreat_speed": 0.5},
         {"retreat_distance": math.inf},
+        {"stroke_damping": 1.5},
+        {"stroke_damping": -0.1},
+        {"stroke_confidence": 0.0},
+        {"stroke_confidence": 2.0},
+        {"axis_rate_deg": 0.0},
+        {"max_tilt_deg": 90.0},
+        {"max_tilt_deg": math.nan},
     ):
         with pytest.raises(ValueError):
             FixtureConfig(**bad)
+    with pytest.raises(ValueError, match="no direction"):
+        FixtureField.from_results(direction=plane.force)
+    with pytest.raises(ValueError, match="no orientation"):
+        FixtureField.from_results(orientation=plane.guidance)
 
 
 def test_sample_layout(plane):
@@ -832,3 +843,193 @@ def test_a_tool_far_from_the_scanned_surface_holds_off_scan(walled):
     assert not inside.hold
     nan = filter_command(np.array([0.05, 0.0, 0.0]), s, CONFIG, gap=math.nan)
     assert nan.hold and nan.reason == "off_scan"
+
+
+# ------------------------------------------------------------------------------------------------
+# The stroke (a direction field) and the tool axis (an orientation field)
+
+#: The plane's stroke: along x on the left, 40° off it on the right (the same sense, so the
+#: vector heat method turns one into the other between them); the tool axis upright on the left
+#: and tilted 30° toward +y on the right.
+_SLANT = math.radians(40.0)
+
+
+@dataclasses.dataclass(frozen=True)
+class Stroked:
+    fixture: FixtureField  # direction and orientation only
+    guided: FixtureField  # with the plane's guidance (its obstacle) and force
+    direction: FieldResult
+    orientation: FieldResult
+
+
+@pytest.fixture(scope="module")
+def stroked(plane) -> Stroked:
+    left, right = (0.04, 0.1, 0.0), (0.16, 0.1, 0.0)
+    direction = compute_field(
+        plane.cloud,
+        FieldSpec(
+            regions=(
+                RegionSpec("along", _disc(left, 0.02), direction=(1.0, 0.0, 0.0)),
+                RegionSpec(
+                    "slant", _disc(right, 0.02), direction=(math.cos(_SLANT), math.sin(_SLANT), 0)
+                ),
+            ),
+            field="direction",
+        ),
+    )
+    orientation = compute_field(
+        plane.cloud,
+        FieldSpec(
+            regions=(
+                RegionSpec("upright", _disc(left, 0.02), tilt_deg=0.0),
+                RegionSpec("lean", _disc(right, 0.02), tilt_deg=30.0, direction=(0.0, 1.0, 0.0)),
+            ),
+            field="orientation",
+        ),
+    )
+    return Stroked(
+        fixture=FixtureField.from_results(direction=direction, orientation=orientation),
+        guided=FixtureField.from_results(
+            force=plane.force, guidance=plane.guidance, direction=direction
+        ),
+        direction=direction,
+        orientation=orientation,
+    )
+
+
+def _operator_part(cmd: np.ndarray, n: np.ndarray, config: FixtureConfig) -> np.ndarray:
+    """Steps 1–2 of filter_command: the operator's tangential, speed-regulated command (no
+    speed field)."""
+    v = cmd - (cmd @ n) * n
+    if not config.speed_regulation:
+        return v
+    mag = np.linalg.norm(v)
+    s = min(config.default_speed, config.max_speed)
+    return v * (s * min(1.0, mag / config.default_speed) / mag) if mag > 0 else v
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    index=st.integers(0, 10**9),
+    offset=st.tuples(*[st.floats(-1.0, 1.0)] * 3),
+    cmd=st.tuples(*[st.floats(-0.3, 0.3)] * 3),
+    assist=st.floats(0.0, 1.0),
+    damping=st.floats(0.0, 1.0),
+    full=st.floats(0.05, 1.0),
+    regulate=st.booleans(),
+    max_speed=st.sampled_from([0.02, 0.1, 0.5]),
+)
+def test_the_stroke_keeps_the_line_and_damps_across_it(
+    stroked, plane, index, offset, cmd, assist, damping, full, regulate, max_speed
+):
+    """Free of obstacles: never faster than the operator's command nor the cap; where the cap
+    does not act, the part along the line ±d is the operator's (size and sense), the part
+    across it the operator's times 1 − a·damping with a = α·clip(c / stroke_confidence)."""
+    config = FixtureConfig(
+        stroke_damping=damping,
+        stroke_confidence=full,
+        speed_regulation=regulate,
+        max_speed=max_speed,
+        default_speed=min(0.05, max_speed),
+        escape_speed=0.01,
+        retreat_speed=0.01,
+    )
+    points = stroked.fixture.points
+    s = stroked.fixture.sample(points[index % len(points)] + np.array(offset) * plane.h)
+    out = filter_command(np.array(cmd), s, config, assist=assist)
+    assert not out.hold and out.reason == "free"
+    v, d, n = out.velocity, s.direction, s.normal
+    assert abs(np.linalg.norm(d) - 1.0) < 1e-9 and abs(d @ n) < 1e-9
+    v_op = _operator_part(np.array(cmd), n, config)
+    assert np.linalg.norm(v) <= min(np.linalg.norm(v_op), max_speed) * (1 + 1e-9) + 1e-15
+    a = assist * min(s.direction_confidence / full, 1.0)
+    assert out.stroke == pytest.approx(a, abs=1e-12)
+    np.testing.assert_allclose(out.direction, d, atol=1e-12)
+    along, across = (v_op @ d) * d, v_op - (v_op @ d) * d
+    stroke = along + (1.0 - a * damping) * across
+    if np.linalg.norm(stroke) <= max_speed:
+        np.testing.assert_allclose(v, stroke, atol=1e-12)
+        assert (v @ d) * (v_op @ d) >= 0.0  # the operator's sense along the line
+    else:
+        np.testing.assert_allclose(v, stroke * max_speed / np.linalg.norm(stroke), atol=1e-12)
+
+
+def test_the_stroke_is_a_line_and_has_switches(stroked):
+    s = stroked.fixture.sample(np.array([0.15, 0.1, 0.0]))
+    cmd = np.array([0.02, -0.03, 0.0])
+    out = filter_command(cmd, s, CONFIG, assist=1.0)
+    flipped = filter_command(
+        cmd, dataclasses.replace(s, direction=-s.direction), CONFIG, assist=1.0
+    )
+    np.testing.assert_allclose(flipped.velocity, out.velocity, atol=1e-15)
+    # Off (the switch, no assistance, no direction): the operator's command as it is.
+    plain = filter_command(cmd, dataclasses.replace(s, direction=np.zeros(3)), CONFIG, assist=1.0)
+    for other in (
+        filter_command(cmd, s, dataclasses.replace(CONFIG, stroke=False), assist=1.0),
+        filter_command(cmd, s, CONFIG, assist=0.0),
+    ):
+        np.testing.assert_array_equal(other.velocity, plain.velocity)
+        assert other.stroke == 0.0
+    assert out.stroke == 1.0 and plain.stroke == 0.0 and not plain.direction.any()
+    # Low confidence, where directions of two regions cancel, weakens the stroke.
+    weak = filter_command(cmd, dataclasses.replace(s, direction_confidence=0.1), CONFIG, assist=1.0)
+    assert weak.stroke == pytest.approx(0.1 / CONFIG.stroke_confidence)
+    bad = filter_command(cmd, dataclasses.replace(s, direction_confidence=math.nan), CONFIG)
+    assert bad.hold and bad.reason == "non_finite"
+    held = filter_command(cmd, s, CONFIG, enabled=False)
+    assert held.hold and held.stroke == 0.0
+
+
+def test_the_field_stroke_on_the_plane(stroked):
+    """Along x on the left, 40° off it on the right: the tool's command follows the line."""
+    config = dataclasses.replace(CONFIG, stroke_damping=1.0)
+    for x, angle in ((0.04, 0.0), (0.16, _SLANT)):
+        s = stroked.fixture.sample(np.array([x, 0.1, 0.0]))
+        line = np.array([math.cos(angle), math.sin(angle), 0.0])
+        assert abs(s.direction @ line) > math.cos(math.radians(2.0))
+        for cmd in ([0.03, 0.01, 0.0], [-0.03, 0.0, 0.0], [0.0, 0.03, 0.0]):
+            v = filter_command(np.array(cmd), s, config, assist=1.0).velocity
+            assert np.linalg.norm(np.cross(v, s.direction)) <= 1e-12
+
+
+@settings(max_examples=150, deadline=None)
+@given(_situations())
+def test_with_a_stroke_obstacles_and_caps_still_win(stroked, plane, situation):
+    """The invariants of test_invariants_for_any_command_and_point on the plane with its
+    obstacle, guidance and a stroke: within the caps, tangent, never toward the obstacle within
+    the margin, and one period never ends inside it."""
+    _, near, index, offset, cmd, assist, config = situation
+    fixture = stroked.guided
+    points = fixture.points
+    if near:
+        r = np.linalg.norm(points - plane.obstacle_centre, axis=1) - plane.obstacle_radius
+        points = points[np.abs(r) < 3 * plane.h]
+    s = fixture.sample(points[index % len(points)] + offset * plane.h)
+    out = filter_command(cmd, s, config, assist=assist)
+    v = out.velocity
+    assert np.all(np.isfinite(v)) and np.linalg.norm(v) <= config.max_speed * (1 + 1e-12)
+    assert abs(v @ s.normal) <= 1e-12 * config.max_speed
+    if out.hold or s.in_obstacle:
+        return
+    d, nu = s.obstacle_distance, s.obstacle_direction
+    assert v @ nu <= max(0.0, d - config.obstacle_margin) / config.control_period + 1e-12
+    assert plane.region(s.point + v * config.control_period) != 1
+
+
+def test_the_samples_tool_axis_is_the_fields_tilt(stroked):
+    """Unit, at the field's tilt from −n and leaning toward +y: upright on the left, 30° on
+    the right, in between on the way."""
+    tilts = []
+    for x in np.linspace(0.04, 0.16, 13):
+        s = stroked.fixture.sample(np.array([x, 0.1, 0.0]))
+        a = s.tool_axis
+        assert abs(np.linalg.norm(a) - 1.0) < 1e-12
+        assert -a @ s.normal == pytest.approx(math.cos(math.radians(s.tilt)), abs=1e-12)
+        if s.tilt > 0:
+            assert a[1] > 0 and abs(s.tilt_direction @ s.normal) < 1e-12
+        tilts.append(s.tilt)
+    assert tilts[0] == pytest.approx(0.0, abs=0.5) and tilts[-1] == pytest.approx(30.0, abs=0.5)
+    assert np.all(np.diff(tilts) > -0.5)
+    # Without an orientation field: no axis (the controller keeps the tool along −n).
+    s = stroked.guided.sample(np.array([0.06, 0.1, 0.0]))
+    assert not s.tool_axis.any() and s.tilt == 0.0

@@ -28,7 +28,7 @@ from __future__ import annotations
 import functools
 import math
 from collections.abc import Mapping
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Literal, get_args
 
 import numba
@@ -85,6 +85,13 @@ class FixtureConfig:
     "off_scan"). ``backstop_margin`` (m): the hard backstop keeps at least this, and one period
     at ``max_speed``, from an obstacle cell — what the arm's own bounded motion and a new
     cloud's border noise may add to the commanded step.
+
+    Stroke (a direction field): at weight a = α·clip(c / ``stroke_confidence``, 0, 1), with c
+    the field's confidence, the command's part across the stroke direction is scaled by
+    1 − a·``stroke_damping`` ∈ [0, 1] (see :func:`filter_command`). Orientation (an orientation
+    field): the tool axis the controller tracks leans at most ``max_tilt_deg`` off −n and turns
+    at most ``axis_rate_deg`` (degrees per second) relative to the surface
+    (:mod:`teleop_vf.control.tool_axis`).
     """
 
     default_force: float = 10.0
@@ -104,6 +111,12 @@ class FixtureConfig:
     retreat_speed: float = 0.02
     off_scan_distance: float = 0.03
     backstop_margin: float = 0.0015
+    stroke: bool = True
+    stroke_damping: float = 0.9
+    stroke_confidence: float = 0.5
+    orientation: bool = True
+    axis_rate_deg: float = 60.0
+    max_tilt_deg: float = 45.0
 
     def __post_init__(self) -> None:
         for name in (
@@ -119,6 +132,10 @@ class FixtureConfig:
             "retreat_speed",
             "off_scan_distance",
             "backstop_margin",
+            "stroke_damping",
+            "stroke_confidence",
+            "axis_rate_deg",
+            "max_tilt_deg",
         ):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
@@ -131,6 +148,8 @@ class FixtureConfig:
             "control_period",
             "retreat_speed",
             "off_scan_distance",
+            "stroke_confidence",
+            "axis_rate_deg",
         ):
             if getattr(self, name) <= 0:
                 raise ValueError(f"FixtureConfig.{name} must be positive")
@@ -148,6 +167,12 @@ class FixtureConfig:
             raise ValueError("FixtureConfig.default_force must be in [0, max_force]")
         if not 0.0 <= self.assist <= 1.0:
             raise ValueError("FixtureConfig.assist must be in [0, 1]")
+        if not 0.0 <= self.stroke_damping <= 1.0:
+            raise ValueError("FixtureConfig.stroke_damping must be in [0, 1]")
+        if self.stroke_confidence > 1.0:
+            raise ValueError("FixtureConfig.stroke_confidence must be in (0, 1]")
+        if not 0.0 < self.max_tilt_deg < 90.0:
+            raise ValueError("FixtureConfig.max_tilt_deg must be in (0, 90)")
         if self.escape_speed > self.max_speed:
             raise ValueError("FixtureConfig.escape_speed must not exceed max_speed")
         if self.obstacle_margin <= self.max_speed * self.control_period:
@@ -175,6 +200,12 @@ class FixtureSample:
     docstring), nearest first, and no other obstacle cell lies within ``obstacle_free_radius``
     of the point (0 inside an obstacle, inf without obstacles). ``obstacle_region`` names the
     obstacle region nearest to the point (the one it is in, inside one; "" without obstacles).
+
+    Stroke: ``direction`` is the direction field's unit tangent at the point (a line: its sign
+    carries no meaning for the law) and ``direction_confidence`` its confidence in [0, 1]; both
+    zero without a direction field. Orientation: ``tool_axis`` is the orientation field's unit
+    tool axis, ``tilt`` (degrees) off −n toward the unit tangent ``tilt_direction``; the axis is
+    zero without an orientation field.
     """
 
     index: int
@@ -191,6 +222,11 @@ class FixtureSample:
     obstacle_facets: np.ndarray  # (k, 4): b, u
     obstacle_free_radius: float
     obstacle_region: str = ""
+    direction: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    direction_confidence: float = 0.0
+    tool_axis: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    tilt: float = 0.0
+    tilt_direction: np.ndarray = field(default_factory=lambda: np.zeros(3))
 
     def __post_init__(self) -> None:
         freeze_fields(self)
@@ -209,6 +245,9 @@ class FilteredCommand:
     along the outward normal (or is zero once the lift is done), ``force_setpoint`` is 0 and
     the controller must not press (it is told so by a negative setpoint), and ``lift`` (m) is
     how far the retreat has lifted the tool since the hold began, this step included.
+
+    ``stroke`` is the stroke weight applied (0 without a direction field, in a hold or with the
+    switch off) and ``direction`` the unit stroke direction used (zero if none).
     """
 
     velocity: np.ndarray
@@ -221,6 +260,8 @@ class FilteredCommand:
     guidance: np.ndarray
     retreat: bool = False
     lift: float = 0.0
+    stroke: float = 0.0
+    direction: np.ndarray = field(default_factory=lambda: np.zeros(3))
 
     def __post_init__(self) -> None:
         freeze_fields(self)
@@ -256,29 +297,56 @@ def scan_edge_band(surface, width: float) -> np.ndarray:
     return gap <= width
 
 
-def _on_points(result: FieldResult, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """A result's values and regions at given points: its own arrays when they are its cloud,
-    else interpolated by its query (a field computed on another cleaning of the same view)."""
-    own = result.surface.points
-    if own.shape == points.shape and np.array_equal(own, points):
-        return np.asarray(result.value), np.asarray(result.segmentation.region)
-    q = FieldQuery.from_result(result).many(points)
-    return q["value"], q["region"]
+def _carried(result: FieldResult) -> np.ndarray | None:
+    """The unit tangents a result carries to the fixture: a direction field's direction, an
+    orientation field's tilt direction, a guidance flow (None for a behaviour field)."""
+    if result.orientation is not None:
+        return np.asarray(result.orientation.tilt_direction)
+    return None if result.flow is None else np.asarray(result.flow)
 
+
+def _on_points(
+    result: FieldResult, points: np.ndarray
+) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    """A result's values, regions and carried tangents (:func:`_carried`) at given points: its
+    own arrays when they are its cloud, else interpolated by its query (a field computed on
+    another cleaning of the same view; the tangents renormalised)."""
+    own = result.surface.points
+    flow = _carried(result)
+    if own.shape == points.shape and np.array_equal(own, points):
+        return np.asarray(result.value), np.asarray(result.segmentation.region), flow
+    s = result.surface
+    query = FieldQuery(
+        s.points, s.normals, result.segmentation.region, result.value, result.gradient,
+        s.spacing, flow,
+    )  # fmt: skip
+    q = query.many(points)
+    return q["value"], q["region"], None if flow is None else q["flow"]
+
+
+#: The roles whose field's cloud carries a :class:`FixtureField`, first present first.
+BASE_ORDER = ("guidance", "force", "speed", "direction", "orientation")
 
 _NO_FACETS = np.zeros((0, 4))
 _NO_FACETS.setflags(write=False)
+_ZERO3 = np.zeros(3)
+_ZERO3.setflags(write=False)
+#: The largest tilt (degrees) a sample reports: an orientation field's tilts are below 90°.
+_TILT_CEILING = 89.0
 
 
 @dataclass(frozen=True)
 class FixtureField:
     """The fixture fields of one cloud, ready for per-step lookups.
 
-    Every field is carried on one *base* cloud (the guidance field's, else the force field's, else
-    the speed field's; a field computed on another cloud is interpolated onto it): ``query``
-    answers the geometry, the force (its ``value``) and the guidance flow; ``speed_query`` the
-    speed. The queries' region codes index ``region_names`` (0 "free", then the regions of the
-    guidance, force and speed specs; a point takes the first that holds it). For the obstacles
+    Every field is carried on one *base* cloud (the guidance field's, else the force field's,
+    the speed field's, the direction field's, the orientation field's; a field computed on
+    another cloud is interpolated onto it): ``query`` answers the geometry, the force (its
+    ``value``) and the guidance flow; ``speed_query`` the speed; ``direction_query`` the stroke
+    direction (its ``flow``) and confidence (its ``value``); ``orientation_query`` the tilt
+    direction (its ``flow``) and the tilt in degrees (its ``value``). The queries' region codes
+    index ``region_names`` (0 "free", then the regions of the guidance, force, speed, direction
+    and orientation specs; a point takes the first that holds it). For the obstacles
     (see :meth:`sample`): their border points ∂Ω_obstacle; for the backstop, the obstacle points, each one's nearest non-obstacle points and,
     per cloud point, the distance to the nearest obstacle point and the unit tangent toward it
     (inside obstacles: toward the nearest non-obstacle point); per cloud point the region code of
@@ -289,6 +357,8 @@ class FixtureField:
 
     query: FieldQuery
     speed_query: FieldQuery | None
+    direction_query: FieldQuery | None
+    orientation_query: FieldQuery | None
     region_names: tuple[str, ...]
     has_force: bool
     has_guidance: bool
@@ -318,12 +388,15 @@ class FixtureField:
         force: FieldResult | None = None,
         speed: FieldResult | None = None,
         guidance: FieldResult | None = None,
+        direction: FieldResult | None = None,
+        orientation: FieldResult | None = None,
         reach: float = 0.02,
         forbidden: Mapping[str, np.ndarray] | None = None,
         forbidden_clearance: Mapping[str, float] | None = None,
     ) -> FixtureField:
         """Bundle computed fields (each optional, at least one): ``force`` and ``speed`` with a
-        behaviour field (N, m/s), ``guidance`` with a guidance field. Facets are computed for
+        behaviour field (N, m/s), ``guidance`` with a guidance field, ``direction`` with a
+        direction field (the stroke), ``orientation`` with an orientation field. Facets are computed for
         contact points whose clearance may be below ``reach`` (m); farther away a sample
         carries one looser facet.
 
@@ -337,12 +410,21 @@ class FixtureField:
             ("force", force, "behaviour"),
             ("speed", speed, "behaviour"),
             ("guidance", guidance, "guidance"),
+            ("direction", direction, "direction"),
+            ("orientation", orientation, "orientation"),
         ):
             if r is not None and getattr(r, kind) is None:
                 raise ValueError(f"the {name} result has no {kind} field")
         if not (math.isfinite(reach) and reach > 0):
             raise ValueError("reach must be positive")
-        base = next((r for r in (guidance, force, speed) if r is not None), None)
+        given = dict(
+            guidance=guidance,
+            force=force,
+            speed=speed,
+            direction=direction,
+            orientation=orientation,
+        )
+        base = next((given[r] for r in BASE_ORDER if given[r] is not None), None)
         if base is None:
             raise ValueError("a fixture needs at least one field")
         points, normals, h = base.surface.points, base.surface.normals, base.surface.spacing
@@ -351,9 +433,16 @@ class FixtureField:
         names: list[str] = ["free"]
         code = np.zeros(n, dtype=np.int64)
         values: dict[str, np.ndarray] = {}
-        for key, r in (("guidance", guidance), ("force", force), ("speed", speed)):
+        tangents: dict[str, np.ndarray | None] = {}
+        for key, r in (
+            ("guidance", guidance),
+            ("force", force),
+            ("speed", speed),
+            ("direction", direction),
+            ("orientation", orientation),
+        ):
             if r is not None:
-                values[key], region = _on_points(r, points)
+                values[key], region, tangents[key] = _on_points(r, points)
                 take = (code == 0) & (region > 0)
                 code[take] = region[take] + len(names) - 1
                 names.extend(r.segmentation.names)
@@ -377,9 +466,18 @@ class FixtureField:
         zeros3 = np.zeros((n, 3))
         flow = None if guidance is None else guidance.flow
         query = FieldQuery(points, normals, code, values.get("force", np.zeros(n)), zeros3, h, flow)
-        speed_query = None
+        speed_query = direction_query = orientation_query = None
         if speed is not None:
             speed_query = FieldQuery(points, normals, code, values["speed"], zeros3, h)
+        if direction is not None:
+            confidence = np.clip(values["direction"], 0.0, 1.0)
+            direction_query = FieldQuery(
+                points, normals, code, confidence, zeros3, h, tangents["direction"]
+            )
+        if orientation is not None:
+            orientation_query = FieldQuery(
+                points, normals, code, values["orientation"], zeros3, h, tangents["orientation"]
+            )
 
         inside, outside = np.flatnonzero(obstacle), np.flatnonzero(~obstacle)
         border = inside
@@ -416,6 +514,8 @@ class FixtureField:
         return cls(
             query=query,
             speed_query=speed_query,
+            direction_query=direction_query,
+            orientation_query=orientation_query,
             region_names=tuple(names),
             has_force=force is not None,
             has_guidance=guidance is not None,
@@ -451,11 +551,28 @@ class FixtureField:
         from every obstacle, when (g − 2|y − p|)/2 ≥ ``reach`` with g the distance from p to the
         nearest obstacle point, that value is the only facet and the free radius (every obstacle
         cell is at least that far).
+
+        Direction and tool axis: the direction field's interpolated unit direction made tangent
+        to n, and its confidence; the orientation field's tilt θ (degrees, in [0, 90)) toward
+        its interpolated tilt direction t made tangent to n, and the axis −cos θ n + sin θ t
+        (upright, θ = 0, where t vanishes).
         """
         s = self.query.at(x)
         y, n, i = s.point, s.normal, s.index
         flow = _tangent_unit(s.flow, n)
         speed = None if self.speed_query is None else self.speed_query.at(x).value
+        stroke, confidence = _ZERO3, 0.0
+        if self.direction_query is not None:
+            d = self.direction_query.at(x)
+            stroke = _tangent_unit(d.flow, n)
+            confidence = min(max(d.value, 0.0), 1.0) if stroke.any() else 0.0
+        axis, tilt, lean = _ZERO3, 0.0, _ZERO3
+        if self.orientation_query is not None:
+            o = self.orientation_query.at(x)
+            lean = _tangent_unit(o.flow, n)
+            tilt = min(max(o.value, 0.0), _TILT_CEILING) if lean.any() else 0.0
+            theta = math.radians(tilt)
+            axis = math.sin(theta) * lean - math.cos(theta) * n
         inside = bool(self.obstacle[i])
         facets = _NO_FACETS
         if len(self.obstacle_points) == 0:
@@ -488,6 +605,11 @@ class FixtureField:
             obstacle_region=(
                 self.region_names[self.obstacle_region[i]] if len(self.obstacle_points) else ""
             ),
+            direction=stroke,
+            direction_confidence=confidence,
+            tool_axis=axis,
+            tilt=tilt,
+            tilt_direction=lean,
         )
 
     def _facets(self, y: np.ndarray, i: int) -> tuple[np.ndarray, float]:
@@ -671,13 +793,16 @@ def _law(
     speed_field,
     alpha,
     in_obstacle,
+    direction,
+    confidence,
     params,
     out,
 ):  # pragma: no cover
-    """Steps 1–5 of :func:`filter_command` into out = [v (3), speed setpoint, α, flow (3)];
-    returns a reason code. params = [default_speed, max_speed, obstacle_margin, escape_speed,
-    control_period, regulate speed (0/1; the field's speed unless NaN), guide (0/1),
-    forbid (0/1), backstop_margin]."""
+    """Steps 1–5 of :func:`filter_command` into out = [v (3), speed setpoint, α, flow (3),
+    stroke weight, stroke direction (3)]; returns a reason code. params = [default_speed,
+    max_speed, obstacle_margin, escape_speed, control_period, regulate speed (0/1; the field's
+    speed unless NaN), guide (0/1), forbid (0/1), backstop_margin, stroke (0/1),
+    stroke_damping, stroke_confidence]."""
     for a in range(3):
         if not (
             np.isfinite(cmd[a])
@@ -685,6 +810,7 @@ def _law(
             and np.isfinite(flow[a])
             and np.isfinite(nu[a])
             and np.isfinite(point[a])
+            and np.isfinite(direction[a])
         ):
             return _NON_FINITE
     for j in range(facets.shape[0]):
@@ -693,7 +819,7 @@ def _law(
                 return _NON_FINITE
     if np.isnan(radius) or radius < 0.0 or np.isnan(distance) or distance < 0.0:
         return _NON_FINITE
-    if np.isinf(speed_field) or not np.isfinite(alpha):
+    if np.isinf(speed_field) or not np.isfinite(alpha) or not np.isfinite(confidence):
         return _NON_FINITE
     nn = np.sqrt(_dot(normal, normal))
     if not nn > 1e-6:
@@ -702,6 +828,7 @@ def _law(
     v_ref, v_max, margin, escape, period = params[0], params[1], params[2], params[3], params[4]
     regulate, guide, forbid = params[5] > 0, params[6] > 0, params[7] > 0
     backstop = params[8]
+    stroke, damping, full = params[9] > 0, params[10], params[11]
     c = cmd.copy()
     top = max(abs(c[0]), abs(c[1]), abs(c[2]))
     if top > _COMMAND_CEILING:
@@ -716,9 +843,22 @@ def _law(
         mag = np.sqrt(_dot(v_op, v_op))
         v_op *= speed * min(1.0, mag / v_ref) / mag if mag > 0.0 else 0.0
 
+    # 2b. Stroke: the part across the line ±d damped, the part along it kept.
+    a_eff = min(max(alpha, 0.0), 1.0)
+    d = _tangent_unit(direction, n)
+    a_s = 0.0
+    if stroke and _dot(d, d) > 0.0:
+        a_s = a_eff * min(max(confidence / full, 0.0), 1.0)
+        along = _dot(v_op, d)
+        keep = 1.0 - a_s * damping
+        if keep < 1.0:
+            for a in range(3):
+                v_op[a] = along * d[a] + keep * (v_op[a] - along * d[a])
+    else:
+        d[:] = 0.0
+
     # 3. Guidance.
     f = _tangent_unit(flow, n)
-    a_eff = min(max(alpha, 0.0), 1.0)
     if not (guide and _dot(f, f) > 0.0):
         a_eff = 0.0
         f[:] = 0.0
@@ -762,6 +902,8 @@ def _law(
     out[3] = speed
     out[4] = a_eff
     out[5:8] = f
+    out[8] = a_s
+    out[9:12] = d
     return reason
 
 
@@ -836,6 +978,9 @@ def _law_params(config: FixtureConfig, guided: bool) -> np.ndarray:
             float(config.guidance and guided),
             float(config.forbidden),
             config.backstop_margin,
+            float(config.stroke),
+            config.stroke_damping,
+            config.stroke_confidence,
         ]
     )
     params.setflags(write=False)
@@ -863,6 +1008,11 @@ def filter_command(
        v_op = s · min(1, |v_t| / v_ref) · v_t / |v_t| (the operator's direction, the field's
        magnitude scaled by how far the stick is pushed; a released stick stops). Without speed
        regulation v_op = v_t;
+    2b. stroke: with d the sample's unit stroke direction and a = α·clip(c/c_s, 0, 1) its
+       weight (c its confidence, c_s ``stroke_confidence``; 0 without a direction field or
+       with ``stroke`` off), v_op ← (v_op·d) d + (1 − a·β)(v_op − (v_op·d) d), β =
+       ``stroke_damping``: the part along the line ±d keeps the operator's sense and size, the
+       part across it is damped, not forbidden; |v_op| never grows;
     3. guidance: v = (1 − α) v_op + α s f, with f the unit tangent flow; α = 0 where the flow is
        zero (inside targets, unreached points: the operator alone, as the paper's targets do
        not act inside);
@@ -907,7 +1057,7 @@ def filter_command(
     if not finite:
         return _hold("non_finite", sample, config, last_force, lift)
     params = _law_params(config, bool(sample.guided))
-    out = np.empty(8)
+    out = np.empty(12)
     code = _law(
         cmd,
         np.asarray(sample.normal, dtype=np.float64),
@@ -920,6 +1070,8 @@ def filter_command(
         math.nan if speed is None else float(speed),
         alpha,
         bool(sample.in_obstacle),
+        np.asarray(sample.direction, dtype=np.float64),
+        float(sample.direction_confidence),
         params,
         out,
     )
@@ -938,4 +1090,6 @@ def filter_command(
         hold=False,
         reason=_EDGE_REASON if code in _AT_OBSTACLE and edge else LIMIT_REASONS[code],
         guidance=out[5:8],
+        stroke=float(out[8]),
+        direction=out[9:12],
     )
