@@ -12,7 +12,16 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["METRIC_KEYS", "RunLog", "json_ready", "teleop_metrics", "write_plots"]
+__all__ = [
+    "METRIC_KEYS",
+    "SLIDING_SPEED",
+    "RunLog",
+    "angle_deg",
+    "json_ready",
+    "stroke_errors_deg",
+    "teleop_metrics",
+    "write_plots",
+]
 
 #: The keys every :func:`teleop_metrics` result has.
 METRIC_KEYS = (
@@ -26,8 +35,14 @@ METRIC_KEYS = (
     "speed_rms_error_mps",
     "obstacle_entries",
     "path_length_m",
+    "stroke_rms_error_deg",
+    "tool_axis_rms_error_deg",
     "samples",
 )
+
+#: The tangential tool speed (m/s) above which a sample counts as sliding for the direction
+#: metrics: below it the motion's direction is mostly the contact's noise.
+SLIDING_SPEED = 0.005
 
 
 @dataclass(frozen=True)
@@ -38,7 +53,9 @@ class RunLog:
     ``surface_normal`` (K, 3), ``speed_setpoint`` (K,) m/s, ``region`` (K,) region ids,
     ``in_contact`` and ``hold`` (K,) 0/1, ``commanding`` (K,) 0/1 (the operator commands motion
     along the surface), ``tool_position`` (K, 3), ``obstacle_steps`` (K,) the cumulative count
-    of control steps inside an obstacle.
+    of control steps inside an obstacle. Optional, (K, 3) each, zero rows where there is none:
+    ``direction`` the stroke direction at the contact point (a direction field's), ``tool_axis``
+    the tool's measured axis and ``tool_axis_target`` the orientation field's axis there.
     """
 
     time: np.ndarray
@@ -53,6 +70,9 @@ class RunLog:
     commanding: np.ndarray
     tool_position: np.ndarray
     obstacle_steps: np.ndarray
+    direction: np.ndarray | None = None
+    tool_axis: np.ndarray | None = None
+    tool_axis_target: np.ndarray | None = None
 
     @property
     def tangential_speed(self) -> np.ndarray:
@@ -83,6 +103,38 @@ def _rms(x: np.ndarray) -> float:
     return float(np.sqrt(np.mean(x**2))) if len(x) else float("nan")
 
 
+def _units(v: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Rows of v made unit, and which rows had a length to make unit."""
+    v = np.asarray(v, float).reshape(-1, 3)
+    norm = np.linalg.norm(v, axis=1)
+    ok = np.isfinite(norm) & (norm > 1e-12)
+    return np.divide(v, norm[:, None], out=np.zeros_like(v), where=ok[:, None]), ok
+
+
+def angle_deg(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """The angle (degrees, [0, 180]) between the rows of ``a`` and ``b`` (K, 3); NaN where
+    either row is zero or not finite."""
+    ua, oka = _units(a)
+    ub, okb = _units(b)
+    cos = np.clip(np.einsum("kc,kc->k", ua, ub), -1.0, 1.0)
+    # atan2 of |a × b| and a·b: exact near 0°, where acos loses half the digits.
+    sin = np.linalg.norm(np.cross(ua, ub), axis=1)
+    return np.where(oka & okb, np.degrees(np.arctan2(sin, cos)), np.nan)
+
+
+def stroke_errors_deg(
+    velocity: np.ndarray, normal: np.ndarray, direction: np.ndarray
+) -> np.ndarray:
+    """The angle (degrees, [0, 90]) between the tool's tangential motion (``velocity`` less its
+    part along ``normal``) and the stroke line ±``direction``, per row (K, 3 each): the line has
+    no sense, so the operator may stroke either way. NaN where either has no tangent part."""
+    n, _ = _units(normal)
+    v = np.asarray(velocity, float).reshape(-1, 3)
+    t = v - np.einsum("kc,kc->k", v, n)[:, None] * n
+    angle = angle_deg(t, direction)
+    return np.minimum(angle, 180.0 - angle)
+
+
 def teleop_metrics(log: RunLog, wall_time: float, settle_time: float = 0.5) -> dict:
     """The run's metrics (keys :data:`METRIC_KEYS`).
 
@@ -94,7 +146,12 @@ def teleop_metrics(log: RunLog, wall_time: float, settle_time: float = 0.5) -> d
     - ``speed_rms_error_mps``: tangential speed − speed setpoint while commanding, in contact
       and not held;
     - ``obstacle_entries``: control steps with the contact point inside an obstacle;
-    - ``path_length_m``: the tool's path while in contact.
+    - ``path_length_m``: the tool's path while in contact;
+    - ``stroke_rms_error_deg``: while sliding (moving as for the speed error, at least
+      :data:`SLIDING_SPEED` along the surface) where there is a stroke direction, the RMS of
+      :func:`stroke_errors_deg`, the tool's motion against the direction field's line;
+    - ``tool_axis_rms_error_deg``: while sliding where there is a target axis, the RMS angle
+      between the tool's axis and the orientation field's.
     NaN where a metric has no samples.
     """
     t = np.asarray(log.time, float)
@@ -107,6 +164,15 @@ def teleop_metrics(log: RunLog, wall_time: float, settle_time: float = 0.5) -> d
     error = (np.asarray(log.normal_force) - np.asarray(log.force_setpoint))[settled]
     moving = commanding & contact & ~(np.asarray(log.hold) > 0.5)
     speed_error = (log.tangential_speed - np.asarray(log.speed_setpoint))[moving]
+    sliding = moving & (log.tangential_speed >= SLIDING_SPEED)
+    stroke = np.zeros(0)
+    if log.direction is not None:
+        errors = stroke_errors_deg(log.tool_velocity, log.surface_normal, log.direction)
+        stroke = errors[sliding & np.isfinite(errors)]
+    axis_error = np.zeros(0)
+    if log.tool_axis is not None and log.tool_axis_target is not None:
+        errors = angle_deg(log.tool_axis, log.tool_axis_target)
+        axis_error = errors[sliding & np.isfinite(errors)]
     p = np.asarray(log.tool_position, float)
     step = np.linalg.norm(np.diff(p, axis=0), axis=1) if len(p) > 1 else np.zeros(0)
     both = contact[1:] & contact[:-1] if len(p) > 1 else np.zeros(0, bool)
@@ -121,6 +187,8 @@ def teleop_metrics(log: RunLog, wall_time: float, settle_time: float = 0.5) -> d
         "speed_rms_error_mps": _rms(speed_error),
         "obstacle_entries": int(log.obstacle_steps[-1]) if len(t) else 0,
         "path_length_m": float(step[both].sum()),
+        "stroke_rms_error_deg": _rms(stroke),
+        "tool_axis_rms_error_deg": _rms(axis_error),
         "samples": len(t),
     }
 
