@@ -428,8 +428,9 @@ def scan_to_world(bunny: BunnyPlacement) -> ScanToWorld:
 def field_spec_in_world(spec: FieldSpec, transform: ScanToWorld) -> FieldSpec:
     """``spec`` with its geometry mapped through ``transform``: sphere centres and radii, boxes
     (the rotation must map axes to axes, as for yaws in multiples of 90°), the viewpoint and the
-    voxel size, and a crease selector's lengths (its tip radius, tolerance and margin: a scan
-    spec's lengths are the scan's). Label, colour and index selectors are unchanged."""
+    voxel size, a crease selector's lengths (its tip radius, tolerance and margin: a scan
+    spec's lengths are the scan's), the regions' directions (rotated) and an orientation spec's
+    ``tilt_direction`` spec. Label, colour and index selectors are unchanged."""
     regions = []
     for region in spec.regions:
         select = region.select
@@ -450,9 +451,21 @@ def field_spec_in_world(spec: FieldSpec, transform: ScanToWorld) -> FieldSpec:
             select = CreaseSelector(
                 k * select.tip_radius, k * select.tolerance, k * select.margin, k * select.clearance
             )
-        regions.append(dc.replace(region, select=select))
+        direction = region.direction
+        if direction is not None:
+            direction = tuple(float(c) for c in transform.R @ np.asarray(direction, float))
+        regions.append(dc.replace(region, select=select, direction=direction))
     cleaning = spec.cleaning
     if cleaning.voxel_size is not None:
         cleaning = dc.replace(cleaning, voxel_size=transform.scale * cleaning.voxel_size)
     viewpoint = None if spec.viewpoint is None else tuple(transform(spec.viewpoint))
-    return dc.replace(spec, regions=tuple(regions), cleaning=cleaning, viewpoint=viewpoint)
+    tilt_direction = spec.tilt_direction
+    if tilt_direction is not None:
+        tilt_direction = field_spec_in_world(tilt_direction, transform)
+    return dc.replace(
+        spec,
+        regions=tuple(regions),
+        cleaning=cleaning,
+        viewpoint=viewpoint,
+        tilt_direction=tilt_direction,
+    )

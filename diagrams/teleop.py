@@ -7,9 +7,10 @@ scenario's script (:class:`ScriptedOperator`) or a zenoh link (:class:`ZenohComm
 :func:`run` simulates it, logs at 100 Hz and writes ``metrics.json`` and plots.
 
 A :class:`TeleopScenario` is a station :class:`Scenario` with the fixture's fields by role
-(``fixture_fields: {force: {spec: ..., frame: scan}, speed: ..., guidance: ...}``), the fixture's
-constants (``fixture``) and period (``fixture_period``, by default the controller's) and the
-script's assistance timeline (``assist``); see ``configs/bunny_force.yaml``. The camera's cloud
+(``fixture_fields: {force: {spec: ..., frame: scan}, speed: ..., guidance: ..., direction: ...,
+orientation: ...}``), the fixture's constants (``fixture``) and period (``fixture_period``, by
+default the controller's) and the script's assistance timeline (``assist``); see
+``configs/bunny_force.yaml``. The camera's cloud
 carries colours only when a field selects regions by colour (else no colour image is rendered).
 """
 
@@ -35,7 +36,7 @@ from teleop_vf.control.schedule import SetpointSchedule
 from teleop_vf.experiments.metrics import RunLog, json_ready, teleop_metrics, write_plots
 from teleop_vf.field.creases import check_crease_parameters
 from teleop_vf.field.regions import ColorSelector, CreaseSelector
-from teleop_vf.systems.fields import CREASE_REGION, FIXTURE_ROLES, FieldComputation
+from teleop_vf.systems.fields import CREASE_REGION, FIXTURE_ROLES, ROLE_KINDS, FieldComputation
 from teleop_vf.systems.fixture import (
     OPERATOR_COMMAND,
     OPERATOR_COMMAND_SIZE,
@@ -99,7 +100,13 @@ class FixtureParams:
     ``scan_edge_band`` (m; 0: none) makes the points within that distance of the scan's open
     boundary the forbidden region ``scan_edge``: the tool slides along the edge of what the
     camera saw or stops there. ``off_scan_distance`` (m): farther than that from the scanned
-    surface the fixture holds (reason ``off_scan``)."""
+    surface the fixture holds (reason ``off_scan``).
+
+    A direction field (``fixture_fields: {direction: ...}``) makes a stroke: the command's part
+    across the field's line is damped by ``stroke_damping`` at full weight (α times the field's
+    confidence over ``stroke_confidence``). An orientation field (``fixture_fields:
+    {orientation: ...}``) gives the tool axis, turned at most ``axis_rate_deg`` (°/s) and leaning
+    at most ``max_tilt_deg`` off −n; ``stroke`` and ``orientation`` switch them off."""
 
     default_force: float = FixtureConfig.default_force
     max_force: float = FixtureConfig.max_force
@@ -117,6 +124,12 @@ class FixtureParams:
     retreat_speed: float = FixtureConfig.retreat_speed
     off_scan_distance: float = FixtureConfig.off_scan_distance
     backstop_margin: float = FixtureConfig.backstop_margin
+    stroke: bool = FixtureConfig.stroke
+    stroke_damping: float = FixtureConfig.stroke_damping
+    stroke_confidence: float = FixtureConfig.stroke_confidence
+    orientation: bool = FixtureConfig.orientation
+    axis_rate_deg: float = FixtureConfig.axis_rate_deg
+    max_tilt_deg: float = FixtureConfig.max_tilt_deg
     scan_edge_band: float = SCAN_EDGE_BAND
     crease_guard: bool = True
     crease_radius: float = CREASE_PROBE_FACTOR * TOOL_TIP_RADIUS
@@ -209,6 +222,13 @@ class TeleopScenario(Scenario):
         if not self.fixture_fields:
             raise ValueError("fixture_fields: the scenario names no field")
         specs = {role: source.load(self.bunny) for role, source in self.fixture_fields.items()}
+        for role, spec in specs.items():
+            if spec.field not in ROLE_KINDS[role]:
+                kinds = " or ".join(f"'{k}'" for k in ROLE_KINDS[role])
+                raise ValueError(
+                    f"fixture_fields.{role}: {self.fixture_fields[role].spec} is a "
+                    f"'{spec.field}' field; the {role} role takes field: {kinds}"
+                )
         if self.fixture.crease_guard:
             for role, spec in specs.items():
                 if CREASE_REGION in {r.name for r in spec.regions}:

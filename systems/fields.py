@@ -1,8 +1,8 @@
 """Fixture fields from the camera's clouds, computed off the control loop.
 
 :class:`FieldComputation` turns each new :class:`teleop_vf.field.cloud.PointCloud` into a
-:class:`teleop_vf.control.fixture.FixtureField` (the force, speed and guidance fields of the scenario,
-each by :func:`teleop_vf.field.pipeline.compute_field`) and holds the newest one on its
+:class:`teleop_vf.control.fixture.FixtureField` (the force, speed, guidance, direction and
+orientation fields of the scenario, each by :func:`teleop_vf.field.pipeline.compute_field`) and holds the newest one on its
 ``fixture_field`` output.
 """
 
@@ -19,7 +19,7 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import LeafSystem
 
-from teleop_vf.control.fixture import SCAN_EDGE, FixtureField, scan_edge_band
+from teleop_vf.control.fixture import BASE_ORDER, SCAN_EDGE, FixtureField, scan_edge_band
 from teleop_vf.field.cloud import PointCloud
 from teleop_vf.field.pipeline import compute_field
 from teleop_vf.field.regions import CreaseSelector
@@ -29,6 +29,7 @@ from teleop_vf.processes import exit_with_parent
 __all__ = [
     "CREASE_REGION",
     "FIXTURE_ROLES",
+    "ROLE_KINDS",
     "FieldComputation",
     "fixture_field_from_cloud",
 ]
@@ -36,7 +37,15 @@ __all__ = [
 log = logging.getLogger(__name__)
 
 #: The roles a field plays in a fixture (the keyword arguments of FixtureField.from_results).
-FIXTURE_ROLES = ("force", "speed", "guidance")
+FIXTURE_ROLES = ("force", "speed", "guidance", "direction", "orientation")
+#: The field kinds (a spec's ``field``) each role takes.
+ROLE_KINDS = {
+    "force": ("laplace", "heat"),
+    "speed": ("laplace", "heat"),
+    "guidance": ("guidance",),
+    "direction": ("direction",),
+    "orientation": ("orientation",),
+}
 #: The name of the region of creases the tool tip cannot follow (see fixture_field_from_cloud).
 CREASE_REGION = "crease"
 
@@ -65,11 +74,10 @@ def fixture_field_from_cloud(
             specs["guidance"], RegionSpec(CREASE_REGION, crease, role="obstacle")
         )
     results = {role: compute_field(cloud, spec, name=role) for role, spec in specs.items()}
-    base = next(results[r] for r in ("guidance", "force", "speed") if r in results)
+    base = next(results[r] for r in BASE_ORDER if r in results)
     forbidden, clearance = {}, {}
     if crease is not None and not guided:
-        behaviour = results["force"] if "force" in results else results["speed"]
-        forbidden[CREASE_REGION] = crease.mask(behaviour.cloud, behaviour.surface.normals)
+        forbidden[CREASE_REGION] = crease.mask(base.cloud, base.surface.normals)
         clearance[CREASE_REGION] = crease.clearance
     if edge_band > 0:
         forbidden[SCAN_EDGE] = scan_edge_band(base.surface, edge_band)

@@ -234,6 +234,32 @@ def test_field_specs_in_scan_coordinates_select_the_same_points_in_the_world():
         field_spec_in_world(FieldSpec(regions=(box,)), turned)
 
 
+def test_a_specs_directions_turn_with_the_bunny():
+    """Directions are given in the scan's frame too: the direction field of the world spec on
+    the world's cloud is the scan's field turned into the world (and a tilt direction's spec
+    is mapped with its orientation spec)."""
+    from teleop_vf.field.pipeline import compute_field
+    from teleop_vf.field.query import FieldQuery
+
+    transform = scan_to_world(BunnyPlacement())
+    spec = load_spec(ROOT / "configs" / "field_direction_back.yaml")
+    world = field_spec_in_world(spec, transform)
+    for region, turned in zip(spec.regions, world.regions):
+        np.testing.assert_allclose(turned.direction, transform.R @ np.array(region.direction))
+    vertices, _ = load_bunny_mesh()
+    scan = compute_field(PointCloud(vertices), spec)
+    seen = compute_field(PointCloud(transform(vertices)), world)
+    expected = scan.direction.direction @ transform.R.T
+    found = FieldQuery.from_result(seen).many(transform(scan.surface.points))["flow"]
+    cos = np.einsum("nc,nc->n", found, expected)
+    assert np.median(np.degrees(np.arccos(np.clip(cos, -1.0, 1.0)))) < 0.5
+    flow = load_spec(ROOT / "configs" / "field_orientation_flow.yaml")
+    target = field_spec_in_world(flow, transform).tilt_direction.regions[0].select
+    np.testing.assert_allclose(
+        target.center, transform(np.array(flow.tilt_direction.regions[0].select.center))
+    )
+
+
 def test_colour_segmentation_selects_each_painted_region_by_its_chromaticity():
     scenario = TeleopScenario.load(FORCE_COLOR)
     source = scenario.fixture_fields["force"]

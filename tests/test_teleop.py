@@ -212,6 +212,10 @@ def test_bench_sim_prints_a_table_of_real_time_and_stages(tmp_path):
         # A retreat from a protective stop is not built: refused, not ignored.
         f"fixture_fields: {{force: {{spec: {CONFIGS / 'field_force_back.yaml'}}}}}\n"
         "safety: {on_stop: retreat}\n",
+        # A stroke needs a direction field; the fixture's constants are checked at load.
+        f"fixture_fields: {{direction: {{spec: {CONFIGS / 'field_force_back.yaml'}}}}}\n",
+        f"fixture_fields: {{direction: {{spec: {CONFIGS / 'field_direction_back.yaml'}}}}}\n"
+        "fixture: {stroke_damping: 2.0}\n",
     ],
 )
 def test_sim_command_rejects_a_bad_config_with_one_line(tmp_path, text):

@@ -253,6 +253,7 @@ def _cmd_sim(args: argparse.Namespace) -> int:
     try:
         scenario = TeleopScenario.load(args.config)
         scenario.fixture_specs()
+        scenario.fixture_config()
     except (RuntimeError, ValueError, TypeError, OSError) as e:
         raise UsageError(f"--config {args.config}: {first_line(e)}") from None
     meshcat = None

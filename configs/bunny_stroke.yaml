@@ -1,0 +1,68 @@
+# The stroke fixture in closed loop (`teleop-vf sim --config configs/bunny_stroke.yaml`): a
+# direction field on the bunny's back runs along it near the rump and slants 30° off it towards
+# the neck (configs/field_direction_back.yaml). The scripted operator sweeps from the rump to the
+# neck (world −y) with a hand that weaves 14° to either side every 0.6 s, at full assistance
+# (α = 1): the fixture keeps the command's part along the stroke line and damps the part across
+# it, so the tool strokes along the field (metric stroke_rms_error_deg) at a constant 5 N.
+# World coordinates (z up, metres); field specs in the raw scan's (see diagrams/scenario.py).
+simulation_duration: 6.0
+# A 1 ms SAP plant and the controller at 1 kHz; the fixture filter samples its field every
+# 4 ms (the operator's commands arrive at 200 Hz at most). `teleop-vf bench-sim` times it.
+plant_config:
+  time_step: 0.001
+  discrete_contact_approximation: sap
+  contact_model: hydroelastic_with_fallback
+control_period: 0.001
+fixture_period: 0.004
+iiwa_positions: [0.0, 0.1, 0.0, -1.2, 0.0, 1.6, 0.0]
+tool_start: [0.63, 0.062, 0.19]
+bunny: {x: 0.6, y: 0.0, yaw_deg: 90.0, scale: 1.8}
+controller:
+  force_gain: 0.05
+  approach_speed: 0.03
+  contact_threshold: 1.0
+camera_enabled: true
+camera_sees_robot: false
+camera:
+  name: scene
+  width: 640
+  height: 480
+  renderer_name: vtk
+  renderer_class: RenderEngineVtk
+  rgb: true
+  depth: true
+  label: true
+  X_PB:
+    translation: [1.25, 0.0, 0.7]
+    rotation: !Rpy {deg: [-131.743, 0.0, 90.0]}
+cloud:
+  period: 2.0
+  depth_noise_std: 0.001
+  seed: 0
+  segment_by_label: true
+fixture_fields:
+  direction: {spec: field_direction_back.yaml, frame: scan}
+fixture:
+  default_force: 5.0
+  default_speed: 0.05
+  max_speed: 0.1
+  stroke_damping: 0.9
+# The safety monitor's own limits (docs/safety.md), apart from the fixture's caps: a
+# violation makes a protective stop, latched until the operator's enable cycles off and on.
+safety:
+  max_speed: 0.11
+  max_force: 33.0
+  joint_margin: 0.01
+  on_stop: hold
+operator:
+  twists:
+    - {t: 0.0, v: [0.0, 0.0, 0.0]}
+    - {t: 1.2, v: [0.006, -0.025, 0.0]}
+    - {t: 1.8, v: [-0.006, -0.025, 0.0]}
+    - {t: 2.4, v: [0.006, -0.025, 0.0]}
+    - {t: 3.0, v: [-0.006, -0.025, 0.0]}
+    - {t: 3.6, v: [0.006, -0.025, 0.0]}
+    - {t: 4.2, v: [-0.006, -0.025, 0.0]}
+    - {t: 4.8, v: [0.0, 0.0, 0.0]}
+assist:
+  - {t: 0.0, assist: 1.0}
