@@ -4,7 +4,9 @@ and Meshcat controls for the fixture.
 :class:`FixtureVisualizer` draws into a pydrake ``Meshcat`` beside the scene's
 ``MeshcatVisualizer``: under ``/fixture/`` the current field's cloud coloured by its force (or
 speed) field with the regions' points tinted (guidance: obstacles red, targets green), the
-tool tip's path while in contact and the contact force as a segment from the tip (5 mm per N).
+tool tip's path while in contact and the contact force as a segment from the tip (5 mm per N);
+with a direction field its arrows, with an orientation field its tool axes, and the tool's
+commanded and actual axis from the tip.
 :class:`MeshcatFixtureControls` adds sliders for the assistance α and the fixture's switches and
 feeds them to the fixture filter's ``fixture_overrides`` port.
 """
@@ -14,6 +16,7 @@ from __future__ import annotations
 import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.geometry import Meshcat, Rgba
+from pydrake.math import RigidTransform
 from pydrake.perception import BaseField, Fields
 from pydrake.perception import PointCloud as DrakePointCloud
 from pydrake.systems.framework import BasicVector, LeafSystem
@@ -21,7 +24,7 @@ from pydrake.systems.framework import BasicVector, LeafSystem
 from teleop_vf.control.fixture import FixtureConfig
 from teleop_vf.systems.fixture import OVERRIDE_FIELDS
 
-__all__ = ["FixtureVisualizer", "MeshcatFixtureControls", "field_colors"]
+__all__ = ["FixtureVisualizer", "MeshcatFixtureControls", "field_arrows", "field_colors"]
 
 _LOW = np.array([0.15, 0.35, 0.95])  # blue: the field's smallest value
 _HIGH = np.array([0.95, 0.25, 0.15])  # red: its largest
@@ -47,11 +50,50 @@ def field_colors(field) -> np.ndarray:
     return (255 * np.clip(rgb, 0, 1)).astype(np.uint8)
 
 
+#: Arrows drawn of a direction or orientation field: at most this many, m long.
+ARROWS = 400
+ARROW_LENGTH = 0.012
+#: The tool axes drawn from the tip, m.
+AXIS_LENGTH = 0.06
+
+
+def field_arrows(
+    points: np.ndarray,
+    vectors: np.ndarray,
+    count: int = ARROWS,
+    length: float = ARROW_LENGTH,
+    head: bool = True,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Line segments (start, end; 3 × M each) along the unit ``vectors`` (N, 3) at about
+    ``count`` of the ``points`` (every k-th; zero vectors skipped): with ``head`` an arrow, a
+    shaft of ``length`` centred on the point and a two-stroke head at its front; without, a
+    segment of ``length`` from the point."""
+    points, vectors = np.asarray(points, float), np.asarray(vectors, float)
+    keep = np.flatnonzero(np.linalg.norm(vectors, axis=1) > 0.5)
+    keep = keep[:: max(1, len(keep) // max(count, 1))]
+    p, d = points[keep], vectors[keep]
+    if not head or not len(p):
+        return p.T, (p + length * d).T
+    tail, front = p - 0.5 * length * d, p + 0.5 * length * d
+    # The head's strokes: back from the front and sideways (⊥ d, toward the axis d has least
+    # of, so that it is defined for any d).
+    side = np.cross(d, np.eye(3)[np.argmin(np.abs(d), axis=1)])
+    side /= np.linalg.norm(side, axis=1, keepdims=True)
+    back = front - 0.3 * length * d
+    starts = np.concatenate([tail, front, front])
+    ends = np.concatenate([front, back + 0.15 * length * side, back - 0.15 * length * side])
+    return starts.T, ends.T
+
+
 class FixtureVisualizer(LeafSystem):
     """Input ports ``fixture_field`` (abstract FixtureField or None), ``tool_position`` (3),
-    ``contact_force`` (3, on the tool, N) and ``in_contact`` (1). Publishes every ``period``
-    seconds; the cloud is sent again only when the field changes (SetObject with a coloured
-    point cloud, sub-millisecond)."""
+    ``contact_force`` (3, on the tool, N) and ``in_contact`` (1); optional: ``tool_pose``
+    (abstract RigidTransform, the tool frame whose z is the tool axis) and
+    ``tool_axis_command`` (3, the axis the controller is asked to track; zero: none). Publishes
+    every ``period`` seconds; the cloud and the field's arrows (a direction field's directions,
+    green; an orientation field's tool axes, cyan) are sent again only when the field changes
+    (sub-millisecond). The tool's actual axis (white) and commanded axis (cyan) are drawn from
+    the tip back along the shaft."""
 
     def __init__(self, meshcat: Meshcat, period: float = 1.0 / 30.0, prefix: str = "/fixture"):
         super().__init__()
@@ -63,7 +105,30 @@ class FixtureVisualizer(LeafSystem):
         self._tool = self.DeclareVectorInputPort("tool_position", 3)
         self._force = self.DeclareVectorInputPort("contact_force", 3)
         self._contact = self.DeclareVectorInputPort("in_contact", 1)
+        self._pose = self.DeclareAbstractInputPort(
+            "tool_pose", AbstractValue.Make(RigidTransform())
+        )
+        self._axis_command = self.DeclareVectorInputPort("tool_axis_command", 3)
         self.DeclarePeriodicPublishEvent(period, 0.0, self._draw)
+        self.DeclareForcedPublishEvent(self._draw)
+
+    def _draw_arrows(self, field) -> None:
+        meshcat, prefix = self._meshcat, self._prefix
+        for name, query, color in (
+            ("direction", field.direction_query, Rgba(0.1, 0.7, 0.2, 1)),
+            ("tool_axes", field.orientation_query, Rgba(0.1, 0.7, 0.9, 1)),
+        ):
+            if query is None:
+                continue
+            vectors = np.asarray(query.flow, float)
+            if name == "direction":
+                starts, ends = field_arrows(query.points, vectors)
+            else:  # the shaft (−axis = cos θ n − sin θ t) from the point, where it is tilted
+                theta = np.radians(np.asarray(query.value, float))[:, None]
+                shaft = np.cos(theta) * np.asarray(query.normals) - np.sin(theta) * vectors
+                shaft[np.linalg.norm(vectors, axis=1) < 0.5] = 0.0
+                starts, ends = field_arrows(query.points, shaft, ARROWS // 2, head=False)
+            meshcat.SetLineSegments(f"{prefix}/{name}", starts, ends, 2.0, color)
 
     def _draw(self, context) -> None:
         meshcat, prefix = self._meshcat, self._prefix
@@ -74,6 +139,7 @@ class FixtureVisualizer(LeafSystem):
             cloud.mutable_xyzs()[:] = points.T
             cloud.mutable_rgbs()[:] = field_colors(field).T
             meshcat.SetObject(f"{prefix}/cloud", cloud, point_size=0.004)
+            self._draw_arrows(field)
             self._field_shown = field
         tip = np.array(self._tool.Eval(context), float)
         if self._contact.Eval(context)[0] > 0.5:
@@ -89,6 +155,23 @@ class FixtureVisualizer(LeafSystem):
         meshcat.SetLineSegments(
             f"{prefix}/force", tip[:, None], end[:, None], 6.0, Rgba(0.9, 0.1, 0.9, 1)
         )
+        if self._pose.HasValue(context):
+            axis = self._pose.Eval(context).rotation().matrix()[:, 2]
+            back = tip - AXIS_LENGTH * axis
+            meshcat.SetLineSegments(
+                f"{prefix}/tool_axis", tip[:, None], back[:, None], 4.0, Rgba(1, 1, 1, 1)
+            )
+        if self._axis_command.HasValue(context):
+            command = np.array(self._axis_command.Eval(context), float)
+            if np.linalg.norm(command) > 0.5:
+                back = tip - AXIS_LENGTH * command
+                meshcat.SetLineSegments(
+                    f"{prefix}/tool_axis_command",
+                    tip[:, None],
+                    back[:, None],
+                    4.0,
+                    Rgba(0.1, 0.7, 0.9, 1),
+                )
 
 
 class MeshcatFixtureControls(LeafSystem):

@@ -1033,3 +1033,35 @@ def test_the_samples_tool_axis_is_the_fields_tilt(stroked):
     # Without an orientation field: no axis (the controller keeps the tool along −n).
     s = stroked.guided.sample(np.array([0.06, 0.1, 0.0]))
     assert not s.tool_axis.any() and s.tilt == 0.0
+
+
+@pytest.mark.drake
+def test_meshcat_shows_the_stroke_the_tool_axes_and_the_tools_axis(stroked):
+    from pydrake.common.value import AbstractValue
+    from pydrake.geometry import Meshcat, MeshcatParams
+    from pydrake.math import RigidTransform, RotationMatrix
+
+    from teleop_vf.systems.visualization import ARROW_LENGTH, FixtureVisualizer, field_arrows
+
+    points = stroked.fixture.points
+    vectors = np.asarray(stroked.fixture.direction_query.flow)
+    starts, ends = field_arrows(points, vectors, count=50)
+    shafts = (ends - starts)[:, : starts.shape[1] // 3]
+    np.testing.assert_allclose(np.linalg.norm(shafts, axis=0), ARROW_LENGTH)
+    assert 50 <= shafts.shape[1] <= 100 and starts.shape[1] % 3 == 0
+
+    meshcat = Meshcat(MeshcatParams(port=0))
+    view = FixtureVisualizer(meshcat)
+    context = view.CreateDefaultContext()
+    view.GetInputPort("fixture_field").FixValue(context, AbstractValue.Make(stroked.fixture))
+    view.GetInputPort("tool_position").FixValue(context, np.array([0.1, 0.1, 0.0]))
+    view.GetInputPort("contact_force").FixValue(context, np.array([0.0, 0.0, 5.0]))
+    view.GetInputPort("in_contact").FixValue(context, np.array([1.0]))
+    view.ForcedPublish(context)
+    assert meshcat.HasPath("/fixture/direction") and meshcat.HasPath("/fixture/tool_axes")
+    assert not meshcat.HasPath("/fixture/tool_axis")  # no pose given
+    pose = RigidTransform(RotationMatrix.MakeXRotation(math.pi), [0.1, 0.1, 0.0])
+    view.GetInputPort("tool_pose").FixValue(context, AbstractValue.Make(pose))
+    view.GetInputPort("tool_axis_command").FixValue(context, np.array([0.0, 0.5, -0.866]))
+    view.ForcedPublish(context)
+    assert meshcat.HasPath("/fixture/tool_axis") and meshcat.HasPath("/fixture/tool_axis_command")
