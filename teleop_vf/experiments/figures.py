@@ -317,3 +317,59 @@ def baseline_figure(
     fig.savefig(p, dpi=100)
     plt.close(fig)
     return p
+
+
+def fixture_runs_figure(
+    path: str | Path,
+    points: np.ndarray,
+    normals: np.ndarray,
+    direction: np.ndarray,
+    tool_path: np.ndarray,
+    stroke_time: np.ndarray,
+    stroke_error: np.ndarray,
+    tilt_time: np.ndarray,
+    tilt: np.ndarray,
+    field_tilt: np.ndarray,
+    viewpoint: np.ndarray | None = None,
+) -> Path:
+    """The stroke and orientation runs: (a) the direction field (arrows) near the tool's path
+    in contact (K, 3), seen from ``viewpoint``; (b) the stroke error (°) while sliding against
+    time (NaN elsewhere: gaps); (c) the tool axis' tilt from −n and the field's against time."""
+    plt = _setup()
+    points, normals = np.asarray(points, float), np.asarray(normals, float)
+    tool_path = np.asarray(tool_path, float).reshape(-1, 3)
+    near = np.ones(len(points), dtype=bool)
+    if len(tool_path):
+        from scipy.spatial import cKDTree
+
+        gap, _ = cKDTree(tool_path).query(points, distance_upper_bound=0.04)
+        near = np.isfinite(gap)
+    p, n, d = points[near], normals[near], np.asarray(direction, float)[near]
+    view = np.asarray(viewpoint, float) if viewpoint is not None else p.mean(axis=0) + n.mean(0)
+    basis = _view_basis(p, view)
+    xy, depth = _project(p, basis)
+    order = np.argsort(depth)
+    fig, axes = plt.subplots(1, 3, figsize=(16, 4.8), constrained_layout=True)
+    ax = axes[0]
+    ax.scatter(xy[order, 0], xy[order, 1], c="#bdbdbd", s=3, linewidths=0)
+    pick = _arrow_points(p, n, xy, depth, view, cells=24)
+    pick = pick[np.linalg.norm(d[pick], axis=1) > 0.5]
+    _quiver(ax, xy, d, basis, pick, 0.03 * max(np.ptp(xy[:, 0]), 1e-9), color="#2e7d32")
+    _paths(ax, [tool_path], basis, "black")
+    _axes(ax, "(a) the direction field and the tool's path")
+    ax = axes[1]
+    ax.plot(stroke_time, stroke_error, color="#2e7d32", lw=1.0)
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel("motion against the stroke line (°)")
+    ax.set_title("(b) stroke error while sliding", fontsize=10)
+    ax = axes[2]
+    ax.plot(tilt_time, field_tilt, color="#80deea", lw=2.0, label="field")
+    ax.plot(tilt_time, tilt, color="black", lw=1.0, label="tool")
+    ax.set_xlabel("time (s)")
+    ax.set_ylabel("tilt of the tool axis from −n (°)")
+    ax.legend(loc="best", fontsize=8)
+    ax.set_title("(c) tool-axis tilt", fontsize=10)
+    out = Path(path)
+    fig.savefig(out, dpi=100)
+    plt.close(fig)
+    return out

@@ -14,6 +14,10 @@ from typing import Any
 __all__ = ["Target", "demo_report", "metric", "summary_table", "targets"]
 
 SIGMAS = ("sigma_0mm", "sigma_1mm", "sigma_2mm")
+#: Experiment 3's bounds: the tool's direction of motion (stroke) and its axis (orientation)
+#: against the fields', while sliding, and the force RMS error of both runs.
+ANGLE_TARGET_DEG = 5.0
+FORCE_TARGET_N = 0.3
 
 
 def metric(metrics: Mapping[str, Any], key: str) -> Any:
@@ -42,7 +46,9 @@ def _num(x: Any) -> float:
 
 def targets(metrics: Mapping[str, Any]) -> list[Target]:
     """The demo's targets: force RMS error ≤ 10 % of |F2 − F1|, contact fractions ≥ 0.99, every
-    success rate 1 and no obstacle entry for our method, on the robot and on the field."""
+    success rate 1 and no obstacle entry for our method, on the robot and on the field; in
+    experiment 3 (when it ran) the stroke and tool-axis RMS errors ≤ 5° while sliding and the
+    force RMS error ≤ 0.3 N."""
     out = []
     rms, span = (
         _num(metric(metrics, "exp1.force_rms_error_n")),
@@ -64,6 +70,17 @@ def targets(metrics: Mapping[str, Any]) -> list[Target]:
     for key in keys:
         v = _num(metric(metrics, key))
         out.append(Target(key, v, "= 0", v == 0))
+    if "exp3" in metrics:
+        for key in ("exp3.stroke.stroke_rms_error_deg", "exp3.orientation.tool_axis_rms_error_deg"):
+            v = _num(metric(metrics, key))
+            bound = ANGLE_TARGET_DEG
+            out.append(Target(key, v, f"≤ {bound:g}°", v <= bound))
+        for run in ("stroke", "orientation"):
+            v = _num(metric(metrics, f"exp3.{run}.force_rms_error_n"))
+            rule = f"≤ {FORCE_TARGET_N:g} N"
+            out.append(Target(f"exp3.{run}.force_rms_error_n", v, rule, v <= FORCE_TARGET_N))
+            v = _num(metric(metrics, f"exp3.{run}.contact_fraction"))
+            out.append(Target(f"exp3.{run}.contact_fraction", v, "≥ 0.99", v >= 0.99))
     return out
 
 
@@ -118,6 +135,7 @@ def demo_report(metrics: Mapping[str, Any], figures: Mapping[str, str]) -> str:
         for i, r in enumerate(r2["runs"])
     )
     machine = m["machine"]
+    exp3 = _experiment3(m["exp3"], figures) if "exp3" in m else ""
     return f"""# Diffusion-based virtual fixtures on the bunny — the paper's experiments
 
 `teleop-vf demo{" --quick" if m.get("quick") else ""}`: a simulated iiwa presses a tool onto the
@@ -183,6 +201,30 @@ changes faster along the surface: 99th percentile of |∇_S F|
 ![Figure 1]({figures["figure1"]})
 
 ![baseline]({figures["baseline"]})
-
+{exp3}
 {"The Meshcat recording: [" + figures["meshcat"] + "](" + figures["meshcat"] + ")." if figures.get("meshcat") else ""}
 """
+
+
+def _experiment3(e3: Mapping[str, Any], figures: Mapping[str, str]) -> str:
+    """The report's section on the stroke and orientation runs."""
+    st, ot = e3["stroke"], e3["orientation"]
+    figure = f"\n![stroke and tool axis]({figures['exp3']})\n" if figures.get("exp3") else ""
+    return f"""
+## Experiment 3 — a stroke and a tool orientation diffused over the surface
+
+Vector data diffused by the vector heat method over the camera's cloud. **Stroke**
+(`configs/bunny_stroke.yaml`): a direction field along the back that slants
+{st["slant_deg"]:g}° off it towards the neck; the operator sweeps from the rump to the neck with a
+hand that weaves {st["weave_deg"]:.0f}° to either side, at full assistance. The fixture keeps the
+command's part along the stroke line and damps the part across it (damping
+{st["stroke_damping"]:g}). The tool's motion against the field's line while sliding: RMS
+{_fmt(st["stroke_rms_error_deg"])}° (the operator's own command against it:
+{_fmt(st["operator_rms_error_deg"])}°); force RMS error {_fmt(st["force_rms_error_n"])} N, contact
+{_fmt(st["contact_fraction"])}. **Orientation** (`configs/bunny_orientation.yaml`): the tool
+upright near the rump and tilted {ot["tilt_deg"]:g}° towards the neck, the tilt interpolated
+between them; the controller turns the tool axis to the field's at most
+{ot["axis_rate_deg"]:g}°/s. The tool's axis against the field's while sliding: RMS
+{_fmt(ot["tool_axis_rms_error_deg"])}° (largest tilt reached {_fmt(ot["tilt_max_deg"])}°); force
+RMS error {_fmt(ot["force_rms_error_n"])} N, contact {_fmt(ot["contact_fraction"])}.
+{figure}"""
