@@ -4,7 +4,8 @@ Pure helpers over a :class:`MultibodyPlant` that has not been finalised yet (the
 works before or after ``Finalize()``, but before any context exists):
 
 - :func:`bunny_obj_path` converts the Stanford bunny scan (PLY) into a cached OBJ, the format
-  Drake loads, scaled, z-up and standing on z = 0;
+  Drake loads, scaled, z-up and standing on z = 0; :func:`bunny_collision_obj_path` makes a
+  coarser copy of it (quadric decimation) for contact, cached beside it;
 - :func:`add_bunny` adds it welded to the world as a rigid-hydroelastic mesh;
 - :func:`paint_bunny` splits its visual into one coloured mesh per annotated region, so that the
   camera and Meshcat see the regions (the collision mesh stays one);
@@ -66,9 +67,11 @@ __all__ = [
     "BunnyVisual",
     "add_bunny",
     "add_iiwa_with_tool",
+    "bunny_collision_obj_path",
     "bunny_mesh",
     "bunny_obj_path",
     "compensate_gravity",
+    "decimated_bunny_mesh",
     "default_cache_dir",
     "filter_arm_bunny_collisions",
     "iiwa_body_indices",
@@ -93,6 +96,8 @@ BUNNY_SCALE = 1.8
 BUNNY_COLOR = (0.85, 0.78, 0.66, 1.0)
 # Bump when the conversion changes, so that stale cached OBJ files are not reused.
 _BUNNY_OBJ_VERSION = 2
+# The scan's triangles once degenerate ones are dropped (bun_zipper_res2).
+_BUNNY_TRIANGLES = 16301
 
 # In-plant joint PD gains, N·m/rad and N·m·s/rad: twice the stiffness that first held the arm
 # in contact (kp = [4000, 4000, 3000, 3000, 1500, 1000, 500], kd = 1.8·√(kp·[4, 4, 3.5, 3.5,
@@ -159,17 +164,69 @@ def bunny_obj_path(scale: float, cache_dir: Path | None = None) -> Path:
     if path.is_file():
         return path
     points, faces = bunny_mesh(float(scale))
+    _write_obj(
+        path, "Stanford bunny scan (bun_zipper_res2), z-up, base on z = 0, metres", points, faces
+    )
+    return path
+
+
+def _write_obj(path: Path, header: str, points: np.ndarray, faces: np.ndarray) -> None:
+    """An OBJ with area-weighted vertex normals, written atomically (concurrent writers leave
+    one complete file)."""
     normals = vertex_normals(points, faces)
-    folder.mkdir(parents=True, exist_ok=True)
+    path.parent.mkdir(parents=True, exist_ok=True)
     lines = [
-        "# Stanford bunny scan (bun_zipper_res2), z-up, base on z = 0, metres; by teleop_vf",
+        f"# {header}; by teleop_vf",
         *(f"v {x:.7f} {y:.7f} {z:.7f}" for x, y, z in points),
         *(f"vn {x:.6f} {y:.6f} {z:.6f}" for x, y, z in normals),
         *(f"f {a}//{a} {b}//{b} {c}//{c}" for a, b, c in faces + 1),
     ]
     partial = path.with_name(f"{path.name}.{os.getpid()}.tmp")
     partial.write_text("\n".join(lines) + "\n")
-    os.replace(partial, path)  # atomic: concurrent writers leave one complete file
+    os.replace(partial, path)
+
+
+def decimated_bunny_mesh(scale: float, triangles: int) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`bunny_mesh` decimated to about ``triangles`` triangles by quadric error
+    (Garland–Heckbert, open3d's ``simplify_quadric_decimation``: each edge collapse keeps the
+    surface where the squared distances to the original planes are least), degenerate
+    triangles and unused vertices removed. Deterministic: the same input gives the same mesh."""
+    import open3d as o3d  # (imported where used: its import is dear)
+
+    points, faces = bunny_mesh(float(scale))
+    mesh = o3d.geometry.TriangleMesh(
+        o3d.utility.Vector3dVector(points), o3d.utility.Vector3iVector(faces.astype(np.int32))
+    )
+    mesh = mesh.simplify_quadric_decimation(target_number_of_triangles=int(triangles))
+    mesh.remove_degenerate_triangles()
+    mesh.remove_unreferenced_vertices()
+    return np.asarray(mesh.vertices, float), np.asarray(mesh.triangles, np.int64)
+
+
+def bunny_collision_obj_path(
+    scale: float, triangles: int = 0, cache_dir: Path | None = None
+) -> Path:
+    """The bunny's contact geometry as an OBJ: :func:`bunny_obj_path` itself when ``triangles``
+    is 0 or at least the scan's (16,301), else :func:`decimated_bunny_mesh` to ``triangles``,
+    written once beside it (``bunny_v<version>_scale<scale>_tri<triangles>.obj``) and reused.
+    The visual (what the camera sees) stays the scan; only the surface the tool touches is the
+    coarser one (docs/simulation.md gives its distance to the scan)."""
+    full = bunny_obj_path(scale, cache_dir)
+    if triangles < 0:
+        raise ValueError(
+            f"the collision mesh's triangle count must not be negative, got {triangles}"
+        )
+    if triangles == 0 or triangles >= _BUNNY_TRIANGLES:
+        return full
+    path = full.with_name(f"{full.stem}_tri{int(triangles)}.obj")
+    if path.is_file():
+        return path
+    points, faces = decimated_bunny_mesh(scale, triangles)
+    header = (
+        f"Stanford bunny scan (bun_zipper_res2), z-up, base on z = 0, metres, decimated to "
+        f"{len(faces)} triangles for contact"
+    )
+    _write_obj(path, header, points, faces)
     return path
 
 
@@ -278,8 +335,10 @@ def add_bunny(
     resolution_hint: float = 0.01,
     color: tuple[float, float, float, float] = BUNNY_COLOR,
     visuals: Sequence[BunnyVisual] = (),
+    collision_obj_path: Path | str | None = None,
 ) -> tuple[ModelInstanceIndex, BodyIndex]:
-    """Add the OBJ at ``obj_path`` welded to the world at ``X_WB`` as a rigid-hydroelastic mesh.
+    """Add the OBJ at ``obj_path`` welded to the world at ``X_WB`` as a rigid-hydroelastic mesh
+    (``collision_obj_path``'s instead, when given, e.g. :func:`bunny_collision_obj_path`).
 
     The visual is the same mesh in ``color``, or the given ``visuals`` (e.g. from
     :func:`paint_bunny`), each a geometry of its own with illustration and perception roles, so
@@ -291,6 +350,7 @@ def add_bunny(
     body = plant.AddRigidBody(name, instance, SpatialInertia.SolidSphereWithMass(1.0, 0.1))
     plant.WeldFrames(plant.world_frame(), body.body_frame(), X_WB)
     mesh = Mesh(str(obj_path), 1.0)
+    collision = mesh if collision_obj_path is None else Mesh(str(collision_obj_path), 1.0)
     properties = ProximityProperties()
     AddRigidHydroelasticProperties(resolution_hint, properties)
     AddContactMaterial(
@@ -298,7 +358,9 @@ def add_bunny(
         friction=CoulombFriction(friction, friction),
         properties=properties,
     )
-    plant.RegisterCollisionGeometry(body, RigidTransform(), mesh, f"{name}_collision", properties)
+    plant.RegisterCollisionGeometry(
+        body, RigidTransform(), collision, f"{name}_collision", properties
+    )
     if not visuals:
         plant.RegisterVisualGeometry(
             body, RigidTransform(), mesh, f"{name}_visual", np.array(color)

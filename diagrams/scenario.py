@@ -84,16 +84,20 @@ DEFAULT_IIWA_POSITIONS = [0.0, 0.1, 0.0, -1.2, 0.0, 1.6, 0.0]
 
 @dc.dataclass
 class BunnyPlacement:
-    """The bunny's base on the table: position (m), yaw about world z (degrees), scale of the scan.
+    """The bunny's base on the table: position (m), yaw about world z (degrees), scale of the scan;
+    and the triangles of its contact surface (``collision_triangles``; 0: the scan's own 16,301).
 
     At x = 0.6 m with a 90° yaw every joint stays within 73 % of its limit along a path on the
     back; at x = 0.55 m without the yaw, joint 6 reached its limit and the force spiked to 30 N.
+    A decimated contact surface (:func:`teleop_vf.diagrams.models.bunny_collision_obj_path`)
+    makes the plant's contact query cheaper; the camera and Meshcat still see the scan.
     """
 
     x: float = 0.6
     y: float = 0.0
     yaw_deg: float = 90.0
     scale: float = BUNNY_SCALE
+    collision_triangles: int = 0
 
     def X_WB(self) -> RigidTransform:
         return RigidTransform(

@@ -64,6 +64,7 @@ from teleop_vf.systems.setpoint_schedule import SetpointScheduleSource
 from .models import (
     add_bunny,
     add_iiwa_with_tool,
+    bunny_collision_obj_path,
     bunny_mesh,
     bunny_obj_path,
     compensate_gravity,
@@ -159,7 +160,14 @@ def add_station_plant(
         if painted
         else ()
     )
-    _, bunny_body = add_bunny(plant, bunny_obj_path(scenario.bunny.scale), X_WB, visuals=visuals)
+    bunny = scenario.bunny
+    _, bunny_body = add_bunny(
+        plant,
+        bunny_obj_path(bunny.scale),
+        X_WB,
+        visuals=visuals,
+        collision_obj_path=bunny_collision_obj_path(bunny.scale, bunny.collision_triangles),
+    )
     if scenario.table:
         # Visual (and camera-visible) only: the bunny is welded, so the table needs no contact.
         plant.RegisterVisualGeometry(

@@ -29,6 +29,7 @@ from teleop_vf.diagrams.models import (
     TOOL_TIP_RADIUS,
     add_bunny,
     add_iiwa_with_tool,
+    bunny_collision_obj_path,
     bunny_mesh,
     bunny_obj_path,
     filter_arm_bunny_collisions,
@@ -278,6 +279,33 @@ def test_bunny_obj_is_a_z_up_table_top_object_written_once(cache, monkeypatch):
     with pytest.raises(ValueError):
         bunny_obj_path(0.0, cache)
     assert models.default_cache_dir() == cache / "env"
+
+
+def test_the_collision_mesh_is_the_scan_decimated_once_and_the_same_every_time(cache):
+    """bunny_collision_obj_path: the scan itself at 0 triangles; else about that many triangles
+    within a few mm of the scan, written beside it once, and the same bytes when made again."""
+    assert bunny_collision_obj_path(BUNNY_SCALE, 0, cache) == bunny_obj_path(BUNNY_SCALE, cache)
+    path = bunny_collision_obj_path(BUNNY_SCALE, 2000, cache)
+    assert path.parent == cache and path.name.endswith("_tri2000.obj")
+    stamp, text = path.stat().st_mtime_ns, path.read_bytes()
+    assert bunny_collision_obj_path(BUNNY_SCALE, 2000, cache).stat().st_mtime_ns == stamp
+    points, faces = models.decimated_bunny_mesh(BUNNY_SCALE, 2000)
+    assert 1900 <= len(faces) <= 2000
+    path.unlink()
+    assert bunny_collision_obj_path(BUNNY_SCALE, 2000, cache).read_bytes() == text
+    # Every scan vertex lies near the coarse surface: 0.5 mm on average, under 4 mm.
+    import open3d as o3d
+
+    scene = o3d.t.geometry.RaycastingScene()
+    mesh = o3d.t.geometry.TriangleMesh()
+    mesh.vertex.positions = o3d.core.Tensor(points.astype(np.float32))
+    mesh.triangle.indices = o3d.core.Tensor(faces.astype(np.int32))
+    scene.add_triangles(mesh)
+    scan, _ = models.bunny_mesh(BUNNY_SCALE)
+    distance = scene.compute_distance(o3d.core.Tensor(scan.astype(np.float32))).numpy()
+    assert distance.mean() < 0.001 and distance.max() < 0.004
+    with pytest.raises(ValueError):
+        bunny_collision_obj_path(BUNNY_SCALE, -1, cache)
 
 
 def test_pressing_the_tip_into_the_bunny_gives_hydroelastic_contact_only_at_the_tip(scene, caplog):
