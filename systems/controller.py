@@ -1,7 +1,7 @@
 """The iiwa's hybrid force/motion controller and the tool's contact-force sensor.
 
 :class:`HybridForceMotionController` runs :class:`teleop_vf.control.admittance.HybridForceMotionLaw` in a
-periodic discrete update (1 kHz by default) and drives the plant's in-plant joint PD
+periodic discrete update (every ``time_step``, the control period) and drives the plant's in-plant joint PD
 (``iiwa_desired_state``) with gravity feed-forward on the actuation input
 (``iiwa_feedforward_torque``). :class:`ContactForceSensor` sums the contact forces on the tool from
 the plant's ``contact_results``.
@@ -24,6 +24,7 @@ from pydrake.multibody.tree import (
 from pydrake.systems.framework import BasicVector, LeafSystem
 
 from teleop_vf.control.admittance import CONTACT, AdmittanceGains, HybridForceMotionLaw
+from teleop_vf.control.control_step import MEASURED, ControlStep
 from teleop_vf.control.kinematics import SerialChain, tool_force_from_joint_torques
 
 __all__ = ["ContactForceSensor", "HybridForceMotionController", "serial_chain"]
@@ -124,6 +125,14 @@ class HybridForceMotionController(LeafSystem):
     :func:`teleop_vf.diagrams.models.compensate_gravity`).
     ``tool_frame`` is the tip frame whose z axis is the tool axis. The null-space posture
     defaults to the plant's default positions of ``iiwa``; the joint limits are the plant's.
+
+    The station's controller (the arm a serial chain, ``contact_input="joint_torques"``, no
+    gravity feed-forward) runs each period in one compiled call
+    (:class:`teleop_vf.control.control_step.ControlStep`) and stores the measured outputs
+    ``tool_position``, ``tool_velocity``, ``normal_force``, ``in_contact`` and
+    ``contact_force`` as state: state output ports, read without a Python call, holding the
+    values measured at the last control step (at most one period old). Otherwise they are
+    computed from the current state when read.
     """
 
     def __init__(
@@ -186,6 +195,14 @@ class HybridForceMotionController(LeafSystem):
         # (instead of three calls into the plant every step).
         self._chain = serial_chain(plant, tool_frame, iiwa)
         self._J = np.empty((6, n))
+        # The whole step in one compiled call, its measured outputs stored as state, when the
+        # arm is a plain chain sensed through its joint torques with gravity compensated by
+        # the plant (the station's controller).
+        self._compiled = (
+            ControlStep(self.law, self._chain)
+            if self._chain is not None and self._from_torques and not self._gravity
+            else None
+        )
 
         self._iiwa_state = self.DeclareVectorInputPort("iiwa_state", 2 * n)
         self._velocity_command = self.DeclareVectorInputPort("tool_velocity_command", 3)
@@ -197,6 +214,13 @@ class HybridForceMotionController(LeafSystem):
             self._J_measured = np.empty((6, n))
         else:
             self._contact_force = self.DeclareVectorInputPort("contact_force", 3)
+        if self._compiled is not None:
+            # The measured values of the last step, one state group per output port.
+            self._measurement = np.zeros(MEASURED.size)
+            self._position = self.DeclareDiscreteState(3)
+            self._velocity = self.DeclareDiscreteState(3)
+            self._normal_force = self.DeclareDiscreteState(1)
+            self._in_contact = self.DeclareDiscreteState(1)
 
         # The law's flat state, and copies of its [q_d, v_d] and τ_ff, so that the plant's two
         # inputs are state output ports (computed in C++, no Python call per step).
@@ -204,7 +228,9 @@ class HybridForceMotionController(LeafSystem):
         self._desired = self.DeclareDiscreteState(2 * n)
         self._torque = self.DeclareDiscreteState(n)
         self.DeclareInitializationDiscreteUpdateEvent(self._initialize)
-        self.DeclarePeriodicDiscreteUpdateEvent(time_step, 0.0, self._update)
+        self.DeclarePeriodicDiscreteUpdateEvent(
+            time_step, 0.0, self._update if self._compiled is None else self._compiled_update
+        )
 
         self.DeclareStateOutputPort("iiwa_desired_state", self._desired)
         self.DeclareStateOutputPort("iiwa_feedforward_torque", self._torque)
@@ -216,6 +242,13 @@ class HybridForceMotionController(LeafSystem):
             self.CalcToolPose,
             prerequisites_of_calc=measured,
         )
+        if self._compiled is not None:
+            self.DeclareStateOutputPort("tool_position", self._position)
+            self.DeclareStateOutputPort("tool_velocity", self._velocity)
+            self.DeclareStateOutputPort("normal_force", self._normal_force)
+            self.DeclareStateOutputPort("in_contact", self._in_contact)
+            self.DeclareStateOutputPort("contact_force", self._force)
+            return
         self.DeclareVectorOutputPort(
             "tool_position", 3, self.CalcToolPosition, prerequisites_of_calc=measured
         )
@@ -284,7 +317,45 @@ class HybridForceMotionController(LeafSystem):
         # Hold the measured configuration (inside the limits' margins).
         q = np.clip(self._iiwa_state.Eval(context)[: self._n], self.law.lower, self.law.upper)
         p, z, _, tau = self._kinematics(q)
-        self._store(discrete_state, self.law.initial_state(q, p, z, tau))
+        x = self.law.initial_state(q, p, z, tau)
+        self._store(discrete_state, x)
+        if self._compiled is not None:
+            self._compiled.measure(
+                x, self._iiwa_state.Eval(context), self._contact_torques.Eval(context),
+                self._measurement,
+            )  # fmt: skip
+            self._store_measured(discrete_state)
+
+    def _store_measured(self, discrete_state) -> None:
+        m = self._measurement
+        discrete_state.set_value(self._force, m[MEASURED.force])
+        discrete_state.set_value(self._position, m[MEASURED.position])
+        discrete_state.set_value(self._velocity, m[MEASURED.velocity])
+        discrete_state.set_value(self._normal_force, m[MEASURED.normal_force : MEASURED.size - 1])
+        discrete_state.set_value(self._in_contact, m[MEASURED.in_contact :])
+
+    def _measure(self, context) -> tuple[np.ndarray, np.ndarray]:
+        """The plant's measured state and the arm's joint torques due to contact: Drake's
+        output ports, evaluated (the contact torques come from the plant's contact solve)."""
+        return self._iiwa_state.Eval(context), self._contact_torques.Eval(context)
+
+    def _compiled_update(self, context, discrete_state) -> None:
+        """:meth:`_update` in one compiled call (:class:`ControlStep`), the measured outputs
+        stored as state."""
+        state, torques = self._measure(context)
+        x_next = discrete_state.get_mutable_value(self._state)  # written in place
+        self._compiled.step(
+            context.get_discrete_state(self._state).get_value(),
+            state,
+            torques,
+            self._velocity_command.Eval(context),
+            self._force_setpoint.Eval(context)[0],
+            self._surface_normal.Eval(context),
+            x_next,
+            self._measurement,
+        )
+        discrete_state.set_value(self._desired, x_next[: 2 * self._n])
+        self._store_measured(discrete_state)
 
     def _measured_force(self, context, discrete_state) -> np.ndarray:
         """The contact force on the tool from the joint torques, at the measured q (stored)."""

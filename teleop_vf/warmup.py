@@ -423,6 +423,7 @@ def _fixture(results: dict) -> None:
 def _control() -> None:
     """The admittance law, the serial chain and τ → f, as the station's controller runs them."""
     from teleop_vf.control.admittance import AdmittanceGains, HybridForceMotionLaw
+    from teleop_vf.control.control_step import MEASURED, ControlStep
     from teleop_vf.control.kinematics import SerialChain, tool_force_from_joint_torques
 
     n = 7
@@ -446,6 +447,15 @@ def _control() -> None:
     for setpoint in (10.0, -1.0):
         out = np.empty_like(x)
         law.step(x, np.array([0.01, 0.0, 0.0]), setpoint, -z, force, p, z, J, np.zeros(n), out)
+        x = out
+    # The station's controller: the same, in one call from the measured state and torques.
+    step = ControlStep(law, chain)
+    state, torques = np.concatenate([q, np.full(n, 0.01)]), np.linspace(0.1, 0.7, n)
+    measured = np.empty(MEASURED.size)
+    step.measure(x, state, torques, measured)
+    for setpoint in (10.0, -1.0):
+        out = np.empty_like(x)
+        step.step(x, state, torques, np.array([0.01, 0.0, 0.0]), setpoint, -z, out, measured)
         x = out
 
 

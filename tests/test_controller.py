@@ -309,6 +309,64 @@ def test_a_retreat_never_moves_the_setpoint_into_the_surface(
 # Scripted operator helpers
 
 
+def _chain():
+    """A 7-joint chain alternating z and y axes, 0.2 m apart, with a 0.1 m tool."""
+    from teleop_vf.control.kinematics import SerialChain
+
+    fixed = np.tile(np.eye(4), (7, 1, 1))
+    fixed[:, 2, 3] = 0.2
+    axes = np.zeros((7, 3))
+    axes[::2, 2] = 1.0
+    axes[1::2, 1] = 1.0
+    tip = np.eye(4)
+    tip[2, 3] = 0.1
+    return SerialChain(fixed=fixed, axes=axes, q_index=np.arange(7), tip=tip)
+
+
+@given(
+    q=st.lists(st.floats(-0.9, 0.9), min_size=7, max_size=7),
+    v=st.lists(st.floats(-1.0, 1.0), min_size=7, max_size=7),
+    tau=st.lists(st.floats(-5.0, 5.0), min_size=7, max_size=7),
+    setpoint=st.sampled_from([0.0, 5.0, 20.0, RETREAT_SETPOINT]),
+    steps=st.integers(1, 4),
+)
+def test_the_compiled_control_step_is_the_chain_the_force_and_the_law(q, v, tau, setpoint, steps):
+    """ControlStep's one call gives what the law's step gives from the chain's kinematics at
+    q_d and the force from the joint torques at the measured q, and the measured outputs."""
+    from teleop_vf.control.control_step import MEASURED, ControlStep
+    from teleop_vf.control.kinematics import tool_force_from_joint_torques
+
+    chain = _chain()
+    q_m = np.array([0.1, 0.5, 0.2, -1.2, 0.3, 1.0, 0.4]) + np.asarray(q)
+    law = HybridForceMotionLaw(
+        AdmittanceGains(), np.full(7, -2.9), np.full(7, 2.9), np.full(7, 1.5), 0.004, posture=q_m
+    )
+    state, torques = np.concatenate([q_m, v]), np.asarray(tau, float)
+    command, normal = np.array([0.01, -0.02, 0.0]), np.array([0.1, 0.0, 1.0])
+    J_m = np.empty((6, 7))
+    p_m, _, _ = chain.kinematics(q_m, J_m)
+    force = tool_force_from_joint_torques(J_m, torques)
+    p, z, _ = chain.kinematics(q_m)
+    x = law.initial_state(q_m, p, z, np.zeros(7))
+    step = ControlStep(law, chain)
+    measured = np.empty(MEASURED.size)
+    step.measure(x, state, torques, measured)
+    np.testing.assert_allclose(measured[MEASURED.force], force, rtol=1e-12, atol=1e-12)
+    for _ in range(steps):
+        J = np.empty((6, 7))
+        p, z, _ = chain.kinematics(x[:7], J)
+        expected = law.step(x, command, setpoint, normal, force, p, z, J, np.zeros(7))
+        got = np.empty_like(x)
+        step.step(x, state, torques, command, setpoint, normal, got, measured)
+        np.testing.assert_allclose(got, expected, rtol=1e-12, atol=1e-15)
+        x = got
+    np.testing.assert_allclose(measured[MEASURED.force], force, rtol=1e-12, atol=1e-12)
+    np.testing.assert_allclose(measured[MEASURED.position], p_m, atol=1e-15)
+    np.testing.assert_allclose(measured[MEASURED.velocity], J_m[3:] @ v, atol=1e-12)
+    assert measured[MEASURED.normal_force] == pytest.approx(law.normal_force(x, force), abs=1e-12)
+    assert measured[MEASURED.in_contact] == float(x[law.layout.mode] == CONTACT)
+
+
 def test_schedule_is_piecewise_constant_in_velocity_and_linear_in_force():
     schedule = SetpointSchedule([1.0, 2.0], [[0.01, 0, 0], [0, 0, 0]], [0.0, 1.0, 3.0], [5, 5, 20])
     np.testing.assert_array_equal(schedule.velocity(0.5), 0)
