@@ -12,7 +12,7 @@ import math
 
 import numpy as np
 from pydrake.common.value import AbstractValue
-from pydrake.systems.framework import BasicVector, LeafSystem
+from pydrake.systems.framework import LeafSystem
 
 from teleop_vf.control.admittance import RETREAT_SETPOINT
 from teleop_vf.control.fixture import LIMIT_REASONS, FixtureConfig, filter_command
@@ -138,16 +138,19 @@ class FixtureFilter(LeafSystem):
         initial[_S["region"]] = -1.0  # none
         initial[_S["hold"]] = 1.0
         initial[_S["reason"]] = -1.0  # no field
-        self._state = self.DeclareDiscreteState(initial)
+        # One state group per output, so that the outputs are state output ports (read without
+        # a Python call); the update writes all four.
+        self._groups = [
+            self.DeclareDiscreteState(initial[part])
+            for part in (_V, slice(_F, _F + 1), _N, _STATUS)
+        ]
         self.DeclarePeriodicDiscreteUpdateEvent(self._config.control_period, 0.0, self._update)
-        ticket = {self.discrete_state_ticket(self._state)}
-        for name, size, calc in (
-            ("tool_velocity_command", 3, self.CalcToolVelocityCommand),
-            ("force_setpoint", 1, self.CalcForceSetpoint),
-            ("surface_normal", 3, self.CalcSurfaceNormal),
-            ("fixture_status", len(STATUS_FIELDS), self.CalcFixtureStatus),
+        for name, group in zip(
+            ("tool_velocity_command", "force_setpoint", "surface_normal", "fixture_status"),
+            self._groups,
+            strict=True,
         ):
-            self.DeclareVectorOutputPort(name, size, calc, prerequisites_of_calc=ticket)
+            self.DeclareStateOutputPort(name, group)
 
     @property
     def config(self) -> FixtureConfig:
@@ -174,7 +177,7 @@ class FixtureFilter(LeafSystem):
         field = self._field.Eval(context)
         if field is None:
             return
-        old = context.get_discrete_state(self._state).get_value()
+        old = self._get(context)
         command = self._command.Eval(context)
         sample = field.sample(self._tool_position.Eval(context))
         alpha = float(command[OPERATOR_COMMAND.assist])
@@ -201,11 +204,13 @@ class FixtureFilter(LeafSystem):
         m = [a + k * (b - a) for a, b in zip(m, n, strict=True)]
         norm = math.sqrt(m[0] * m[0] + m[1] * m[1] + m[2] * m[2])
         inside = float(sample.in_obstacle)
-        new = discrete_state.get_mutable_value(self._state)
-        new[_V] = out.velocity
-        new[_F] = RETREAT_SETPOINT if out.retreat else out.force_setpoint
-        new[_N] = (m[0] / norm, m[1] / norm, m[2] / norm)
-        new[_STATUS] = (
+        velocity, force, normal, status = self._groups
+        discrete_state.set_value(velocity, out.velocity)
+        discrete_state.get_mutable_value(force)[0] = (
+            RETREAT_SETPOINT if out.retreat else out.force_setpoint
+        )
+        discrete_state.set_value(normal, (m[0] / norm, m[1] / norm, m[2] / norm))
+        discrete_state.get_mutable_value(status)[:] = (
             float(field.region_names.index(out.region)),
             float(out.hold),
             _LIMIT_CODE[out.reason],
@@ -219,16 +224,7 @@ class FixtureFilter(LeafSystem):
         )
 
     def _get(self, context) -> np.ndarray:
-        return context.get_discrete_state(self._state).get_value()
-
-    def CalcToolVelocityCommand(self, context, output: BasicVector) -> None:
-        output.SetFromVector(self._get(context)[_V])
-
-    def CalcForceSetpoint(self, context, output: BasicVector) -> None:
-        output.SetAtIndex(0, self._get(context)[_F])
-
-    def CalcSurfaceNormal(self, context, output: BasicVector) -> None:
-        output.SetFromVector(self._get(context)[_N])
-
-    def CalcFixtureStatus(self, context, output: BasicVector) -> None:
-        output.SetFromVector(self._get(context)[_STATUS])
+        """The state as one vector (:data:`_SIZE`: velocity, force setpoint, normal, status)."""
+        return np.concatenate(
+            [context.get_discrete_state(group).get_value() for group in self._groups]
+        )
