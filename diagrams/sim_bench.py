@@ -1,17 +1,23 @@
-"""``teleop-vf bench-sim``: the whole teleoperation loop at 1 ms / 1 kHz, timed stage by stage.
+"""``teleop-vf bench-sim``: the whole teleoperation loop, timed stage by stage.
 
 Each scenario (``configs/bunny_force.yaml``, ``bunny_speed.yaml``, ``bunny_guidance.yaml`` by
-default) runs with a 1 ms SAP plant, the controller at 1 kHz, the camera capturing at 1 Hz (each
-capture computes a new field in the worker process) and Meshcat on and recording, as fast as it
-can. It reports the real-time factor of the whole run (the first field is computed on the loop,
-as in ``teleop-vf sim``) and after ``warm_up`` seconds, the tracking metrics, and the wall time
-per 1 ms step spent in each Python stage; what is left is Drake's own: the plant's step (SAP and
-the hydroelastic contact), SceneGraph, Meshcat's publishing, the logger and the events. A last
-line times the plant alone: the same plant, contact and PD, its setpoint replaying the run's
-path over the bunny (:func:`plant_alone_step`), and nothing else.
+default) runs at its own rates (plant step, ``control_period``, ``fixture_period``) with the
+camera capturing at 1 Hz (:data:`BENCH_OVERRIDES`; each capture computes a new field in the
+worker process) and Meshcat on and recording, as fast as it can. It reports the real-time factor
+of the whole run (the first field is computed on the loop, as in ``teleop-vf sim``) and after
+``warm_up`` seconds, the tracking metrics, and the wall time per simulated millisecond spent in
+each stage: the Python systems' callbacks, and the camera's render (Drake's VTK engine, C++,
+asked for by the cloud acquisition) and the plant's output ports the controller reads (with
+unsampled output ports the contact solve happens there, and the plant's step reuses it); what is
+left is Drake's own: the plant's step (SAP and the
+hydroelastic contact), SceneGraph, Meshcat's publishing, the logger and the events. The plant
+alone is timed too: the same plant, contact and PD, its setpoint replaying the run's path over
+the bunny (:func:`plant_alone_step`), and nothing else; the Python share is the Python stages'
+time over the plant alone's.
 
 The stages are timed by wrapping the systems' Python callbacks (each calc or event method of
-:data:`STAGES`) while the diagram is built; a wrapper costs well under a microsecond per call.
+:data:`STAGES`) while the diagram is built and run; a wrapper costs well under a microsecond per
+call.
 """
 
 from __future__ import annotations
@@ -53,9 +59,14 @@ __all__ = [
 #: The scenarios benchmarked by default (in ``configs/``).
 SCENARIOS = ("bunny_force.yaml", "bunny_speed.yaml", "bunny_guidance.yaml")
 
-#: What every benchmarked scenario is run with: a 1 ms plant, the controller at 1 kHz and the
-#: camera at 1 Hz (the fixture keeps its scenario's ``fixture_period``).
-BENCH_OVERRIDES = "plant_config: {time_step: 0.001}\ncontrol_period: 0.001\ncloud: {period: 1.0}\n"
+#: What every benchmarked scenario is run with: the camera at 1 Hz (twice the scenarios' rate,
+#: so that the run sees several fields); everything else is the scenario's.
+BENCH_OVERRIDES = "cloud: {period: 1.0}\n"
+
+#: The stages that are not Python: the plant's measured state and contact torques (its contact
+#: solve, which its step then reuses) that the controller reads, and the camera's render, C++
+#: evaluated inside the controller's and the cloud acquisition's events.
+NATIVE_STAGES = ("plant ports", "camera render")
 
 #: Stage name → the (class, method names) whose Python time it counts.
 STAGES: dict[str, tuple[tuple[type, tuple[str, ...]], ...]] = {
@@ -64,6 +75,7 @@ STAGES: dict[str, tuple[tuple[type, tuple[str, ...]], ...]] = {
             controller.HybridForceMotionController,
             (
                 "_update",
+                "_compiled_update",
                 "CalcToolPose",
                 "CalcToolPosition",
                 "CalcToolVelocity",
@@ -76,15 +88,11 @@ STAGES: dict[str, tuple[tuple[type, tuple[str, ...]], ...]] = {
     "fixture": (
         (
             fixture.FixtureFilter,
-            (
-                "_update",
-                "CalcToolVelocityCommand",
-                "CalcForceSetpoint",
-                "CalcSurfaceNormal",
-                "CalcFixtureStatus",
-            ),
+            ("_update",),
         ),
     ),
+    "plant ports": ((controller.HybridForceMotionController, ("_measure",)),),
+    "camera render": ((camera.CloudAcquisition, ("images",)),),
     "camera & fields": (
         (camera.CloudAcquisition, ("_take", "CalcPointCloud", "CalcCloudStamp")),
         (fields.FieldComputation, ("_check", "_initialize", "CalcFixtureField")),
@@ -126,7 +134,8 @@ class _StageClock:
 
     @contextlib.contextmanager
     def installed(self) -> Iterator[None]:
-        """Wrap the stages' methods while systems are built (they bind them then)."""
+        """Wrap the stages' methods while systems are built (they bind their callbacks then)
+        and run (a callback calls the others by name)."""
         saved = []
         for stage, targets in STAGES.items():
             for cls, names in targets:
@@ -143,8 +152,9 @@ class _StageClock:
 
 @dc.dataclass(frozen=True)
 class SimBenchRow:
-    """One scenario's run: metrics (see :func:`teleop_vf.experiments.metrics.teleop_metrics`) and the wall
-    time per control step (µs), in total and per stage of :data:`STAGES`, after the warm-up."""
+    """One scenario's run: metrics (see :func:`teleop_vf.experiments.metrics.teleop_metrics`), the
+    wall time per simulated millisecond (µs) after the warm-up, in total and per stage of
+    :data:`STAGES`, and the plant alone's (:func:`plant_alone_step`; NaN without contact)."""
 
     scenario: str
     realtime_factor: float
@@ -154,19 +164,29 @@ class SimBenchRow:
     force_max_n: float
     speed_rms_error_mps: float
     obstacle_entries: int
-    step_us: float
+    ms_us: float
     stage_us: dict[str, float]
+    plant_alone_us: float = math.nan
 
     @property
     def drake_us(self) -> float:
-        """What the Python stages leave of a step: Drake's own work."""
-        return self.step_us - sum(self.stage_us.values())
+        """What the stages leave of a simulated millisecond: Drake's own work."""
+        return self.ms_us - sum(self.stage_us.values())
+
+    @property
+    def python_us(self) -> float:
+        """The Python stages' time per simulated millisecond (the render is C++)."""
+        return sum(v for k, v in self.stage_us.items() if k not in NATIVE_STAGES)
+
+    @property
+    def python_share(self) -> float:
+        """The Python stages' time over the plant alone's."""
+        return self.python_us / self.plant_alone_us
 
 
 @dc.dataclass(frozen=True)
 class SimBenchReport:
     rows: list[SimBenchRow]
-    plant_alone_us: dict[str, float]
     machine: str
     load: tuple[float, float]  # 1-minute load average before and after
 
@@ -174,35 +194,38 @@ class SimBenchReport:
         stages = list(STAGES)
         head = (
             "| scenario | real time (whole run / after warm-up) | contact | force RMS / max "
-            "| speed RMS | obstacle entries | µs per 1 ms step | "
+            "| speed RMS | obstacle entries | µs per simulated ms | "
             + " | ".join(stages)
-            + " | Drake (plant, SceneGraph, Meshcat, logger, events) |"
+            + " | Drake (plant, SceneGraph, Meshcat, logger, events) | plant alone "
+            "| Python / plant alone |"
         )
         lines = [
             f"`{command}` on {self.machine}, load average {self.load[0]:.2f} before and "
             f"{self.load[1]:.2f} after (other work on the machine slows the loop).",
             "",
             head,
-            "|" + "---|" * (8 + len(stages)),
+            "|" + "---|" * (10 + len(stages)),
         ]
         for r in self.rows:
             cells = [
                 r.scenario,
                 f"{r.realtime_factor:.2f}× / {r.steady_realtime_factor:.2f}×",
                 f"{r.contact_fraction:.2f}",
-                f"{r.force_rms_error_n:.2f} / {r.force_max_n:.1f} N",
+                f"{r.force_rms_error_n:.3f} / {r.force_max_n:.1f} N",
                 f"{1000 * r.speed_rms_error_mps:.1f} mm/s",
                 str(r.obstacle_entries),
-                f"{r.step_us:.0f}",
+                f"{r.ms_us:.0f}",
                 *(f"{r.stage_us[s]:.0f}" for s in stages),
                 f"{r.drake_us:.0f}",
+                f"{r.plant_alone_us:.0f}",
+                f"{100 * r.python_share:.0f} %",
             ]
             lines.append("| " + " | ".join(cells) + " |")
-        alone = ", ".join(f"{k} {v:.0f} µs" for k, v in self.plant_alone_us.items())
         lines += [
             "",
-            "The plant alone, its PD setpoint replaying each run's path 4 mm into the surface: "
-            f"{alone} per step.",
+            "Times are wall µs per simulated ms after the warm-up. The plant alone: the same "
+            "plant, its PD setpoint replaying each run's path 4 mm into the surface. Python: "
+            f"the stages but {', '.join(NATIVE_STAGES)} (Drake's C++).",
         ]
         return "\n".join(lines)
 
@@ -231,7 +254,7 @@ def plant_alone_step(
     begin: float,
     press: float = 0.004,
 ) -> float:
-    """Wall µs per step of the scenario's plant alone replaying a tool path (``path`` (K, 3) at
+    """Wall µs per simulated millisecond of the scenario's plant alone replaying a tool path (``path`` (K, 3) at
     ``times`` (K,), e.g. a run's log): the PD setpoint follows, by inverse kinematics at each
     knot, the bunny's surface point nearest the path, ``press`` metres in along the normal, with
     the tool along the normal (gravity compensated by the plant). Timed from ``begin`` (s)."""
@@ -261,40 +284,41 @@ def plant_alone_step(
     simulator.AdvanceTo(begin)
     start_wall = time.perf_counter()
     simulator.AdvanceTo(end)
-    steps = (end - begin) / scenario.plant_config.time_step
-    return 1e6 * (time.perf_counter() - start_wall) / steps
+    return 1e3 * (time.perf_counter() - start_wall) / (end - begin)
 
 
 def _run_one(
-    path: Path, duration: float | None, warm_up: float, meshcat: Meshcat | None
+    path: Path, duration: float | None, warm_up: float, meshcat: Meshcat | None, overrides: str
 ) -> tuple[SimBenchRow, TeleopScenario, RunLog]:
-    scenario = TeleopScenario.load(path, data=BENCH_OVERRIDES)
+    scenario = TeleopScenario.load(path, data=BENCH_OVERRIDES + overrides)
     clock = _StageClock()
-    with clock.installed():
-        diagram, handles = build_teleop(scenario, "script", meshcat)
     end = scenario.simulation_duration if duration is None else duration
     if not end > warm_up:
         raise ValueError(f"the run ({end} s) must be longer than the warm-up ({warm_up} s)")
-    simulator = Simulator(diagram)
-    simulator.set_target_realtime_rate(0.0)
-    try:
-        if meshcat is not None:
-            meshcat.Delete()
-            meshcat.StartRecording(frames_per_second=32.0, set_visualizations_while_recording=True)
-        simulator.Initialize()
-        start = time.perf_counter()
-        simulator.AdvanceTo(warm_up)  # the first field, numba's first calls
-        clock.reset()
-        steady = time.perf_counter()
-        simulator.AdvanceTo(end)
-        stop = time.perf_counter()
-    finally:
-        handles.close()
-        if meshcat is not None:
-            meshcat.StopRecording()
+    with clock.installed():  # (while built and run: the callbacks call each other by name)
+        diagram, handles = build_teleop(scenario, "script", meshcat)
+        simulator = Simulator(diagram)
+        simulator.set_target_realtime_rate(0.0)
+        try:
+            if meshcat is not None:
+                meshcat.Delete()
+                meshcat.StartRecording(
+                    frames_per_second=32.0, set_visualizations_while_recording=True
+                )
+            simulator.Initialize()
+            start = time.perf_counter()
+            simulator.AdvanceTo(warm_up)  # the first field, numba's first calls
+            clock.reset()
+            steady = time.perf_counter()
+            simulator.AdvanceTo(end)
+            stop = time.perf_counter()
+        finally:
+            handles.close()
+            if meshcat is not None:
+                meshcat.StopRecording()
     log = read_run_log(handles, simulator.get_context())
     metrics = teleop_metrics(log, stop - start)
-    steps = (end - warm_up) / scenario.control_period
+    ms = 1e3 * (end - warm_up)
     row = SimBenchRow(
         scenario=path.name,
         realtime_factor=metrics["realtime_factor"],
@@ -304,8 +328,8 @@ def _run_one(
         force_max_n=metrics["force_max_n"],
         speed_rms_error_mps=metrics["speed_rms_error_mps"],
         obstacle_entries=metrics["obstacle_entries"],
-        step_us=1e6 * (stop - steady) / steps,
-        stage_us={k: 1e6 * v / steps for k, v in clock.seconds.items()},
+        ms_us=1e6 * (stop - steady) / ms,
+        stage_us={k: 1e6 * v / ms for k, v in clock.seconds.items()},
     )
     return row, scenario, log
 
@@ -328,21 +352,24 @@ def run_sim_bench(
     warm_up: float = 0.5,
     meshcat: bool = True,
     progress: Callable[[str], None] | None = None,
+    overrides: str = "",
 ) -> SimBenchReport:
     """Run each scenario (default: :data:`SCENARIOS` in the repository's ``configs/``) for
-    ``duration`` simulated seconds (default: its own) and time it; see the module docstring."""
+    ``duration`` simulated seconds (default: its own) and time it; see the module docstring.
+    ``overrides`` (YAML) is applied over each scenario after :data:`BENCH_OVERRIDES`, e.g.
+    ``"plant_config: {time_step: 0.001}"`` to time another plant step."""
     if configs is None:
         configs = [config_path(name) for name in SCENARIOS]
     viewer = Meshcat(MeshcatParams(port=0)) if meshcat else None
     load_before = _load()
-    rows, alone = [], {}
+    rows = []
     for config in configs:
-        row, scenario, log = _run_one(Path(config), duration, warm_up, viewer)
+        row, scenario, log = _run_one(Path(config), duration, warm_up, viewer, overrides)
+        row = dc.replace(row, plant_alone_us=_replay(scenario, log))
         rows.append(row)
-        alone[row.scenario] = _replay(scenario, log)
         if progress is not None:
             progress(
                 f"{row.scenario}: {row.realtime_factor:.2f}× real time, "
-                f"{row.step_us:.0f} µs per step"
+                f"{row.ms_us:.0f} µs per simulated ms, plant alone {row.plant_alone_us:.0f}"
             )
-    return SimBenchReport(rows, alone, _machine(), (load_before, _load()))
+    return SimBenchReport(rows, _machine(), (load_before, _load()))

@@ -199,17 +199,16 @@ class CloudAcquisition(LeafSystem):
         """:meth:`capture`, and with the ``previous`` capture, object pixels that another body
         now hides keep their earlier view (:attr:`CloudAcquisitionConfig.keep_occluded`)."""
         config = self._config
-        depth = np.array(self._depth.Eval(context).data, dtype=np.float64).reshape(-1)
-        color = self._color.Eval(context).data if self._colors else None
+        depth, color, labels = self.images(context)
+        depth = np.array(depth, dtype=np.float64).reshape(-1)
         if depth.size != self._width * self._height or (
             color is not None and color.shape[:2] != (self._height, self._width)
         ):
             raise ValueError("the colour and depth images do not match the camera intrinsics")
         color = None if color is None else color.reshape(-1, color.shape[2])[:, :3].copy()
         keep = np.isfinite(depth) & (depth > 0)
-        if self._label is not None:
-            labels = self._label.Eval(context).data.reshape(-1)
-            keep &= np.isin(labels, self._keep_labels)
+        if labels is not None:
+            keep &= np.isin(labels.reshape(-1), self._keep_labels)
         X_WC = self._pose.Eval(context) @ self._X_BD
         if (
             config.keep_occluded
@@ -238,6 +237,14 @@ class CloudAcquisition(LeafSystem):
         if config.voxel_size > 0 and len(cloud.points):
             cloud, _ = clean(cloud, voxel_size=config.voxel_size)
         return Capture(cloud, stamp, surface_depth, color, X_WC)
+
+    def images(self, context) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
+        """The camera's depth, colour (None without ``colors``) and label (None without
+        ``keep_labels``) images now, as arrays: evaluating them renders (Drake's engine)."""
+        depth = self._depth.Eval(context).data
+        color = self._color.Eval(context).data if self._colors else None
+        labels = None if self._label is None else self._label.Eval(context).data
+        return depth, color, labels
 
     def CalcPointCloud(self, context, output: AbstractValue) -> None:
         output.set_value(context.get_abstract_state(self._capture).get_value().cloud)

@@ -190,17 +190,26 @@ def test_bench_sim_prints_a_table_of_real_time_and_stages(tmp_path):
     row = next(line for line in table.splitlines() if line.startswith("| bunny_force.yaml"))
     cells = [c.strip() for c in row.strip("|").split("|")]
     header = next(line for line in table.splitlines() if line.startswith("| scenario"))
-    assert len(cells) == len(header.strip("|").split("|")) == 13
-    step, *stages, drake = (float(c) for c in cells[6:])
-    assert step > 0 and all(s >= 0 for s in stages)
-    assert sum(stages) + drake == pytest.approx(step, abs=len(stages) + 1)  # rounded cells
-    assert "The plant alone" in table and "µs per step" in table
-    bad = subprocess.run(
-        [sys.executable, "-m", "teleop_vf", "bench-sim", "--duration", "0.2"],
-        capture_output=True,
-        text=True,
-    )
-    assert bad.returncode == 2 and len(bad.stderr.strip().splitlines()) == 1
+    names = [c.strip() for c in header.strip("|").split("|")]
+    assert len(cells) == len(names) == 17
+    assert names[-2:] == ["plant alone", "Python / plant alone"]
+    ms, *stages, drake, alone = (float(c) for c in cells[6:-1])
+    assert ms > 0 and all(s >= 0 for s in stages) and alone > 0
+    assert sum(stages) + drake == pytest.approx(ms, abs=len(stages) + 1)  # rounded cells
+    # The share is the Python stages' (all but the plant's ports and the render) over the plant.
+    from teleop_vf.diagrams.sim_bench import NATIVE_STAGES
+
+    python = sum(s for name, s in zip(names[7:], stages) if name not in NATIVE_STAGES)
+    share = float(cells[-1].rstrip(" %"))
+    assert share == pytest.approx(100 * python / alone, abs=1 + 100 * len(stages) / alone)
+    assert "The plant alone" in table and "per simulated ms" in table
+    for argv in (["--duration", "0.2"], ["--set", "no_such_setting: 1"]):
+        bad = subprocess.run(
+            [sys.executable, "-m", "teleop_vf", "bench-sim", *argv],
+            capture_output=True,
+            text=True,
+        )
+        assert bad.returncode == 2 and len(bad.stderr.strip().splitlines()) == 1, bad.stderr
 
 
 @pytest.mark.parametrize(

@@ -152,18 +152,30 @@ def _cmd_bench_sim(args: argparse.Namespace) -> int:
     for config in args.config or ():
         if not Path(config).is_file():
             raise UsageError(f"--config {config}: no such file")
-    from teleop_vf.diagrams.sim_bench import run_sim_bench
+    from teleop_vf.diagrams.sim_bench import BENCH_OVERRIDES, SCENARIOS, run_sim_bench
+    from teleop_vf.diagrams.teleop import TeleopScenario
+    from teleop_vf.paths import config_path
 
+    overrides = "" if args.set is None else args.set + "\n"
+    for config in args.config or [config_path(name) for name in SCENARIOS]:
+        try:
+            TeleopScenario.load(config, data=BENCH_OVERRIDES + overrides).fixture_specs()
+        except (RuntimeError, ValueError, TypeError, OSError) as e:
+            where = f"--set {args.set!r}" if args.set else f"--config {config}"
+            raise UsageError(f"{where}: {first_line(e)}") from None
     command = "teleop-vf bench-sim" + "".join(f" --config {c}" for c in args.config or ())
     if args.duration is not None:
         command += f" --duration {args.duration:g}"
     if args.no_meshcat:
         command += " --no-meshcat"
+    if args.set:
+        command += f" --set '{args.set}'"
     report = run_sim_bench(
         args.config,
         duration=args.duration,
         meshcat=not args.no_meshcat,
         progress=lambda line: print(line, file=sys.stderr, flush=True),
+        overrides=overrides,
     )
     text = report.to_markdown(command)
     print(text)
@@ -337,7 +349,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     bs = sub.add_parser(
         "bench-sim",
-        help="the loop at 1 ms / 1 kHz with camera and Meshcat: real time and time per stage",
+        help="the loop with camera and Meshcat at the scenarios' rates: real time, time per stage",
     )
     bs.add_argument(
         "--config",
@@ -348,6 +360,11 @@ def build_parser() -> argparse.ArgumentParser:
     bs.add_argument("--duration", type=float, help="simulated seconds (default: the scenario's)")
     bs.add_argument("--no-meshcat", action="store_true", help="no Meshcat server")
     bs.add_argument("--out", help="also write the markdown table here")
+    bs.add_argument(
+        "--set",
+        metavar="YAML",
+        help="applied over each scenario, e.g. 'plant_config: {time_step: 0.001}'",
+    )
     bs.set_defaults(run=_cmd_bench_sim)
 
     d = sub.add_parser("demo", help="run the paper's experiments and write a report")
