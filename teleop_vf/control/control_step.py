@@ -42,7 +42,10 @@ MEASURED = MeasuredLayout()
 
 class ControlStep:
     """The law and the chain, stepped together from the measured state; see the module
-    docstring. The chain's positions must be the law's joints, in the same order."""
+    docstring. The chain's positions must be the law's joints, in the same order.
+
+    The kernel takes few arguments (each costs the call): the constants (the chain and the
+    law's limits and gains) packed in one array, the inputs in another."""
 
     def __init__(self, law: HybridForceMotionLaw, chain: SerialChain) -> None:
         n = law.layout.n
@@ -50,9 +53,20 @@ class ControlStep:
             raise ValueError(f"the chain has {len(chain.axes)} joints, the law {n}")
         self.law = law
         self.chain = chain
-        self._J = np.empty((6, n))
-        self._J_measured = np.empty((6, n))
-        self._zero_torque = np.zeros(n)
+        self._constants = np.concatenate(
+            [
+                np.asarray(chain.fixed, float).ravel(),
+                np.asarray(chain.axes, float).ravel(),
+                np.asarray(chain.q_index, float),
+                np.asarray(chain.tip, float).ravel(),
+                law.lower,
+                law.upper,
+                law.inverse_speed_limit,
+                law.posture,
+                law._params,
+            ]
+        )
+        self._inputs = np.empty(3 * n + 7)
 
     def step(
         self,
@@ -69,63 +83,58 @@ class ControlStep:
         with the kinematics at x's q_d and zero feed-forward torque), and the measured values
         at ``iiwa_state`` ([q, v]) and ``joint_torques`` (the arm's torques due to contact)
         into ``measured`` (:class:`MeasuredLayout`; the normal force and the contact flag are
-        the new state's)."""
-        law, chain = self.law, self.chain
-        _control_step(
-            readonly_contiguous(x, np.float64),
-            readonly_contiguous(iiwa_state, np.float64),
-            readonly_contiguous(joint_torques, np.float64),
-            readonly_contiguous(velocity_command, np.float64),
-            float(force_setpoint),
-            readonly_contiguous(surface_normal, np.float64),
-            chain.fixed,
-            chain.axes,
-            chain.q_index,
-            chain.tip,
-            law.lower,
-            law.upper,
-            law.inverse_speed_limit,
-            law.posture,
-            law._params,
-            self._J,
-            self._J_measured,
-            self._zero_torque,
-            out,
-            measured,
-        )
+        the new state's). ``out`` and ``measured`` are float64 arrays, written in place."""
+        n = self.law.layout.n
+        inputs = self._inputs
+        inputs[: 2 * n] = iiwa_state
+        inputs[2 * n : 3 * n] = joint_torques
+        inputs[3 * n : 3 * n + 3] = velocity_command
+        inputs[3 * n + 3] = force_setpoint
+        inputs[3 * n + 4 :] = surface_normal
+        _control_step(readonly_contiguous(x, np.float64), inputs, self._constants, out, measured)
 
-    def measure(self, x: np.ndarray, iiwa_state: np.ndarray, joint_torques: np.ndarray,
-                measured: np.ndarray) -> None:  # fmt: skip
+    def measure(
+        self, x: np.ndarray, iiwa_state: np.ndarray, joint_torques: np.ndarray, measured: np.ndarray
+    ) -> None:
         """The measured values alone (e.g. at initialisation), with the normal and mode of the
         law's state ``x``."""
-        _measure(
-            readonly_contiguous(x, np.float64),
-            readonly_contiguous(iiwa_state, np.float64),
-            readonly_contiguous(joint_torques, np.float64),
-            self.chain.fixed,
-            self.chain.axes,
-            self.chain.q_index,
-            self.chain.tip,
-            self._J_measured,
-            measured,
-        )
+        n = self.law.layout.n
+        inputs = self._inputs
+        inputs[: 2 * n] = iiwa_state
+        inputs[2 * n : 3 * n] = joint_torques
+        _measure(readonly_contiguous(x, np.float64), inputs, self._constants, measured)
 
 
 @numba.njit(cache=True)
-def _measure(x, state, torques, fixed, axes, q_index, tip, J, measured):  # pragma: no cover
-    """:meth:`ControlStep.measure` (compiled)."""
-    n = len(axes)
-    p = np.empty(3)
-    z = np.empty(3)
-    _chain_kinematics(state[:n], fixed, axes, q_index, tip, p, z, J)
-    force = np.empty(3)
-    _tool_force(J, torques, force)
-    v = state[n : 2 * n]
+def _unpack(n, constants):  # pragma: no cover
+    """The chain's (fixed, axes, q_index, tip) and the law's (lower, upper, inverse speed
+    limit, posture, params) from :class:`ControlStep`'s packed constants."""
+    at = 16 * n
+    fixed = constants[:at].reshape((n, 4, 4))
+    axes = constants[at : at + 3 * n].reshape((n, 3))
+    at += 3 * n
+    q_index = constants[at : at + n].astype(np.int64)
+    at += n
+    tip = constants[at : at + 16].reshape((4, 4))
+    at += 16
+    lower = constants[at : at + n]
+    upper = constants[at + n : at + 2 * n]
+    inverse_speed = constants[at + 2 * n : at + 3 * n]
+    posture = constants[at + 3 * n : at + 4 * n]
+    params = constants[at + 4 * n :]
+    return fixed, axes, q_index, tip, lower, upper, inverse_speed, posture, params
+
+
+@numba.njit(cache=True)
+def _measured_values(x, inputs, J, p, force, measured):  # pragma: no cover
+    """The measured entries (:class:`MeasuredLayout`) from the measured chain's Jacobian J and
+    tip p, the force, and the normal and mode of the law's state x."""
+    n = J.shape[1]
     i, mode_at = 3 * n + 3, 3 * n + 9
     for r in range(3):
         acc = 0.0
         for c in range(n):
-            acc += J[3 + r, c] * v[c]
+            acc += J[3 + r, c] * inputs[n + c]
         measured[r] = force[r]
         measured[3 + r] = p[r]
         measured[6 + r] = acc
@@ -134,48 +143,36 @@ def _measure(x, state, torques, fixed, axes, q_index, tip, J, measured):  # prag
 
 
 @numba.njit(cache=True)
-def _control_step(
-    x,
-    state,
-    torques,
-    command,
-    f_d,
-    surface_normal,
-    fixed,
-    axes,
-    q_index,
-    tip,
-    lower,
-    upper,
-    inverse_speed,
-    posture,
-    prm,
-    J,
-    J_measured,
-    tau_ff,
-    out,
-    measured,
-):  # pragma: no cover
+def _measure(x, inputs, constants, measured):  # pragma: no cover
+    """:meth:`ControlStep.measure` (compiled)."""
+    n = (len(inputs) - 7) // 3
+    fixed, axes, q_index, tip, _, _, _, _, _ = _unpack(n, constants)
+    p, z, J, force = np.empty(3), np.empty(3), np.empty((6, n)), np.empty(3)
+    _chain_kinematics(inputs[:n], fixed, axes, q_index, tip, p, z, J)
+    _tool_force(J, inputs[2 * n : 3 * n], force)
+    _measured_values(x, inputs, J, p, force, measured)
+
+
+@numba.njit(cache=True)
+def _control_step(x, inputs, constants, out, measured):  # pragma: no cover
     """:meth:`ControlStep.step` (compiled)."""
-    n = len(axes)
-    p = np.empty(3)
-    z = np.empty(3)
+    n = (len(inputs) - 7) // 3
+    fixed, axes, q_index, tip, lower, upper, inverse_speed, posture, prm = _unpack(n, constants)
+    p, z, J = np.empty(3), np.empty(3), np.empty((6, n))
     _chain_kinematics(x[:n], fixed, axes, q_index, tip, p, z, J)
-    p_m = np.empty(3)
-    z_m = np.empty(3)
-    _chain_kinematics(state[:n], fixed, axes, q_index, tip, p_m, z_m, J_measured)
-    force = np.empty(3)
-    _tool_force(J_measured, torques, force)
+    p_m, z_m, J_m, force = np.empty(3), np.empty(3), np.empty((6, n)), np.empty(3)
+    _chain_kinematics(inputs[:n], fixed, axes, q_index, tip, p_m, z_m, J_m)
+    _tool_force(J_m, inputs[2 * n : 3 * n], force)
     _law_step(
         x,
-        command,
-        f_d,
-        surface_normal,
+        inputs[3 * n : 3 * n + 3],
+        inputs[3 * n + 3],
+        inputs[3 * n + 4 :],
         force,
         p,
         z,
         J,
-        tau_ff,
+        np.zeros(n),
         lower,
         upper,
         inverse_speed,
@@ -183,14 +180,4 @@ def _control_step(
         prm,
         out,
     )
-    v = state[n : 2 * n]
-    i, mode_at = 3 * n + 3, 3 * n + 9
-    for r in range(3):
-        acc = 0.0
-        for c in range(n):
-            acc += J_measured[3 + r, c] * v[c]
-        measured[r] = force[r]
-        measured[3 + r] = p_m[r]
-        measured[6 + r] = acc
-    measured[9] = force[0] * out[i] + force[1] * out[i + 1] + force[2] * out[i + 2]
-    measured[10] = 1.0 if out[mode_at] == CONTACT else 0.0
+    _measured_values(out, inputs, J_m, p_m, force, measured)
