@@ -208,7 +208,11 @@ class CloudAcquisition(LeafSystem):
         color = None if color is None else color.reshape(-1, color.shape[2])[:, :3].copy()
         keep = np.isfinite(depth) & (depth > 0)
         if labels is not None:
-            keep &= np.isin(labels.reshape(-1), self._keep_labels)
+            labels = labels.reshape(-1)
+            if len(self._keep_labels) == 1:  # (one comparison: np.isin sorts the image)
+                keep &= labels == self._keep_labels[0]
+            else:
+                keep &= np.isin(labels, self._keep_labels)
         X_WC = self._pose.Eval(context) @ self._X_BD
         if (
             config.keep_occluded
@@ -222,11 +226,13 @@ class CloudAcquisition(LeafSystem):
             if color is not None and previous.surface_color is not None:
                 color[hidden] = previous.surface_color[hidden]
             keep |= hidden
-        depth = np.where(keep, depth, np.nan)
+        depth[~keep] = np.nan
         surface_depth = depth.copy()
         if config.depth_noise_std > 0:
+            # Noise on the kept pixels only (a tenth of the image or less), in pixel order.
             rng = np.random.default_rng((config.seed, stamp))
-            depth += rng.normal(0.0, config.depth_noise_std, depth.shape)
+            kept = np.flatnonzero(keep)
+            depth[kept] += rng.normal(0.0, config.depth_noise_std, len(kept))
         points, pixels = back_project(depth, self._rays, X_WC)
         colors = None if color is None else color[pixels]
         if self._crop is not None:
