@@ -108,7 +108,8 @@ class _StageClock:
     """Exclusive wall time per stage: a callback's time less that of the callbacks it calls
     (an input's Eval may run another system's calc)."""
 
-    def __init__(self) -> None:
+    def __init__(self, now: Callable[[], float] = time.perf_counter) -> None:
+        self.now = now
         self.seconds: dict[str, float] = {name: 0.0 for name in STAGES}
         self._inner: list[float] = []
 
@@ -116,16 +117,16 @@ class _StageClock:
         self.seconds = {name: 0.0 for name in STAGES}
 
     def wrap(self, stage: str, method: Callable) -> Callable:
-        inner = self._inner
+        inner, now = self._inner, self.now
 
         @functools.wraps(method)
         def timed(*args, **kwargs):
             inner.append(0.0)
-            start = time.perf_counter()
+            start = now()
             try:
                 return method(*args, **kwargs)
             finally:
-                spent = time.perf_counter() - start
+                spent = now() - start
                 self.seconds[stage] += spent - inner.pop()
                 if inner:
                     inner[-1] += spent
@@ -189,6 +190,7 @@ class SimBenchReport:
     rows: list[SimBenchRow]
     machine: str
     load: tuple[float, float]  # 1-minute load average before and after
+    clock: str = "wall"  # what the times are: "wall" or "thread CPU"
 
     def to_markdown(self, command: str) -> str:
         stages = list(STAGES)
@@ -223,7 +225,8 @@ class SimBenchReport:
             lines.append("| " + " | ".join(cells) + " |")
         lines += [
             "",
-            "Times are wall µs per simulated ms after the warm-up. The plant alone: the same "
+            f"Times are {self.clock} µs per simulated ms after the warm-up (the real-time "
+            "factors are wall time). The plant alone: the same "
             "plant, its PD setpoint replaying each run's path 4 mm into the surface. Python: "
             f"the stages but {', '.join(NATIVE_STAGES)} (Drake's C++).",
         ]
@@ -253,11 +256,13 @@ def plant_alone_step(
     path: np.ndarray,
     begin: float,
     press: float = 0.004,
+    now: Callable[[], float] = time.perf_counter,
 ) -> float:
     """Wall µs per simulated millisecond of the scenario's plant alone replaying a tool path (``path`` (K, 3) at
     ``times`` (K,), e.g. a run's log): the PD setpoint follows, by inverse kinematics at each
     knot, the bunny's surface point nearest the path, ``press`` metres in along the normal, with
-    the tool along the normal (gravity compensated by the plant). Timed from ``begin`` (s)."""
+    the tool along the normal (gravity compensated by the plant). Timed from ``begin`` (s) by
+    ``now`` (wall clock; ``time.thread_time``: this thread's CPU)."""
     builder = DiagramBuilder()
     plant, _, iiwa, _, _ = add_station_plant(scenario, builder)
     normals = bunny_normal_lookup(scenario)
@@ -282,16 +287,21 @@ def plant_alone_step(
     simulator.Initialize()
     end = float(times[-1])
     simulator.AdvanceTo(begin)
-    start_wall = time.perf_counter()
+    start = now()
     simulator.AdvanceTo(end)
-    return 1e3 * (time.perf_counter() - start_wall) / (end - begin)
+    return 1e3 * (now() - start) / (end - begin)
 
 
 def _run_one(
-    path: Path, duration: float | None, warm_up: float, meshcat: Meshcat | None, overrides: str
+    path: Path,
+    duration: float | None,
+    warm_up: float,
+    meshcat: Meshcat | None,
+    overrides: str,
+    now: Callable[[], float],
 ) -> tuple[SimBenchRow, TeleopScenario, RunLog]:
     scenario = TeleopScenario.load(path, data=BENCH_OVERRIDES + overrides)
-    clock = _StageClock()
+    clock = _StageClock(now)
     end = scenario.simulation_duration if duration is None else duration
     if not end > warm_up:
         raise ValueError(f"the run ({end} s) must be longer than the warm-up ({warm_up} s)")
@@ -309,9 +319,9 @@ def _run_one(
             start = time.perf_counter()
             simulator.AdvanceTo(warm_up)  # the first field, numba's first calls
             clock.reset()
-            steady = time.perf_counter()
+            steady, steady_clock = time.perf_counter(), now()
             simulator.AdvanceTo(end)
-            stop = time.perf_counter()
+            stop, stop_clock = time.perf_counter(), now()
         finally:
             handles.close()
             if meshcat is not None:
@@ -328,13 +338,18 @@ def _run_one(
         force_max_n=metrics["force_max_n"],
         speed_rms_error_mps=metrics["speed_rms_error_mps"],
         obstacle_entries=metrics["obstacle_entries"],
-        ms_us=1e6 * (stop - steady) / ms,
+        ms_us=1e6 * (stop_clock - steady_clock) / ms,
         stage_us={k: 1e6 * v / ms for k, v in clock.seconds.items()},
     )
     return row, scenario, log
 
 
-def _replay(scenario: TeleopScenario, log: RunLog, knot_period: float = 0.25) -> float:
+def _replay(
+    scenario: TeleopScenario,
+    log: RunLog,
+    now: Callable[[], float] = time.perf_counter,
+    knot_period: float = 0.25,
+) -> float:
     """:func:`plant_alone_step` along the run's path in contact, a knot every ``knot_period``."""
     contact = np.flatnonzero(np.asarray(log.in_contact) > 0.5)
     if len(contact) < 2:
@@ -342,7 +357,9 @@ def _replay(scenario: TeleopScenario, log: RunLog, knot_period: float = 0.25) ->
     first, last = contact[0], contact[-1]
     times = np.arange(0.0, log.time[last], knot_period)
     rows = np.clip(np.searchsorted(log.time, times), first, last)
-    return plant_alone_step(scenario, times, log.tool_position[rows], begin=log.time[first] + 0.5)
+    return plant_alone_step(
+        scenario, times, log.tool_position[rows], begin=log.time[first] + 0.5, now=now
+    )
 
 
 def run_sim_bench(
@@ -353,23 +370,27 @@ def run_sim_bench(
     meshcat: bool = True,
     progress: Callable[[str], None] | None = None,
     overrides: str = "",
+    cpu: bool = False,
 ) -> SimBenchReport:
     """Run each scenario (default: :data:`SCENARIOS` in the repository's ``configs/``) for
     ``duration`` simulated seconds (default: its own) and time it; see the module docstring.
     ``overrides`` (YAML) is applied over each scenario after :data:`BENCH_OVERRIDES`, e.g.
-    ``"plant_config: {time_step: 0.001}"`` to time another plant step."""
+    ``"plant_config: {time_step: 0.001}"`` to time another plant step. With ``cpu`` the times
+    (not the real-time factors) are the simulation thread's CPU time (``time.thread_time``):
+    on a shared machine they count only what the loop itself ran."""
+    now = time.thread_time if cpu else time.perf_counter
     if configs is None:
         configs = [config_path(name) for name in SCENARIOS]
     viewer = Meshcat(MeshcatParams(port=0)) if meshcat else None
     load_before = _load()
     rows = []
     for config in configs:
-        row, scenario, log = _run_one(Path(config), duration, warm_up, viewer, overrides)
-        row = dc.replace(row, plant_alone_us=_replay(scenario, log))
+        row, scenario, log = _run_one(Path(config), duration, warm_up, viewer, overrides, now)
+        row = dc.replace(row, plant_alone_us=_replay(scenario, log, now))
         rows.append(row)
         if progress is not None:
             progress(
                 f"{row.scenario}: {row.realtime_factor:.2f}× real time, "
                 f"{row.ms_us:.0f} µs per simulated ms, plant alone {row.plant_alone_us:.0f}"
             )
-    return SimBenchReport(rows, _machine(), (load_before, _load()))
+    return SimBenchReport(rows, _machine(), (load_before, _load()), "thread CPU" if cpu else "wall")

@@ -170,12 +170,15 @@ def _cmd_bench_sim(args: argparse.Namespace) -> int:
         command += " --no-meshcat"
     if args.set:
         command += f" --set '{args.set}'"
+    if args.cpu:
+        command += " --cpu"
     report = run_sim_bench(
         args.config,
         duration=args.duration,
         meshcat=not args.no_meshcat,
         progress=lambda line: print(line, file=sys.stderr, flush=True),
         overrides=overrides,
+        cpu=args.cpu,
     )
     text = report.to_markdown(command)
     print(text)
@@ -364,6 +367,11 @@ def build_parser() -> argparse.ArgumentParser:
         "--set",
         metavar="YAML",
         help="applied over each scenario, e.g. 'plant_config: {time_step: 0.001}'",
+    )
+    bs.add_argument(
+        "--cpu",
+        action="store_true",
+        help="times in the loop thread's CPU time, not wall (for a shared machine)",
     )
     bs.set_defaults(run=_cmd_bench_sim)
 
