@@ -102,7 +102,8 @@ class FixtureFilter(LeafSystem):
       - ``tool_velocity_command`` (3, m/s, world), ``force_setpoint`` (1, N;
         :data:`teleop_vf.control.admittance.RETREAT_SETPOINT` during a retreat hold, which the controller
         takes as "lift off along the command"), ``surface_normal`` (3, the cloud's normal at the
-        contact point) for the controller;
+        contact point) and ``hold`` (1: 1 while the fixture holds, so the controller holds the
+        tip where the hold began) for the controller;
       - ``fixture_status`` (:data:`STATUS_FIELDS`).
 
     The normal sent on is the cloud's, low-pass filtered with ``normal_time_constant`` (s; the
@@ -139,14 +140,14 @@ class FixtureFilter(LeafSystem):
         initial[_S["hold"]] = 1.0
         initial[_S["reason"]] = -1.0  # no field
         # One state group per output, so that the outputs are state output ports (read without
-        # a Python call); the update writes all four.
+        # a Python call); the update writes all five (the last, ``hold``, repeats the status's).
         self._groups = [
             self.DeclareDiscreteState(initial[part])
-            for part in (_V, slice(_F, _F + 1), _N, _STATUS)
+            for part in (_V, slice(_F, _F + 1), _N, _STATUS, slice(_S["hold"], _S["hold"] + 1))
         ]
         self.DeclarePeriodicDiscreteUpdateEvent(self._config.control_period, 0.0, self._update)
         for name, group in zip(
-            ("tool_velocity_command", "force_setpoint", "surface_normal", "fixture_status"),
+            ("tool_velocity_command", "force_setpoint", "surface_normal", "fixture_status", "hold"),
             self._groups,
             strict=True,
         ):
@@ -204,7 +205,7 @@ class FixtureFilter(LeafSystem):
         m = [a + k * (b - a) for a, b in zip(m, n, strict=True)]
         norm = math.sqrt(m[0] * m[0] + m[1] * m[1] + m[2] * m[2])
         inside = float(sample.in_obstacle)
-        velocity, force, normal, status = self._groups
+        velocity, force, normal, status, hold = self._groups
         discrete_state.set_value(velocity, out.velocity)
         discrete_state.get_mutable_value(force)[0] = (
             RETREAT_SETPOINT if out.retreat else out.force_setpoint
@@ -222,9 +223,10 @@ class FixtureFilter(LeafSystem):
             float(out.retreat),
             out.lift,
         )
+        discrete_state.get_mutable_value(hold)[0] = float(out.hold)
 
     def _get(self, context) -> np.ndarray:
         """The state as one vector (:data:`_SIZE`: velocity, force setpoint, normal, status)."""
         return np.concatenate(
-            [context.get_discrete_state(group).get_value() for group in self._groups]
+            [context.get_discrete_state(group).get_value() for group in self._groups[:4]]
         )

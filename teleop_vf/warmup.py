@@ -398,8 +398,11 @@ def _fixture(results: dict) -> None:
         FixtureField.from_results(force=force, speed=speed, guidance=guidance),
         FixtureField.from_results(
             force=force,
-            forbidden=crease.mask(force.cloud, force.surface.normals) | (force.value > 19.0),
-            forbidden_clearance=crease.clearance,
+            forbidden={
+                "crease": crease.mask(force.cloud, force.surface.normals) | (force.value > 19.0),
+                "scan_edge": force.surface.edge.mask,
+            },
+            forbidden_clearance={"crease": crease.clearance},
         ),
     ]
     configs = [FixtureConfig(), FixtureConfig(on_hold="retreat", speed_regulation=False)]
@@ -421,10 +424,12 @@ def _fixture(results: dict) -> None:
 
 
 def _control() -> None:
-    """The admittance law, the serial chain and τ → f, as the station's controller runs them."""
+    """The admittance law, the serial chain and τ → f, as the station's controller runs them
+    (step by step and in one call, :class:`ControlStep`), and the safety monitor's check."""
     from teleop_vf.control.admittance import AdmittanceGains, HybridForceMotionLaw
     from teleop_vf.control.control_step import MEASURED, ControlStep
     from teleop_vf.control.kinematics import SerialChain, tool_force_from_joint_torques
+    from teleop_vf.control.safety import LATCH_SIZE, SafetyCheck, SafetyConfig
 
     n = 7
     fixed = np.tile(np.eye(4), (n, 1, 1))
@@ -453,10 +458,20 @@ def _control() -> None:
     state, torques = np.concatenate([q, np.full(n, 0.01)]), np.linspace(0.1, 0.7, n)
     measured = np.empty(MEASURED.size)
     step.measure(x, state, torques, measured)
-    for setpoint in (10.0, -1.0):
+    for setpoint, hold in ((10.0, False), (-1.0, False), (10.0, True)):
         out = np.empty_like(x)
-        step.step(x, state, torques, np.array([0.01, 0.0, 0.0]), setpoint, -z, out, measured)
+        command = np.array([0.01, 0.0, 0.0])
+        step.step(x, state, torques, command, setpoint, -z, hold, out, measured)
         x = out
+    # The safety monitor's check, as its LeafSystem runs it (into a slice of its state).
+    check = SafetyCheck(SafetyConfig(), np.full(n, -2.9), np.full(n, 2.9), np.full(n, 1.5))
+    state = np.zeros(LATCH_SIZE + 1)
+    for enable in (True, False):
+        check.step(
+            state[:LATCH_SIZE], np.zeros(3), force, q, np.zeros(n),
+            in_forbidden=False, off_scan=False, enable=enable, out=state[:LATCH_SIZE],
+        )  # fmt: skip
+    check.violation(np.zeros(3), force, q, np.zeros(n))
 
 
 def run_code_paths() -> None:

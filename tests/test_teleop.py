@@ -218,6 +218,9 @@ def test_bench_sim_prints_a_table_of_real_time_and_stages(tmp_path):
         "fixture_fields: {force: {spec: missing.yaml}}\n",
         "fixture: {max_speed: fast}\n",
         "fixture_fields: {pressure: {spec: field_force_back.yaml}}\n",
+        # A retreat from a protective stop is not built: refused, not ignored.
+        f"fixture_fields: {{force: {{spec: {CONFIGS / 'field_force_back.yaml'}}}}}\n"
+        "safety: {on_stop: retreat}\n",
     ],
 )
 def test_sim_command_rejects_a_bad_config_with_one_line(tmp_path, text):
@@ -357,10 +360,25 @@ def test_scenario_fixture_params_mirror_the_fixture_config():
     from teleop_vf.diagrams.teleop import FixtureParams
 
     config = {f.name: f.default for f in dc.fields(FixtureConfig) if f.name != "control_period"}
-    # The crease guard's fields are the field computation's, not the control law's.
-    params = {f.name: f.default for f in dc.fields(FixtureParams) if f.name[:7] != "crease_"}
+    # The crease guard's fields and the scan's edge band are the field computation's, not the
+    # control law's.
+    params = {
+        f.name: f.default
+        for f in dc.fields(FixtureParams)
+        if f.name[:7] != "crease_" and f.name != "scan_edge_band"
+    }
     assert params == config
     assert FixtureParams().config(0.002) == FixtureConfig(control_period=0.002)
+
+
+def test_the_scenarios_safety_block_mirrors_the_safety_config():
+    """SafetyParams (the scenario's safety: block) is SafetyConfig's YAML-loadable twin."""
+    from teleop_vf.control.safety import SafetyConfig
+
+    teleop = _teleop()
+    params = {f.name: f.default for f in dc.fields(teleop.SafetyParams) if f.name != "enabled"}
+    assert params == {f.name: f.default for f in dc.fields(SafetyConfig)}
+    assert teleop.SafetyParams().config() == SafetyConfig()
 
 
 def test_the_scenarios_fixture_constants_are_the_laws_with_its_defaults():
@@ -444,3 +462,140 @@ def test_the_real_time_watch_warns_once_per_slow_spell():
         warnings.append(watch.warn())
     assert [k + 1 for k, w in enumerate(warnings) if w] == [3, 10]
     assert not any(_teleop().RealTimeWatch(0.0).warn() for _ in range(3))  # no target
+
+
+# ---------------------------------------------------------------------------------------------
+# Clean shutdown, with real processes
+
+
+def _descendants(pid: int) -> set[int]:
+    """The live (not zombie) processes below ``pid``, from /proc."""
+    children: dict[int, list[int]] = {}
+    for stat in Path("/proc").glob("[0-9]*/stat"):
+        try:
+            fields = stat.read_text().rsplit(")", 1)[1].split()
+        except OSError:
+            continue
+        if fields[0] != "Z":
+            children.setdefault(int(fields[1]), []).append(int(stat.parent.name))
+    found, todo = set(), [pid]
+    while todo:
+        for child in children.get(todo.pop(), []):
+            found.add(child)
+            todo.append(child)
+    return found
+
+
+def _alive(pids: set[int]) -> set[int]:
+    alive = set()
+    for pid in pids:
+        try:
+            state = Path(f"/proc/{pid}/stat").read_text().rsplit(")", 1)[1].split()[0]
+        except OSError:
+            continue
+        if state != "Z":  # a zombie has exited; it only waits to be reaped
+            alive.add(pid)
+    return alive
+
+
+def _running_station(tmp_path):
+    """A `teleop-vf sim --operator zenoh` run well into its simulation (its field worker
+    started), and its descendant processes."""
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    command = [sys.executable, "-m", "teleop_vf", "sim", "--config"]
+    command += [str(CONFIGS / "bunny_force.yaml"), "--operator", "zenoh", "--listen", endpoint]
+    command += ["--duration", "60", "--no-meshcat", "--report", str(tmp_path / "report")]
+    sim = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    lines = []
+    for line in sim.stderr:
+        lines.append(line)
+        if line.startswith("t =   1.0 s"):
+            break
+    else:
+        raise AssertionError("".join(lines))
+    children = _descendants(sim.pid)
+    assert children, "the station started no worker"
+    return sim, children
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGHUP])
+def test_sigterm_and_sighup_stop_a_station_as_ctrl_c_does(tmp_path, signum):
+    """The report is written, the zenoh session closed and every worker gone; the exit status
+    is 128 + the signal's number."""
+    sim, children = _running_station(tmp_path)
+    try:
+        sim.send_signal(signum)
+        _, stderr = sim.communicate(timeout=120)
+    finally:
+        if sim.poll() is None:
+            sim.kill()
+    assert sim.returncode == 128 + signum, stderr
+    metrics = json.loads((tmp_path / "report" / "metrics.json").read_text())
+    assert metrics["interrupted"] is True
+    deadline = time.monotonic() + 10.0
+    while _alive(children) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert not _alive(children)
+
+
+@pytest.mark.slow
+def test_a_station_killed_outright_leaves_no_orphan(tmp_path):
+    """SIGKILL skips every clean-up: the field worker sees its parent gone and exits, and the
+    resource tracker follows it."""
+    sim, children = _running_station(tmp_path)
+    sim.kill()
+    sim.wait(timeout=60)  # (not communicate: an orphan would hold the pipes open)
+    sim.stdout.close()
+    sim.stderr.close()
+    deadline = time.monotonic() + 10.0
+    while _alive(children) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert not _alive(children)
+
+
+@pytest.mark.slow
+def test_a_protective_stop_shows_on_state_and_diag(tmp_path):
+    """A station whose monitor allows 3 N stops as soon as the tool presses its 5 N: over the
+    real link, state holds with hold_reason over_force and protective_stop, diag counts the
+    stop, and the stop stays while the enable stays on (the re-arm needs an off-on cycle)."""
+    from teleop_vf.link.client import OperatorLink
+    from teleop_vf.link.session import SessionOptions, open_session
+
+    text = (CONFIGS / "bunny_force.yaml").read_text()
+    text = text.replace("spec: field_force_back.yaml", f"spec: {CONFIGS / 'field_force_back.yaml'}")
+    text = text.replace("  max_force: 33.0", "  max_force: 3.0")
+    assert "max_force: 3.0" in text
+    config = tmp_path / "strict.yaml"
+    config.write_text(text)
+    endpoint = f"tcp/127.0.0.1:{free_port()}"
+    command = [sys.executable, "-m", "teleop_vf", "sim", "--config", str(config)]
+    command += ["--operator", "zenoh", "--listen", endpoint, "--duration", "60", "--no-meshcat"]
+    sim = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    stopped, diag = [], None
+    try:
+        with (
+            open_session(SessionOptions(connect=(endpoint,), lease_ms=1000)) as session,
+            OperatorLink(session, operator="tester") as link,
+        ):
+            assert link.wait_for_station(120.0)
+            deadline = time.monotonic() + 240.0
+            while time.monotonic() < deadline and sim.poll() is None:
+                link.send([0.0, 0.0, 0.0], enable=True, assist=0.0)
+                state = link.latest_state()
+                if state is not None and state["protective_stop"]:
+                    stopped.append((state["t"], state["hold"], state["hold_reason"]))
+                d = link.latest_diag()
+                if stopped and d is not None and d["t"] > stopped[0][0] + 1.0:
+                    diag = d
+                    break
+                time.sleep(0.02)
+        sim.send_signal(signal.SIGINT)
+        sim.communicate(timeout=120)
+    finally:
+        if sim.poll() is None:
+            sim.kill()
+    assert stopped, "no protective stop was reported"
+    assert all(hold and reason == "over_force" for _, hold, reason in stopped)
+    assert stopped[-1][0] - stopped[0][0] >= 0.9  # latched with the enable held on
+    assert diag is not None and diag["protective_stops"] == {"over_force": 1}

@@ -7,7 +7,9 @@ Each subcommand imports what it needs when it runs, so ``field`` and ``bench`` n
 from __future__ import annotations
 
 import argparse
+import signal
 import sys
+import threading
 from collections.abc import Sequence
 from pathlib import Path
 from typing import TYPE_CHECKING
@@ -51,7 +53,8 @@ def _cmd_field(args: argparse.Namespace) -> int:
     )
     print(
         f"{out}: {len(result.cloud)} points (h = {result.surface.spacing:.4g}), "
-        f"{_kind(result)}, regions: {counts}; computed in {elapsed:.2f} s"
+        f"{_kind(result)}, regions: {counts}; denoising: {result.denoising.describe()}; "
+        f"computed in {elapsed:.2f} s"
     )
     if result.behaviour is not None and result.behaviour.unconstrained.any():
         print(
@@ -108,6 +111,10 @@ def _kind(result: FieldResult) -> str:
 
 
 def _cmd_bench(args: argparse.Namespace) -> int:
+    if args.accuracy:
+        return _bench_accuracy(args)
+    if args.quick or args.sigmas:
+        raise UsageError("--quick and --sigmas go with --accuracy")
     sizes = tuple(args.sizes or ((100_000,) if args.whole_process else ()))
     if any(s < 100 for s in sizes):
         raise UsageError("--sizes: each size must be at least 100 points")
@@ -131,6 +138,40 @@ def _cmd_bench(args: argparse.Namespace) -> int:
     print(text)
     if args.out:
         Path(args.out).write_text(text + "\n")
+    return 0
+
+
+def _bench_accuracy(args: argparse.Namespace) -> int:
+    """``bench --accuracy``: agents along the guidance flow and the force field's error on
+    noisy camera views, ours and the reference stack (a report folder: --out, default
+    out/accuracy)."""
+    if args.sizes or args.whole_process:
+        raise UsageError("--accuracy takes neither --sizes nor --whole-process")
+    sigmas = tuple(args.sigmas) if args.sigmas else None
+    if sigmas is not None and not all(0 <= s <= 20 for s in sigmas):
+        raise UsageError("--sigmas: each depth noise must be in 0..20 mm")
+    from teleop_vf.experiments.accuracy import quick_shapes, run_accuracy, write_accuracy
+
+    out = Path(args.out or "out/accuracy")
+    if out.exists() and not out.is_dir():
+        raise UsageError(f"--out {out}: not a folder (--accuracy writes a report folder)")
+    if not out.parent.is_dir():
+        raise UsageError(f"--out {out}: the folder {out.parent} does not exist")
+
+    def progress(line: str) -> None:
+        print(line, file=sys.stderr, flush=True)
+
+    if args.quick:
+        report = run_accuracy(
+            shapes=quick_shapes(), sigmas_mm=sigmas or (0.0, 2.0), agents=20, progress=progress
+        )
+    elif sigmas is not None:
+        report = run_accuracy(sigmas_mm=sigmas, progress=progress)
+    else:
+        report = run_accuracy(progress=progress)
+    paths = write_accuracy(report, out)
+    print(report.to_markdown())
+    print(f"wrote {', '.join(str(p) for p in paths)}", file=sys.stderr)
     return 0
 
 
@@ -316,6 +357,46 @@ def _cmd_sim(args: argparse.Namespace) -> int:
     return 0
 
 
+def _cmd_stress(args: argparse.Namespace) -> int:
+    import math
+
+    from teleop_vf.experiments.stress.campaign import DEFAULT_SCENARIOS, Campaign, run_campaign
+    from teleop_vf.experiments.stress.operators import parse_operators
+    from teleop_vf.experiments.stress.promises import Limits
+
+    if args.runs < 1:
+        raise UsageError("--runs must be at least 1")
+    if not (math.isfinite(args.seconds) and args.seconds > 0):
+        raise UsageError("--seconds must be positive")
+    if args.seed < 0:
+        raise UsageError("--seed must not be negative")
+    try:
+        operators = parse_operators(args.operators)
+    except ValueError as e:
+        raise UsageError(f"--operators {args.operators}: {first_line(e)}") from None
+    configs = tuple(args.config or DEFAULT_SCENARIOS)
+    for config in configs:
+        if not Path(config).is_file():
+            raise UsageError(f"--config {config}: no such file")
+        try:
+            Limits.from_scenario(config)
+        except ValueError as e:
+            raise UsageError(f"--config {first_line(e)}") from None
+    report = Path(args.report)
+    if report.exists() and not report.is_dir():
+        raise UsageError(f"--report {report}: not a folder")
+    campaign = Campaign(configs, operators, args.runs, args.seconds, args.seed, report)
+    results, text = run_campaign(
+        campaign, progress=lambda line: print(line, file=sys.stderr, flush=True)
+    )
+    print(text)
+    broken = [r for r in results if not r.held]
+    if broken:
+        print(f"{len(broken)} of {len(results)} runs broke a promise", file=sys.stderr)
+        return 1
+    return 0
+
+
 def build_parser() -> argparse.ArgumentParser:
     p = _Parser(prog="teleop-vf", description="Diffusion-based virtual fixtures on surfaces.")
     sub = p.add_subparsers(dest="command", required=True, parser_class=_Parser)
@@ -339,7 +420,20 @@ def build_parser() -> argparse.ArgumentParser:
         action="store_true",
         help="time `teleop-vf field` and the reference as a script, each a process start to exit",
     )
-    b.add_argument("--out", help="also write the markdown report here")
+    b.add_argument(
+        "--accuracy",
+        action="store_true",
+        help="agents along the flow and force errors on noisy camera views, ours and the "
+        "reference stack (a report folder, default out/accuracy)",
+    )
+    b.add_argument("--quick", action="store_true", help="with --accuracy: the short setting")
+    b.add_argument(
+        "--sigmas",
+        nargs="+",
+        type=float,
+        help="with --accuracy: depth noise levels in mm (default 0 0.5 1 2 3)",
+    )
+    b.add_argument("--out", help="also write the markdown report here (--accuracy: a folder)")
     b.set_defaults(run=_cmd_bench)
 
     bl = sub.add_parser(
@@ -406,6 +500,28 @@ def build_parser() -> argparse.ArgumentParser:
     s.add_argument("--report", metavar="DIR", help="write metrics.json, the log and plots here")
     s.set_defaults(run=_cmd_sim)
 
+    st = sub.add_parser(
+        "stress",
+        help="drive scenarios over zenoh with random and adversarial operators; check promises",
+    )
+    st.add_argument(
+        "--config",
+        action="extend",
+        nargs="+",
+        metavar="FILE",
+        help="scenarios (one or more, repeatable; default: configs/bunny_{force,speed,guidance}.yaml)",
+    )
+    st.add_argument(
+        "--operators",
+        default="all",
+        help="random, adversarial, all (default) or a comma-separated list of operator names",
+    )
+    st.add_argument("--runs", type=int, default=1, help="runs per scenario and operator")
+    st.add_argument("--seconds", type=float, default=30.0, help="station seconds per run")
+    st.add_argument("--seed", type=int, default=0, help="base seed of the operators")
+    st.add_argument("--report", default="out/stress", help="report folder (default out/stress)")
+    st.set_defaults(run=_cmd_stress)
+
     try:
         from teleop_vf.cli.operator import add_operator_commands
     except ImportError:
@@ -415,17 +531,42 @@ def build_parser() -> argparse.ArgumentParser:
     return p
 
 
+class _Stopped:
+    """The signal that stopped the command (0: none)."""
+
+    signum = 0
+
+
+def _stop_on_signals() -> None:
+    """SIGTERM and SIGHUP stop a command as Ctrl-C does: a KeyboardInterrupt in the main thread
+    (a run writes its report, the zenoh session is closed, the workers are stopped); the exit
+    status is then 128 + the signal's number, so a supervisor can tell them apart."""
+
+    def interrupt(signum: int, _frame) -> None:
+        _Stopped.signum = signum
+        raise KeyboardInterrupt(signal.Signals(signum).name)
+
+    _Stopped.signum = 0
+    if threading.current_thread() is not threading.main_thread():
+        return  # (only the main thread may set handlers: a caller's own thread keeps its own)
+    for name in ("SIGTERM", "SIGHUP"):
+        if hasattr(signal, name):
+            signal.signal(getattr(signal, name), interrupt)
+
+
 def main(argv: Sequence[str] | None = None) -> int:
     """Entry point of the ``teleop-vf`` console script."""
+    _stop_on_signals()
     try:
         args = build_parser().parse_args(argv)
-        return int(args.run(args) or 0)
+        status = int(args.run(args) or 0)
+        return 128 + _Stopped.signum if _Stopped.signum else status
     except UsageError as e:
         print(f"error: {e}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print("interrupted", file=sys.stderr)
-        return 130
+        return 128 + (_Stopped.signum or signal.SIGINT)
     except TeleopVFError as e:  # every error of the package: a bad cloud, spec, file, ...
         print(f"error: {first_line(e)}", file=sys.stderr)
         return 2

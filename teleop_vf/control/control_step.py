@@ -4,7 +4,8 @@ The controller of a torque-sensing arm whose kinematics are a :class:`SerialChai
 gravity the plant compensates does, every control period: the chain's kinematics at the
 setpoint q_d (for the law) and at the measured q (for the force and the measured outputs), the
 tool force from the joint torques (:func:`teleop_vf.control.kinematics.tool_force_from_joint_torques`),
-one step of :class:`teleop_vf.control.admittance.HybridForceMotionLaw`, and the measured tip
+one step of :class:`teleop_vf.control.admittance.HybridForceMotionLaw` (bounded by the measured
+arm: its q, v, tip and Jacobian, as the safety layer's law requires), and the measured tip
 position, tip velocity, normal force and contact flag. :class:`ControlStep` runs all of it in
 one compiled kernel that calls the same compiled functions as those classes do (the law's
 mathematics is theirs), so that a step costs one crossing from Python instead of five, and the
@@ -66,7 +67,7 @@ class ControlStep:
                 law._params,
             ]
         )
-        self._inputs = np.empty(3 * n + 7)
+        self._inputs = np.empty(3 * n + 8)
 
     def step(
         self,
@@ -76,11 +77,13 @@ class ControlStep:
         velocity_command: np.ndarray,
         force_setpoint: float,
         surface_normal: np.ndarray,
+        hold: bool,
         out: np.ndarray,
         measured: np.ndarray,
     ) -> None:
         """The law's next state from ``x`` into ``out`` (as :meth:`HybridForceMotionLaw.step`,
-        with the kinematics at x's q_d and zero feed-forward torque), and the measured values
+        with the kinematics at x's q_d, zero feed-forward torque, the measured arm's q, v, tip
+        and Jacobian from ``iiwa_state``, and ``hold``), and the measured values
         at ``iiwa_state`` ([q, v]) and ``joint_torques`` (the arm's torques due to contact)
         into ``measured`` (:class:`MeasuredLayout`; the normal force and the contact flag are
         the new state's). ``out`` and ``measured`` are float64 arrays, written in place."""
@@ -90,7 +93,8 @@ class ControlStep:
         inputs[2 * n : 3 * n] = joint_torques
         inputs[3 * n : 3 * n + 3] = velocity_command
         inputs[3 * n + 3] = force_setpoint
-        inputs[3 * n + 4 :] = surface_normal
+        inputs[3 * n + 4 : 3 * n + 7] = surface_normal
+        inputs[3 * n + 7] = 1.0 if hold else 0.0
         _control_step(readonly_contiguous(x, np.float64), inputs, self._constants, out, measured)
 
     def measure(
@@ -145,7 +149,7 @@ def _measured_values(x, inputs, J, p, force, measured):  # pragma: no cover
 @numba.njit(cache=True)
 def _measure(x, inputs, constants, measured):  # pragma: no cover
     """:meth:`ControlStep.measure` (compiled)."""
-    n = (len(inputs) - 7) // 3
+    n = (len(inputs) - 8) // 3
     fixed, axes, q_index, tip, _, _, _, _, _ = _unpack(n, constants)
     p, z, J, force = np.empty(3), np.empty(3), np.empty((6, n)), np.empty(3)
     _chain_kinematics(inputs[:n], fixed, axes, q_index, tip, p, z, J)
@@ -156,7 +160,7 @@ def _measure(x, inputs, constants, measured):  # pragma: no cover
 @numba.njit(cache=True)
 def _control_step(x, inputs, constants, out, measured):  # pragma: no cover
     """:meth:`ControlStep.step` (compiled)."""
-    n = (len(inputs) - 7) // 3
+    n = (len(inputs) - 8) // 3
     fixed, axes, q_index, tip, lower, upper, inverse_speed, posture, prm = _unpack(n, constants)
     p, z, J = np.empty(3), np.empty(3), np.empty((6, n))
     _chain_kinematics(x[:n], fixed, axes, q_index, tip, p, z, J)
@@ -167,12 +171,17 @@ def _control_step(x, inputs, constants, out, measured):  # pragma: no cover
         x,
         inputs[3 * n : 3 * n + 3],
         inputs[3 * n + 3],
-        inputs[3 * n + 4 :],
+        inputs[3 * n + 4 : 3 * n + 7],
         force,
         p,
         z,
         J,
         np.zeros(n),
+        inputs[:n],
+        inputs[n : 2 * n],
+        p_m,
+        J_m,
+        inputs[3 * n + 7] > 0.5,
         lower,
         upper,
         inverse_speed,
