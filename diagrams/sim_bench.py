@@ -41,7 +41,7 @@ from pydrake.trajectories import PiecewisePolynomial
 
 from teleop_vf.experiments.metrics import RunLog, teleop_metrics
 from teleop_vf.paths import config_path
-from teleop_vf.systems import camera, controller, fields, fixture, visualization
+from teleop_vf.systems import camera, controller, fields, fixture, safety, visualization
 
 from .station import add_station_plant, bunny_normal_lookup, solve_tool_ik
 from .teleop import TeleopScenario, build_teleop, read_run_log
@@ -90,6 +90,9 @@ STAGES: dict[str, tuple[tuple[type, tuple[str, ...]], ...]] = {
             fixture.FixtureFilter,
             ("_update",),
         ),
+    ),
+    "safety monitor": (
+        (safety.SafetyMonitor, ("_update", "CalcProtectiveStop", "CalcSafetyStatus")),
     ),
     "plant ports": ((controller.HybridForceMotionController, ("_measure",)),),
     "camera render": ((camera.CloudAcquisition, ("images",)),),

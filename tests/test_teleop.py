@@ -191,14 +191,14 @@ def test_bench_sim_prints_a_table_of_real_time_and_stages(tmp_path):
     cells = [c.strip() for c in row.strip("|").split("|")]
     header = next(line for line in table.splitlines() if line.startswith("| scenario"))
     names = [c.strip() for c in header.strip("|").split("|")]
-    assert len(cells) == len(names) == 17
+    from teleop_vf.diagrams.sim_bench import NATIVE_STAGES, STAGES
+
+    assert len(cells) == len(names) == 10 + len(STAGES)
     assert names[-2:] == ["plant alone", "Python / plant alone"]
     ms, *stages, drake, alone = (float(c) for c in cells[6:-1])
     assert ms > 0 and all(s >= 0 for s in stages) and alone > 0
     assert sum(stages) + drake == pytest.approx(ms, abs=len(stages) + 1)  # rounded cells
     # The share is the Python stages' (all but the plant's ports and the render) over the plant.
-    from teleop_vf.diagrams.sim_bench import NATIVE_STAGES
-
     python = sum(s for name, s in zip(names[7:], stages) if name not in NATIVE_STAGES)
     share = float(cells[-1].rstrip(" %"))
     assert share == pytest.approx(100 * python / alone, abs=1 + 100 * len(stages) / alone)
