@@ -199,17 +199,20 @@ class CloudAcquisition(LeafSystem):
         """:meth:`capture`, and with the ``previous`` capture, object pixels that another body
         now hides keep their earlier view (:attr:`CloudAcquisitionConfig.keep_occluded`)."""
         config = self._config
-        depth = np.array(self._depth.Eval(context).data, dtype=np.float64).reshape(-1)
-        color = self._color.Eval(context).data if self._colors else None
+        depth, color, labels = self.images(context)
+        depth = np.array(depth, dtype=np.float64).reshape(-1)
         if depth.size != self._width * self._height or (
             color is not None and color.shape[:2] != (self._height, self._width)
         ):
             raise ValueError("the colour and depth images do not match the camera intrinsics")
         color = None if color is None else color.reshape(-1, color.shape[2])[:, :3].copy()
         keep = np.isfinite(depth) & (depth > 0)
-        if self._label is not None:
-            labels = self._label.Eval(context).data.reshape(-1)
-            keep &= np.isin(labels, self._keep_labels)
+        if labels is not None:
+            labels = labels.reshape(-1)
+            if len(self._keep_labels) == 1:  # (one comparison: np.isin sorts the image)
+                keep &= labels == self._keep_labels[0]
+            else:
+                keep &= np.isin(labels, self._keep_labels)
         X_WC = self._pose.Eval(context) @ self._X_BD
         if (
             config.keep_occluded
@@ -223,11 +226,13 @@ class CloudAcquisition(LeafSystem):
             if color is not None and previous.surface_color is not None:
                 color[hidden] = previous.surface_color[hidden]
             keep |= hidden
-        depth = np.where(keep, depth, np.nan)
+        depth[~keep] = np.nan
         surface_depth = depth.copy()
         if config.depth_noise_std > 0:
+            # Noise on the kept pixels only (a tenth of the image or less), in pixel order.
             rng = np.random.default_rng((config.seed, stamp))
-            depth += rng.normal(0.0, config.depth_noise_std, depth.shape)
+            kept = np.flatnonzero(keep)
+            depth[kept] += rng.normal(0.0, config.depth_noise_std, len(kept))
         points, pixels = back_project(depth, self._rays, X_WC)
         colors = None if color is None else color[pixels]
         if self._crop is not None:
@@ -238,6 +243,14 @@ class CloudAcquisition(LeafSystem):
         if config.voxel_size > 0 and len(cloud.points):
             cloud, _ = clean(cloud, voxel_size=config.voxel_size)
         return Capture(cloud, stamp, surface_depth, color, X_WC)
+
+    def images(self, context) -> tuple[np.ndarray, np.ndarray | None, np.ndarray | None]:
+        """The camera's depth, colour (None without ``colors``) and label (None without
+        ``keep_labels``) images now, as arrays: evaluating them renders (Drake's engine)."""
+        depth = self._depth.Eval(context).data
+        color = self._color.Eval(context).data if self._colors else None
+        labels = None if self._label is None else self._label.Eval(context).data
+        return depth, color, labels
 
     def CalcPointCloud(self, context, output: AbstractValue) -> None:
         output.set_value(context.get_abstract_state(self._capture).get_value().cloud)

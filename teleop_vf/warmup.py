@@ -424,9 +424,10 @@ def _fixture(results: dict) -> None:
 
 
 def _control() -> None:
-    """The admittance law, the serial chain and τ → f, as the station's controller runs them,
-    and the safety monitor's check."""
+    """The admittance law, the serial chain and τ → f, as the station's controller runs them
+    (step by step and in one call, :class:`ControlStep`), and the safety monitor's check."""
     from teleop_vf.control.admittance import AdmittanceGains, HybridForceMotionLaw
+    from teleop_vf.control.control_step import MEASURED, ControlStep
     from teleop_vf.control.kinematics import SerialChain, tool_force_from_joint_torques
     from teleop_vf.control.safety import LATCH_SIZE, SafetyCheck, SafetyConfig
 
@@ -451,6 +452,16 @@ def _control() -> None:
     for setpoint in (10.0, -1.0):
         out = np.empty_like(x)
         law.step(x, np.array([0.01, 0.0, 0.0]), setpoint, -z, force, p, z, J, np.zeros(n), out)
+        x = out
+    # The station's controller: the same, in one call from the measured state and torques.
+    step = ControlStep(law, chain)
+    state, torques = np.concatenate([q, np.full(n, 0.01)]), np.linspace(0.1, 0.7, n)
+    measured = np.empty(MEASURED.size)
+    step.measure(x, state, torques, measured)
+    for setpoint, hold in ((10.0, False), (-1.0, False), (10.0, True)):
+        out = np.empty_like(x)
+        command = np.array([0.01, 0.0, 0.0])
+        step.step(x, state, torques, command, setpoint, -z, hold, out, measured)
         x = out
     # The safety monitor's check, as its LeafSystem runs it (into a slice of its state).
     check = SafetyCheck(SafetyConfig(), np.full(n, -2.9), np.full(n, 2.9), np.full(n, 1.5))
