@@ -62,8 +62,11 @@ def test_the_metrics_count_only_sliding_samples_with_a_field():
     axis = np.tile([0.0, 0.0, -1.0], (k, 1))
     target = axis.copy()
     target[:20] = [math.sin(0.05), 0.0, -math.cos(0.05)]
-    m = teleop_metrics(_log(k, v, d, axis, target), wall_time=1.0)
+    operator = v.copy()
+    operator[:25] = [0.0, 0.02, 0.0]  # across the line: 90°
+    m = teleop_metrics(_log(k, v, d, axis, target, operator_velocity=operator), wall_time=1.0)
     assert m["stroke_rms_error_deg"] == pytest.approx(math.degrees(0.1) * math.sqrt(10 / 25))
+    assert m["stroke_operator_rms_error_deg"] == pytest.approx(90.0 * math.sqrt(20 / 25))
     assert m["tool_axis_rms_error_deg"] == pytest.approx(math.degrees(0.05) * math.sqrt(20 / 30))
     # Without those signals (or while held) there is nothing to measure.
     plain = teleop_metrics(_log(k, v), wall_time=1.0)

@@ -141,7 +141,8 @@ def _axis_step(
 
 
 def _vector(v) -> np.ndarray:
-    return np.ascontiguousarray(np.asarray(v, dtype=np.float64).reshape(3))
+    """A writeable float64 copy of a 3-vector (one argument type for the kernels)."""
+    return np.array(v, dtype=np.float64).reshape(3)
 
 
 def lean_axis(normal, tilt: float, lean, max_tilt: float = math.pi / 2) -> np.ndarray:

@@ -36,6 +36,7 @@ METRIC_KEYS = (
     "obstacle_entries",
     "path_length_m",
     "stroke_rms_error_deg",
+    "stroke_operator_rms_error_deg",
     "tool_axis_rms_error_deg",
     "samples",
 )
@@ -55,7 +56,8 @@ class RunLog:
     along the surface), ``tool_position`` (K, 3), ``obstacle_steps`` (K,) the cumulative count
     of control steps inside an obstacle. Optional, (K, 3) each, zero rows where there is none:
     ``direction`` the stroke direction at the contact point (a direction field's), ``tool_axis``
-    the tool's measured axis and ``tool_axis_target`` the orientation field's axis there.
+    the tool's measured axis, ``tool_axis_target`` the orientation field's axis there and
+    ``operator_velocity`` the operator's commanded linear velocity.
     """
 
     time: np.ndarray
@@ -73,6 +75,7 @@ class RunLog:
     direction: np.ndarray | None = None
     tool_axis: np.ndarray | None = None
     tool_axis_target: np.ndarray | None = None
+    operator_velocity: np.ndarray | None = None
 
     @property
     def tangential_speed(self) -> np.ndarray:
@@ -149,7 +152,9 @@ def teleop_metrics(log: RunLog, wall_time: float, settle_time: float = 0.5) -> d
     - ``path_length_m``: the tool's path while in contact;
     - ``stroke_rms_error_deg``: while sliding (moving as for the speed error, at least
       :data:`SLIDING_SPEED` along the surface) where there is a stroke direction, the RMS of
-      :func:`stroke_errors_deg`, the tool's motion against the direction field's line;
+      :func:`stroke_errors_deg`, the tool's motion against the direction field's line, and
+      ``stroke_operator_rms_error_deg`` the same of the operator's command (what the stroke
+      corrects);
     - ``tool_axis_rms_error_deg``: while sliding where there is a target axis, the RMS angle
       between the tool's axis and the orientation field's.
     NaN where a metric has no samples.
@@ -165,10 +170,13 @@ def teleop_metrics(log: RunLog, wall_time: float, settle_time: float = 0.5) -> d
     moving = commanding & contact & ~(np.asarray(log.hold) > 0.5)
     speed_error = (log.tangential_speed - np.asarray(log.speed_setpoint))[moving]
     sliding = moving & (log.tangential_speed >= SLIDING_SPEED)
-    stroke = np.zeros(0)
+    stroke, operator = np.zeros(0), np.zeros(0)
     if log.direction is not None:
         errors = stroke_errors_deg(log.tool_velocity, log.surface_normal, log.direction)
         stroke = errors[sliding & np.isfinite(errors)]
+        if log.operator_velocity is not None:
+            errors = stroke_errors_deg(log.operator_velocity, log.surface_normal, log.direction)
+            operator = errors[sliding & np.isfinite(errors)]
     axis_error = np.zeros(0)
     if log.tool_axis is not None and log.tool_axis_target is not None:
         errors = angle_deg(log.tool_axis, log.tool_axis_target)
@@ -188,6 +196,7 @@ def teleop_metrics(log: RunLog, wall_time: float, settle_time: float = 0.5) -> d
         "obstacle_entries": int(log.obstacle_steps[-1]) if len(t) else 0,
         "path_length_m": float(step[both].sum()),
         "stroke_rms_error_deg": _rms(stroke),
+        "stroke_operator_rms_error_deg": _rms(operator),
         "tool_axis_rms_error_deg": _rms(axis_error),
         "samples": len(t),
     }
