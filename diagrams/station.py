@@ -5,9 +5,10 @@ cloud acquisition and the hybrid force/motion controller.
 or any other source to drive:
 
 - inputs ``tool_velocity_command`` (3, m/s, world), ``force_setpoint`` (1, N),
-  ``surface_normal`` (3, world);
+  ``surface_normal`` (3, world); optional ``hold``, ``protective_stop`` and
+  ``tool_axis_command`` (3, world: the tool axis to track, −n without);
 - outputs ``iiwa_state``, ``iiwa_desired_state``, ``tool_pose``, ``tool_position``,
-  ``tool_velocity``, ``normal_force``, ``contact_force``, ``contact_force_sensed``,
+  ``tool_velocity``, ``tool_axis``, ``normal_force``, ``contact_force``, ``contact_force_sensed``,
   ``in_contact``, ``query_object`` and, with the camera, ``point_cloud`` and ``cloud_stamp``.
 
 The controller senses contact as the iiwa does, through its joint torques (the plant's
@@ -24,7 +25,8 @@ roles), so the camera and Meshcat see them; its collision geometry stays the one
 
 Contact: only the tool's tip touches the bunny (the arm's links and the tool's shaft are filtered
 from it: the links would fall back to point contact with the mesh's convex hull, and the
-controller holds the tool along the normal, so the shaft never reaches the surface). The plant
+controller holds the tool along the normal, or within an orientation fixture's cone about it,
+so that the shaft stays off the surface). The plant
 runs the iiwa's in-plant joint PD on ``iiwa_desired_state`` and compensates the arm's and the
 tool's gravity itself (gravity is off for them, :func:`compensate_gravity`, as the iiwa's own
 joint controllers compensate it); the controller's feed-forward torque (zero) goes to its
@@ -249,7 +251,7 @@ def build_station(
 
     for name in ("tool_velocity_command", "force_setpoint", "surface_normal"):
         builder.ExportInput(controller.GetInputPort(name), name)
-    for name in ("hold", "protective_stop"):  # optional: unconnected, never
+    for name in ("hold", "protective_stop", "tool_axis_command"):  # optional: unconnected, never
         builder.ExportInput(controller.GetInputPort(name), name)
     builder.ExportOutput(plant.get_state_output_port(iiwa), "iiwa_state")
     for name in (
@@ -257,6 +259,7 @@ def build_station(
         "tool_pose",
         "tool_position",
         "tool_velocity",
+        "tool_axis",
         "normal_force",
         "in_contact",
     ):

@@ -104,6 +104,8 @@ class HybridForceMotionController(LeafSystem):
       - ``surface_normal`` (3): outward surface normal at the contact point, world.
       - ``hold`` (1, optional; unconnected: never): above 0.5 the law holds the tip where the
         hold began (the fixture's hold, see :mod:`teleop_vf.control.admittance`).
+      - ``tool_axis_command`` (3, optional; unconnected or zero: −n): the unit tool axis to
+        track, against ``surface_normal`` (an orientation fixture's).
       - ``protective_stop`` (3, optional; unconnected: never): [active, cause, brake time (s)]
         from a safety monitor. While active the law is left alone: the joint setpoint follows
         the measured arm with the lag it had, ramped out over the brake time (the joint PD
@@ -119,8 +121,9 @@ class HybridForceMotionController(LeafSystem):
     Output ports:
       - ``iiwa_desired_state`` (2n): [q_d, v_d] for the plant's joint PD.
       - ``iiwa_feedforward_torque`` (n): gravity compensation for the actuation input.
-      - ``tool_pose`` (RigidTransform X_WT), ``tool_position`` (3), ``tool_velocity`` (3): the
-        measured pose and tip velocity of ``tool_frame``.
+      - ``tool_pose`` (RigidTransform X_WT), ``tool_position`` (3), ``tool_velocity`` (3),
+        ``tool_axis`` (3, unit: the frame's z): the measured pose, tip velocity and axis of
+        ``tool_frame``.
       - ``normal_force`` (1): measured force along the (filtered) normal, N; positive presses.
       - ``in_contact`` (1): 1 while regulating force, 0 while approaching or retreating.
       - with ``contact_input="joint_torques"``, ``contact_force`` (3): the force recovered at
@@ -137,7 +140,7 @@ class HybridForceMotionController(LeafSystem):
     The station's controller (the arm a serial chain, ``contact_input="joint_torques"``, no
     gravity feed-forward) runs each period in one compiled call
     (:class:`teleop_vf.control.control_step.ControlStep`) and stores the measured outputs
-    ``tool_position``, ``tool_velocity``, ``normal_force``, ``in_contact`` and
+    ``tool_position``, ``tool_velocity``, ``tool_axis``, ``normal_force``, ``in_contact`` and
     ``contact_force`` as state: state output ports, read without a Python call, holding the
     values measured at the last control step (at most one period old). Otherwise they are
     computed from the current state when read.
@@ -215,6 +218,7 @@ class HybridForceMotionController(LeafSystem):
 
         self._iiwa_state = self.DeclareVectorInputPort("iiwa_state", 2 * n)
         self._hold = self.DeclareVectorInputPort("hold", 1)
+        self._axis_command = self.DeclareVectorInputPort("tool_axis_command", 3)
         self._stop = self.DeclareVectorInputPort("protective_stop", 3)
         self._velocity_command = self.DeclareVectorInputPort("tool_velocity_command", 3)
         self._force_setpoint = self.DeclareVectorInputPort("force_setpoint", 1)
@@ -229,6 +233,7 @@ class HybridForceMotionController(LeafSystem):
             self._measurement = np.zeros(MEASURED.size)
             self._position = self.DeclareDiscreteState(3)
             self._velocity = self.DeclareDiscreteState(3)
+            self._axis = self.DeclareDiscreteState(3)
             self._normal_force = self.DeclareDiscreteState(1)
             self._in_contact = self.DeclareDiscreteState(1)
 
@@ -257,6 +262,7 @@ class HybridForceMotionController(LeafSystem):
         if self._compiled is not None:
             self.DeclareStateOutputPort("tool_position", self._position)
             self.DeclareStateOutputPort("tool_velocity", self._velocity)
+            self.DeclareStateOutputPort("tool_axis", self._axis)
             self.DeclareStateOutputPort("normal_force", self._normal_force)
             self.DeclareStateOutputPort("in_contact", self._in_contact)
             self.DeclareStateOutputPort("contact_force", self._force)
@@ -266,6 +272,9 @@ class HybridForceMotionController(LeafSystem):
         )
         self.DeclareVectorOutputPort(
             "tool_velocity", 3, self.CalcToolVelocity, prerequisites_of_calc=measured
+        )
+        self.DeclareVectorOutputPort(
+            "tool_axis", 3, self.CalcToolAxis, prerequisites_of_calc=measured
         )
         force_ticket = (
             self.discrete_state_ticket(self._force)
@@ -343,8 +352,9 @@ class HybridForceMotionController(LeafSystem):
         discrete_state.set_value(self._force, m[MEASURED.force])
         discrete_state.set_value(self._position, m[MEASURED.position])
         discrete_state.set_value(self._velocity, m[MEASURED.velocity])
-        discrete_state.set_value(self._normal_force, m[MEASURED.normal_force : MEASURED.size - 1])
-        discrete_state.set_value(self._in_contact, m[MEASURED.in_contact :])
+        discrete_state.set_value(self._axis, m[MEASURED.axis])
+        discrete_state.set_value(self._normal_force, m[MEASURED.normal_force : MEASURED.in_contact])
+        discrete_state.set_value(self._in_contact, m[MEASURED.in_contact : MEASURED.axis.start])
 
     def _measure(self, context) -> tuple[np.ndarray, np.ndarray]:
         """The plant's measured state and the arm's joint torques due to contact: Drake's
@@ -377,6 +387,7 @@ class HybridForceMotionController(LeafSystem):
             self._hold.HasValue(context) and self._hold.Eval(context)[0] > 0.5,
             x_next,
             self._measurement,
+            self._axis_command.Eval(context) if self._axis_command.HasValue(context) else None,
         )
         discrete_state.set_value(self._desired, x_next[: 2 * self._n])
         self._store_measured(discrete_state)
@@ -429,6 +440,9 @@ class HybridForceMotionController(LeafSystem):
             p_measured=p_m,
             J_measured=J_m,
             hold=hold,
+            axis_command=(
+                self._axis_command.Eval(context) if self._axis_command.HasValue(context) else None
+            ),
         )
         discrete_state.set_value(self._desired, x_next[: 2 * n])
         if self._gravity:  # else τ_ff stays zero
@@ -467,6 +481,14 @@ class HybridForceMotionController(LeafSystem):
             return
         self._set_measured(context)
         output.SetFromVector(self._frame.CalcPoseInWorld(self._measured).translation())
+
+    def CalcToolAxis(self, context, output: BasicVector) -> None:
+        if self._chain is not None:
+            _, z, _ = self._chain.kinematics(self._iiwa_state.Eval(context)[: self._n])
+            output.SetFromVector(z)
+            return
+        self._set_measured(context)
+        output.SetFromVector(self._frame.CalcPoseInWorld(self._measured).rotation().matrix()[:, 2])
 
     def CalcToolVelocity(self, context, output: BasicVector) -> None:
         self._set_measured(context, velocities=True)

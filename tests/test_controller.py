@@ -60,14 +60,19 @@ def wall_force(p, height=0.0, stiffness=3000.0):
     return np.array([0.0, 0.0, stiffness * max(0.0, height - p[2])])
 
 
-def run(law, x, steps, *, command=(0, 0, 0), force=10.0, normal=UP, height=0.0, log=None):
+def run(
+    law, x, steps, *, command=(0, 0, 0), force=10.0, normal=UP, height=0.0, log=None, axis=None
+):
     """Close the loop on the toy robot, assuming the arm tracks q_d exactly; the force
     reaches the controller one step late, as the plant's sampled contact results do."""
     s = law.layout
     f = wall_force(toy_kinematics(x[s.q_d])[0], height)
     for _ in range(steps):
         p, z = toy_kinematics(x[s.q_d])
-        x = law.step(x, np.asarray(command, float), force, normal, f, p, z, J_TOY, np.zeros(7))
+        x = law.step(
+            x, np.asarray(command, float), force, normal, f, p, z, J_TOY, np.zeros(7),
+            axis_command=axis,
+        )  # fmt: skip
         f = wall_force(p, height)
         if log is not None:
             log.append((x.copy(), f[2]))
@@ -142,6 +147,47 @@ def test_the_tool_axis_turns_towards_the_inward_normal():
     angles = [np.arccos(-toy_kinematics(x[s.q_d])[1] @ tilted) for x, _ in log]
     assert angles[0] > 0.29 and angles[-1] < 0.01
     assert np.all(np.diff(angles) <= 1e-12)  # monotone
+
+
+def test_the_tool_axis_turns_towards_a_commanded_axis_and_slides_tilted():
+    """An orientation fixture's axis, tilted 0.4 rad (beyond tilt_stop, 0.45, it would stop
+    the tool if the tilt were measured against −n): the axis turns to it and the tool slides
+    at the commanded speed with it. A command given against another normal is carried to the
+    law's (the same lean), and a zero command is −n."""
+    law = make_law(normal_filter_time=0.0)
+    s = law.layout
+    lean = np.array([np.sin(0.4), 0.0, -np.cos(0.4)])
+    log = []
+    x = run(law, start(law), 1500, force=5.0, axis=lean, log=log)
+    z = toy_kinematics(x[s.q_d])[1]
+    assert np.arccos(np.clip(z @ lean, -1, 1)) < 0.01
+    x = run(law, x, 600, command=(0.0, 0.02, 0.0), force=5.0, axis=lean)
+    np.testing.assert_allclose(J_TOY[3:] @ x[s.v_d], [0.0, 0.02, 0.0], atol=1e-4)
+    assert LIMITS[int(x[s.limit])] == "none"
+    # The same lean given against a normal turned about y: the law's filtered normal is still
+    # about UP (a slow filter), so the command is carried back to it, as if given against UP.
+    slow = make_law(normal_filter_time=1.0)
+    turn = 0.2
+    other = np.array([np.sin(turn), 0.0, np.cos(turn)])
+    c, r = np.cos(turn), np.sin(turn)
+    carried = np.array([c * lean[0] + r * lean[2], lean[1], -r * lean[0] + c * lean[2]])
+    assert np.arccos(np.clip(carried @ -other, -1, 1)) == pytest.approx(0.4)
+    p, z = toy_kinematics(x[s.q_d])
+    f = wall_force(p)
+
+    def step(normal, axis):
+        return slow.step(
+            x, np.zeros(3), 5.0, normal, f, p, z, J_TOY, np.zeros(7), axis_command=axis
+        )
+
+    reference = step(UP, lean)
+    assert np.abs(step(other, carried) - reference)[s.q_d].max() < 1e-5  # m off UP by 2e-4
+    assert np.abs(step(other, lean) - reference)[s.q_d].max() > 1e-4
+    none = law.step(x, np.zeros(3), 5.0, UP, f, p, z, J_TOY, np.zeros(7))
+    zero = law.step(x, np.zeros(3), 5.0, UP, f, p, z, J_TOY, np.zeros(7), axis_command=np.zeros(3))
+    minus_n = law.step(x, np.zeros(3), 5.0, UP, f, p, z, J_TOY, np.zeros(7), axis_command=-UP)
+    np.testing.assert_array_equal(none, zero)
+    np.testing.assert_allclose(none, minus_n, atol=1e-15)
 
 
 def test_contact_is_released_only_after_a_spell_without_force():
@@ -549,9 +595,10 @@ def _chain():
     setpoint=st.sampled_from([0.0, 5.0, 20.0, RETREAT_SETPOINT]),
     steps=st.integers(1, 4),
     hold=st.booleans(),
+    tilted=st.booleans(),
 )
 def test_the_compiled_control_step_is_the_chain_the_force_and_the_law(
-    q, v, tau, setpoint, steps, hold
+    q, v, tau, setpoint, steps, hold, tilted
 ):
     """ControlStep's one call gives what the law's step gives from the chain's kinematics at
     q_d, the measured arm (q, v, its tip and Jacobian) and the force from the joint torques at
@@ -566,8 +613,9 @@ def test_the_compiled_control_step_is_the_chain_the_force_and_the_law(
     )
     state, torques = np.concatenate([q_m, v]), np.asarray(tau, float)
     command, normal = np.array([0.01, -0.02, 0.0]), np.array([0.1, 0.0, 1.0])
+    axis = np.array([0.3, 0.2, -1.0]) / np.linalg.norm([0.3, 0.2, -1.0]) if tilted else None
     J_m = np.empty((6, 7))
-    p_m, _, _ = chain.kinematics(q_m, J_m)
+    p_m, z_m, _ = chain.kinematics(q_m, J_m)
     force = tool_force_from_joint_torques(J_m, torques)
     p, z, _ = chain.kinematics(q_m)
     x = law.initial_state(q_m, p, z, np.zeros(7))
@@ -581,9 +629,10 @@ def test_the_compiled_control_step_is_the_chain_the_force_and_the_law(
         expected = law.step(
             x, command, setpoint, normal, force, p, z, J, np.zeros(7),
             q=q_m, v=np.asarray(v, float), p_measured=p_m, J_measured=J_m, hold=hold,
+            axis_command=axis,
         )  # fmt: skip
         got = np.empty_like(x)
-        step.step(x, state, torques, command, setpoint, normal, hold, got, measured)
+        step.step(x, state, torques, command, setpoint, normal, hold, got, measured, axis)
         np.testing.assert_allclose(got, expected, rtol=1e-12, atol=1e-15)
         x = got
     np.testing.assert_allclose(measured[MEASURED.force], force, rtol=1e-12, atol=1e-12)
@@ -591,6 +640,7 @@ def test_the_compiled_control_step_is_the_chain_the_force_and_the_law(
     np.testing.assert_allclose(measured[MEASURED.velocity], J_m[3:] @ v, atol=1e-12)
     assert measured[MEASURED.normal_force] == pytest.approx(law.normal_force(x, force), abs=1e-12)
     assert measured[MEASURED.in_contact] == float(x[law.layout.mode] == CONTACT)
+    np.testing.assert_allclose(measured[MEASURED.axis], z_m, atol=1e-15)
 
 
 def test_schedule_is_piecewise_constant_in_velocity_and_linear_in_force():

@@ -13,7 +13,9 @@ with f_n = f·n the measured force pushing the tool out of the surface. A negati
 setpoint follows only the outward normal part of the velocity command (bounded by
 ``max_normal_speed``; the tangential setpoint velocity ramps down to zero), never approaches and
 never presses, until a setpoint of zero or more sends it back to approaching. The tool axis is turned
-towards −n. A damped pseudo-inverse of the tip's spatial-velocity Jacobian turns the task velocity
+towards the commanded axis a (an orientation fixture's, :mod:`teleop_vf.control.tool_axis`: given
+against the input normal, it is carried to the filtered one by the smallest rotation between
+them), by default −n. A damped pseudo-inverse of the tip's spatial-velocity Jacobian turns the task velocity
 into joint velocities, a posture term acts in its null space, and the integrated joint setpoint
 q_d goes to the plant's own joint PD, with gravity feed-forward added on the actuation input by
 the caller.
@@ -31,8 +33,9 @@ velocity, P = I − n nᵀ):
    scaled by s = min(s_contact, s_tilt, s_speed, s_force) ∈ [0, 1]:
    s_contact = 0 without contact and (f_n − f_release)/(f_contact − f_release) in light contact
    (no tangential motion unless in contact); s_tilt = clip((θ_stop − θ)/(θ_stop − θ_slow), 0, 1)
-   with θ the tool axis' angle off −n (over a convex edge or a steep slope the tool waits for its
-   orientation, so it follows the surface or stops at the edge); s_speed = clip((V − |P u|) /
+   with θ the tool axis' angle off the commanded axis, −n by default (over a convex edge or a
+   steep slope the tool waits for its orientation, so it follows the surface or stops at the
+   edge); s_speed = clip((V − |P u|) /
    (V/4), 0, 1) and s_force = clip((F − f_n)/(F/4), 0, 1) slow it before the caps V =
    ``max_tip_speed`` and F = ``max_contact_force``. Then |v_t|² + w² ≤ V² (the normal motion has
    priority); slow-downs may change v_t at ``max_tangential_deceleration``, speed-ups at
@@ -69,6 +72,7 @@ import numba
 import numpy as np
 
 from teleop_vf.arrays import readonly_contiguous
+from teleop_vf.control.tool_axis import _transport
 
 __all__ = [
     "APPROACH",
@@ -283,6 +287,8 @@ class HybridForceMotionLaw:
         self.posture = np.clip(posture, self.lower, self.upper)
         self._rest = np.zeros(n)
         self._rest.setflags(write=False)
+        self._no_axis = np.zeros(3)
+        self._no_axis.setflags(write=False)
         tau = gains.normal_filter_time
         g = gains
         self._params = np.array(
@@ -366,6 +372,7 @@ class HybridForceMotionLaw:
         p_measured: np.ndarray | None = None,
         J_measured: np.ndarray | None = None,
         hold: bool = False,
+        axis_command: np.ndarray | None = None,
     ) -> np.ndarray:
         """The next state from the state ``x``, the inputs and the kinematics at x's q_d.
 
@@ -374,7 +381,8 @@ class HybridForceMotionLaw:
         evaluated at q_d; ``tau_ff`` (the gravity compensation at q_d) is stored for output.
         The measured arm — ``q``, ``v``, its tip ``p_measured`` and Jacobian ``J_measured`` —
         bounds the setpoint's lag and the tip's speed (module docstring); each defaults to the
-        setpoint's, at rest. ``hold`` holds the tip where the hold began.
+        setpoint's, at rest. ``hold`` holds the tip where the hold began. ``axis_command``
+        (unit, against ``surface_normal``; None or zero: −n) is the tool axis to track.
         A zero or non-finite normal keeps the previous one; a non-finite velocity command or
         force setpoint commands zero. A negative ``force_setpoint`` retreats (module docstring).
         The result is written into ``out`` (not ``x``) when given, else into a new array.
@@ -387,6 +395,9 @@ class HybridForceMotionLaw:
             readonly_contiguous(velocity_command, np.float64),
             float(force_setpoint),
             readonly_contiguous(surface_normal, np.float64),
+            self._no_axis
+            if axis_command is None
+            else readonly_contiguous(axis_command, np.float64),
             readonly_contiguous(contact_force, np.float64),
             readonly_contiguous(p_tip, np.float64),
             readonly_contiguous(tool_axis, np.float64),
@@ -449,6 +460,7 @@ def _law_step(
     command,
     f_d,
     surface_normal,
+    axis_command,
     contact_force,
     p_tip,
     z,
@@ -496,15 +508,33 @@ def _law_step(
     mx, my, mz = x[i], x[i + 1], x[i + 2]
     nx, ny, nz = surface_normal[0], surface_normal[1], surface_normal[2]
     norm = math.sqrt(nx * nx + ny * ny + nz * nz)
-    if 1e-9 < norm < math.inf and not hold:
+    usable = 1e-9 < norm < math.inf
+    if usable and not hold:
         a = blend / norm
         mx, my, mz = (
             (1.0 - blend) * mx + a * nx,
             (1.0 - blend) * my + a * ny,
             (1.0 - blend) * mz + a * nz,
         )
-        norm = math.sqrt(mx * mx + my * my + mz * mz)
-        mx, my, mz = mx / norm, my / norm, mz / norm
+        norm_m = math.sqrt(mx * mx + my * my + mz * mz)
+        mx, my, mz = mx / norm_m, my / norm_m, mz / norm_m
+
+    # The tool axis to track: the command carried from the input normal to the filtered one,
+    # else −m.
+    bx, by, bz = -mx, -my, -mz
+    cx, cy, cz = axis_command[0], axis_command[1], axis_command[2]
+    length = math.sqrt(cx * cx + cy * cy + cz * cz)
+    if usable and 0.5 < length < 1.5:
+        carried = np.empty(3)
+        _transport(
+            np.array([cx / length, cy / length, cz / length]),
+            np.array([nx / norm, ny / norm, nz / norm]),
+            np.array([mx, my, mz]),
+            carried,
+        )
+        length = math.sqrt(carried[0] ** 2 + carried[1] ** 2 + carried[2] ** 2)
+        if 0.5 < length < 1.5:
+            bx, by, bz = carried[0] / length, carried[1] / length, carried[2] / length
 
     # Contact mode: approach → contact above the threshold; back after a spell without force;
     # retreat while the setpoint is negative, then approach again.
@@ -570,7 +600,7 @@ def _law_step(
             s = max(f_n - release_threshold, 0.0) / (contact_threshold - release_threshold)
             if s < scale:
                 scale, limit = s, _CONTACT
-        cos_tilt = -(z[0] * mx + z[1] * my + z[2] * mz)
+        cos_tilt = z[0] * bx + z[1] * by + z[2] * bz
         tilt = math.acos(min(max(cos_tilt, -1.0), 1.0))
         s = min(max((tilt_stop - tilt) / (tilt_stop - tilt_slow), 0.0), 1.0)
         if s < scale:
@@ -629,9 +659,9 @@ def _law_step(
         lead = max_offset
     gain_e = kp if kp * lead <= max_feedback else max_feedback / lead
 
-    # Task velocities [ω; v], orientation rows weighted: the tool axis turns towards −n (in a
-    # hold, stays at the latched axis), ω = k (z × g).
-    gx, gy, gz = (-ax, -ay, -az) if hold else (mx, my, mz)
+    # Task velocities [ω; v], orientation rows weighted: the tool axis turns towards the target
+    # b (−n by default; in a hold, stays at the latched axis), ω = k (z × g), g = −b.
+    gx, gy, gz = (-ax, -ay, -az) if hold else (-bx, -by, -bz)
     wx = weight * kr * (z[2] * gy - z[1] * gz)
     wy = weight * kr * (z[0] * gz - z[2] * gx)
     wz = weight * kr * (z[1] * gx - z[0] * gy)

@@ -28,14 +28,21 @@ class MeasuredLayout:
     """Entries of the measured vector :meth:`ControlStep.step` writes: the tool ``force`` on the
     tip from the joint torques (3, world, N), the tip's ``position`` (3, world, m) and
     ``velocity`` (3, m/s), the ``normal_force`` along the law's filtered normal (N; positive
-    presses) and ``in_contact`` (1 while the law regulates force, else 0)."""
+    presses), ``in_contact`` (1 while the law regulates force, else 0) and the tool ``axis`` (3,
+    unit, world: from the flange out of the tip)."""
 
     force = slice(0, 3)
     position = slice(3, 6)
     velocity = slice(6, 9)
     normal_force = 9
     in_contact = 10
-    size = 11
+    axis = slice(11, 14)
+    size = 14
+
+
+#: The inputs beside the arm's state and torques (3 n): velocity command (3), force setpoint,
+#: surface normal (3), hold, tool-axis command (3).
+_EXTRA = 11
 
 
 MEASURED = MeasuredLayout()
@@ -67,7 +74,7 @@ class ControlStep:
                 law._params,
             ]
         )
-        self._inputs = np.empty(3 * n + 8)
+        self._inputs = np.zeros(3 * n + _EXTRA)
 
     def step(
         self,
@@ -80,10 +87,12 @@ class ControlStep:
         hold: bool,
         out: np.ndarray,
         measured: np.ndarray,
+        axis_command: np.ndarray | None = None,
     ) -> None:
         """The law's next state from ``x`` into ``out`` (as :meth:`HybridForceMotionLaw.step`,
         with the kinematics at x's q_d, zero feed-forward torque, the measured arm's q, v, tip
-        and Jacobian from ``iiwa_state``, and ``hold``), and the measured values
+        and Jacobian from ``iiwa_state``, ``hold``, and ``axis_command``: the tool axis to track,
+        against ``surface_normal``; None or zero: −n), and the measured values
         at ``iiwa_state`` ([q, v]) and ``joint_torques`` (the arm's torques due to contact)
         into ``measured`` (:class:`MeasuredLayout`; the normal force and the contact flag are
         the new state's). ``out`` and ``measured`` are float64 arrays, written in place."""
@@ -95,6 +104,10 @@ class ControlStep:
         inputs[3 * n + 3] = force_setpoint
         inputs[3 * n + 4 : 3 * n + 7] = surface_normal
         inputs[3 * n + 7] = 1.0 if hold else 0.0
+        if axis_command is None:
+            inputs[3 * n + 8 :] = 0.0
+        else:
+            inputs[3 * n + 8 :] = axis_command
         _control_step(readonly_contiguous(x, np.float64), inputs, self._constants, out, measured)
 
     def measure(
@@ -130,9 +143,9 @@ def _unpack(n, constants):  # pragma: no cover
 
 
 @numba.njit(cache=True)
-def _measured_values(x, inputs, J, p, force, measured):  # pragma: no cover
-    """The measured entries (:class:`MeasuredLayout`) from the measured chain's Jacobian J and
-    tip p, the force, and the normal and mode of the law's state x."""
+def _measured_values(x, inputs, J, p, z, force, measured):  # pragma: no cover
+    """The measured entries (:class:`MeasuredLayout`) from the measured chain's Jacobian J,
+    tip p and axis z, the force, and the normal and mode of the law's state x."""
     n = J.shape[1]
     i, mode_at = 3 * n + 3, 3 * n + 9
     for r in range(3):
@@ -144,23 +157,25 @@ def _measured_values(x, inputs, J, p, force, measured):  # pragma: no cover
         measured[6 + r] = acc
     measured[9] = force[0] * x[i] + force[1] * x[i + 1] + force[2] * x[i + 2]
     measured[10] = 1.0 if x[mode_at] == CONTACT else 0.0
+    for r in range(3):
+        measured[11 + r] = z[r]
 
 
 @numba.njit(cache=True)
 def _measure(x, inputs, constants, measured):  # pragma: no cover
     """:meth:`ControlStep.measure` (compiled)."""
-    n = (len(inputs) - 8) // 3
+    n = (len(inputs) - _EXTRA) // 3
     fixed, axes, q_index, tip, _, _, _, _, _ = _unpack(n, constants)
     p, z, J, force = np.empty(3), np.empty(3), np.empty((6, n)), np.empty(3)
     _chain_kinematics(inputs[:n], fixed, axes, q_index, tip, p, z, J)
     _tool_force(J, inputs[2 * n : 3 * n], force)
-    _measured_values(x, inputs, J, p, force, measured)
+    _measured_values(x, inputs, J, p, z, force, measured)
 
 
 @numba.njit(cache=True)
 def _control_step(x, inputs, constants, out, measured):  # pragma: no cover
     """:meth:`ControlStep.step` (compiled)."""
-    n = (len(inputs) - 8) // 3
+    n = (len(inputs) - _EXTRA) // 3
     fixed, axes, q_index, tip, lower, upper, inverse_speed, posture, prm = _unpack(n, constants)
     p, z, J = np.empty(3), np.empty(3), np.empty((6, n))
     _chain_kinematics(x[:n], fixed, axes, q_index, tip, p, z, J)
@@ -172,6 +187,7 @@ def _control_step(x, inputs, constants, out, measured):  # pragma: no cover
         inputs[3 * n : 3 * n + 3],
         inputs[3 * n + 3],
         inputs[3 * n + 4 : 3 * n + 7],
+        inputs[3 * n + 8 : 3 * n + 11],
         force,
         p,
         z,
@@ -189,4 +205,4 @@ def _control_step(x, inputs, constants, out, measured):  # pragma: no cover
         prm,
         out,
     )
-    _measured_values(out, inputs, J_m, p_m, force, measured)
+    _measured_values(out, inputs, J_m, p_m, z_m, force, measured)
