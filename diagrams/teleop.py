@@ -266,6 +266,7 @@ _LOG_COLUMNS = (
     ("operator_command", OPERATOR_COMMAND_SIZE),
     ("tool_position", 3),
     ("tool_velocity_command", 3),
+    ("tool_axis", 3),
 )
 
 
@@ -326,8 +327,15 @@ def build_teleop(
         builder.Connect(
             station.GetOutputPort("tool_position"), fixture.GetInputPort("tool_position")
         )
-        for name in ("tool_velocity_command", "force_setpoint", "surface_normal", "hold"):
+        for name in (
+            "tool_velocity_command",
+            "force_setpoint",
+            "surface_normal",
+            "hold",
+            "tool_axis_command",
+        ):
             builder.Connect(fixture.GetOutputPort(name), station.GetInputPort(name))
+        builder.Connect(station.GetOutputPort("tool_axis"), fixture.GetInputPort("tool_axis"))
 
         extra = []
         if operator == "script":
@@ -393,8 +401,11 @@ def build_teleop(
             builder.Connect(
                 fields.GetOutputPort("fixture_field"), view.GetInputPort("fixture_field")
             )
-            for name in ("tool_position", "contact_force", "in_contact"):
+            for name in ("tool_position", "contact_force", "in_contact", "tool_pose"):
                 builder.Connect(station.GetOutputPort(name), view.GetInputPort(name))
+            builder.Connect(
+                fixture.GetOutputPort("tool_axis_command"), view.GetInputPort("tool_axis_command")
+            )
 
         mux = builder.AddNamedSystem("log_mux", Multiplexer([size for _, size in _LOG_COLUMNS]))
         outputs = {
@@ -407,6 +418,7 @@ def build_teleop(
             "operator_command": source.GetOutputPort("operator_command"),
             "tool_position": station.GetOutputPort("tool_position"),
             "tool_velocity_command": fixture.GetOutputPort("tool_velocity_command"),
+            "tool_axis": station.GetOutputPort("tool_axis"),
         }
         for i, (name, _) in enumerate(_LOG_COLUMNS):
             builder.Connect(outputs[name], mux.get_input_port(i))
@@ -510,6 +522,10 @@ def _run_log(data: np.ndarray, times: np.ndarray) -> RunLog:
         commanding=commanding.astype(float),
         tool_position=columns["tool_position"],
         obstacle_steps=s["obstacle_steps"],
+        direction=np.column_stack([s[f"direction_{a}"] for a in "xyz"]),
+        tool_axis=columns["tool_axis"],
+        tool_axis_target=np.column_stack([s[f"target_{a}"] for a in "xyz"]),
+        operator_velocity=command[:, c.linear],
     )
 
 

@@ -2,7 +2,8 @@
 
 :class:`FixtureFilter` samples the current :class:`teleop_vf.control.fixture.FixtureField` at the tool's
 position and passes the operator's command through :func:`teleop_vf.control.fixture.filter_command`
-once per control period.
+once per control period, and turns the tool axis it commands toward an orientation field's
+(:func:`teleop_vf.control.tool_axis.step_tool_axis`).
 """
 
 from __future__ import annotations
@@ -16,6 +17,7 @@ from pydrake.systems.framework import LeafSystem
 
 from teleop_vf.control.admittance import RETREAT_SETPOINT
 from teleop_vf.control.fixture import LIMIT_REASONS, FixtureConfig, filter_command
+from teleop_vf.control.tool_axis import lean_axis, step_tool_axis
 
 __all__ = [
     "OPERATOR_COMMAND",
@@ -48,7 +50,15 @@ OPERATOR_COMMAND_SIZE = OPERATOR_COMMAND.size
 #: that replaces the operator's (clipped to [0, 1]; NaN or negative: the operator's own, else
 #: the scenario's), and the fixture's switches (:class:`teleop_vf.control.fixture.FixtureConfig`):
 #: above 0.5 on, else off, NaN the scenario's.
-OVERRIDE_FIELDS = ("assist", "force_regulation", "speed_regulation", "guidance", "forbidden")
+OVERRIDE_FIELDS = (
+    "assist",
+    "force_regulation",
+    "speed_regulation",
+    "guidance",
+    "forbidden",
+    "stroke",
+    "orientation",
+)
 _SWITCHES = OVERRIDE_FIELDS[1:]
 
 
@@ -61,7 +71,12 @@ def no_overrides() -> np.ndarray:
 #: name in the field's ``region_names`` (0 free, −1 before the first field); ``reason`` the index
 #: in :data:`teleop_vf.control.fixture.LIMIT_REASONS` (−1: no field yet); ``obstacle_steps`` counts the control
 #: steps so far with the contact point inside an obstacle; ``retreat`` (0/1) marks a hold that
-#: lifts off and ``lift`` (m) how far it has lifted so far.
+#: lifts off and ``lift`` (m) how far it has lifted so far. ``stroke`` is the stroke weight
+#: applied and ``direction_*`` the unit stroke direction at the contact point (zero without a
+#: direction field); ``tilt`` (degrees) and ``target_*`` the orientation field's tilt and unit
+#: tool axis there (zero without an orientation field, or with the switch off), and
+#: ``tool_axis_error_deg`` the angle of the measured tool axis (the ``tool_axis`` input) from it
+#: (NaN without the field or the input).
 STATUS_FIELDS = (
     "region",
     "hold",
@@ -75,12 +90,22 @@ STATUS_FIELDS = (
     "guidance_z",
     "retreat",
     "lift",
+    "stroke",
+    "direction_x",
+    "direction_y",
+    "direction_z",
+    "tilt",
+    "target_x",
+    "target_y",
+    "target_z",
+    "tool_axis_error_deg",
 )
 
 #: The index of each entry of ``fixture_status`` (:data:`STATUS_FIELDS`).
 STATUS_INDEX = {name: i for i, name in enumerate(STATUS_FIELDS)}
 
 _LIMIT_CODE = {reason: float(i) for i, reason in enumerate(LIMIT_REASONS)}
+_ZERO3 = np.zeros(3)
 
 
 # Discrete state layout: velocity, force setpoint, normal, then the status.
@@ -96,19 +121,25 @@ class FixtureFilter(LeafSystem):
       - ``fixture_field`` (abstract FixtureField or None);
       - ``fixture_overrides`` (:data:`OVERRIDE_FIELDS`; optional: unconnected, nothing is
         overridden), read at every control step, e.g. from Meshcat's sliders
-        (:class:`teleop_vf.systems.visualization.MeshcatFixtureControls`).
+        (:class:`teleop_vf.systems.visualization.MeshcatFixtureControls`);
+      - ``tool_axis`` (3, optional): the measured tool axis, for ``tool_axis_error_deg``.
 
     Output ports (held between updates, so one period of delay and no algebraic loop):
       - ``tool_velocity_command`` (3, m/s, world), ``force_setpoint`` (1, N;
         :data:`teleop_vf.control.admittance.RETREAT_SETPOINT` during a retreat hold, which the controller
         takes as "lift off along the command"), ``surface_normal`` (3, the cloud's normal at the
-        contact point) and ``hold`` (1: 1 while the fixture holds, so the controller holds the
-        tip where the hold began) for the controller;
+        contact point), ``hold`` (1: 1 while the fixture holds, so the controller holds the
+        tip where the hold began) and ``tool_axis_command`` (3, unit: the tool axis to track,
+        against ``surface_normal``) for the controller;
       - ``fixture_status`` (:data:`STATUS_FIELDS`).
 
     The normal sent on is the cloud's, low-pass filtered with ``normal_time_constant`` (s; the
     nearest cloud point's normal jumps by a few degrees from point to point on a noisy scan, and
-    every jump would jolt the tool). Without a field (before the first cloud is processed) it
+    every jump would jolt the tool). The tool axis commanded is the orientation field's at the
+    contact point, turned at most ``config.axis_rate_deg`` per second relative to the surface
+    and kept within ``config.max_tilt_deg`` of −n; without the field (or with the switch off) it
+    returns to −n at that rate and then stays there. Without a field (before the first cloud is
+    processed) it
     holds: zero velocity,
     ``config.default_force`` and ``initial_normal`` (never a retreat: the tool has not touched
     anything yet). The last force setpoint and a retreat's lift are state, so a hold keeps the
@@ -130,6 +161,8 @@ class FixtureFilter(LeafSystem):
         self._tool_position = self.DeclareVectorInputPort("tool_position", 3)
         self._field = self.DeclareAbstractInputPort("fixture_field", AbstractValue.Make(None))
         self._overrides = self.DeclareVectorInputPort("fixture_overrides", len(OVERRIDE_FIELDS))
+        self._tool_axis = self.DeclareVectorInputPort("tool_axis", 3)
+        self._axis_step = math.radians(self._config.axis_rate_deg) * self._config.control_period
         self._configs: dict[tuple, FixtureConfig] = {}
         self._by_bytes: dict[bytes, FixtureConfig] = {}
         initial = np.zeros(_SIZE)
@@ -139,15 +172,24 @@ class FixtureFilter(LeafSystem):
         initial[_S["region"]] = -1.0  # none
         initial[_S["hold"]] = 1.0
         initial[_S["reason"]] = -1.0  # no field
+        initial[_S["tool_axis_error_deg"]] = math.nan
         # One state group per output, so that the outputs are state output ports (read without
-        # a Python call); the update writes all five (the last, ``hold``, repeats the status's).
+        # a Python call); the update writes all six (``hold`` repeats the status's).
         self._groups = [
             self.DeclareDiscreteState(initial[part])
             for part in (_V, slice(_F, _F + 1), _N, _STATUS, slice(_S["hold"], _S["hold"] + 1))
         ]
+        self._groups.append(self.DeclareDiscreteState(-initial[_N]))  # the commanded tool axis
         self.DeclarePeriodicDiscreteUpdateEvent(self._config.control_period, 0.0, self._update)
         for name, group in zip(
-            ("tool_velocity_command", "force_setpoint", "surface_normal", "fixture_status", "hold"),
+            (
+                "tool_velocity_command",
+                "force_setpoint",
+                "surface_normal",
+                "fixture_status",
+                "hold",
+                "tool_axis_command",
+            ),
             self._groups,
             strict=True,
         ):
@@ -204,13 +246,34 @@ class FixtureFilter(LeafSystem):
         m, n = old[_N].tolist(), sample.normal.tolist()
         m = [a + k * (b - a) for a, b in zip(m, n, strict=True)]
         norm = math.sqrt(m[0] * m[0] + m[1] * m[1] + m[2] * m[2])
+        m = np.array(m) / norm
         inside = float(sample.in_obstacle)
-        velocity, force, normal, status, hold = self._groups
+        velocity, force, normal, status, hold, axis = self._groups
+        # The tool axis: toward the orientation field's, rate-limited relative to the surface.
+        oriented = config.orientation and field.orientation_query is not None
+        tilt = math.radians(sample.tilt) if oriented else 0.0
+        max_tilt = math.radians(config.max_tilt_deg)
+        command = step_tool_axis(
+            context.get_discrete_state(axis).get_value(),
+            old[_N],
+            m,
+            tilt,
+            sample.tilt_direction,
+            self._axis_step,
+            max_tilt,
+        )
+        target = lean_axis(m, tilt, sample.tilt_direction, max_tilt) if oriented else _ZERO3
+        error = math.nan
+        if oriented and self._tool_axis.HasValue(context):
+            z = self._tool_axis.Eval(context)
+            cos = float(z @ target) / max(float(np.linalg.norm(z)), 1e-300)
+            error = math.degrees(math.acos(min(max(cos, -1.0), 1.0)))
         discrete_state.set_value(velocity, out.velocity)
         discrete_state.get_mutable_value(force)[0] = (
             RETREAT_SETPOINT if out.retreat else out.force_setpoint
         )
-        discrete_state.set_value(normal, (m[0] / norm, m[1] / norm, m[2] / norm))
+        discrete_state.set_value(normal, m)
+        discrete_state.set_value(axis, command)
         discrete_state.get_mutable_value(status)[:] = (
             float(field.region_names.index(out.region)),
             float(out.hold),
@@ -222,6 +285,11 @@ class FixtureFilter(LeafSystem):
             *out.guidance.tolist(),
             float(out.retreat),
             out.lift,
+            out.stroke,
+            *out.direction.tolist(),
+            math.degrees(tilt),
+            *target.tolist(),
+            error,
         )
         discrete_state.get_mutable_value(hold)[0] = float(out.hold)
 

@@ -182,8 +182,8 @@ class MeshcatFixtureControls(LeafSystem):
     Sliders (their names are :attr:`ASSIST` and the values of :attr:`SWITCHES`): the assistance
     α from 0 to 1 in steps of 0.05, whose left end (−0.05) defers to the operator's own α (the
     scenario's without one), and one 0/1 slider per switch (force regulation, speed regulation,
-    guidance, forbidden regions), starting at ``config``'s. Sliders of those names already in
-    ``meshcat`` are replaced.
+    guidance, forbidden regions, stroke, tool orientation), starting at ``config``'s. Sliders
+    of those names already in ``meshcat`` are replaced.
     """
 
     ASSIST = "fixture α (left: operator's)"
@@ -192,6 +192,8 @@ class MeshcatFixtureControls(LeafSystem):
         "speed_regulation": "speed regulation",
         "guidance": "guidance",
         "forbidden": "forbidden regions",
+        "stroke": "stroke",
+        "orientation": "tool orientation",
     }
     OPERATOR = -0.05  # the α slider's left end
 

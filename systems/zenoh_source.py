@@ -128,8 +128,10 @@ class StatePublisher(LeafSystem):
     number and the link's hold reason, :data:`LINK_STATUS_FIELDS`) and ``fixture_field`` (for
     region names); ``safety_status`` (optional: the safety monitor's,
     :data:`teleop_vf.systems.safety.SAFETY_STATUS_FIELDS`). Beyond the protocol's fields,
-    ``state`` carries ``retreat`` (a hold that lifts the tool off, ``on_hold: retreat``) and
-    ``protective_stop`` (the monitor's stop: then ``hold_reason`` is its cause, before the link's
+    ``state`` carries ``retreat`` (a hold that lifts the tool off, ``on_hold: retreat``),
+    ``direction`` (the stroke's unit direction at the contact point, zero without a direction
+    field), ``tool_axis_error_deg`` (the tool axis' angle from the orientation field's, null
+    without one) and ``protective_stop`` (the monitor's stop: then ``hold_reason`` is its cause, before the link's
     and the fixture's reasons); ``diag`` carries ``protective_stops`` ({cause: count}).
     """
 
@@ -190,6 +192,8 @@ class StatePublisher(LeafSystem):
                 "hold": hold is not None,
                 "hold_reason": hold,
                 "retreat": bool(status["retreat"] > 0.5),
+                "direction": [status["direction_x"], status["direction_y"], status["direction_z"]],
+                "tool_axis_error_deg": float(status["tool_axis_error_deg"]),
                 "protective_stop": stop is not None,
             }
         )

@@ -5,9 +5,9 @@ a few hundred points — every field kind (laplace, heat, guidance, distance) an
 colour in both spaces, sphere, box, indices, crease) through
 :func:`~teleop_vf.field.pipeline.compute_field`, with and without a viewpoint and cleaning; a
 :class:`~teleop_vf.control.fixture.FixtureField` with an obstacle and with forbidden creases,
-sampled inside, near and far from the obstacle and filtering commands under each kind of hold;
-:class:`~teleop_vf.field.query.FieldQuery`; the admittance law, the serial chain and τ → f — so
-that numba compiles each kernel with the argument types the commands pass and saves it in its
+sampled inside, near and far from the obstacle and filtering commands under each kind of hold,
+and one with a stroke and a tool axis; :class:`~teleop_vf.field.query.FieldQuery`; the
+admittance law, the serial chain and τ → f — so that numba compiles each kernel with the argument types the commands pass and saves it in its
 cache (``__pycache__`` beside each module), or loads it from there when the cache is fresh. Each
 kernel compiled prints one line (numba's event API), so a long compile is not a silent one.
 
@@ -389,6 +389,7 @@ def _fixture(results: dict) -> None:
     """A fixture with guidance (an obstacle) and one with forbidden creases, sampled and
     filtering commands under each config, as the station's fixture filter does."""
     from teleop_vf.control.fixture import FixtureConfig, FixtureField, filter_command
+    from teleop_vf.control.tool_axis import lean_axis, step_tool_axis
 
     force, speed, guidance = results["view force"], results["view speed"], results["view guidance"]
     crease = results["crease"]
@@ -417,6 +418,20 @@ def _fixture(results: dict) -> None:
                     filter_command(np.array([0.02, 0.0, -0.01]), sample, config, enabled=enabled)
                 filter_command(np.array([np.nan, 0, 0]), sample, config, last_force=5.0, lift=0.01)
                 filter_command([0.01, 0.01, 0.0], sample, config, assist=1.0)
+    # A stroke and a tool axis: direction and orientation fields, as the fixture filter runs
+    # them (the axis turned toward the field's, rate-limited).
+    direction = results["sphere direction"]
+    stroked = FixtureField.from_results(
+        direction=direction, orientation=results["sphere orientation"]
+    )
+    axis, normal = np.array([0.0, 0.0, -1.0]), np.array([0.0, 0.0, 1.0])
+    for x in direction.surface.points[:2]:
+        sample = stroked.sample(np.asarray(x, dtype=np.float64))
+        filter_command(np.array([0.02, 0.01, 0.0]), sample, configs[0], assist=1.0)
+        n = np.array(sample.normal)
+        axis = step_tool_axis(axis, normal, n, 0.3, sample.tilt_direction, 0.01, 0.7)
+        lean_axis(n, 0.3, sample.tilt_direction, 0.7)
+        normal = n
     query = guidance.field_query
     query.at(points[3])
     query.at(np.array([1.0, 1.0, 1.0]))  # far from the cloud: the kd-tree's answer
@@ -463,6 +478,10 @@ def _control() -> None:
         command = np.array([0.01, 0.0, 0.0])
         step.step(x, state, torques, command, setpoint, -z, hold, out, measured)
         x = out
+    tilted = np.array([0.0, 0.5, -0.866]) - 0.5 * z  # a tool axis to track, off −n
+    out = np.empty_like(x)
+    step.step(x, state, torques, command, 10.0, -z, False, out, measured, tilted)
+    law.step(x, command, 10.0, -z, force, p, z, J, np.zeros(n), out, axis_command=tilted)
     # The safety monitor's check, as its LeafSystem runs it (into a slice of its state).
     check = SafetyCheck(SafetyConfig(), np.full(n, -2.9), np.full(n, 2.9), np.full(n, 1.5))
     state = np.zeros(LATCH_SIZE + 1)

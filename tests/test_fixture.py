@@ -1065,3 +1065,47 @@ def test_meshcat_shows_the_stroke_the_tool_axes_and_the_tools_axis(stroked):
     view.GetInputPort("tool_axis_command").FixValue(context, np.array([0.0, 0.5, -0.866]))
     view.ForcedPublish(context)
     assert meshcat.HasPath("/fixture/tool_axis") and meshcat.HasPath("/fixture/tool_axis_command")
+
+
+@pytest.mark.drake
+def test_the_filter_turns_the_commanded_axis_at_its_rate_and_reports_the_stroke(stroked):
+    from pydrake.common.value import AbstractValue
+    from pydrake.systems.analysis import Simulator
+
+    from teleop_vf.systems.fixture import STATUS_FIELDS, FixtureFilter
+
+    config = dataclasses.replace(CONFIG, control_period=0.004, axis_rate_deg=60.0)
+    fixture = FixtureFilter(config, initial_normal=(0.0, 0.0, 1.0))
+    context = fixture.CreateDefaultContext()
+    x = np.array([0.16, 0.1, 0.0])  # in the 30° region
+    fixture.GetInputPort("operator_command").FixValue(context, [0.02, 0.0, 0, 0, 0, 0, 1, 1.0])
+    fixture.GetInputPort("tool_position").FixValue(context, x)
+    fixture.GetInputPort("fixture_field").FixValue(context, AbstractValue.Make(stroked.fixture))
+    fixture.GetInputPort("tool_axis").FixValue(context, [0.0, 0.0, -1.0])
+    simulator = Simulator(fixture, context)
+    s = stroked.fixture.sample(x)
+    axes = []
+    for k in range(1, 200):
+        simulator.AdvanceTo(k * config.control_period)
+        axes.append(fixture.GetOutputPort("tool_axis_command").Eval(context).copy())
+    axes = np.array(axes)
+    tilt = np.degrees(np.arccos(np.clip(-axes @ np.array([0.0, 0.0, 1.0]), -1, 1)))
+    steps = np.degrees(np.arccos(np.clip(np.einsum("kc,kc->k", axes[1:], axes[:-1]), -1, 1)))
+    assert steps.max() <= 60.0 * config.control_period + 1e-6
+    assert tilt[60] < 30.0 and tilt[-1] == pytest.approx(30.0, abs=0.1)
+    np.testing.assert_allclose(axes[-1], s.tool_axis, atol=2e-3)
+    status = dict(zip(STATUS_FIELDS, fixture.GetOutputPort("fixture_status").Eval(context)))
+    np.testing.assert_allclose([status[f"direction_{a}"] for a in "xyz"], s.direction, atol=1e-9)
+    np.testing.assert_allclose([status[f"target_{a}"] for a in "xyz"], s.tool_axis, atol=2e-3)
+    assert status["stroke"] == 1.0 and status["tilt"] == pytest.approx(s.tilt)
+    assert status["tool_axis_error_deg"] == pytest.approx(s.tilt, abs=0.1)
+    # Switched off: back upright at the rate, and no target.
+    fixture.GetInputPort("fixture_overrides").FixValue(
+        context, [math.nan, math.nan, math.nan, math.nan, math.nan, 1.0, 0.0]
+    )
+    simulator.AdvanceTo(simulator.get_context().get_time() + 0.6)
+    status = dict(zip(STATUS_FIELDS, fixture.GetOutputPort("fixture_status").Eval(context)))
+    np.testing.assert_allclose(
+        fixture.GetOutputPort("tool_axis_command").Eval(context), [0, 0, -1.0], atol=1e-9
+    )
+    assert math.isnan(status["tool_axis_error_deg"]) and status["tilt"] == 0.0
