@@ -7,6 +7,9 @@
    an operator in its own process: Experiment 1 (``configs/bunny_force.yaml`` and
    ``configs/bunny_speed.yaml``, the operator sweeping across the regions) and Experiment 2
    (``configs/bunny_guidance.yaml`` from many starts, α = 1 and α = 0.5).
+3. On the robot, the same way: a stroke (``configs/bunny_stroke.yaml``, a direction field the
+   tool follows while the operator's hand weaves) and a tool orientation
+   (``configs/bunny_orientation.yaml``, the tool axis tilting from 0° to 30° along the back).
 
 Writes ``report.md``, ``metrics.json``, the figures and (with Meshcat) ``meshcat.html`` — one
 guidance run recorded — to the output folder, prints per-stage progress lines and a closing
@@ -25,8 +28,14 @@ from pathlib import Path
 import numpy as np
 
 from teleop_vf.experiments.field_experiments import field_experiments, machine
-from teleop_vf.experiments.figures import paths_figure
-from teleop_vf.experiments.metrics import json_ready, write_plots
+from teleop_vf.experiments.figures import fixture_runs_figure, paths_figure
+from teleop_vf.experiments.metrics import (
+    SLIDING_SPEED,
+    angle_deg,
+    json_ready,
+    stroke_errors_deg,
+    write_plots,
+)
 from teleop_vf.experiments.report import demo_report, summary_table, targets
 from teleop_vf.link.remote_operator import ScriptJob, push_toward
 from teleop_vf.paths import config_path
@@ -51,16 +60,18 @@ LIFT = 0.015
 @dc.dataclass(frozen=True)
 class DemoSizes:
     """How much the demo runs: guidance starts on the robot (of which behind the obstacle),
-    the longest a guidance run may take (simulated s), and the sweeps' length (s)."""
+    the longest a guidance run may take (simulated s), the sweeps' length and experiment 3's
+    runs' (s)."""
 
     starts: int = 12
     crossing: int = 4
     guidance_timeout: float = 20.0
     sweep: float | None = None  # None: the scenario's own duration
+    fixture_sweep: float | None = None
 
     @classmethod
     def quick(cls) -> DemoSizes:
-        return cls(starts=3, crossing=2, guidance_timeout=16.0, sweep=4.5)
+        return cls(starts=3, crossing=2, guidance_timeout=16.0, sweep=4.5, fixture_sweep=3.5)
 
 
 def _sweep(
@@ -73,10 +84,16 @@ def _sweep(
     # The operator waits for contact, then plays the sweep; the run ends with its script.
     run = station.run(scenario, ScriptJob(script), script.duration + 10.0, realtime_rate=1.0)
     m = run.metrics
+    angles = ""
+    if math.isfinite(m["stroke_rms_error_deg"]):
+        angles += f"stroke RMS {m['stroke_rms_error_deg']:.2f}°, "
+    if math.isfinite(m["tool_axis_rms_error_deg"]):
+        angles += f"tool axis RMS {m['tool_axis_rms_error_deg']:.2f}°, "
     log(
         f"[robot] {name}: force RMS {m['force_rms_error_n']:.3f} N, speed RMS "
-        f"{m['speed_rms_error_mps'] * 1000:.1f} mm/s, contact {m['contact_fraction']:.3f}, "
-        f"real time {m['realtime_factor']:.2f}, {run.link.get('accepted', 0)} commands"
+        f"{m['speed_rms_error_mps'] * 1000:.1f} mm/s, {angles}contact "
+        f"{m['contact_fraction']:.3f}, real time {m['realtime_factor']:.2f}, "
+        f"{run.link.get('accepted', 0)} commands"
     )
     if run.report.error:
         raise RuntimeError(f"the operator failed: {run.report.error}")
@@ -168,6 +185,72 @@ def _guidance(
     return summary, runs, rows
 
 
+def _experiment3(
+    stroke: SessionRun,
+    stroke_scenario: TeleopScenario,
+    orient: SessionRun,
+    orient_scenario: TeleopScenario,
+) -> dict:
+    """Experiment 3's metrics: each run's own, with what its scenario asked for."""
+    keys = ("force_rms_error_n", "force_max_n", "contact_fraction", "sim_time_s")
+    direction = stroke_scenario.fixture_specs()["direction"]
+    given = [np.asarray(r.direction, float) for r in direction.regions]
+    cos = abs(given[0] @ given[1]) / (np.linalg.norm(given[0]) * np.linalg.norm(given[1]))
+    twists = [np.asarray(w.v, float) for w in stroke_scenario.operator.twists]
+    weave = max(math.degrees(math.atan2(abs(v[0]), abs(v[1]))) for v in twists if v.any())
+    tilts = orient_scenario.fixture_specs()["orientation"].tilts
+    axis = orient.log.tool_axis
+    tilt = angle_deg(axis, -orient.log.surface_normal)
+    moving = (orient.log.in_contact > 0.5) & (orient.log.tangential_speed >= SLIDING_SPEED)
+    return {
+        "stroke": {
+            **{k: stroke.metrics[k] for k in keys},
+            "stroke_rms_error_deg": stroke.metrics["stroke_rms_error_deg"],
+            "operator_rms_error_deg": stroke.metrics["stroke_operator_rms_error_deg"],
+            "slant_deg": round(math.degrees(math.acos(min(cos, 1.0))), 1),
+            "weave_deg": weave,
+            "stroke_damping": stroke_scenario.fixture.stroke_damping,
+        },
+        "orientation": {
+            **{k: orient.metrics[k] for k in keys},
+            "tool_axis_rms_error_deg": orient.metrics["tool_axis_rms_error_deg"],
+            "tilt_deg": float(max(tilts)),
+            "axis_rate_deg": orient_scenario.fixture.axis_rate_deg,
+            "tilt_max_deg": float(np.nanmax(tilt[moving])) if moving.any() else math.nan,
+        },
+    }
+
+
+def _experiment3_figure(out: Path, stroke: SessionRun, orient: SessionRun) -> str:
+    """experiment3.png (:func:`fixture_runs_figure`, seen along the path's mean normal); its
+    name."""
+    s, o = stroke.log, orient.log
+    field = stroke.field
+    if field is None or field.direction_query is None:
+        raise RuntimeError("the stroke run computed no direction field")
+    query = field.direction_query
+    contact = s.in_contact > 0.5
+    moving = contact & (s.tangential_speed >= SLIDING_SPEED) & (s.commanding > 0.5)
+    errors = stroke_errors_deg(s.tool_velocity, s.surface_normal, s.direction)
+    errors[~moving] = np.nan
+    tilt = angle_deg(o.tool_axis, -o.surface_normal)
+    field_tilt = angle_deg(o.tool_axis_target, -o.surface_normal)
+    tilt[o.in_contact < 0.5] = np.nan
+    fixture_runs_figure(
+        out / "experiment3.png",
+        query.points,
+        query.normals,
+        query.flow,
+        s.tool_position[contact],
+        s.time,
+        errors,
+        o.time,
+        tilt,
+        field_tilt,
+    )
+    return "experiment3.png"
+
+
 def run_demo(
     out: Path,
     *,
@@ -189,6 +272,10 @@ def run_demo(
         speed, _ = _sweep(station, "bunny_speed.yaml", sizes.sweep, log)
         guidance_scenario = TeleopScenario.load(config_path("bunny_guidance.yaml"))
         guide, guide_runs, rows = _guidance(station, guidance_scenario, sizes, meshcat, log)
+        stroke, stroke_scenario = _sweep(station, "bunny_stroke.yaml", sizes.fixture_sweep, log)
+        orient, orient_scenario = _sweep(
+            station, "bunny_orientation.yaml", sizes.fixture_sweep, log
+        )
         endpoint = station.endpoint
     force_spec = force_scenario.fixture_specs()["force"]
     fm, sm = force.metrics, speed.metrics
@@ -208,7 +295,8 @@ def run_demo(
         **guide,
         "runs": [{k: v for k, v in r.items() if k != "path"} for r in rows],
     }
-    all_runs = [force, speed, *guide_runs]
+    metrics["exp3"] = _experiment3(stroke, stroke_scenario, orient, orient_scenario)
+    all_runs = [force, speed, *guide_runs, stroke, orient]
     sim = sum(r.metrics["sim_time_s"] for r in all_runs)
     wall = sum(r.wall for r in all_runs)
     metrics["sim_time_s"] = sim
@@ -239,6 +327,7 @@ def run_demo(
         names=names,
     )
     figures["robot_paths"] = "robot_paths.png"
+    figures["exp3"] = _experiment3_figure(out, stroke, orient)
     if guide_runs[0].html:
         (out / "meshcat.html").write_text(guide_runs[0].html)
         figures["meshcat"] = "meshcat.html"
