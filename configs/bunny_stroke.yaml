@@ -6,17 +6,21 @@
 # it, so the tool strokes along the field (metric stroke_rms_error_deg) at a constant 5 N.
 # World coordinates (z up, metres); field specs in the raw scan's (see diagrams/scenario.py).
 simulation_duration: 6.0
-# A 1 ms SAP plant and the controller at 1 kHz; the fixture filter samples its field every
-# 4 ms (the operator's commands arrive at 200 Hz at most). `teleop-vf bench-sim` times it.
+# A 3 ms SAP plant (implicit: the contact stays stable), its output ports computed when read,
+# the controller at 333 Hz (the iiwa's FRI runs at 1-5 ms) and the fixture filter every 9 ms
+# (the operator's commands arrive at 200 Hz at most); the bunny's contact surface decimated to
+# 2,000 triangles (the camera sees the scan). What each costs in fidelity: docs/simulation.md.
+# `teleop-vf bench-sim` times it.
 plant_config:
-  time_step: 0.001
+  time_step: 0.003
   discrete_contact_approximation: sap
   contact_model: hydroelastic_with_fallback
-control_period: 0.001
-fixture_period: 0.004
+  use_sampled_output_ports: false
+control_period: 0.003
+fixture_period: 0.009
 iiwa_positions: [0.0, 0.1, 0.0, -1.2, 0.0, 1.6, 0.0]
 tool_start: [0.63, 0.062, 0.19]
-bunny: {x: 0.6, y: 0.0, yaw_deg: 90.0, scale: 1.8}
+bunny: {x: 0.6, y: 0.0, yaw_deg: 90.0, scale: 1.8, collision_triangles: 2000}
 controller:
   force_gain: 0.05
   approach_speed: 0.03
@@ -54,6 +58,9 @@ safety:
   max_force: 33.0
   joint_margin: 0.01
   on_stop: hold
+  # Every plant step, with it: a check between two steps would make the plant solve its
+  # contact once more for the contact force it reads.
+  period: 0.003
 operator:
   twists:
     - {t: 0.0, v: [0.0, 0.0, 0.0]}

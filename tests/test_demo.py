@@ -31,6 +31,10 @@ KEYS = [
         for s in (0, 1, 2)
     ),
     "baseline.exp1.force_max_difference_n",
+    "exp3.stroke.stroke_rms_error_deg",
+    "exp3.stroke.force_rms_error_n",
+    "exp3.orientation.tool_axis_rms_error_deg",
+    "exp3.orientation.force_rms_error_n",
     "realtime_factor",
 ]
 
@@ -55,6 +59,7 @@ def test_demo_quick_writes_the_report_and_meets_its_targets(tmp_path):
         "robot_paths.png",
         "exp1_force/force.png",
         "exp1_speed/speed.png",
+        "experiment3.png",
         "force.npz",
         "guidance.ply",
     ):
@@ -73,7 +78,12 @@ def test_demo_quick_writes_the_report_and_meets_its_targets(tmp_path):
     assert sum(m["baseline"]["exp2"]["field"]["obstacle_entries"].values()) > 0
     assert m["link"]["accepted"] > 100 and m["link"]["endpoint"].startswith("tcp/127.0.0.1:")
     report = (out / "report.md").read_text()
-    for figure in ("figure1.png", "baseline.png", "robot_paths.png", "exp1_force/force.png"):
+    # Experiment 3: the stroke corrects the operator's weave, the tool tilts as the field says.
+    e3 = m["exp3"]
+    assert e3["stroke"]["stroke_rms_error_deg"] < e3["stroke"]["operator_rms_error_deg"]
+    assert e3["orientation"]["tilt_max_deg"] > 10.0
+    figures = ("figure1.png", "baseline.png", "robot_paths.png", "exp1_force/force.png")
+    for figure in (*figures, "experiment3.png"):
         assert f"]({figure})" in report, figure
     assert "missed" not in report
     assert "exp2.robot.success_rate" in proc.stdout and f"report: {out}" in proc.stdout
