@@ -55,6 +55,9 @@ safety:
   max_force: 33.0
   joint_margin: 0.01
   on_stop: hold
+  # Every plant step, with it: a check between two steps would make the plant solve its
+  # contact once more for the contact force it reads.
+  period: 0.003
 operator:
   twists:
     - {t: 0.0, v: [0.0, 0.0, 0.0]}

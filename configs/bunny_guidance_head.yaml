@@ -16,6 +16,8 @@ plant_config:
   contact_model: hydroelastic_with_fallback
   use_sampled_output_ports: false
 control_period: 0.003
+# The safety monitor checks every plant step (see bunny_force.yaml).
+safety: {period: 0.003}
 fixture_period: 0.009
 iiwa_positions: [0.0, 0.1, 0.0, -1.2, 0.0, 1.6, 0.0]
 tool_start: [0.6109, -0.0703, 0.2473]
