@@ -1,6 +1,6 @@
-"""The flow barrier: outside an obstacle, within a band around it, the guidance flow has no
-component toward any nearby obstacle point, on random clouds at any noise; the flow is finite
-everywhere and zero where no target is reached."""
+"""The flow barrier: outside an obstacle, within a band around it, the guidance flow never heads
+into it (its straight run keeps the clearance from every obstacle point), on random clouds at
+any noise; the flow is finite everywhere and zero where no target is reached."""
 
 from __future__ import annotations
 
@@ -8,7 +8,13 @@ import numpy as np
 from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
-from teleop_vf.field.barrier import BAND_SPACINGS, flow_barrier, flow_toward_obstacles
+from teleop_vf.experiments.agents import follow_flow
+from teleop_vf.field.barrier import (
+    BAND_SPACINGS,
+    CLEARANCE_SPACINGS,
+    clearance_shortfall,
+    flow_barrier,
+)
 from teleop_vf.field.cloud import PointCloud
 from teleop_vf.field.pipeline import compute_field
 
@@ -70,25 +76,34 @@ def test_on_random_noisy_clouds_the_flow_never_points_into_an_obstacle(
     norm = np.linalg.norm(flow, axis=1)
     assert np.all((np.abs(norm - 1) < 1e-9) | (norm == 0))
     np.testing.assert_array_equal(flow[g.unreached | g.target], 0.0)
-    assert g.barrier is not None and g.barrier.band == BAND_SPACINGS * s.spacing
-    free = (result.segmentation.region == 0) & ~g.barrier.pocket
-    toward = flow_toward_obstacles(s.points, s.normals, flow, g.obstacle, free, g.barrier.band)
-    assert toward.max(initial=-1.0) <= TOL, f"{int((toward > TOL).sum())} pairs point inward"
+    b = g.barrier
+    assert b is not None and b.band == BAND_SPACINGS * s.spacing
+    assert np.isclose(b.clearance, CLEARANCE_SPACINGS * s.spacing)
+    free = (result.segmentation.region == 0) & ~b.pocket
+    short = clearance_shortfall(s.points, s.normals, flow, g.obstacle, free, b.band, b.clearance)
+    assert len(short) and short.max() <= TOL * s.spacing, f"{int((short > 0).sum())} pairs short"
+
+
+def _shortfall_2d(directions: np.ndarray, offsets: np.ndarray, run: float, rho: float):
+    """(*) on a plane, for directions (D, 2) against obstacle offsets (M, 2): (D, M)."""
+    t = np.linalg.norm(offsets, axis=1)
+    s = np.clip(directions @ offsets.T, 0.0, run)
+    gap = np.linalg.norm(offsets[None, :, :] - s[:, :, None] * directions[:, None, :], axis=2)
+    return np.where(t > rho, rho - gap, directions @ offsets.T)
 
 
 @settings(max_examples=40, deadline=None)
 @given(
     seed=st.integers(0, 2**31 - 1),
-    obstacle_count=st.integers(1, 12),
-    margin=st.floats(0.0, 0.9),
+    obstacle_count=st.integers(1, 40),
+    clearance=st.floats(0.05, 0.6),
 )
-def test_the_barrier_keeps_a_feasible_flow_and_turns_the_rest_the_least(
-    seed, obstacle_count, margin
+def test_the_barrier_keeps_a_clear_flow_and_turns_the_rest_the_least(
+    seed, obstacle_count, clearance
 ):
     """A plane z = 0 (normals +z): free points with random flows, obstacle points around them.
-    Outside pockets no turned flow points toward an obstacle point; where some direction meets
-    every constraint with the full margin, the flow does, and it is the one nearest the original
-    (against a dense scan of directions); a flow that met them is kept."""
+    A flow whose run is clear is kept; outside pockets a turned flow's run is clear and it is
+    the clear direction nearest the original (against a dense scan of directions)."""
     rng = np.random.default_rng(seed)
     m = 50
     free_points = np.column_stack([rng.uniform(-1, 1, size=(m, 2)), np.zeros(m)])
@@ -106,33 +121,65 @@ def test_the_barrier_keeps_a_feasible_flow_and_turns_the_rest_the_least(
     obstacle = np.arange(len(points)) >= m
     free = ~obstacle
     band = 1.0
-    out, stats = flow_barrier(points, normals, flow, obstacle, free, band, margin=margin, count=12)
+    out, stats = flow_barrier(points, normals, flow, obstacle, free, band, clearance=clearance)
     assert np.isfinite(out).all()
-    np.testing.assert_allclose(np.linalg.norm(out[:m], axis=1), 1.0)
     np.testing.assert_array_equal(out[m:], flow[m:])
+    np.testing.assert_allclose(np.linalg.norm(out[:m], axis=1), 1.0)
+    run = band - clearance
     scan = np.linspace(0, 2 * np.pi, 7200, endpoint=False)
     dirs = np.column_stack([np.cos(scan), np.sin(scan)])
     for i in range(m):
-        v = obstacle_points[:, :2] - free_points[i, :2]
-        d = np.linalg.norm(obstacle_points - free_points[i], axis=1)
-        near = (d < band) & (np.abs(obstacle_points[:, 2]) <= 0.7 * d)
-        u = v[near] / np.linalg.norm(v[near], axis=1, keepdims=True)
-        beta = margin * (1 - d[near] / band)
-        if np.all(flow[i, :2] @ u.T <= -beta):
+        v = obstacle_points - free_points[i]
+        d = np.linalg.norm(v, axis=1)
+        near = (d < band) & (np.abs(v[:, 2]) <= 0.7 * d)
+        q = v[near, :2]
+        if np.all(_shortfall_2d(flow[i : i + 1, :2], q, run, clearance) <= 0):
             np.testing.assert_array_equal(out[i], flow[i])
             continue
+        ok = np.all(_shortfall_2d(dirs, q, run, clearance) <= -1e-9, axis=1)
         if stats.pocket[i]:
+            assert not ok.any(), i  # a pocket has no clear direction
             continue
-        assert np.all(out[i, :2] @ u.T <= 1e-9), i
-        ok = np.all(dirs @ u.T <= -beta + 1e-12, axis=1)
-        if ok.any():  # the full margin is possible: ours meets it and is the nearest
-            assert np.all(out[i, :2] @ u.T <= -beta + 1e-9), i
+        assert np.all(_shortfall_2d(out[i : i + 1, :2], q, run, clearance) <= 1e-12), i
+        if ok.any():
             best = np.max(dirs[ok] @ flow[i, :2])
             assert out[i, :2] @ flow[i, :2] >= best - 1e-3, i
 
 
+def test_agents_run_through_a_passage_three_spacings_wide():
+    """A jittered grid (h = 1) with two walls of obstacle points 3 h apart and a flow along the
+    passage, slanted by 17–40° toward one wall (inside the walls it points out, as a guidance
+    flow does): behind the barrier the flow is clear, and agents that follow it (a step of h
+    along the mean flow of 4 points) run through without entering a wall; without it some
+    enter."""
+    rng = np.random.default_rng(5)
+    x, y = np.meshgrid(np.arange(-10.0, 31.0), np.arange(-8.0, 9.0))
+    p = np.column_stack([x.ravel(), y.ravel(), np.zeros(x.size)])
+    p[:, :2] += rng.uniform(-0.15, 0.15, size=(len(p), 2))
+    wall = (np.abs(p[:, 1]) > 1.5) & (p[:, 0] > 0) & (p[:, 0] < 20)
+    target = p[:, 0] > 26
+    normals = np.tile([0.0, 0.0, 1.0], (len(p), 1))
+    slant = rng.uniform(0.3, 0.7, size=len(p))
+    flow = np.column_stack([np.cos(slant), np.sin(slant), np.zeros(len(p))])
+    flow[target] = 0.0
+    flow[wall] = np.column_stack([np.zeros(wall.sum()), -np.sign(p[wall, 1]), np.zeros(wall.sum())])
+    free = ~wall & ~target
+    band = BAND_SPACINGS
+    out, stats = flow_barrier(p, normals, flow, wall, free, band)
+    assert not stats.pocket.any() and stats.turned > 0
+    short = clearance_shortfall(p, normals, out, wall, free, band, stats.clearance)
+    assert short.max() <= 1e-12
+    starts = np.column_stack([np.ones(5), [-1.0, -0.5, 0.0, 0.5, 1.0], np.zeros(5)])
+    walks = [
+        follow_flow(p, normals, f, wall, target, starts, step=1.0, max_steps=80)
+        for f in (flow, out)
+    ]
+    assert walks[0].entered.any()
+    assert walks[1].reached.all() and not walks[1].entered.any()
+
+
 def test_a_pocket_points_out_of_it():
-    """A free point inside a ring of obstacle points can meet no constraint: it is counted as a
+    """A free point inside a ring of obstacle points has no clear direction: it is counted as a
     pocket and its flow is the direction whose largest component toward them (weighted by
     closeness) is the least: through a gap of the ring."""
     ring = np.linspace(0, 2 * np.pi, 8, endpoint=False)
@@ -143,7 +190,7 @@ def test_a_pocket_points_out_of_it():
     flow = np.zeros_like(points)
     flow[0] = [1.0, 0.0, 0.0]
     obstacle = np.arange(len(points)) > 0
-    out, stats = flow_barrier(points, normals, flow, obstacle, ~obstacle, 1.0, count=8)
+    out, stats = flow_barrier(points, normals, flow, obstacle, ~obstacle, 1.0)
     assert stats.pocket[0] and stats.in_band == 1
     u = obstacle_points[:, :2] / np.linalg.norm(obstacle_points[:, :2], axis=1, keepdims=True)
     w = 1.0 - np.linalg.norm(obstacle_points, axis=1)
@@ -160,7 +207,7 @@ def test_zero_flow_stays_zero_and_no_obstacle_changes_nothing():
     obstacle = np.array([False, False, True])
     out, _ = flow_barrier(points, normals, flow, obstacle, ~obstacle, 1.0)
     np.testing.assert_array_equal(out[0], 0.0)
-    assert out[1, 0] < 0  # it pointed at the obstacle point: now away
+    assert out[1, 0] <= 1e-12  # it pointed at the obstacle point, within the clearance
     same, stats = flow_barrier(points, normals, flow, np.zeros(3, bool), np.ones(3, bool), 1.0)
     np.testing.assert_array_equal(same, flow)
     assert stats.in_band == 0

@@ -203,8 +203,9 @@ class GuidanceField:
     0 far from targets; the flow does not). ``flow`` is a unit tangent direction per point:
     toward the nearest target on Ω0, outward inside obstacles, zero inside targets and where no
     target is reachable (``unreached``). It never points into an obstacle or off the scan's
-    edge, and within ``barrier.band`` of an obstacle it points away from every nearby obstacle
-    point (:func:`~teleop_vf.field.barrier.flow_barrier`); it is finite everywhere.
+    edge, and within ``barrier.band`` of an obstacle its straight run keeps ``barrier.clearance``
+    from every obstacle point (:func:`~teleop_vf.field.barrier.flow_barrier`); it is finite
+    everywhere.
     ``strength`` is |∇ log u|·h, the gradient's magnitude kept apart from its direction.
     """
 
