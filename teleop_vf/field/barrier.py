@@ -188,12 +188,12 @@ def _obstacle_neighbours(
     obstacle_points = np.ascontiguousarray(points[obstacle])
     tree = cKDTree(obstacle_points)
     n = len(obstacle_points)
+    d1, _ = tree.query(points[rows], k=1, distance_upper_bound=band, workers=-1)
+    rows = rows[np.isfinite(d1)]
     k = min(FIRST_LOOKUP, n)
     d, j = tree.query(points[rows], k=k, distance_upper_bound=band, workers=-1)
     d = d.reshape(len(rows), k)
     j = j.reshape(len(rows), k)
-    near = np.isfinite(d[:, 0])
-    rows, d, j = rows[near], d[near], j[near]
     while k < n:  # rows whose every neighbour found lies in the band may have more
         full = np.flatnonzero(np.isfinite(d[:, -1]))
         if not len(full):
