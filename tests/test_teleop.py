@@ -282,7 +282,7 @@ def test_sim_driven_over_zenoh(tmp_path):
                     stamps.add(state["t"])
                     assert state["retreat"] is False  # the scenario holds in contact
                     if field is None:  # the field queryable, at the tool's own position
-                        field = link.query_field(state["tool_position"])
+                        field = link.query_field(state["tool_position"], timeout=10.0)
                     moving = state["t"] > 1.2
                     link.send([0.0, -0.025 if moving else 0.0, 0.0], enable=True, assist=0.0)
                 time.sleep(0.01)
