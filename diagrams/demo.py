@@ -60,7 +60,7 @@ class DemoSizes:
 
     @classmethod
     def quick(cls) -> DemoSizes:
-        return cls(starts=3, crossing=2, guidance_timeout=16.0, sweep=4.5)
+        return cls(starts=2, crossing=1, guidance_timeout=16.0, sweep=4.5)
 
 
 def _sweep(

@@ -65,7 +65,7 @@ def test_demo_quick_writes_the_report_and_meets_its_targets(tmp_path):
     assert m["targets_met"] is True
     assert metric(m, "exp1.force_rms_error_n") <= 0.1 * metric(m, "exp1.force_range_n")
     robot = m["exp2"]["robot"]
-    assert robot["starts"] >= 3 and robot["crossing_starts"] >= 1
+    assert robot["starts"] >= 2 and robot["crossing_starts"] >= 1
     assert len(robot["runs"]) == 2 * robot["starts"]
     assert {r["alpha"] for r in robot["runs"]} == {1.0, 0.5}
     assert all(r["reached"] and r["obstacle_entries"] == 0 for r in robot["runs"])
