@@ -35,6 +35,8 @@ STATION_MODULES = frozenset(
 
 def pytest_collection_modifyitems(config: pytest.Config, items: list[pytest.Item]) -> None:
     """Put every test in its xdist group: its module's, or the station's lane."""
+    if not config.pluginmanager.hasplugin("xdist"):
+        return
     for item in items:
         module = item.path.stem
         item.add_marker(pytest.mark.xdist_group("station" if module in STATION_MODULES else module))
