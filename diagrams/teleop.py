@@ -79,6 +79,9 @@ CREASE_CLEARANCE = TOOL_TIP_RADIUS
 #: The band along the scan's edge kept free of the tool: the tip's radius, so the contact point
 #: stays a tip radius inside what the camera saw.
 SCAN_EDGE_BAND = TOOL_TIP_RADIUS
+#: How far the band may come nearer per cloud, as a fraction of the obstacle margin that the
+#: fixture keeps between the tool and it: a tool held at the margin stays out of the next band.
+SCAN_EDGE_STEP = 0.5
 
 
 @dc.dataclass
@@ -98,7 +101,9 @@ class FixtureParams:
 
     ``scan_edge_band`` (m; 0: none) makes the points within that distance of the scan's open
     boundary the forbidden region ``scan_edge``: the tool slides along the edge of what the
-    camera saw or stops there. ``off_scan_distance`` (m): farther than that from the scanned
+    camera saw or stops there. Pieces of the boundary smaller than the tip are left out, and the
+    band comes at most half ``obstacle_margin`` nearer per cloud
+    (:func:`teleop_vf.control.fixture.scan_edge`). ``off_scan_distance`` (m): farther than that from the scanned
     surface the fixture holds (reason ``off_scan``)."""
 
     default_force: float = FixtureConfig.default_force
@@ -287,6 +292,7 @@ def build_teleop(
             asynchronous=asynchronous,
             crease=scenario.fixture.crease(),
             edge_band=scenario.fixture.scan_edge_band,
+            edge_step=SCAN_EDGE_STEP * scenario.fixture.obstacle_margin,
         ),
     )
     try:

@@ -19,7 +19,7 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import LeafSystem
 
-from teleop_vf.control.fixture import SCAN_EDGE, FixtureField, scan_edge_band
+from teleop_vf.control.fixture import SCAN_EDGE, FixtureField, ScanEdge, scan_edge
 from teleop_vf.field.cloud import PointCloud
 from teleop_vf.field.pipeline import compute_field
 from teleop_vf.field.regions import CreaseSelector
@@ -47,6 +47,8 @@ def fixture_field_from_cloud(
     reach: float = 0.02,
     crease: CreaseSelector | None = None,
     edge_band: float = 0.0,
+    edge_step: float = 0.0,
+    previous_edge: ScanEdge | None = None,
 ) -> FixtureField:
     """Compute every spec of ``specs`` (role → world-frame spec) on ``cloud`` and bundle them.
     Runs in the worker process too: it must stay picklable by reference (module level).
@@ -57,7 +59,9 @@ def fixture_field_from_cloud(
     (:meth:`FixtureField.from_results`). Either way a region of the specs keeps its points.
     ``edge_band`` (m, 0: none) makes the points within that distance of the scan's open
     boundary (``Surface.edge``, the border of what the camera saw) the forbidden region
-    :data:`SCAN_EDGE`: a wall the tool slides along or stops at."""
+    :data:`SCAN_EDGE`: a wall the tool slides along or stops at. ``previous_edge`` (the last
+    field's ``scan_edge``) and ``edge_step`` (m) limit how far that wall comes nearer per cloud
+    (:func:`teleop_vf.control.fixture.scan_edge`)."""
     specs = dict(specs)
     guided = "guidance" in specs
     if crease is not None and guided:
@@ -66,15 +70,16 @@ def fixture_field_from_cloud(
         )
     results = {role: compute_field(cloud, spec, name=role) for role, spec in specs.items()}
     base = next(results[r] for r in ("guidance", "force", "speed") if r in results)
-    forbidden, clearance = {}, {}
+    forbidden, clearance, edge = {}, {}, None
     if crease is not None and not guided:
         behaviour = results["force"] if "force" in results else results["speed"]
         forbidden[CREASE_REGION] = crease.mask(behaviour.cloud, behaviour.surface.normals)
         clearance[CREASE_REGION] = crease.clearance
     if edge_band > 0:
-        forbidden[SCAN_EDGE] = scan_edge_band(base.surface, edge_band)
+        edge = scan_edge(base.surface, edge_band, previous=previous_edge, step=edge_step)
+        forbidden[SCAN_EDGE] = edge.band
     return FixtureField.from_results(
-        reach=reach, forbidden=forbidden, forbidden_clearance=clearance, **results
+        reach=reach, forbidden=forbidden, forbidden_clearance=clearance, scan_edge=edge, **results
     )
 
 
@@ -124,8 +129,9 @@ class FieldComputation(LeafSystem):
 
     ``specs`` maps fixture roles (:data:`FIXTURE_ROLES`) to world-frame field specs;
     ``crease`` (a :class:`CreaseSelector`, world metres) makes every field keep the tool off the
-    creases its tip cannot follow, and ``edge_band`` (m) off the band along the scan's edge
-    (see :func:`fixture_field_from_cloud`).
+    creases its tip cannot follow, and ``edge_band`` (m) off the band along the scan's edge,
+    which comes at most ``edge_step`` (m) nearer per cloud (see
+    :func:`fixture_field_from_cloud`).
 
     The first field. An initialisation event computes it synchronously when the cloud on the
     input already holds points. The station's camera captures in its own initialisation event,
@@ -156,10 +162,13 @@ class FieldComputation(LeafSystem):
         reach: float = 0.02,
         crease: CreaseSelector | None = None,
         edge_band: float = 0.0,
+        edge_step: float = 0.0,
     ) -> None:
         super().__init__()
         if not edge_band >= 0:
             raise ValueError(f"edge_band must not be negative, got {edge_band}")
+        if not edge_step >= 0:
+            raise ValueError(f"edge_step must not be negative, got {edge_step}")
         unknown = set(specs) - set(FIXTURE_ROLES)
         if unknown or not specs:
             raise ValueError(f"fixture fields need roles among {FIXTURE_ROLES}, got {list(specs)}")
@@ -171,7 +180,7 @@ class FieldComputation(LeafSystem):
         self._specs = dict(specs)
         self._reach = float(reach)
         # What fixture_field_from_cloud takes beside the cloud.
-        self._arguments = (self._specs, self._reach, crease, float(edge_band))
+        self._arguments = (self._specs, self._reach, crease, float(edge_band), float(edge_step))
         self._executor: cf.Executor | None = None
         self._future: cf.Future | None = None
         self._pending_stamp = 0
@@ -199,9 +208,14 @@ class FieldComputation(LeafSystem):
             prerequisites_of_calc={self.abstract_state_ticket(self._field)},
         )
 
+    def _arguments_after(self, field: FixtureField | None) -> tuple:
+        """fixture_field_from_cloud's arguments beside the cloud, after ``field`` (its edge)."""
+        return (*self._arguments, None if field is None else field.scan_edge)
+
     def _compute_now(self, context, state) -> None:
         stamp = int(self._stamp.Eval(context)[0])
-        field = fixture_field_from_cloud(self._cloud.Eval(context), *self._arguments)
+        held = context.get_abstract_state(self._field).get_value().field
+        field = fixture_field_from_cloud(self._cloud.Eval(context), *self._arguments_after(held))
         self.computations += 1
         self.latest = field
         state.get_mutable_abstract_state(self._field).set_value(_Held(field, stamp))
@@ -233,7 +247,7 @@ class FieldComputation(LeafSystem):
                 state.get_mutable_abstract_state(self._field).set_value(
                     _Held(new, self._pending_stamp)
                 )
-                have = self._pending_stamp
+                field, have = new, self._pending_stamp
         stamp = int(self._stamp.Eval(context)[0])
         if stamp <= max(have, self._pending_stamp) or self._future is not None:
             return
@@ -243,11 +257,12 @@ class FieldComputation(LeafSystem):
             self._compute_now(context, state)
             return
         self._pending_stamp = stamp
+        arguments = self._arguments_after(field)
         try:
-            self._future = self._executor.submit(fixture_field_from_cloud, cloud, *self._arguments)
+            self._future = self._executor.submit(fixture_field_from_cloud, cloud, *arguments)
         except cf.process.BrokenProcessPool as e:
             self._fall_back_to_thread(e)
-            self._future = self._executor.submit(fixture_field_from_cloud, cloud, *self._arguments)
+            self._future = self._executor.submit(fixture_field_from_cloud, cloud, *arguments)
 
     def _fall_back_to_thread(self, error: BaseException) -> None:
         # A worker process that cannot start (e.g. a main script without the

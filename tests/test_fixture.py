@@ -14,6 +14,7 @@ import pytest
 from helpers import hemisphere, jittered_grid
 from hypothesis import given, settings
 from hypothesis import strategies as st
+from scipy.spatial import cKDTree
 
 from teleop_vf.control.fixture import (
     LIMIT_REASONS,
@@ -23,6 +24,7 @@ from teleop_vf.control.fixture import (
     FixtureField,
     FixtureSample,
     filter_command,
+    scan_edge,
     scan_edge_band,
 )
 from teleop_vf.field.cloud import PointCloud
@@ -772,6 +774,71 @@ def test_meshcat_sliders_override_the_filters_assist_and_switches(plane):
 
 # ------------------------------------------------------------------------------------------------
 # The scan's edge is a wall
+
+
+def test_specks_of_the_scans_edge_throw_no_band_and_holes_wider_than_the_tip_do():
+    """A hole of a few missing points flags a boundary point or two; a tip of 1 cm radius
+    rests on its rim, so it is no edge. A hole 4 cm across is one."""
+    g = jittered_grid(50, 50, spacing=0.004, jitter=0.25, seed=3)
+    p = g.points
+    speck = np.array([0.06, 0.14, 0.0])
+    hole = np.array([0.14, 0.06, 0.0])
+    keep = (np.linalg.norm(p - hole, axis=1) > 0.02) & (np.linalg.norm(p - speck, axis=1) > 0.009)
+    cloud = PointCloud(p[keep])
+    surface = compute_field(
+        cloud, FieldSpec(regions=(RegionSpec("a", _disc((0.1, 0.1, 0.0), 0.01), value=1.0),))
+    ).surface
+    q = surface.points
+    edge = np.asarray(surface.edge.mask)
+    near = np.linalg.norm(q - speck, axis=1) < 0.015
+    assert edge[near].any()  # the speck is on the boundary
+    band = scan_edge_band(surface, 0.01)
+    assert not band[np.linalg.norm(q - speck, axis=1) < 0.012].any()
+    ring = np.abs(np.linalg.norm(q - hole, axis=1) - 0.02) < 0.006
+    assert band[ring].all()
+    every = scan_edge_band(surface, 0.01, min_extent=0.0)  # every boundary point counts
+    assert every[near & edge].all() and (band <= every).all()
+
+
+@pytest.fixture(scope="module")
+def cropped_planes() -> dict[float, object]:
+    """The surfaces of one jittered 20 cm square cut back at one side by 0, 6 and 12 mm: the
+    scan's edge there jumps inward from one cloud to the next."""
+    g = jittered_grid(50, 50, spacing=0.004, jitter=0.25, seed=5)
+    spec = FieldSpec(regions=(RegionSpec("a", _disc((0.1, 0.1, 0.0), 0.01), value=1.0),))
+    return {
+        cut: compute_field(PointCloud(g.points[g.points[:, 0] >= cut]), spec).surface
+        for cut in (0.0, 0.006, 0.012)
+    }
+
+
+@pytest.mark.parametrize("step", [0.001, 0.0025])
+def test_the_scans_edge_comes_at_most_one_step_nearer_per_cloud(cropped_planes, step):
+    w = 0.01
+    first = scan_edge(cropped_planes[0.0], w, step=step)
+    # The same cloud again: the limit changes nothing.
+    again = scan_edge(cropped_planes[0.0], w, previous=first, step=step)
+    np.testing.assert_array_equal(again.band, first.band)
+    for cut in (0.006, 0.012):
+        surface = cropped_planes[cut]
+        raw = scan_edge(surface, w)
+        edge, clouds = first, 0
+        while True:
+            new = scan_edge(surface, w, previous=edge, step=step)
+            _, j = cKDTree(edge.points).query(new.points)
+            assert (new.distance >= np.minimum(edge.distance[j], edge.cap) - step - 1e-12).all()
+            assert (new.band <= raw.band).all()  # never more band than the cloud's own
+            clouds += 1
+            if np.array_equal(new.band, raw.band) or clouds > 20:
+                break
+            edge = new
+        # It does arrive: the jump of `cut` (the band's new inner rim) in about cut/step clouds.
+        assert np.array_equal(new.band, raw.band) and clouds <= math.ceil((cut + 0.004) / step) + 1
+    # Receding (the cut cloud, then the whole square): the band follows at once.
+    back = scan_edge(
+        cropped_planes[0.0], w, previous=scan_edge(cropped_planes[0.012], w), step=step
+    )
+    np.testing.assert_array_equal(back.band, first.band)
 
 
 @pytest.fixture(scope="module")

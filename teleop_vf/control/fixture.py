@@ -33,6 +33,7 @@ from typing import Literal, get_args
 
 import numba
 import numpy as np
+from scipy.sparse.csgraph import connected_components
 from scipy.spatial import cKDTree
 
 from teleop_vf.arrays import freeze_fields, set_state_readonly
@@ -245,15 +246,81 @@ def _tangent_unit(v, n):  # pragma: no cover
     return t / tt
 
 
-def scan_edge_band(surface, width: float) -> np.ndarray:
-    """The points of ``surface`` (a :class:`teleop_vf.field.surface.Surface`) within ``width``
-    (m) of its open boundary ``surface.edge`` (bool, N): the :data:`SCAN_EDGE` region."""
-    edge = np.asarray(surface.edge.mask, dtype=bool)
+@dataclass(frozen=True)
+class ScanEdge:
+    """The scan's edge as one cloud's fixture walls it off: per point of that cloud, its
+    distance (m) to the edge (inf beyond ``cap``) after the approach limit of :func:`scan_edge`;
+    the points within ``width`` form the :data:`SCAN_EDGE` band. Handed to the next cloud's
+    :func:`scan_edge` as its ``previous``."""
+
+    points: np.ndarray  # (N, 3)
+    distance: np.ndarray  # (N,) m, inf beyond cap
+    width: float
+    cap: float
+
+    def __post_init__(self) -> None:
+        freeze_fields(self)
+
+    def __setstate__(self, state: dict) -> None:
+        set_state_readonly(self, state)
+
+    @property
+    def band(self) -> np.ndarray:
+        """The points within ``width`` of the edge (bool, N)."""
+        return self.distance <= self.width
+
+
+def scan_edge(
+    surface,
+    width: float,
+    *,
+    previous: ScanEdge | None = None,
+    step: float = 0.0,
+    min_extent: float | None = None,
+) -> ScanEdge:
+    """The band of ``width`` (m) along the open boundary ``surface.edge`` of ``surface`` (a
+    :class:`teleop_vf.field.surface.Surface`): what the camera did not see beyond.
+
+    Pieces. Only the boundary's pieces at least ``min_extent`` (m; default ``2 * width``, the
+    tip's diameter when ``width`` is its radius) across count: a piece is a connected set of
+    boundary points on the surface's neighbour graph, its extent the largest side of its
+    bounding box. Smaller pieces are a few missing pixels or noise in one cloud: a tip wider
+    than them rests on their rim, and they come and go from cloud to cloud.
+
+    Approach limit. The border of the silhouette moves by millimetres from one noisy cloud to
+    the next. With ``previous`` (the last cloud's :class:`ScanEdge`) and ``step`` > 0, the edge
+    comes at most ``step`` nearer to any place per cloud: a point's distance is the larger of
+    its own and its nearest previous point's less ``step``, distances beyond
+    ``width + 4 step`` counting as that, so that a new piece of edge reaches its full band
+    within four clouds. The edge may recede at once."""
+    if not (math.isfinite(width) and width > 0):
+        raise ValueError(f"the scan edge's width must be positive, got {width}")
+    if not (math.isfinite(step) and step >= 0):
+        raise ValueError(f"the scan edge's step must not be negative, got {step}")
     points = surface.points
-    if not edge.any():
-        return np.zeros(len(points), bool)
-    gap, _ = cKDTree(points[edge]).query(points, distance_upper_bound=width, workers=-1)
-    return gap <= width
+    cap = width + 4.0 * step
+    on_edge = np.flatnonzero(np.asarray(surface.edge.mask, dtype=bool))
+    min_extent = 2.0 * width if min_extent is None else float(min_extent)
+    if len(on_edge) and min_extent > 0:
+        graph = surface.operator.weights[on_edge][:, on_edge]
+        count, piece = connected_components(graph, directed=False)
+        low = np.full((count, 3), np.inf)
+        high = np.full((count, 3), -np.inf)
+        np.minimum.at(low, piece, points[on_edge])
+        np.maximum.at(high, piece, points[on_edge])
+        on_edge = on_edge[(high - low).max(axis=1)[piece] >= min_extent]
+    distance = np.full(len(points), np.inf)
+    if len(on_edge):
+        distance, _ = cKDTree(points[on_edge]).query(points, distance_upper_bound=cap, workers=-1)
+    if previous is not None and step > 0 and len(previous.points):
+        _, j = cKDTree(previous.points).query(points, workers=-1)
+        distance = np.maximum(distance, np.minimum(previous.distance[j], cap) - step)
+    return ScanEdge(points=points, distance=distance, width=float(width), cap=float(cap))
+
+
+def scan_edge_band(surface, width: float, min_extent: float | None = None) -> np.ndarray:
+    """The :data:`SCAN_EDGE` band of one cloud on its own (bool, N): see :func:`scan_edge`."""
+    return scan_edge(surface, width, min_extent=min_extent).band
 
 
 def _on_points(result: FieldResult, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -304,6 +371,8 @@ class FixtureField:
     #: The obstacle points' uniform grid (:func:`teleop_vf.field.query.query_grid`); the obstacle
     #: points and their free points are stored in its cell order.
     obstacle_grid: UniformGrid
+    #: The scan's edge whose band is the :data:`SCAN_EDGE` region, if any (for the next cloud).
+    scan_edge: ScanEdge | None = None
 
     def __post_init__(self) -> None:
         freeze_fields(self)
@@ -321,6 +390,7 @@ class FixtureField:
         reach: float = 0.02,
         forbidden: Mapping[str, np.ndarray] | None = None,
         forbidden_clearance: Mapping[str, float] | None = None,
+        scan_edge: ScanEdge | None = None,
     ) -> FixtureField:
         """Bundle computed fields (each optional, at least one): ``force`` and ``speed`` with a
         behaviour field (N, m/s), ``guidance`` with a guidance field. Facets are computed for
@@ -332,7 +402,8 @@ class FixtureField:
         (:class:`CreaseSelector`) or the band along the scan's edge (:data:`SCAN_EDGE`): the
         points of each mask not in another region, nor within its ``forbidden_clearance`` (m,
         by name; 0 if not given) of one of the specs' regions, form a region of that name, and
-        the obstacle constraints keep the tool out of it like any obstacle."""
+        the obstacle constraints keep the tool out of it like any obstacle. ``scan_edge``: the
+        :class:`ScanEdge` whose band is ``forbidden[SCAN_EDGE]``, kept with the field."""
         for name, r, kind in (
             ("force", force, "behaviour"),
             ("speed", speed, "behaviour"),
@@ -429,6 +500,7 @@ class FixtureField:
             obstacle_depth=depth,
             reach=float(reach),
             obstacle_grid=grid,
+            scan_edge=scan_edge,
         )
 
     @property
