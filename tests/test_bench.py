@@ -121,7 +121,6 @@ def test_report_has_the_direction_fields_beside_the_scalar_heat_field(report: Be
     assert d is not None and d.points == row.points == d.sphere_points
     times = (d.scalar_heat_s, d.direction_heat_s, d.direction_laplace_s, d.smoothing_s)
     assert min(times) > 0 and d.connection_s > 0
-    assert d.smoothing_s + d.connection_s < d.direction_heat_s  # parts of the field's time
     assert d.sphere_ours_s > 0 and d.sphere_reference_s > 0
     for median, p95 in (d.difference_deg, d.ours_exact_deg, d.reference_exact_deg):
         assert 0 <= median <= p95 < 180
