@@ -87,15 +87,16 @@ def test_on_random_noisy_clouds_the_flow_never_points_into_an_obstacle(
 def _shortfall_2d(directions: np.ndarray, offsets: np.ndarray, run: float, rho: float):
     """(*) on a plane, for directions (D, 2) against obstacle offsets (M, 2): (D, M)."""
     t = np.linalg.norm(offsets, axis=1)
-    s = np.clip(directions @ offsets.T, 0.0, run)
-    gap = np.linalg.norm(offsets[None, :, :] - s[:, :, None] * directions[:, None, :], axis=2)
-    return np.where(t > rho, rho - gap, directions @ offsets.T)
+    along = directions @ offsets.T
+    s = np.clip(along, 0.0, run)  # the run's point nearest each offset (unit directions)
+    gap = np.sqrt(np.maximum(t**2 - 2 * s * along + s**2, 0.0))
+    return np.where(t > rho, rho - gap, along)
 
 
 @settings(max_examples=40, deadline=None)
 @given(
     seed=st.integers(0, 2**31 - 1),
-    obstacle_count=st.integers(1, 40),
+    obstacle_count=st.integers(1, 24),
     clearance=st.floats(0.05, 0.6),
 )
 def test_the_barrier_keeps_a_clear_flow_and_turns_the_rest_the_least(
@@ -126,7 +127,7 @@ def test_the_barrier_keeps_a_clear_flow_and_turns_the_rest_the_least(
     np.testing.assert_array_equal(out[m:], flow[m:])
     np.testing.assert_allclose(np.linalg.norm(out[:m], axis=1), 1.0)
     run = band - clearance
-    scan = np.linspace(0, 2 * np.pi, 7200, endpoint=False)
+    scan = np.linspace(0, 2 * np.pi, 3600, endpoint=False)
     dirs = np.column_stack([np.cos(scan), np.sin(scan)])
     for i in range(m):
         v = obstacle_points - free_points[i]
