@@ -421,12 +421,18 @@ def test_at_a_slow_real_time_factor_the_watchdog_still_acts_on_wall_clock_time(t
                         factors.append(diag["realtime_factor"])
                     time.sleep(0.01)
 
+            deadline = time.monotonic() + 60.0  # the first state: the loop runs
+            while link.latest_state() is None and time.monotonic() < deadline:
+                time.sleep(0.05)
             watch(3.0, True)  # in charge, commanding
             silent_from = time.monotonic()
             watch(1.5, None)  # silence: the watchdog holds
             watch(1.0, True)
             released_at = time.monotonic()
             watch(1.0, False)  # the deadman released
+            deadline = time.monotonic() + 20.0  # diag comes once per simulated second
+            while not factors and time.monotonic() < deadline:
+                watch(0.5, False)
         sim.send_signal(signal.SIGINT)  # as Ctrl-C: the station stops cleanly
         sim.communicate(timeout=120)
     finally:
@@ -436,9 +442,13 @@ def test_at_a_slow_real_time_factor_the_watchdog_still_acts_on_wall_clock_time(t
     def first(reason: str, after: float) -> float:
         return next(w for w, r in timeline if w > after and r == reason) - after
 
-    assert first("timeout", silent_from) < 0.5  # 0.2 s watchdog, a poll and a state period
-    assert first("deadman", released_at) < 0.5
     assert factors and 0.05 < np.median(factors) <= 0.27
+    # The 0.2 s watchdog in wall-clock time, and three 20 ms state periods of simulated time at
+    # the factor the station achieved (a loaded machine runs below the 0.25 asked for); on
+    # simulated time the watchdog alone would take 0.2 s / factor, 0.8 s or more.
+    bound = 0.2 + 3 * 0.02 / float(np.median(factors))
+    assert first("timeout", silent_from) < bound
+    assert first("deadman", released_at) < bound
 
 
 def test_the_real_time_watch_warns_once_per_slow_spell():
