@@ -71,7 +71,7 @@ class DemoSizes:
 
     @classmethod
     def quick(cls) -> DemoSizes:
-        return cls(starts=3, crossing=2, guidance_timeout=16.0, sweep=4.5, fixture_sweep=3.5)
+        return cls(starts=2, crossing=1, guidance_timeout=16.0, sweep=4.5, fixture_sweep=3.5)
 
 
 def _sweep(
