@@ -25,6 +25,9 @@ controller:
   force_gain: 0.05
   approach_speed: 0.03
   contact_threshold: 1.0
+  # Turning the tool at the default 10/s shook the force (0.59 N RMS, a 4.4 N dip where the
+  # tilt reaches 30°); 7/s keeps it at 0.19 N with the axis 4.3° (RMS) from the field's.
+  orientation_gain: 7.0
 camera_enabled: true
 camera_sees_robot: false
 camera:

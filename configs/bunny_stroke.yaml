@@ -50,7 +50,7 @@ fixture:
   default_force: 5.0
   default_speed: 0.05
   max_speed: 0.1
-  stroke_damping: 0.9
+  stroke_damping: 0.95
 # The safety monitor's own limits (docs/safety.md), apart from the fixture's caps: a
 # violation makes a protective stop, latched until the operator's enable cycles off and on.
 safety:

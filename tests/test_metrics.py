@@ -9,8 +9,10 @@ import pytest
 
 from teleop_vf.experiments.metrics import (
     SLIDING_SPEED,
+    STROKE_CHORD,
     RunLog,
     angle_deg,
+    path_directions,
     stroke_errors_deg,
     teleop_metrics,
 )
@@ -65,7 +67,11 @@ def test_the_metrics_count_only_sliding_samples_with_a_field():
     operator = v.copy()
     operator[:25] = [0.0, 0.02, 0.0]  # across the line: 90°
     m = teleop_metrics(_log(k, v, d, axis, target, operator_velocity=operator), wall_time=1.0)
-    assert m["stroke_rms_error_deg"] == pytest.approx(math.degrees(0.1) * math.sqrt(10 / 25))
+    assert m["stroke_velocity_rms_error_deg"] == pytest.approx(
+        math.degrees(0.1) * math.sqrt(10 / 25)
+    )
+    # The path (positions not moving here): no chord, nothing measured.
+    assert math.isnan(m["stroke_rms_error_deg"])
     assert m["stroke_operator_rms_error_deg"] == pytest.approx(90.0 * math.sqrt(20 / 25))
     assert m["tool_axis_rms_error_deg"] == pytest.approx(math.degrees(0.05) * math.sqrt(20 / 30))
     # Without those signals (or while held) there is nothing to measure.
@@ -74,3 +80,24 @@ def test_the_metrics_count_only_sliding_samples_with_a_field():
     assert math.isnan(plain["tool_axis_rms_error_deg"])
     held = teleop_metrics(_log(k, v, d, axis, target, hold=np.ones(k)), wall_time=1.0)
     assert math.isnan(held["stroke_rms_error_deg"])
+
+
+def test_the_stroke_follows_the_path_not_its_jitter():
+    """A path along x with a sideways wobble of 0.1 mm every 4 mm: the tip velocity swings 9°
+    off the line, the path's chords over 4 mm hardly at all; a path 10° off is 10° off."""
+    k = 400
+    t = np.arange(k) * 0.01
+    x = 0.02 * t  # 20 mm/s
+    for slope, wobble, expected in ((0.0, 1e-4, 0.0), (math.tan(math.radians(10.0)), 0.0, 10.0)):
+        y = slope * x + wobble * np.sin(2 * math.pi * x / 0.004)
+        p = np.column_stack([x, y, np.zeros(k)])
+        v = np.gradient(p, t, axis=0)
+        d = np.tile([1.0, 0.0, 0.0], (k, 1))
+        m = teleop_metrics(_log(k, v, d, tool_position=p), wall_time=1.0)
+        assert m["stroke_rms_error_deg"] == pytest.approx(expected, abs=0.5)
+        if wobble:
+            assert m["stroke_velocity_rms_error_deg"] > 5.0
+    sliding = np.ones(k, bool)
+    sliding[200] = False  # two stretches: no chord spans the gap
+    chords = path_directions(p, sliding, chord=STROKE_CHORD)
+    assert not chords[195:206].any() and chords[100].any()

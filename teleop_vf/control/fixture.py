@@ -113,7 +113,7 @@ class FixtureConfig:
     off_scan_distance: float = 0.03
     backstop_margin: float = 0.0015
     stroke: bool = True
-    stroke_damping: float = 0.9
+    stroke_damping: float = 0.95
     stroke_confidence: float = 0.5
     orientation: bool = True
     axis_rate_deg: float = 60.0

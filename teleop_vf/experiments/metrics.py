@@ -15,9 +15,11 @@ import numpy as np
 __all__ = [
     "METRIC_KEYS",
     "SLIDING_SPEED",
+    "STROKE_CHORD",
     "RunLog",
     "angle_deg",
     "json_ready",
+    "path_directions",
     "stroke_errors_deg",
     "teleop_metrics",
     "write_plots",
@@ -36,6 +38,7 @@ METRIC_KEYS = (
     "obstacle_entries",
     "path_length_m",
     "stroke_rms_error_deg",
+    "stroke_velocity_rms_error_deg",
     "stroke_operator_rms_error_deg",
     "tool_axis_rms_error_deg",
     "samples",
@@ -44,6 +47,11 @@ METRIC_KEYS = (
 #: The tangential tool speed (m/s) above which a sample counts as sliding for the direction
 #: metrics: below it the motion's direction is mostly the contact's noise.
 SLIDING_SPEED = 0.005
+#: The stroke's direction is the tool path's over this much travel (m, 0.4 of the tool tip's
+#: radius): the direction of its track, not the 2–10 Hz jitter of the tip's velocity, which the
+#: arm's joint PD gives way to as the contact force changes along the path (that one is
+#: ``stroke_velocity_rms_error_deg``).
+STROKE_CHORD = 0.004
 
 
 @dataclass(frozen=True)
@@ -125,6 +133,29 @@ def angle_deg(a: np.ndarray, b: np.ndarray) -> np.ndarray:
     return np.where(oka & okb, np.degrees(np.arctan2(sin, cos)), np.nan)
 
 
+def path_directions(
+    position: np.ndarray, sliding: np.ndarray, chord: float = STROKE_CHORD
+) -> np.ndarray:
+    """The direction of the path (K, 3 positions) at each sample: the chord from ``chord``/2 of
+    travel before it to ``chord``/2 after, within the stretch of consecutive ``sliding``
+    samples it belongs to (zero where that stretch does not reach so far)."""
+    p = np.asarray(position, float).reshape(-1, 3)
+    out = np.zeros_like(p)
+    sliding = np.asarray(sliding, bool)
+    edges = np.flatnonzero(np.diff(np.r_[0, sliding.astype(np.int8), 0]))
+    for a, b in zip(edges[::2], edges[1::2]):  # each stretch (a handful per run)
+        q = p[a:b]
+        s = np.r_[0.0, np.cumsum(np.linalg.norm(np.diff(q, axis=0), axis=1))]
+        lo, hi = s - 0.5 * chord, s + 0.5 * chord
+        ok = (lo >= 0.0) & (hi <= s[-1])
+        if not ok.any() or s[-1] <= 0.0:
+            continue
+        start = np.column_stack([np.interp(lo[ok], s, q[:, c]) for c in range(3)])
+        end = np.column_stack([np.interp(hi[ok], s, q[:, c]) for c in range(3)])
+        out[a:b][ok] = end - start
+    return out
+
+
 def stroke_errors_deg(
     velocity: np.ndarray, normal: np.ndarray, direction: np.ndarray
 ) -> np.ndarray:
@@ -152,9 +183,11 @@ def teleop_metrics(log: RunLog, wall_time: float, settle_time: float = 0.5) -> d
     - ``path_length_m``: the tool's path while in contact;
     - ``stroke_rms_error_deg``: while sliding (moving as for the speed error, at least
       :data:`SLIDING_SPEED` along the surface) where there is a stroke direction, the RMS of
-      :func:`stroke_errors_deg`, the tool's motion against the direction field's line, and
-      ``stroke_operator_rms_error_deg`` the same of the operator's command (what the stroke
-      corrects);
+      :func:`stroke_errors_deg` of the tool's path (:func:`path_directions`, over
+      :data:`STROKE_CHORD` of travel) against the direction field's line;
+      ``stroke_velocity_rms_error_deg`` the same of the measured tip velocity (with the
+      contact's jitter), ``stroke_operator_rms_error_deg`` of the operator's command (what the
+      stroke corrects);
     - ``tool_axis_rms_error_deg``: while sliding where there is a target axis, the RMS angle
       between the tool's axis and the orientation field's.
     NaN where a metric has no samples.
@@ -170,10 +203,13 @@ def teleop_metrics(log: RunLog, wall_time: float, settle_time: float = 0.5) -> d
     moving = commanding & contact & ~(np.asarray(log.hold) > 0.5)
     speed_error = (log.tangential_speed - np.asarray(log.speed_setpoint))[moving]
     sliding = moving & (log.tangential_speed >= SLIDING_SPEED)
-    stroke, operator = np.zeros(0), np.zeros(0)
+    stroke, velocity, operator = np.zeros(0), np.zeros(0), np.zeros(0)
     if log.direction is not None:
-        errors = stroke_errors_deg(log.tool_velocity, log.surface_normal, log.direction)
+        chords = path_directions(log.tool_position, sliding)
+        errors = stroke_errors_deg(chords, log.surface_normal, log.direction)
         stroke = errors[sliding & np.isfinite(errors)]
+        errors = stroke_errors_deg(log.tool_velocity, log.surface_normal, log.direction)
+        velocity = errors[sliding & np.isfinite(errors)]
         if log.operator_velocity is not None:
             errors = stroke_errors_deg(log.operator_velocity, log.surface_normal, log.direction)
             operator = errors[sliding & np.isfinite(errors)]
@@ -196,6 +232,7 @@ def teleop_metrics(log: RunLog, wall_time: float, settle_time: float = 0.5) -> d
         "obstacle_entries": int(log.obstacle_steps[-1]) if len(t) else 0,
         "path_length_m": float(step[both].sum()),
         "stroke_rms_error_deg": _rms(stroke),
+        "stroke_velocity_rms_error_deg": _rms(velocity),
         "stroke_operator_rms_error_deg": _rms(operator),
         "tool_axis_rms_error_deg": _rms(axis_error),
         "samples": len(t),
