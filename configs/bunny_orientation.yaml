@@ -2,10 +2,10 @@
 # an orientation field on the bunny's back holds the tool upright (along −n) near the rump and
 # tilted 30° towards the neck, its tip leaning across the back (world +x), the tilt interpolated
 # between them (configs/field_orientation_back.yaml). The scripted operator sweeps from the rump
-# to the neck (world −y) at a constant 5 N while the controller turns the tool axis to the
+# to the neck (world −y, 2 cm/s) at a constant 5 N while the controller turns the tool axis to the
 # field's, at most axis_rate_deg per second (metric tool_axis_rms_error_deg).
 # World coordinates (z up, metres); field specs in the raw scan's (see diagrams/scenario.py).
-simulation_duration: 6.0
+simulation_duration: 6.6
 # A 3 ms SAP plant (implicit: the contact stays stable), its output ports computed when read,
 # the controller at 333 Hz (the iiwa's FRI runs at 1-5 ms) and the fixture filter every 9 ms
 # (the operator's commands arrive at 200 Hz at most); the bunny's contact surface decimated to
@@ -25,8 +25,8 @@ controller:
   force_gain: 0.05
   approach_speed: 0.03
   contact_threshold: 1.0
-  # Turning the tool at the default 10/s shook the force (0.59 N RMS, a 4.4 N dip where the
-  # tilt reaches 30°); 7/s keeps it at 0.19 N with the axis 4.3° (RMS) from the field's.
+  # Turning the tool at the default 10/s shook the force where the tilt reaches 30° (0.59 N
+  # RMS, a 4.4 N dip, sweeping at 2.5 cm/s); 7/s at 2 cm/s: 0.11 N, the axis 3.6° (RMS) off.
   orientation_gain: 7.0
 camera_enabled: true
 camera_sees_robot: false
@@ -68,7 +68,7 @@ safety:
 operator:
   twists:
     - {t: 0.0, v: [0.0, 0.0, 0.0]}
-    - {t: 1.2, v: [0.0, -0.025, 0.0]}
-    - {t: 4.8, v: [0.0, 0.0, 0.0]}
+    - {t: 1.2, v: [0.0, -0.02, 0.0]}
+    - {t: 5.6, v: [0.0, 0.0, 0.0]}
 assist:
   - {t: 0.0, assist: 0.0}

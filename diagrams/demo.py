@@ -61,7 +61,8 @@ LIFT = 0.015
 class DemoSizes:
     """How much the demo runs: guidance starts on the robot (of which behind the obstacle),
     the longest a guidance run may take (simulated s), the sweeps' length and experiment 3's
-    runs' (s)."""
+    runs' (s; None: the scenario's own; experiment 3 sweeps the whole way either way, its
+    scripts' last motion ending at 4.8 s)."""
 
     starts: int = 12
     crossing: int = 4
@@ -71,15 +72,22 @@ class DemoSizes:
 
     @classmethod
     def quick(cls) -> DemoSizes:
-        return cls(starts=2, crossing=1, guidance_timeout=16.0, sweep=4.5, fixture_sweep=3.5)
+        return cls(starts=2, crossing=1, guidance_timeout=16.0, sweep=4.5)
 
 
 def _sweep(
-    station: LoopbackStation, name: str, duration: float | None, log
+    station: LoopbackStation, name: str, duration: float | None, log, *, still: float = 0.0
 ) -> tuple[SessionRun, TeleopScenario]:
+    """One scripted sweep over the link. With ``still`` (s) the script's leading still part is
+    that much shorter (the operator's job waits for contact anyway) and it ends where its last
+    motion does."""
     scenario = TeleopScenario.load(config_path(name))
     if duration is not None:
         scenario.simulation_duration = duration
+    if still > 0.0:
+        for knot in (*scenario.operator.twists, *scenario.assist):
+            knot.t = max(knot.t - still, 0.0)
+        scenario.simulation_duration = max(w.t for w in scenario.operator.twists)
     script = sweep_script(scenario)
     # The operator waits for contact, then plays the sweep; the run ends with its script.
     run = station.run(scenario, ScriptJob(script), script.duration + 10.0, realtime_rate=1.0)
@@ -272,9 +280,12 @@ def run_demo(
         speed, _ = _sweep(station, "bunny_speed.yaml", sizes.sweep, log)
         guidance_scenario = TeleopScenario.load(config_path("bunny_guidance.yaml"))
         guide, guide_runs, rows = _guidance(station, guidance_scenario, sizes, meshcat, log)
-        stroke, stroke_scenario = _sweep(station, "bunny_stroke.yaml", sizes.fixture_sweep, log)
+        # Experiment 3: the operator's still second after contact is left out.
+        stroke, stroke_scenario = _sweep(
+            station, "bunny_stroke.yaml", sizes.fixture_sweep, log, still=1.0
+        )
         orient, orient_scenario = _sweep(
-            station, "bunny_orientation.yaml", sizes.fixture_sweep, log
+            station, "bunny_orientation.yaml", sizes.fixture_sweep, log, still=1.0
         )
         endpoint = station.endpoint
     force_spec = force_scenario.fixture_specs()["force"]
