@@ -720,6 +720,7 @@ def test_controller_and_sensor_ports_are_named_for_what_flows(station):
     assert inputs == {
         "iiwa_state": 14,
         "hold": 1,
+        "tool_axis_command": 3,
         "protective_stop": 3,
         "tool_velocity_command": 3,
         "force_setpoint": 1,
@@ -735,6 +736,7 @@ def test_controller_and_sensor_ports_are_named_for_what_flows(station):
         "tool_pose",
         "tool_position",
         "tool_velocity",
+        "tool_axis",
         "normal_force",
         "in_contact",
         "contact_force",
