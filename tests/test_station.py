@@ -422,6 +422,7 @@ def test_the_station_builds_with_its_command_inputs_exported():
         "surface_normal": 3,
         "hold": 1,  # optional: the fixture's hold
         "protective_stop": 3,  # optional: the safety monitor's stop
+        "tool_axis_command": 3,  # optional: an orientation fixture's axis
     }
     outputs = {diagram.get_output_port(i).get_name() for i in range(diagram.num_output_ports())}
     assert {
@@ -430,6 +431,7 @@ def test_the_station_builds_with_its_command_inputs_exported():
         "tool_pose",
         "tool_position",
         "tool_velocity",
+        "tool_axis",
         "normal_force",
         "contact_force",
         "in_contact",

@@ -70,12 +70,15 @@ def _lean(n, tilt, lean, max_tilt, out):  # pragma: no cover
     for a in range(3):
         t[a] = lean[a] - d * n[a]
     theta = min(max(tilt, 0.0), max_tilt) if math.isfinite(tilt) else 0.0
+    size = math.sqrt(lean[0] * lean[0] + lean[1] * lean[1] + lean[2] * lean[2])
     r = _unit3(t, t)
-    if not (1e-9 < r < math.inf and math.isfinite(d)):
+    # A tangent part below 1e-6 of the lean is rounding: no direction to lean toward.
+    if not (1e-6 * size < r < math.inf and r > 1e-12 and math.isfinite(d)):
         theta = 0.0
     c, s = math.cos(theta), math.sin(theta)
     for a in range(3):
         out[a] = -c * n[a] + (s * t[a] if theta > 0.0 else 0.0)
+    _unit3(out, out)
 
 
 @numba.njit(cache=True)
