@@ -1,7 +1,7 @@
 # The stroke fixture in closed loop (`teleop-vf sim --config configs/bunny_stroke.yaml`): a
 # direction field on the bunny's back runs along it near the rump and slants 30° off it towards
 # the neck (configs/field_direction_back.yaml). The scripted operator sweeps from the rump to the
-# neck (world −y) with a hand that weaves 14° to either side every 0.6 s, at full assistance
+# neck (world −y) with a hand that weaves 13.5° to either side every 0.6 s, at full assistance
 # (α = 1): the fixture keeps the command's part along the stroke line and damps the part across
 # it, so the tool strokes along the field (metric stroke_rms_error_deg) at a constant 5 N.
 # World coordinates (z up, metres); field specs in the raw scan's (see diagrams/scenario.py).

@@ -216,9 +216,10 @@ def _experiment3(e3: Mapping[str, Any], figures: Mapping[str, str]) -> str:
 Vector data diffused by the vector heat method over the camera's cloud. **Stroke**
 (`configs/bunny_stroke.yaml`): a direction field along the back that slants
 {st["slant_deg"]:g}° off it towards the neck; the operator sweeps from the rump to the neck with a
-hand that weaves {st["weave_deg"]:.0f}° to either side, at full assistance. The fixture keeps the
-command's part along the stroke line and damps the part across it (damping
-{st["stroke_damping"]:g}). The tool's motion against the field's line while sliding: RMS
+hand that weaves {st["weave_deg"]:.1f}° to either side, at full assistance. The fixture keeps
+the command's part along the stroke line and damps the part across it (damping
+{st["stroke_damping"]:g}). The tool's track (its path over 4 mm) against the field's line while
+sliding: RMS
 {_fmt(st["stroke_rms_error_deg"])}° (the operator's own command against it:
 {_fmt(st["operator_rms_error_deg"])}°); force RMS error {_fmt(st["force_rms_error_n"])} N, contact
 {_fmt(st["contact_fraction"])}. **Orientation** (`configs/bunny_orientation.yaml`): the tool
