@@ -289,12 +289,18 @@ def small_sphere():
 
 
 def _random_regions(surface, seed: int, count: int) -> np.ndarray:
+    """``count`` caps of radius 0.2 around random centres at least 0.4 apart: disjoint and
+    whole (a cap squeezed to a few points by its neighbour could hold a direction along its
+    normals only)."""
     rng = np.random.default_rng(seed)
-    centres = rng.choice(len(surface.points), size=count, replace=False)
-    region = np.zeros(len(surface.points), dtype=np.int64)
+    p = surface.points
+    centres = [int(rng.integers(len(p)))]
+    while len(centres) < count:
+        far = np.flatnonzero(np.linalg.norm(p[:, None] - p[centres], axis=2).min(axis=1) > 0.4)
+        centres.append(int(rng.choice(far)))
+    region = np.zeros(len(p), dtype=np.int64)
     for r, c in enumerate(centres, start=1):
-        near = np.linalg.norm(surface.points - surface.points[c], axis=1) < 0.2
-        region[near & (region == 0)] = r
+        region[np.linalg.norm(p - p[c], axis=1) < 0.2] = r
     return region
 
 
