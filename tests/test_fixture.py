@@ -25,7 +25,6 @@ from teleop_vf.control.fixture import (
     FixtureSample,
     filter_command,
     scan_edge,
-    scan_edge_band,
 )
 from teleop_vf.field.cloud import PointCloud
 from teleop_vf.field.pipeline import FieldResult, compute_field
@@ -792,11 +791,11 @@ def test_specks_of_the_scans_edge_throw_no_band_and_holes_wider_than_the_tip_do(
     edge = np.asarray(surface.edge.mask)
     near = np.linalg.norm(q - speck, axis=1) < 0.015
     assert edge[near].any()  # the speck is on the boundary
-    band = scan_edge_band(surface, 0.01)
+    band = scan_edge(surface, 0.01).band
     assert not band[np.linalg.norm(q - speck, axis=1) < 0.012].any()
     ring = np.abs(np.linalg.norm(q - hole, axis=1) - 0.02) < 0.006
     assert band[ring].all()
-    every = scan_edge_band(surface, 0.01, min_extent=0.0)  # every boundary point counts
+    every = scan_edge(surface, 0.01, min_extent=0.0).band  # every boundary point counts
     assert every[near & edge].all() and (band <= every).all()
 
 
@@ -845,7 +844,7 @@ def test_the_scans_edge_comes_at_most_one_step_nearer_per_cloud(cropped_planes, 
 def walled(plane) -> FixtureField:
     """The plane's force field with the band along its open boundary (the square's border: the
     scan's edge) forbidden, one tip radius wide."""
-    band = scan_edge_band(plane.force.surface, 0.01)
+    band = scan_edge(plane.force.surface, 0.01).band
     return FixtureField.from_results(force=plane.force, forbidden={SCAN_EDGE: band})
 
 

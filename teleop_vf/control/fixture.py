@@ -318,11 +318,6 @@ def scan_edge(
     return ScanEdge(points=points, distance=distance, width=float(width), cap=float(cap))
 
 
-def scan_edge_band(surface, width: float, min_extent: float | None = None) -> np.ndarray:
-    """The :data:`SCAN_EDGE` band of one cloud on its own (bool, N): see :func:`scan_edge`."""
-    return scan_edge(surface, width, min_extent=min_extent).band
-
-
 def _on_points(result: FieldResult, points: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """A result's values and regions at given points: its own arrays when they are its cloud,
     else interpolated by its query (a field computed on another cleaning of the same view)."""
