@@ -359,11 +359,6 @@ def scan_edge(
     return ScanEdge(points=points, distance=distance, width=float(width), cap=float(cap))
 
 
-def scan_edge_band(surface, width: float, min_extent: float | None = None) -> np.ndarray:
-    """The :data:`SCAN_EDGE` band of one cloud on its own (bool, N): see :func:`scan_edge`."""
-    return scan_edge(surface, width, min_extent=min_extent).band
-
-
 def _carried(result: FieldResult) -> np.ndarray | None:
     """The unit tangents a result carries to the fixture: a direction field's direction, an
     orientation field's tilt direction, a guidance flow (None for a behaviour field)."""
