@@ -6,8 +6,8 @@
 # head off from the target on the camera's view, and the tool stays on the head, under 15 N.
 simulation_duration: 4.0
 # A 3 ms SAP plant (implicit: the contact stays stable), its output ports computed when read,
-# the controller at 333 Hz (the iiwa's FRI runs at 1-5 ms) and the fixture filter every 9 ms
-# (the operator's commands arrive at 200 Hz at most); the bunny's contact surface decimated to
+# the controller at 333 Hz (the iiwa's FRI runs at 1-5 ms) and the fixture filter at the same rate
+# (every control step sees the fields' limits); the bunny's contact surface decimated to
 # 2,000 triangles (the camera sees the scan). What each costs in fidelity: docs/simulation.md.
 # `teleop-vf bench-sim` times it.
 plant_config:
@@ -18,7 +18,7 @@ plant_config:
 control_period: 0.003
 # The safety monitor checks every plant step (see bunny_force.yaml).
 safety: {period: 0.003}
-fixture_period: 0.009
+fixture_period: 0.003
 iiwa_positions: [0.0, 0.1, 0.0, -1.2, 0.0, 1.6, 0.0]
 tool_start: [0.6109, -0.0703, 0.2473]
 bunny: {x: 0.6, y: 0.0, yaw_deg: 90.0, scale: 1.8, collision_triangles: 2000}
