@@ -333,6 +333,9 @@ def build_teleop(
         builder.Connect(
             station.GetOutputPort("tool_position"), fixture.GetInputPort("tool_position")
         )
+        builder.Connect(
+            station.GetOutputPort("tool_position"), fields.GetInputPort("tool_position")
+        )
         for name in (
             "tool_velocity_command",
             "force_setpoint",
@@ -659,6 +662,7 @@ def run(
     metrics = teleop_metrics(run_log, wall)
     metrics["interrupted"] = interrupted
     metrics["field_computations"] = handles.fields.computations
+    metrics["field_waits"] = handles.fields.waits
     if report_dir is not None:
         folder = Path(report_dir)
         folder.mkdir(parents=True, exist_ok=True)

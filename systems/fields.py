@@ -112,16 +112,18 @@ def _init_worker() -> None:
 
 
 class _Held:
-    """The state's value: a field (or None) and its cloud's stamp. Drake copies a system's
-    state for every unrestricted update (pydrake deep-copies Python values): a deep copy of a
-    FixtureField costs tens of milliseconds, 20 times a second. The field is immutable and the
-    state is only ever replaced, so a copy may share it."""
+    """The state's value: a field (or None), its cloud's stamp and how many newer fields in a
+    row waited (see :class:`FieldComputation`). Drake copies a system's state for every
+    unrestricted update (pydrake deep-copies Python values): a deep copy of a FixtureField
+    costs tens of milliseconds, 20 times a second. The field is immutable and the state is only
+    ever replaced, so a copy may share it."""
 
-    __slots__ = ("field", "stamp")
+    __slots__ = ("field", "stamp", "waited")
 
-    def __init__(self, field: FixtureField | None, stamp: int) -> None:
+    def __init__(self, field: FixtureField | None, stamp: int, waited: int = 0) -> None:
         self.field = field
         self.stamp = stamp
+        self.waited = waited
 
     def __copy__(self) -> _Held:
         return self
@@ -171,8 +173,11 @@ class FieldComputation(LeafSystem):
         crease: CreaseSelector | None = None,
         edge_band: float = 0.0,
         edge_step: float = 0.0,
+        max_waits: int = 2,
     ) -> None:
         super().__init__()
+        if not max_waits >= 0:
+            raise ValueError(f"max_waits must not be negative, got {max_waits}")
         if not edge_band >= 0:
             raise ValueError(f"edge_band must not be negative, got {edge_band}")
         if not edge_step >= 0:
@@ -192,7 +197,10 @@ class FieldComputation(LeafSystem):
         self._executor: cf.Executor | None = None
         self._future: cf.Future | None = None
         self._pending_stamp = 0
+        self._max_waits = int(max_waits)
         self.computations = 0
+        #: New fields that waited because they would have put the tool in a forbidden region.
+        self.waits = 0
         if asynchronous:
             # spawn, not fork: the parent holds Drake's and numba's threads.
             self._executor = cf.ProcessPoolExecutor(
@@ -206,6 +214,7 @@ class FieldComputation(LeafSystem):
             "point_cloud", AbstractValue.Make(PointCloud(np.zeros((0, 3))))
         )
         self._stamp = self.DeclareVectorInputPort("cloud_stamp", 1)
+        self._tool = self.DeclareVectorInputPort("tool_position", 3)
         self._field = self.DeclareAbstractState(AbstractValue.Make(_Held(None, 0)))
         self.DeclareInitializationUnrestrictedUpdateEvent(self._initialize)
         self.DeclarePeriodicUnrestrictedUpdateEvent(check_period, 0.0, self._check)
@@ -222,11 +231,30 @@ class FieldComputation(LeafSystem):
 
     def _compute_now(self, context, state) -> None:
         stamp = int(self._stamp.Eval(context)[0])
-        held = context.get_abstract_state(self._field).get_value().field
-        field = fixture_field_from_cloud(self._cloud.Eval(context), *self._arguments_after(held))
+        held = context.get_abstract_state(self._field).get_value()
+        field = fixture_field_from_cloud(
+            self._cloud.Eval(context), *self._arguments_after(held.field)
+        )
+        self._take(context, state, held, field, stamp)
+
+    def _take(self, context, state, held: _Held, new: FixtureField, stamp: int) -> FixtureField:
+        """Swap ``new`` (of cloud ``stamp``) into the state, or let it wait (see the class);
+        returns the field in use."""
         self.computations += 1
-        self.latest = field
-        state.get_mutable_abstract_state(self._field).set_value(_Held(field, stamp))
+        if (
+            held.field is not None
+            and held.waited < self._max_waits
+            and self._lays_region_under_tool(context, held.field, new)
+        ):
+            self.waits += 1
+            log.info("the field of cloud %d waits: it has a forbidden region under the tool", stamp)
+            state.get_mutable_abstract_state(self._field).set_value(
+                _Held(held.field, held.stamp, held.waited + 1)
+            )
+            return held.field
+        self.latest = new
+        state.get_mutable_abstract_state(self._field).set_value(_Held(new, stamp))
+        return new
 
     def _initialize(self, context, state) -> None:
         if len(self._cloud.Eval(context).points):
@@ -250,12 +278,8 @@ class FieldComputation(LeafSystem):
                     "field of cloud %d failed, keeping the previous one: %s", self._pending_stamp, e
                 )
             else:
-                self.computations += 1
-                self.latest = new
-                state.get_mutable_abstract_state(self._field).set_value(
-                    _Held(new, self._pending_stamp)
-                )
-                field, have = new, self._pending_stamp
+                field = self._take(context, state, held, new, self._pending_stamp)
+                have = self._pending_stamp if field is new else have
         stamp = int(self._stamp.Eval(context)[0])
         if stamp <= max(have, self._pending_stamp) or self._future is not None:
             return
@@ -271,6 +295,14 @@ class FieldComputation(LeafSystem):
         except cf.process.BrokenProcessPool as e:
             self._fall_back_to_thread(e)
             self._future = self._executor.submit(fixture_field_from_cloud, cloud, *arguments)
+
+    def _lays_region_under_tool(self, context, old: FixtureField, new: FixtureField) -> bool:
+        """Whether ``new`` puts the tool (if its port is connected) in a forbidden region where
+        ``old`` does not."""
+        if not self._tool.HasValue(context):
+            return False
+        x = self._tool.Eval(context)
+        return bool(np.isfinite(x).all()) and new.forbids(x) and not old.forbids(x)
 
     def _fall_back_to_thread(self, error: BaseException) -> None:
         # A worker process that cannot start (e.g. a main script without the

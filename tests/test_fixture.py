@@ -823,7 +823,7 @@ def cropped_planes() -> dict[float, object]:
 
 
 @pytest.mark.parametrize("step", [0.001, 0.0025])
-def test_the_scans_edge_comes_at_most_one_step_nearer_per_cloud(cropped_planes, step):
+def test_the_scans_edge_moves_at_most_one_step_per_cloud(cropped_planes, step):
     w = 0.01
     first = scan_edge(cropped_planes[0.0], w, step=step)
     # The same cloud again: the limit changes nothing.
@@ -844,11 +844,21 @@ def test_the_scans_edge_comes_at_most_one_step_nearer_per_cloud(cropped_planes, 
             edge = new
         # It does arrive: the jump of `cut` (the band's new inner rim) in about cut/step clouds.
         assert np.array_equal(new.band, raw.band) and clouds <= math.ceil((cut + 0.004) / step) + 1
-    # Receding (the cut cloud, then the whole square): the band follows at once.
-    back = scan_edge(
-        cropped_planes[0.0], w, previous=scan_edge(cropped_planes[0.012], w), step=step
-    )
-    np.testing.assert_array_equal(back.band, first.band)
+    # Receding (the cut cloud, then the whole square again and again): at most a step farther
+    # per cloud, never less band than the square's own, back to it in about cut/step clouds.
+    edge, clouds = scan_edge(cropped_planes[0.012], w), 0
+    while clouds < 20:
+        clouds += 1
+        new = scan_edge(cropped_planes[0.0], w, previous=edge, step=step)
+        _, j = cKDTree(edge.points).query(new.points)
+        farther = np.minimum(new.distance, new.cap) - np.minimum(edge.distance[j], new.cap)
+        assert (farther <= step + 1e-12).all()
+        assert (new.band >= first.band).all()
+        edge = new
+        if np.array_equal(new.band, first.band):
+            break
+    assert np.array_equal(new.band, first.band) and clouds <= math.ceil(0.016 / step) + 1
+    assert clouds > 1  # not at once
 
 
 @pytest.fixture(scope="module")

@@ -328,12 +328,14 @@ def scan_edge(
     bounding box. Smaller pieces are a few missing pixels or noise in one cloud: a tip wider
     than them rests on their rim, and they come and go from cloud to cloud.
 
-    Approach limit. The border of the silhouette moves by millimetres from one noisy cloud to
-    the next. With ``previous`` (the last cloud's :class:`ScanEdge`) and ``step`` > 0, the edge
-    comes at most ``step`` nearer to any place per cloud: a point's distance is the larger of
-    its own and its nearest previous point's less ``step``, distances beyond
-    ``width + 4 step`` counting as that, so that a new piece of edge reaches its full band
-    within four clouds. The edge may recede at once."""
+    Rate limit. The border of the silhouette moves by millimetres from one noisy cloud to the
+    next, and at grazing views a piece of it comes and goes. With ``previous`` (the last
+    cloud's :class:`ScanEdge`) and ``step`` > 0, the edge comes at most ``step`` nearer to any
+    place per cloud and goes at most ``step`` farther: a point's distance is its own clipped
+    to its nearest previous point's ± ``step``, distances beyond ``width + 4 step`` counting as
+    that, so that a new piece of edge reaches its full band within four clouds and a vanished
+    one leaves it within four. A tool let into a band that vanished for one cloud would find it
+    back under it with the next."""
     if not (math.isfinite(width) and width > 0):
         raise ValueError(f"the scan edge's width must be positive, got {width}")
     if not (math.isfinite(step) and step >= 0):
@@ -355,7 +357,9 @@ def scan_edge(
         distance, _ = cKDTree(points[on_edge]).query(points, distance_upper_bound=cap, workers=-1)
     if previous is not None and step > 0 and len(previous.points):
         _, j = cKDTree(previous.points).query(points, workers=-1)
-        distance = np.maximum(distance, np.minimum(previous.distance[j], cap) - step)
+        before = np.minimum(previous.distance[j], cap)
+        distance = np.clip(np.minimum(distance, cap), before - step, before + step)
+        distance[distance >= cap] = np.inf
     return ScanEdge(points=points, distance=distance, width=float(width), cap=float(cap))
 
 
@@ -601,6 +605,11 @@ class FixtureField:
     @property
     def points(self) -> np.ndarray:
         return self.query.points
+
+    def forbids(self, x: np.ndarray) -> bool:
+        """Whether x is inside a forbidden region: its nearest cloud point is an obstacle point
+        (x finite)."""
+        return bool(self.obstacle[self.query.at(x).index])
 
     def sample(self, x: np.ndarray) -> FixtureSample:
         """The fixture at contact point x (one per control step; x finite).

@@ -1,0 +1,83 @@
+"""FieldComputation in a simulator: a new field never lays a forbidden region under the tool
+at once (the scan's edge moving inward between two clouds), and waits at most ``max_waits``."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+from helpers import jittered_grid
+
+pytest.importorskip("pydrake")
+
+from pydrake.systems.analysis import Simulator
+
+from teleop_vf.field.cloud import PointCloud
+from teleop_vf.field.regions import SphereSelector
+from teleop_vf.field.spec import FieldSpec, RegionSpec
+from teleop_vf.systems.fields import FieldComputation
+
+BAND = 0.01  # m, the scan-edge band's width
+CHECK = 0.05  # s, the check period
+
+
+@pytest.fixture(scope="module")
+def clouds() -> tuple[PointCloud, PointCloud]:
+    """One jittered 20 cm square (4 mm spacing), whole and cut back by 12 mm at x = 0: the
+    second cloud's edge band covers x up to about 22 mm, the first's up to about 10 mm."""
+    g = jittered_grid(50, 50, spacing=0.004, jitter=0.25, seed=5)
+    return PointCloud(g.points), PointCloud(g.points[g.points[:, 0] >= 0.012])
+
+
+def _station(clouds, tool, max_waits=2):
+    spec = FieldSpec(regions=(RegionSpec("a", SphereSelector((0.1, 0.1, 0.0), 0.01), value=1.0),))
+    system = FieldComputation(
+        {"force": spec}, check_period=CHECK, asynchronous=False, edge_band=BAND, max_waits=max_waits
+    )
+    simulator = Simulator(system)
+    context = simulator.get_mutable_context()
+    system.GetInputPort("point_cloud").FixValue(context, clouds[0])
+    system.GetInputPort("cloud_stamp").FixValue(context, [1.0])
+    system.GetInputPort("tool_position").FixValue(context, np.asarray(tool, float))
+    simulator.Initialize()
+    return system, simulator, context
+
+
+def _next_cloud(system, simulator, context, cloud, stamp):
+    system.GetInputPort("point_cloud").FixValue(context, cloud)
+    system.GetInputPort("cloud_stamp").FixValue(context, [float(stamp)])
+    simulator.AdvanceTo(context.get_time() + CHECK)
+    return system.GetOutputPort("fixture_field").Eval(context)
+
+
+def test_a_new_edge_under_the_tool_waits_at_most_max_waits_clouds(clouds):
+    tool = np.array([0.016, 0.1, 0.0])  # free in the whole square, in the cut one's band
+    system, simulator, context = _station(clouds, tool)
+    first = system.GetOutputPort("fixture_field").Eval(context)
+    assert not first.forbids(tool)
+    for stamp, waits in ((2, 1), (3, 2)):
+        field = _next_cloud(system, simulator, context, clouds[1], stamp)
+        assert field is first and system.waits == waits
+    field = _next_cloud(system, simulator, context, clouds[1], 4)
+    assert field is not first and field.forbids(tool)  # the region stayed: taken
+    assert system.waits == 2 and system.latest is field
+    # A field that keeps the tool free is taken at once.
+    field = _next_cloud(system, simulator, context, clouds[0], 5)
+    assert not field.forbids(tool) and system.waits == 2
+
+
+def test_a_new_field_with_no_region_under_the_tool_is_taken_at_once(clouds):
+    tool = np.array([0.1, 0.1, 0.0])  # the middle, free in both
+    system, simulator, context = _station(clouds, tool)
+    first = system.GetOutputPort("fixture_field").Eval(context)
+    field = _next_cloud(system, simulator, context, clouds[1], 2)
+    assert field is not first and system.waits == 0
+    assert len(field.points) == len(clouds[1].points)
+
+
+def test_no_waiting_without_max_waits(clouds):
+    tool = np.array([0.016, 0.1, 0.0])
+    system, simulator, context = _station(clouds, tool, max_waits=0)
+    field = _next_cloud(system, simulator, context, clouds[1], 2)
+    assert field.forbids(tool) and system.waits == 0
+    with pytest.raises(ValueError, match="max_waits"):
+        FieldComputation({"force": FieldSpec(regions=())}, max_waits=-1, asynchronous=False)
