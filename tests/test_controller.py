@@ -466,6 +466,34 @@ def test_the_tip_speed_is_capped_and_a_fast_tip_brakes(
 @given(
     normal=unit_vector,
     command=command_vector,
+    side=unit_vector,
+    force=st.floats(0.0, 80.0),
+    setpoint=st.floats(0.0, 40.0),
+    seed=st.integers(0, 2**16),
+)
+def test_a_contact_force_over_the_cap_brakes_whatever_its_direction(
+    normal, command, side, force, setpoint, seed
+):
+    """A tip jammed against a wall beside it: the contact force's part along n may be small.
+    Above ``max_contact_force`` in magnitude the law brakes as for a fast tip: no velocity
+    setpoint, the lag within BRAKE_LAG_RATIO of its bound, no faster tangential setpoint."""
+    law = make_law(normal_filter_time=0.0)
+    s, g = law.layout, law.gains
+    rng = np.random.default_rng(seed)
+    x, p, z = settled(law, rng, normal, CONTACT)
+    q = x[s.q_d].copy()
+    f = force * side
+    x1 = law.step(x, command, setpoint, normal, f, p, z, J_TOY, np.zeros(7), q=q, v=np.zeros(7))
+    if force > g.max_contact_force:
+        assert np.all(x1[s.v_d] == 0.0)
+        offset = J_TOY[3:] @ (x1[s.q_d] - q)
+        assert np.linalg.norm(offset) <= 2**0.5 * BRAKE_LAG_RATIO * g.max_tangential_lag + 1e-12
+        assert np.linalg.norm(x1[s.v_t]) <= np.linalg.norm(x[s.v_t]) + 1e-12
+
+
+@given(
+    normal=unit_vector,
+    command=command_vector,
     force=st.floats(0.0, 60.0),
     lag=st.lists(st.floats(-0.05, 0.05), min_size=7, max_size=7).map(np.array),
     lead=st.lists(st.floats(-0.05, 0.05), min_size=3, max_size=3).map(np.array),

@@ -36,11 +36,13 @@ velocity, P = I − n nᵀ):
    with θ the tool axis' angle off the commanded axis, −n by default (over a convex edge or a
    steep slope the tool waits for its orientation, so it follows the surface or stops at the
    edge); s_speed = clip((V − |P u|) /
-   (V/4), 0, 1) and s_force = clip((F − f_n)/(F/4), 0, 1) slow it before the caps V =
-   ``max_tip_speed`` and F = ``max_contact_force``. Then |v_t|² + w² ≤ V² (the normal motion has
-   priority); slow-downs may change v_t at ``max_tangential_deceleration``, speed-ups at
-   ``max_tangential_acceleration``. A tip measured above V brakes: v_d = 0 and the setpoint's
-   lag shrinks to :data:`BRAKE_LAG_RATIO` of its bound, so the joint PD damps the arm.
+   (V/4), 0, 1) and s_force = clip((F − |f|)/(F/4), 0, 1) slow it before the caps V =
+   ``max_tip_speed`` and F = ``max_contact_force``, with |f| the whole contact force (a tip
+   jammed against a wall beside it pushes sideways, not along n). Then |v_t|² + w² ≤ V² (the
+   normal motion has priority); slow-downs may change v_t at ``max_tangential_deceleration``,
+   speed-ups at ``max_tangential_acceleration``. A tip measured above V, or a contact force
+   above F, brakes: v_d = 0 and the setpoint's lag shrinks to :data:`BRAKE_LAG_RATIO` of its
+   bound, so the joint PD damps the arm and stops pushing.
 3. Nothing stored that could be released. The lead |p_d − p(q_d)| ≤ ``max_setpoint_offset``
    and its feedback |k_p e| ≤ ``max_feedback_speed``; the joint setpoint's lag δq = q_d − q,
    as δp = J_v(q) δq, is bounded tangentially (|P δp| ≤ ``max_tangential_lag``), along the
@@ -100,8 +102,9 @@ RETREAT_SETPOINT = -1.0
 LIMITS = ("none", "contact", "tilt", "speed", "joint", "approach", "force")
 _NONE, _CONTACT, _TILT, _SPEED, _JOINT, _APPROACH, _FORCE = range(len(LIMITS))
 
-#: A tip measured above ``max_tip_speed`` brakes: the setpoint's lag behind the measured arm may
-#: then be this fraction of ``max_tangential_lag`` in every direction.
+#: A tip measured above ``max_tip_speed``, or a contact force above ``max_contact_force``,
+#: brakes: the setpoint's lag behind the measured arm may then be this fraction of
+#: ``max_tangential_lag`` in every direction.
 BRAKE_LAG_RATIO = 0.1
 
 
@@ -539,8 +542,11 @@ def _law_step(
     # Contact mode: approach → contact above the threshold; back after a spell without force;
     # retreat while the setpoint is negative, then approach again.
     f_n = contact_force[0] * mx + contact_force[1] * my + contact_force[2] * mz
+    f_all = math.sqrt(
+        contact_force[0] ** 2 + contact_force[1] ** 2 + contact_force[2] ** 2
+    )  # the whole contact force: a tip jammed against a wall pushes sideways
     if not math.isfinite(f_n):
-        f_n = 0.0
+        f_n = f_all = 0.0
     if not math.isfinite(f_d):
         f_d = 0.0
     retreat = f_d < 0.0
@@ -605,7 +611,7 @@ def _law_step(
         s = min(max((tilt_stop - tilt) / (tilt_stop - tilt_slow), 0.0), 1.0)
         if s < scale:
             scale, limit = s, _TILT
-        s = min(max((force_cap - f_n) / (0.25 * force_cap), 0.0), 1.0)
+        s = min(max((force_cap - f_all) / (0.25 * force_cap), 0.0), 1.0)
         if s < scale:
             scale, limit = s, _FORCE
         s = min(max((tip_cap - tangential_speed) / (0.25 * tip_cap), 0.0), 1.0)
@@ -773,11 +779,11 @@ def _law_step(
 
     # 3. The joint setpoint's lag δq = q_d,next − q behind the measured arm, bounded as a
     # tangential and a normal tip offset J_v(q) δq, a rotation J_ω(q) δq and per joint.
-    braking_now = tip_speed > tip_cap
+    braking_now = tip_speed > tip_cap or f_all > force_cap
     lt, ln = lag_t, lag_n
     if braking_now:
         lt = ln = BRAKE_LAG_RATIO * lag_t
-        limit = _SPEED
+        limit = _SPEED if tip_speed > tip_cap else _FORCE
     dq = np.empty(n)
     worst = 0.0
     for c in range(n):
