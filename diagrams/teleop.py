@@ -103,7 +103,7 @@ class FixtureParams:
     ``scan_edge_band`` (m; 0: none) makes the points within that distance of the scan's open
     boundary the forbidden region ``scan_edge``: the tool slides along the edge of what the
     camera saw or stops there. Pieces of the boundary smaller than the tip are left out, and the
-    band comes at most half ``obstacle_margin`` nearer per cloud
+    band moves at most half ``obstacle_margin`` per cloud
     (:func:`teleop_vf.control.fixture.scan_edge`). ``off_scan_distance`` (m): farther than that
     from the scanned surface the fixture holds (reason ``off_scan``).
 
@@ -129,6 +129,7 @@ class FixtureParams:
     retreat_speed: float = FixtureConfig.retreat_speed
     off_scan_distance: float = FixtureConfig.off_scan_distance
     backstop_margin: float = FixtureConfig.backstop_margin
+    wall_deceleration: float = FixtureConfig.wall_deceleration
     stroke: bool = FixtureConfig.stroke
     stroke_damping: float = FixtureConfig.stroke_damping
     stroke_confidence: float = FixtureConfig.stroke_confidence

@@ -202,7 +202,9 @@ def _situations(draw):
 @given(_situations())
 def test_invariants_for_any_command_and_point(plane, dome, situation):
     """Finite, tangent, within the speed and force caps; never toward an obstacle within the
-    margin; one period's displacement never ends inside the obstacle; non-finite → hold."""
+    margin, nor faster toward it than a stop at ``wall_deceleration`` before the margin (and
+    the backstop's) allows; one period's displacement never ends inside the obstacle;
+    non-finite → hold."""
     name, near, index, offset, cmd, assist, config = situation
     scene = plane if name == "plane" else dome
     points = scene.fixture.points
@@ -227,7 +229,15 @@ def test_invariants_for_any_command_and_point(plane, dome, situation):
         return
     d, nu = s.obstacle_distance, s.obstacle_direction
     period, margin = config.control_period, config.obstacle_margin
-    assert v @ nu <= max(0.0, d - margin) / period + 1e-12
+    room = max(0.0, d - margin)
+    assert v @ nu <= room / period + 1e-12
+    assert v @ nu <= math.sqrt(2.0 * config.wall_deceleration * room) + 1e-12  # a stop fits
+    backstop = max(config.max_speed * period, config.backstop_margin)
+    for b, *u in s.obstacle_facets:  # the backstop's rows brake too
+        assert (
+            v @ np.array(u)
+            <= math.sqrt(2.0 * config.wall_deceleration * max(0.0, b - backstop)) + 1e-9
+        )
     if d <= margin:
         assert v @ nu <= 1e-12
     after = s.point + v * period
@@ -258,7 +268,9 @@ def test_many_random_starts_and_commands_never_enter_the_obstacle(scene):
     # the constraint did act, and often (the flow barrier keeps guided commands off the border,
     # so less often than the commands alone would)
     assert limited > 150
-    assert closest < 2 * config.obstacle_margin  # and the tool came right to the margin
+    # and the tool came close to the margin (braking at wall_deceleration, a stop from 2 cm
+    # takes about as long as a start's 250 steps)
+    assert closest < 3 * config.obstacle_margin
 
 
 @pytest.mark.parametrize("assist", [0.0, 0.5])

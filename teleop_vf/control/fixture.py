@@ -85,7 +85,10 @@ class FixtureConfig:
     ``off_scan_distance`` (m): a tool farther than that from the scanned surface holds (reason
     "off_scan"). ``backstop_margin`` (m): the hard backstop keeps at least this, and one period
     at ``max_speed``, from an obstacle cell — what the arm's own bounded motion and a new
-    cloud's border noise may add to the commanded step.
+    cloud's border noise may add to the commanded step. ``wall_deceleration`` (m/s²): toward
+    an obstacle the command is never faster than a stop at this deceleration before the margin
+    (or the backstop's) would allow, so the arm, whose tracking lags its command, arrives
+    there slowly instead of being stopped dead at it.
 
     Stroke (a direction field): at weight a = α·clip(c / ``stroke_confidence``, 0, 1), with c
     the field's confidence, the command's part across the stroke direction is scaled by
@@ -112,6 +115,7 @@ class FixtureConfig:
     retreat_speed: float = 0.02
     off_scan_distance: float = 0.03
     backstop_margin: float = 0.0015
+    wall_deceleration: float = 0.5
     stroke: bool = True
     stroke_damping: float = 0.95
     stroke_confidence: float = 0.5
@@ -133,6 +137,7 @@ class FixtureConfig:
             "retreat_speed",
             "off_scan_distance",
             "backstop_margin",
+            "wall_deceleration",
             "stroke_damping",
             "stroke_confidence",
             "axis_rate_deg",
@@ -149,6 +154,7 @@ class FixtureConfig:
             "control_period",
             "retreat_speed",
             "off_scan_distance",
+            "wall_deceleration",
             "stroke_confidence",
             "axis_rate_deg",
         ):
@@ -878,7 +884,7 @@ def _law(
     stroke weight, stroke direction (3)]; returns a reason code. params = [default_speed,
     max_speed, obstacle_margin, escape_speed, control_period, regulate speed (0/1; the field's
     speed unless NaN), guide (0/1), forbid (0/1), backstop_margin, stroke (0/1),
-    stroke_damping, stroke_confidence]."""
+    stroke_damping, stroke_confidence, wall_deceleration]."""
     for a in range(3):
         if not (
             np.isfinite(cmd[a])
@@ -905,6 +911,7 @@ def _law(
     regulate, guide, forbid = params[5] > 0, params[6] > 0, params[7] > 0
     backstop = params[8]
     stroke, damping, full = params[9] > 0, params[10], params[11]
+    brake2 = 2.0 * params[12]
     c = cmd.copy()
     top = max(abs(c[0]), abs(c[1]), abs(c[2]))
     if top > _COMMAND_CEILING:
@@ -958,10 +965,12 @@ def _law(
         U = np.empty((k + 1, 3))
         lim = np.empty(k + 1)
         U[0] = _tangent_unit(nu, n)
-        lim[0] = max(0.0, distance - margin) / period
+        room = max(0.0, distance - margin)
+        lim[0] = min(room / period, np.sqrt(brake2 * room))
         for j in range(k):
             U[j + 1] = facets[j, 1:] - _dot(facets[j, 1:], n) * n
-            lim[j + 1] = max(0.0, facets[j, 0] - max(v_max * period, backstop)) / period
+            room = max(0.0, facets[j, 0] - max(v_max * period, backstop))
+            lim[j + 1] = min(room / period, np.sqrt(brake2 * room))
         w = _closest_feasible(v, U, lim)
         if _dot(w - v, w - v) > 1e-24:
             reason = _OBSTACLE
@@ -1057,6 +1066,7 @@ def _law_params(config: FixtureConfig, guided: bool) -> np.ndarray:
             float(config.stroke),
             config.stroke_damping,
             config.stroke_confidence,
+            config.wall_deceleration,
         ]
     )
     params.setflags(write=False)
@@ -1094,11 +1104,12 @@ def filter_command(
        not act inside);
     4. |v| ≤ max_speed (clipped by norm, direction kept);
     5. forbidden regions, with m the margin and T the period. Outside an obstacle, with d and
-       ν the sample's smooth distance and direction: v·ν ≤ max(0, d − m)/T — one period cannot
-       cross the remaining distance, and within the margin nothing goes toward the obstacle.
-       The backstop: for each facet (b, u) (a half-space b away along u, see the module
-       docstring) v·u ≤ max(0, b − m_h)/T with m_h = max(max_speed·T, ``backstop_margin``),
-       and |v|·T ≤ r/2 with r the
+       ν the sample's smooth distance and direction: v·ν ≤ min(g/T, √(2 a g)) with the room
+       g = max(0, d − m) and a = ``wall_deceleration`` — one period cannot cross the remaining
+       distance, a stop at a fits into it, and within the margin nothing goes toward the
+       obstacle. The backstop: for each facet (b, u) (a half-space b away along u, see the
+       module docstring) the same with the room max(0, b − m_h), m_h = max(max_speed·T,
+       ``backstop_margin``), and |v|·T ≤ r/2 with r the
        free radius. v becomes the closest velocity that meets them all (it slides along the
        border; one constraint alone would let it slip, at a corner, through the next), so it is
        never longer than before (the feasible set is convex and holds 0). Inside an obstacle
