@@ -505,8 +505,8 @@ def test_nothing_is_stored_beyond_the_lag_and_lead_bounds(
 ):
     """Whatever the setpoint's lag behind the measured arm and its lead over the tip, the next
     joint setpoint is within the lag bounds of the measured arm (tangential and normal tip
-    offsets, rotation, per joint; along the normal no more than the tangential bound without
-    contact) and the tip setpoint within the lead bound of p(q_d)."""
+    offsets, rotation, per joint; along the normal no more than the tangential bound while
+    approaching or barely touching) and the tip setpoint within the lead bound of p(q_d)."""
     law = make_law(normal_filter_time=0.0)
     s, g = law.layout, law.gains
     rng = np.random.default_rng(seed)
@@ -522,7 +522,8 @@ def test_nothing_is_stored_beyond_the_lag_and_lead_bounds(
     along = offset @ normal
     tol = 1e-12
     assert abs(along) <= g.max_normal_lag + tol
-    if x1[s.mode] != CONTACT or force < g.release_threshold:  # nothing pressed: no press stored
+    touching = x1[s.mode] == CONTACT and force < g.release_threshold
+    if x1[s.mode] == APPROACH or touching:  # no press stored to spring back
         assert abs(along) <= g.max_tangential_lag + tol
     assert np.linalg.norm(offset - along * normal) <= g.max_tangential_lag + tol
     assert np.linalg.norm(J_TOY[:3] @ dq) <= g.max_rotation_lag + tol

@@ -46,9 +46,9 @@ velocity, P = I − n nᵀ):
 3. Nothing stored that could be released. The lead |p_d − p(q_d)| ≤ ``max_setpoint_offset``
    and its feedback |k_p e| ≤ ``max_feedback_speed``; the joint setpoint's lag δq = q_d − q,
    as δp = J_v(q) δq, is bounded tangentially (|P δp| ≤ ``max_tangential_lag``), along the
-   normal (|δp·n| ≤ ``max_normal_lag``, the lag that presses; without contact, or below
-   ``release_threshold``, no more than the tangential bound, so that a surface that drops away
-   does not release a press as a spring-back), as a rotation (|J_ω(q) δq| ≤
+   normal (|δp·n| ≤ ``max_normal_lag``, the lag that presses; while approaching, or in
+   contact below ``release_threshold``, no more than the tangential bound, so that a surface
+   that drops away does not release a press as a spring-back; a retreat keeps the full bound), as a rotation (|J_ω(q) δq| ≤
    ``max_rotation_lag``) and per joint (‖δq‖_∞ ≤ ``max_joint_lag``), by scaling δq.
 4. Direction-preserving joint limits. A joint moving towards a limit may go no faster than
    r_i = min(``joint_velocity_fraction`` v_lim,i, sqrt(2 a_brake room_i)) (it could stop within
@@ -783,7 +783,7 @@ def _law_step(
     # tangential and a normal tip offset J_v(q) δq, a rotation J_ω(q) δq and per joint.
     braking_now = tip_speed > tip_cap or f_all > force_cap
     lt, ln = lag_t, lag_n
-    if mode != CONTACT or f_n < release_threshold:
+    if mode == APPROACH or (mode == CONTACT and f_n < release_threshold):
         ln = min(ln, lag_t)  # nothing pressed: no press stored to spring back when it is gone
     if braking_now:
         lt = ln = BRAKE_LAG_RATIO * lag_t
