@@ -115,6 +115,21 @@ def test_targets_pass_and_each_miss_is_named() -> None:
         metric(_metrics(), "exp9.x")
 
 
+def test_experiment_3s_force_bound_is_looser_only_in_a_quick_run() -> None:
+    from teleop_vf.experiments.report import FORCE_TARGET_N, QUICK_FORCE_TARGET_N
+
+    e3 = {
+        run: {"force_rms_error_n": 0.4, "contact_fraction": 1.0}
+        for run in ("stroke", "orientation")
+    }
+    e3["stroke"]["stroke_rms_error_deg"] = 3.0
+    e3["orientation"]["tool_axis_rms_error_deg"] = 3.0
+    assert FORCE_TARGET_N < 0.4 < QUICK_FORCE_TARGET_N
+    full = [t.key for t in targets({**_metrics(), "exp3": e3}) if not t.met]
+    assert full == ["exp3.stroke.force_rms_error_n", "exp3.orientation.force_rms_error_n"]
+    assert all(t.met for t in targets({**_metrics(), "exp3": e3, "quick": True}))
+
+
 # ---------------------------------------------------------------------------- zenoh
 
 
