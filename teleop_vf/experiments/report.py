@@ -18,9 +18,9 @@ SIGMAS = ("sigma_0mm", "sigma_1mm", "sigma_2mm")
 #: against the fields', while sliding, and the force RMS error of both runs.
 ANGLE_TARGET_DEG = 5.0
 FORCE_TARGET_N = 0.3
-#: Experiment 3's force bound in ``--quick`` runs, the suite's smoke test on a shared machine:
-#: there the stroke run's force RMS error is 0.29–0.30 N (0.12 N in the full demo on the same
-#: machine; the cause is not known), so the quick demo checks it against this looser bound.
+#: Experiment 3's force bound in ``--quick`` runs, the suite's smoke test, which shares the
+#: machine's cores with other tests: the stroke run's force error rises with CPU contention
+#: (docs/experiments.md, "The quick demo"), so the quick demo checks it against this bound.
 QUICK_FORCE_TARGET_N = 0.5
 
 
