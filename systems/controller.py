@@ -474,21 +474,20 @@ class HybridForceMotionController(LeafSystem):
         self._set_measured(context)
         output.set_value(self._frame.CalcPoseInWorld(self._measured))
 
-    def CalcToolPosition(self, context, output: BasicVector) -> None:
+    def _tip_and_axis(self, context) -> tuple[np.ndarray, np.ndarray]:
+        """The measured tool tip and tool axis (world): the compiled chain's, else the plant's."""
         if self._chain is not None:
-            p, _, _ = self._chain.kinematics(self._iiwa_state.Eval(context)[: self._n])
-            output.SetFromVector(p)
-            return
+            p, z, _ = self._chain.kinematics(self._iiwa_state.Eval(context)[: self._n])
+            return p, z
         self._set_measured(context)
-        output.SetFromVector(self._frame.CalcPoseInWorld(self._measured).translation())
+        pose = self._frame.CalcPoseInWorld(self._measured)
+        return pose.translation(), pose.rotation().matrix()[:, 2]
+
+    def CalcToolPosition(self, context, output: BasicVector) -> None:
+        output.SetFromVector(self._tip_and_axis(context)[0])
 
     def CalcToolAxis(self, context, output: BasicVector) -> None:
-        if self._chain is not None:
-            _, z, _ = self._chain.kinematics(self._iiwa_state.Eval(context)[: self._n])
-            output.SetFromVector(z)
-            return
-        self._set_measured(context)
-        output.SetFromVector(self._frame.CalcPoseInWorld(self._measured).rotation().matrix()[:, 2])
+        output.SetFromVector(self._tip_and_axis(context)[1])
 
     def CalcToolVelocity(self, context, output: BasicVector) -> None:
         self._set_measured(context, velocities=True)

@@ -398,6 +398,14 @@ def _on_points(
 
 #: The roles whose field's cloud carries a :class:`FixtureField`, first present first.
 BASE_ORDER = ("guidance", "force", "speed", "direction", "orientation")
+#: The field each role's result must carry (the attribute of a FieldResult).
+_RESULT_KIND = {
+    "guidance": "guidance",
+    "force": "behaviour",
+    "speed": "behaviour",
+    "direction": "direction",
+    "orientation": "orientation",
+}
 
 _NO_FACETS = np.zeros((0, 4))
 _NO_FACETS.setflags(write=False)
@@ -482,17 +490,7 @@ class FixtureField:
         by name; 0 if not given) of one of the specs' regions, form a region of that name, and
         the obstacle constraints keep the tool out of it like any obstacle. ``scan_edge``: the
         :class:`ScanEdge` whose band is ``forbidden[SCAN_EDGE]``, kept with the field."""
-        for name, r, kind in (
-            ("force", force, "behaviour"),
-            ("speed", speed, "behaviour"),
-            ("guidance", guidance, "guidance"),
-            ("direction", direction, "direction"),
-            ("orientation", orientation, "orientation"),
-        ):
-            if r is not None and getattr(r, kind) is None:
-                raise ValueError(f"the {name} result has no {kind} field")
-        if not (math.isfinite(reach) and reach > 0):
-            raise ValueError("reach must be positive")
+        # Guidance first: its regions get the lowest codes (the order of ``names`` below).
         given = dict(
             guidance=guidance,
             force=force,
@@ -500,6 +498,12 @@ class FixtureField:
             direction=direction,
             orientation=orientation,
         )
+        for name, r in given.items():
+            kind = _RESULT_KIND[name]
+            if r is not None and getattr(r, kind) is None:
+                raise ValueError(f"the {name} result has no {kind} field")
+        if not (math.isfinite(reach) and reach > 0):
+            raise ValueError("reach must be positive")
         base = next((given[r] for r in BASE_ORDER if given[r] is not None), None)
         if base is None:
             raise ValueError("a fixture needs at least one field")
@@ -510,13 +514,7 @@ class FixtureField:
         code = np.zeros(n, dtype=np.int64)
         values: dict[str, np.ndarray] = {}
         tangents: dict[str, np.ndarray | None] = {}
-        for key, r in (
-            ("guidance", guidance),
-            ("force", force),
-            ("speed", speed),
-            ("direction", direction),
-            ("orientation", orientation),
-        ):
+        for key, r in given.items():
             if r is not None:
                 values[key], region, tangents[key] = _on_points(r, points)
                 take = (code == 0) & (region > 0)
