@@ -18,6 +18,7 @@ from scipy.spatial import cKDTree
 
 from teleop_vf.control.fixture import (
     LIMIT_REASONS,
+    RISE_ONSET,
     SCAN_EDGE,
     FilteredCommand,
     FixtureConfig,
@@ -1197,3 +1198,80 @@ def test_the_filter_turns_the_commanded_axis_at_its_rate_and_reports_the_stroke(
         fixture.GetOutputPort("tool_axis_command").Eval(context), [0, 0, -1.0], atol=1e-9
     )
     assert math.isnan(status["tool_axis_error_deg"]) and status["tilt"] == 0.0
+
+
+# ------------------------------------------------------------------------------------------------
+# The climb limit: into a surface that rises ahead, no faster than climb_speed
+
+_FOLD_X = 0.1
+_RAMP_DEG = 50.0
+#: The ramp's unit normal: the surface rises along +x beyond the fold.
+_RAMP_NORMAL = np.array(
+    [-math.sin(math.radians(_RAMP_DEG)), 0.0, math.cos(math.radians(_RAMP_DEG))]
+)
+
+
+@pytest.fixture(scope="module")
+def valley() -> FixtureField:
+    """A jittered plane (h = 3 mm) folded up at x = 0.1 m into a 50° ramp: a concave corner,
+    with a force field (a soft disc on the flat part)."""
+    g = jittered_grid(60, 40, spacing=0.003, jitter=0.25, seed=5)
+    p = g.points.copy()
+    up = p[:, 0] > _FOLD_X
+    run = p[up, 0] - _FOLD_X
+    c, s = math.cos(math.radians(_RAMP_DEG)), math.sin(math.radians(_RAMP_DEG))
+    p[up, 0], p[up, 2] = _FOLD_X + c * run, s * run  # the same length along the ramp
+    cloud = PointCloud(p, viewpoint=np.array([0.1, 0.06, 0.5]))  # normals face the tool's side
+    force = compute_field(
+        cloud, FieldSpec(regions=(RegionSpec("soft", _disc((0.04, 0.06, 0.0), 0.02), value=5.0),))
+    )
+    return FixtureField.from_results(force=force)
+
+
+@settings(max_examples=300, deadline=None)
+@given(
+    x=st.floats(_FOLD_X - 0.02, _FOLD_X - 0.002),
+    y=st.floats(0.03, 0.09),
+    cmd=st.tuples(*[st.floats(-0.3, 0.3)] * 3),
+    config=st.sampled_from(_CONFIGS),
+)
+def test_the_climb_limit_holds_for_any_command_before_a_rising_surface(valley, x, y, cmd, config):
+    """On the flat before the fold, any command: e·v ≤ climb_speed/s for every rise row above
+    the onset, never faster than before; where the ring sees the ramp, the speed into the ramp
+    v·(−m) is at most climb_speed."""
+    s = valley.sample(np.array([x, y, 0.0]))
+    assert s.surface_rise.shape == (8, 4)
+    free = filter_command(np.array(cmd), s, dataclasses.replace(config, climb_speed=1e3))
+    out = filter_command(np.array(cmd), s, config)
+    v = out.velocity
+    assert np.linalg.norm(v) <= np.linalg.norm(free.velocity) + 1e-12
+    for rise, *e in s.surface_rise:
+        if rise > RISE_ONSET:
+            assert v @ np.array(e) <= config.climb_speed / rise + 1e-12
+    if _FOLD_X - x < 0.5 * valley.lookahead - 0.003:
+        assert max(s.surface_rise[:, 0]) > 0.6  # the ramp is seen
+        assert v @ -_RAMP_NORMAL <= config.climb_speed * (1 + 1e-9) + 1e-12
+    if out.reason == "climb":
+        assert not np.allclose(v, free.velocity)
+
+
+def test_a_tool_driven_into_a_rising_surface_climbs_it_slowly(valley):
+    """Full speed along +x from 4 cm before the fold: within the look-ahead (less a spacing,
+    where the ring's normals blend flat and ramp) of the fold the tool moves into the ramp no
+    faster than climb_speed, and it goes on up the ramp at speed."""
+    config = FixtureConfig(max_speed=0.1, default_speed=0.1, control_period=0.003)
+    x = np.array([_FOLD_X - 0.04, 0.06, 0.0])
+    into, reasons, xs = [], set(), []
+    for _ in range(600):
+        s = valley.sample(x)
+        out = filter_command(np.array([0.1, 0.0, 0.0]), s, config)
+        reasons.add(out.reason)
+        if _FOLD_X - valley.lookahead + 0.003 < s.point[0] < _FOLD_X - 0.001:
+            into.append(float(out.velocity @ -_RAMP_NORMAL))
+        x = s.point + out.velocity * config.control_period
+        xs.append(float(x[0]))
+    assert "climb" in reasons
+    assert max(into) <= config.climb_speed * 1.05  # (the cloud's normals at the fold are flatter)
+    assert xs[-1] > _FOLD_X + 0.02  # up the ramp
+    speed = (xs[-1] - xs[-51]) / (50 * config.control_period)
+    assert speed > 0.5 * 0.1 * math.cos(math.radians(_RAMP_DEG))  # at speed on the ramp

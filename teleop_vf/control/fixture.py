@@ -39,18 +39,33 @@ from scipy.spatial import cKDTree
 from teleop_vf.arrays import freeze_fields, set_state_readonly
 from teleop_vf.field.grid import UniformGrid
 from teleop_vf.field.pipeline import FieldResult
-from teleop_vf.field.query import FieldQuery, query_grid
+from teleop_vf.field.query import FieldQuery, grid_knn, query_grid
 from teleop_vf.field.regions import boundary_of, clear_of
 
 #: Non-obstacle points per obstacle point that the clearance compares it with.
 CLEARANCE_FREE = 4
 #: Facets (nearest obstacle half-spaces) per sample.
 OBSTACLE_FACETS = 6
+#: Tangent directions in which a sample measures how the surface ahead rises (at 360°/8 apart).
+RISE_DIRECTIONS = 8
+#: The rise (sine of the slope against the motion) from which the climb limit acts: 15°; below
+#: it a noisy cloud's normals would slow motion on flat ground.
+RISE_ONSET = math.sin(math.radians(15.0))
 
 #: Why a command was limited or held (``FilteredCommand.reason``): "scan_edge" when the
 #: nearest forbidden region limiting or escaping is the scan's edge (:data:`SCAN_EDGE`),
 #: "off_scan" a hold of a tool farther than ``off_scan_distance`` from the scanned surface.
-LIMIT_REASONS = ("free", "obstacle", "escape", "non_finite", "disabled", "scan_edge", "off_scan")
+#: "climb" when the surface ahead rises against the motion and slows it (see :func:`filter_command`).
+LIMIT_REASONS = (
+    "free",
+    "obstacle",
+    "escape",
+    "non_finite",
+    "disabled",
+    "scan_edge",
+    "off_scan",
+    "climb",
+)
 
 #: The name of the band along the scan's open boundary that the tool must stay out of (the
 #: camera did not see beyond it): a forbidden region like the others, a wall at the scan's edge.
@@ -88,7 +103,10 @@ class FixtureConfig:
     cloud's border noise may add to the commanded step. ``wall_deceleration`` (m/s²): toward
     an obstacle the command is never faster than a stop at this deceleration before the margin
     (or the backstop's) would allow, so the arm, whose tracking lags its command, arrives
-    there slowly instead of being stopped dead at it.
+    there slowly instead of being stopped dead at it. ``climb_speed`` (m/s): the fastest the
+    tool may move into the surface ahead where it rises against the motion (a concave
+    corner, the foot of a slope): the force loop absorbs a rise at that rate, where a tool
+    sliding on at full speed would be driven into the slope in a few milliseconds.
 
     Stroke (a direction field): at weight a = α·clip(c / ``stroke_confidence``, 0, 1), with c
     the field's confidence, the command's part across the stroke direction is scaled by
@@ -119,6 +137,7 @@ class FixtureConfig:
     stroke: bool = True
     stroke_damping: float = 0.95
     stroke_confidence: float = 0.5
+    climb_speed: float = 0.01
     orientation: bool = True
     axis_rate_deg: float = 60.0
     max_tilt_deg: float = 45.0
@@ -140,6 +159,7 @@ class FixtureConfig:
             "wall_deceleration",
             "stroke_damping",
             "stroke_confidence",
+            "climb_speed",
             "axis_rate_deg",
             "max_tilt_deg",
         ):
@@ -156,6 +176,7 @@ class FixtureConfig:
             "off_scan_distance",
             "wall_deceleration",
             "stroke_confidence",
+            "climb_speed",
             "axis_rate_deg",
         ):
             if getattr(self, name) <= 0:
@@ -213,6 +234,11 @@ class FixtureSample:
     zero without a direction field. Orientation: ``tool_axis`` is the orientation field's unit
     tool axis, ``tilt`` (degrees) off −n toward the unit tangent ``tilt_direction``; the axis is
     zero without an orientation field.
+
+    Ahead: ``surface_rise`` holds rows (s, e) for :data:`RISE_DIRECTIONS` unit tangents e: s
+    is how steeply the surface rises against a motion along e within the field's
+    ``lookahead`` (the largest max(0, −m·e) over the normals m there; the sine of the slope);
+    empty without a field behind the sample.
     """
 
     index: int
@@ -234,6 +260,7 @@ class FixtureSample:
     tool_axis: np.ndarray = field(default_factory=lambda: np.zeros(3))
     tilt: float = 0.0
     tilt_direction: np.ndarray = field(default_factory=lambda: np.zeros(3))
+    surface_rise: np.ndarray = field(default_factory=lambda: np.zeros((0, 4)))
 
     def __post_init__(self) -> None:
         freeze_fields(self)
@@ -456,6 +483,9 @@ class FixtureField:
     obstacle_grid: UniformGrid
     #: The scan's edge whose band is the :data:`SCAN_EDGE` region, if any (for the next cloud).
     scan_edge: ScanEdge | None = None
+    #: How far ahead (m) a sample looks for the surface rising (``FixtureSample.surface_rise``):
+    #: about the tool tip's radius, within which a rising surface meets the tip.
+    lookahead: float = 0.008
 
     def __post_init__(self) -> None:
         freeze_fields(self)
@@ -476,6 +506,7 @@ class FixtureField:
         forbidden: Mapping[str, np.ndarray] | None = None,
         forbidden_clearance: Mapping[str, float] | None = None,
         scan_edge: ScanEdge | None = None,
+        lookahead: float = 0.008,
     ) -> FixtureField:
         """Bundle computed fields (each optional, at least one): ``force`` and ``speed`` with a
         behaviour field (N, m/s), ``guidance`` with a guidance field, ``direction`` with a
@@ -489,7 +520,8 @@ class FixtureField:
         points of each mask not in another region, nor within its ``forbidden_clearance`` (m,
         by name; 0 if not given) of one of the specs' regions, form a region of that name, and
         the obstacle constraints keep the tool out of it like any obstacle. ``scan_edge``: the
-        :class:`ScanEdge` whose band is ``forbidden[SCAN_EDGE]``, kept with the field."""
+        :class:`ScanEdge` whose band is ``forbidden[SCAN_EDGE]``, kept with the field.
+        ``lookahead`` (m): how far ahead a sample measures the surface's rise."""
         # Guidance first: its regions get the lowest codes (the order of ``names`` below).
         given = dict(
             guidance=guidance,
@@ -504,6 +536,8 @@ class FixtureField:
                 raise ValueError(f"the {name} result has no {kind} field")
         if not (math.isfinite(reach) and reach > 0):
             raise ValueError("reach must be positive")
+        if not (math.isfinite(lookahead) and lookahead > 0):
+            raise ValueError("lookahead must be positive")
         base = next((given[r] for r in BASE_ORDER if given[r] is not None), None)
         if base is None:
             raise ValueError("a fixture needs at least one field")
@@ -604,6 +638,7 @@ class FixtureField:
             reach=float(reach),
             obstacle_grid=grid,
             scan_edge=scan_edge,
+            lookahead=float(lookahead),
         )
 
     @property
@@ -636,6 +671,12 @@ class FixtureField:
         to n, and its confidence; the orientation field's tilt θ (degrees, in [0, 90)) toward
         its interpolated tilt direction t made tangent to n, and the axis −cos θ n + sin θ t
         (upright, θ = 0, where t vanishes).
+
+        Rise: along each of :data:`RISE_DIRECTIONS` unit tangents e of n, at ``lookahead``/2
+        and ``lookahead`` from y, the normals m of the 4 nearest cloud points there (not
+        interpolated: a blend would flatten the fold it looks for); s = max(0, −m·e), the
+        largest of them. The normals must face the tool's side, as a camera cloud's do
+        (oriented toward its viewpoint).
         """
         s = self.query.at(x)
         y, n, i = s.point, s.normal, s.index
@@ -690,7 +731,18 @@ class FixtureField:
             tool_axis=axis,
             tilt=tilt,
             tilt_direction=lean,
+            surface_rise=self._rise(y, n),
         )
+
+    def _rise(self, y: np.ndarray, n: np.ndarray) -> np.ndarray:
+        """``FixtureSample.surface_rise`` at y (unit normal n)."""
+        q, g = self.query, self.query.grid
+        out = np.empty((RISE_DIRECTIONS, 4))
+        _rise_kernel(
+            y, n, q.points, q.normals, g.origin, g.cell, g.dims, g.order, g.start,
+            self.lookahead, out,
+        )  # fmt: skip
+        return out
 
     def _facets(self, y: np.ndarray, i: int) -> tuple[np.ndarray, float]:
         """The facets of :meth:`sample` at y (outside obstacles, nearest cloud point i)."""
@@ -713,6 +765,47 @@ class FixtureField:
         )
         np.maximum(out[:, 0], 0.0, out=out[:, 0])
         return out[:k], float(out[k, 0])
+
+
+@numba.njit(cache=True)
+def _rise_kernel(
+    y, n, points, normals, origin, cell, dims, order, start, lookahead, out
+):  # pragma: no cover
+    """``FixtureSample.surface_rise`` into out (RISE_DIRECTIONS, 4): for unit tangents e_k of n
+    at 360°/K apart, s_k = max(0, −m·e_k) over the normals m of the 4 nearest cloud points of
+    y + (L/2) e_k and of y + L e_k."""
+    k = out.shape[0]
+    # An orthonormal tangent basis (t1, t2) of n.
+    ax = (
+        0
+        if abs(n[0]) <= abs(n[1]) and abs(n[0]) <= abs(n[2])
+        else (1 if abs(n[1]) <= abs(n[2]) else 2)
+    )
+    a = np.zeros(3)
+    a[ax] = 1.0
+    t1 = a - _dot(a, n) * n
+    t1 /= np.sqrt(_dot(t1, t1))
+    t2 = np.empty(3)
+    t2[0] = n[1] * t1[2] - n[2] * t1[1]
+    t2[1] = n[2] * t1[0] - n[0] * t1[2]
+    t2[2] = n[0] * t1[1] - n[1] * t1[0]
+    idx = np.empty(4, np.int64)
+    d2 = np.empty(4)
+    x = np.empty(3)
+    for j in range(k):
+        phi = 2.0 * np.pi * j / k
+        e = np.cos(phi) * t1 + np.sin(phi) * t2
+        rise = 0.0
+        for step in (0.5, 1.0):
+            for c in range(3):
+                x[c] = y[c] + step * lookahead * e[c]
+            if not grid_knn(x, points, origin, cell, dims, order, start, 4, idx, d2):
+                continue  # nothing near enough to tell: no rise counted there
+            for i in range(4):
+                m = normals[idx[i]]
+                rise = max(rise, -_dot(m, e) / max(np.sqrt(_dot(m, m)), 1e-300))
+        out[j, 0] = rise
+        out[j, 1:] = e
 
 
 @numba.njit(cache=True)
@@ -816,8 +909,9 @@ def _facet_cells(
 
 
 # Reason codes of the compiled law, in the order of LIMIT_REASONS.
-_FREE, _OBSTACLE, _ESCAPE, _NON_FINITE = 0, 1, 2, 3
+_FREE, _OBSTACLE, _ESCAPE, _NON_FINITE, _CLIMB = 0, 1, 2, 3, 7
 _AT_OBSTACLE = (_OBSTACLE, _ESCAPE)
+_RISE_ONSET = RISE_ONSET
 _EDGE_REASON = "scan_edge"
 
 
@@ -875,6 +969,7 @@ def _law(
     in_obstacle,
     direction,
     confidence,
+    rise,
     params,
     out,
 ):  # pragma: no cover
@@ -882,7 +977,8 @@ def _law(
     stroke weight, stroke direction (3)]; returns a reason code. params = [default_speed,
     max_speed, obstacle_margin, escape_speed, control_period, regulate speed (0/1; the field's
     speed unless NaN), guide (0/1), forbid (0/1), backstop_margin, stroke (0/1),
-    stroke_damping, stroke_confidence, wall_deceleration]."""
+    stroke_damping, stroke_confidence, wall_deceleration, climb_speed]; ``rise`` the sample's
+    ``surface_rise`` rows (s, e)."""
     for a in range(3):
         if not (
             np.isfinite(cmd[a])
@@ -897,6 +993,10 @@ def _law(
         for a in range(4):
             if not np.isfinite(facets[j, a]):
                 return _NON_FINITE
+    for j in range(rise.shape[0]):
+        for a in range(4):
+            if not np.isfinite(rise[j, a]):
+                return _NON_FINITE
     if np.isnan(radius) or radius < 0.0 or np.isnan(distance) or distance < 0.0:
         return _NON_FINITE
     if np.isinf(speed_field) or not np.isfinite(alpha) or not np.isfinite(confidence):
@@ -910,6 +1010,7 @@ def _law(
     backstop = params[8]
     stroke, damping, full = params[9] > 0, params[10], params[11]
     brake2 = 2.0 * params[12]
+    climb = params[13]
     c = cmd.copy()
     top = max(abs(c[0]), abs(c[1]), abs(c[2]))
     if top > _COMMAND_CEILING:
@@ -951,32 +1052,50 @@ def _law(
     if norm > v_max:
         v *= v_max / norm
 
-    # 5. Forbidden regions.
+    # 4b–5. The climb rows (e·v ≤ climb / s where the surface ahead rises by s), then the
+    # forbidden regions': one closest feasible velocity for them all.
+    rows = 0
+    for j in range(rise.shape[0]):
+        if rise[j, 0] > _RISE_ONSET:
+            rows += 1
     reason = _FREE
     if forbid and in_obstacle:
         u = _tangent_unit(nu, n)
         v = max(escape, _dot(v_op, u)) * u
         reason = _ESCAPE
-    elif forbid and np.isfinite(distance):
-        # The smooth distance's row, then the facets' with the backstop's margin: one period.
-        k = facets.shape[0]
-        U = np.empty((k + 1, 3))
-        lim = np.empty(k + 1)
-        U[0] = _tangent_unit(nu, n)
-        room = max(0.0, distance - margin)
-        lim[0] = min(room / period, np.sqrt(brake2 * room))
-        for j in range(k):
-            U[j + 1] = facets[j, 1:] - _dot(facets[j, 1:], n) * n
-            room = max(0.0, facets[j, 0] - max(v_max * period, backstop))
-            lim[j + 1] = min(room / period, np.sqrt(brake2 * room))
-        w = _closest_feasible(v, U, lim)
-        if _dot(w - v, w - v) > 1e-24:
-            reason = _OBSTACLE
-        v = w
-        norm = np.sqrt(_dot(v, v))
-        if norm * period > 0.5 * radius:  # no step comes near the cells beyond the facets
-            v *= 0.5 * radius / (norm * period)
-            reason = _OBSTACLE
+    else:
+        walls = forbid and np.isfinite(distance)
+        k = facets.shape[0] + 1 if walls else 0
+        U = np.empty((k + rows, 3))
+        lim = np.empty(k + rows)
+        if walls:
+            # The smooth distance's row, then the facets' with the backstop's margin: one period.
+            U[0] = _tangent_unit(nu, n)
+            room = max(0.0, distance - margin)
+            lim[0] = min(room / period, np.sqrt(brake2 * room))
+            for j in range(k - 1):
+                U[j + 1] = facets[j, 1:] - _dot(facets[j, 1:], n) * n
+                room = max(0.0, facets[j, 0] - max(v_max * period, backstop))
+                lim[j + 1] = min(room / period, np.sqrt(brake2 * room))
+        r = k
+        for j in range(rise.shape[0]):
+            if rise[j, 0] > _RISE_ONSET:
+                U[r] = rise[j, 1:] - _dot(rise[j, 1:], n) * n
+                lim[r] = climb / rise[j, 0]
+                r += 1
+        if k + rows > 0:
+            w = _closest_feasible(v, U, lim)
+            if _dot(w - v, w - v) > 1e-24:
+                reason = _CLIMB
+                for j in range(k):  # a wall's row that binds names the reason
+                    if _dot(U[j], w) >= lim[j] - 1e-9 * (1.0 + abs(lim[j])):
+                        reason = _OBSTACLE
+            v = w
+        if walls:
+            norm = np.sqrt(_dot(v, v))
+            if norm * period > 0.5 * radius:  # no step comes near the cells beyond the facets
+                v *= 0.5 * radius / (norm * period)
+                reason = _OBSTACLE
 
     norm = np.sqrt(_dot(v, v))
     if norm > v_max:  # the escape may ask for more
@@ -1065,6 +1184,7 @@ def _law_params(config: FixtureConfig, guided: bool) -> np.ndarray:
             config.stroke_damping,
             config.stroke_confidence,
             config.wall_deceleration,
+            config.climb_speed,
         ]
     )
     params.setflags(write=False)
@@ -1101,6 +1221,10 @@ def filter_command(
        zero (inside targets, unreached points: the operator alone, as the paper's targets do
        not act inside);
     4. |v| ≤ max_speed (clipped by norm, direction kept);
+    4b. climb: for each row (s, e) of the sample's ``surface_rise`` with s above
+       :data:`RISE_ONSET`, e·v ≤ ``climb_speed``/s, so that the tool moves no faster than
+       ``climb_speed`` into a surface rising ahead at slope θ (s = sin θ); these rows join step
+       5's (reason "climb" where only they bind);
     5. forbidden regions, with m the margin and T the period. Outside an obstacle, with d and
        ν the sample's smooth distance and direction: v·ν ≤ min(g/T, √(2 a g)) with the room
        g = max(0, d − m) and a = ``wall_deceleration`` — one period cannot cross the remaining
@@ -1157,6 +1281,7 @@ def filter_command(
         bool(sample.in_obstacle),
         np.asarray(sample.direction, dtype=np.float64),
         float(sample.direction_confidence),
+        np.asarray(sample.surface_rise, dtype=np.float64).reshape(-1, 4),
         params,
         out,
     )

@@ -55,7 +55,7 @@ def query_grid(points: np.ndarray, spacing: float) -> UniformGrid:
 
 
 @numba.njit(cache=True)
-def _grid_knn(x, points, origin, cell, dims, order, start, k, idx, d2):  # pragma: no cover
+def grid_knn(x, points, origin, cell, dims, order, start, k, idx, d2):  # pragma: no cover
     """The k nearest points within one cell of x's grid cell; returns False when the result may
     not be exact (fewer than k found, or the k-th farther than one cell)."""
     for j in range(k):
@@ -169,12 +169,17 @@ class FieldQuery:
             result.flow,
         )
 
+    @property
+    def grid(self) -> UniformGrid:
+        """The uniform grid of the single-point searches (:func:`query_grid`)."""
+        return self._grid
+
     def _nearest(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         g = self._grid
         # Buffers per call keep concurrent callers independent.
         idx = np.empty(QUERY_NEIGHBORS, np.int64)
         d2 = np.empty(QUERY_NEIGHBORS)
-        if _grid_knn(
+        if grid_knn(
             x, self.points, g.origin, g.cell, g.dims, g.order, g.start, QUERY_NEIGHBORS, idx, d2
         ):
             return idx, d2
