@@ -1275,3 +1275,28 @@ def test_a_tool_driven_into_a_rising_surface_climbs_it_slowly(valley):
     assert xs[-1] > _FOLD_X + 0.02  # up the ramp
     speed = (xs[-1] - xs[-51]) / (50 * config.control_period)
     assert speed > 0.5 * 0.1 * math.cos(math.radians(_RAMP_DEG))  # at speed on the ramp
+
+
+def test_a_tool_below_a_noisy_cloud_keeps_its_contact_points_region():
+    """A plane with ±0.8 mm of height noise (h = 4 mm) and an obstacle disc: a tool up to 3 mm
+    below the cloud near the disc's border is in the region of its contact point, however deep
+    (its own nearest cloud point changed region at 4 of these 579 depths)."""
+    g = jittered_grid(50, 50, spacing=0.004, jitter=0.25, seed=3)
+    p = g.points.copy()
+    p[:, 2] += np.random.default_rng(1).uniform(-0.0008, 0.0008, len(p))
+    centre = (0.1, 0.1, 0.0)
+    scene = _scene(
+        "noisy", p, g.h, centre, 0.03, (0.17, 0.1, 0.0), 0.015,
+        (0.04, 0.04, 0.0), (0.04, 0.16, 0.0), 0.02,
+    )  # fmt: skip
+    rng = np.random.default_rng(2)
+    near = p[np.abs(np.linalg.norm(p - np.array(centre), axis=1) - 0.03) < 0.008]
+    for x in near:
+        x = x + np.r_[rng.uniform(-0.002, 0.002, 2), 0.0]
+        s = scene.fixture.sample(x)
+        down = -s.normal * np.sign(s.normal[2])
+        for depth in (0.001, 0.002, 0.003):
+            deeper = scene.fixture.sample(x + depth * down)
+            assert deeper.region == s.region
+            assert deeper.in_obstacle == s.in_obstacle
+            assert scene.fixture.forbids(x + depth * down) == s.in_obstacle

@@ -10,7 +10,11 @@ function of the operator command, that sample and a :class:`FixtureConfig`.
 
 "Inside an obstacle" means what it means everywhere in the package (``FieldQuery.at(x).region``,
 the agents' obstacle entries): the nearest cloud point is an obstacle point, so the obstacle
-territory is the union of the obstacle points' Voronoi cells. Two layers keep the tool out:
+territory is the union of the obstacle points' Voronoi cells. For the tool, that is the nearest
+cloud point of its contact point on the scanned surface: the tool's position projected onto the
+cloud's local surface (``FixtureSample.point``). The tool runs a few millimetres off a noisy
+cloud, and where the cloud is sparse, the cells' borders are steep: a tool's own nearest point
+would change with the force loop's motion along the normal, which no tangential wall can stop. Two layers keep the tool out:
 
 - the fixture proper keeps a smooth distance d to the obstacle's border points at least the
   margin, by the paper's kind of constraint on the velocity along its gradient; being smooth, it
@@ -646,9 +650,10 @@ class FixtureField:
         return self.query.points
 
     def forbids(self, x: np.ndarray) -> bool:
-        """Whether x is inside a forbidden region: its nearest cloud point is an obstacle point
-        (x finite)."""
-        return bool(self.obstacle[self.query.at(x).index])
+        """Whether a tool at x is inside a forbidden region: the nearest cloud point of its
+        contact point (x projected onto the local surface, as in :meth:`sample`) is an obstacle
+        point (x finite)."""
+        return bool(self.obstacle[self.query.nearest_index(self.query.at(x).point)])
 
     def sample(self, x: np.ndarray) -> FixtureSample:
         """The fixture at contact point x (one per control step; x finite).
@@ -679,7 +684,8 @@ class FixtureField:
         (oriented toward its viewpoint).
         """
         s = self.query.at(x)
-        y, n, i = s.point, s.normal, s.index
+        y, n = s.point, s.normal
+        i = self.query.nearest_index(y)  # the contact point's cell (the module docstring)
         flow = _tangent_unit(s.flow, n)
         speed = None if self.speed_query is None else self.speed_query.at(x).value
         stroke, confidence = _ZERO3, 0.0
@@ -713,7 +719,7 @@ class FixtureField:
             index=i,
             point=y,
             normal=n,
-            region=self.region_names[s.region],
+            region=self.region_names[self.query.region[i]],
             force=s.value if self.has_force else None,
             speed=speed,
             flow=flow,

@@ -186,6 +186,11 @@ class FieldQuery:
         d, i = self._tree.query(x, k=QUERY_NEIGHBORS)
         return np.asarray(i, np.int64), np.asarray(d) ** 2
 
+    def nearest_index(self, x: np.ndarray) -> int:
+        """The index of the cloud point nearest to x (finite)."""
+        x = np.array(x, dtype=np.float64).reshape(3)
+        return int(self._nearest(x)[0][0])
+
     def at(self, x: np.ndarray) -> SurfaceSample:
         """The field at one point (a controller's per-step query)."""
         x = np.array(x, dtype=np.float64).reshape(3)  # a copy: one type for the kernels
