@@ -166,7 +166,7 @@ def test_the_tool_axis_turns_towards_a_commanded_axis_and_slides_tilted():
     assert LIMITS[int(x[s.limit])] == "none"
     # The same lean given against a normal turned about y: the law's filtered normal is still
     # about UP (a slow filter), so the command is carried back to it, as if given against UP.
-    slow = make_law(normal_filter_time=1.0)
+    slow = make_law(normal_filter_time=1.0, max_axis_rate=1e3)  # (one step: an unlimited turn)
     turn = 0.2
     other = np.array([np.sin(turn), 0.0, np.cos(turn)])
     c, r = np.cos(turn), np.sin(turn)
@@ -188,6 +188,33 @@ def test_the_tool_axis_turns_towards_a_commanded_axis_and_slides_tilted():
     minus_n = law.step(x, np.zeros(3), 5.0, UP, f, p, z, J_TOY, np.zeros(7), axis_command=-UP)
     np.testing.assert_array_equal(none, zero)
     np.testing.assert_allclose(none, minus_n, atol=1e-15)
+
+
+def test_a_hold_or_a_jumping_axis_target_does_not_step_the_orientation():
+    """Turning toward a tilted axis command: the hold's first step keeps the tracked axis where
+    it was and the joint velocity setpoint where it was (it did drop the turn at once, and the
+    arm lurched); a target that jumps by 0.4 rad moves the tracked axis by max_axis_rate·dt."""
+    law = make_law(normal_filter_time=0.0)
+    s = law.layout
+    lean = np.array([np.sin(0.4), 0.0, -np.cos(0.4)])
+    x = run(law, start(law), 100, force=5.0, axis=lean)
+    p, z = toy_kinematics(x[s.q_d])
+    f, zeros = wall_force(p), np.zeros(3)
+
+    def step(axis, hold=False):
+        return law.step(
+            x, zeros, 5.0, UP, f, p, z, J_TOY, np.zeros(7), axis_command=axis, hold=hold
+        )
+
+    turning, held = step(lean), step(lean, hold=True)
+    spin = np.abs(turning[s.v_d][3:6]).max()
+    assert spin > 0.1  # still turning
+    np.testing.assert_allclose(held[s.tracked_axis], x[s.tracked_axis], atol=1e-15)
+    assert np.abs(held[s.v_d][3:6] - turning[s.v_d][3:6]).max() < 0.05 * spin
+    other = np.array([-np.sin(0.4), 0.0, -np.cos(0.4)])
+    a0, a1 = x[s.tracked_axis], step(other)[s.tracked_axis]
+    turn = np.arccos(np.clip(a0 @ a1 / np.linalg.norm(a0) / np.linalg.norm(a1), -1, 1))
+    assert turn == pytest.approx(law.gains.max_axis_rate * DT, rel=1e-6)
 
 
 def test_contact_is_released_only_after_a_spell_without_force():

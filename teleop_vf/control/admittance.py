@@ -59,9 +59,13 @@ velocity, P = I − n nᵀ):
    that limit at no more than v_lim · room / ``reach_wall``: near the edge of the arm's reach
    the tool stops there while the force is still regulated.
 5. A hold holds a position. With the ``hold`` input set the law latches, on its first step, the
-   measured tip p_h, the filtered normal n_h and the tool axis z_h; during the hold the normal
-   input is ignored, the tool axis is kept at z_h, v_t = sat_{hold_speed}(k_h P (p_h − p)) and
-   the force loop runs along n_h with ``hold_force_ratio`` times its gain.
+   measured tip p_h and the filtered normal n_h; during the hold the normal input is ignored,
+   the tracked tool axis a stays where it is, v_t = sat_{hold_speed}(k_h P (p_h − p)) and the
+   force loop runs along n_h with ``hold_force_ratio`` times its gain.
+6. No jump in the orientation task. The axis the law turns the tool toward, a, follows the
+   target b (the axis command carried to the filtered normal, −n by default) along the great
+   circle at no more than ``max_axis_rate``: the orientation's share of the joint velocity
+   setpoint changes smoothly when b jumps (a hold's start and end, a new cloud's normal).
 
 What slowed the last step most is kept in the state as an index of :data:`LIMITS`.
 :class:`HybridForceMotionLaw` holds the gains and limits and advances a flat state vector
@@ -159,6 +163,10 @@ class AdmittanceGains:
     max_feedback_speed: float = 0.01
     #: Turns the tool axis towards −n, rad/s per rad.
     orientation_gain: float = 10.0
+    #: The tool axis the law tracks turns toward its target at most this fast, rad/s, and
+    #: stops where it is in a hold: a target that jumps (a hold's start or end, a new cloud's
+    #: normal) would step the joints' velocity setpoint, and the arm lurches.
+    max_axis_rate: float = 1.5
     #: Weight of the orientation task against the tip's position (1: equal; smaller lets the
     #: tool tilt off the normal where the arm cannot follow both, e.g. at a joint limit).
     orientation_weight: float = 0.3
@@ -216,7 +224,8 @@ class StateLayout:
         self.limit = 3 * n + 12  # what slowed the last step most (index in LIMITS)
         self.holding = 3 * n + 13  # 1 during a hold
         self.p_hold = slice(3 * n + 14, 3 * n + 17)  # the measured tip when the hold began
-        self.z_hold = slice(3 * n + 17, 3 * n + 20)  # the tool axis when the hold began
+        # The tool axis tracked: toward its target at max_axis_rate, still during a hold.
+        self.tracked_axis = slice(3 * n + 17, 3 * n + 20)
         self.size = 3 * n + 20
 
 
@@ -230,6 +239,7 @@ _POSITIVE = (
     "position_gain",
     "max_tangential_acceleration",
     "max_tangential_deceleration",
+    "max_axis_rate",
     "max_tip_speed",
     "max_contact_force",
     "max_feedback_speed",
@@ -332,6 +342,7 @@ class HybridForceMotionLaw:
                 g.joint_braking,
                 g.reach_wall,
                 g.max_inward_speed,
+                g.max_axis_rate * self.dt,
             ]
         )
         self._params.setflags(write=False)
@@ -350,7 +361,7 @@ class HybridForceMotionLaw:
         axis = np.asarray(tool_axis, float)
         axis = axis / np.linalg.norm(axis)
         x[s.normal] = -axis
-        x[s.z_hold] = axis
+        x[s.tracked_axis] = axis
         x[s.mode] = APPROACH
         return x
 
@@ -489,7 +500,7 @@ def _law_step(
     n = len(lower)
     k, i, j = 3 * n, 3 * n + 3, 3 * n + 6  # p_d, normal, v_t
     mode_at, timer_at, travel_at, limit_at = 3 * n + 9, 3 * n + 10, 3 * n + 11, 3 * n + 12
-    holding_at, ph, zh = 3 * n + 13, 3 * n + 14, 3 * n + 17
+    holding_at, ph, zh = 3 * n + 13, 3 * n + 14, 3 * n + 17  # (zh: the tracked axis)
     dt, blend = prm[0], prm[1]
     contact_threshold, release_threshold, release_time = prm[2], prm[3], prm[4]
     max_speed, max_change, max_normal = prm[5], prm[6], prm[7]
@@ -501,13 +512,12 @@ def _law_step(
     lag_t, lag_n, lag_r, lag_q = prm[24], prm[25], prm[26], prm[27]
     hold_gain, hold_speed, hold_ratio = prm[28], prm[29], prm[30]
     braking, wall, max_inward = prm[31], prm[32], prm[33]
+    max_turn = prm[34]
 
-    # 5. A hold latches, on its first step, the measured tip and the tool axis.
+    # 5. A hold latches, on its first step, the measured tip.
     hx, hy, hz = x[ph], x[ph + 1], x[ph + 2]
-    ax, ay, az = x[zh], x[zh + 1], x[zh + 2]
     if hold and not x[holding_at] > 0.5:
         hx, hy, hz = p_m[0], p_m[1], p_m[2]
-        ax, ay, az = z[0], z[1], z[2]
 
     # Surface normal: unit, filtered, and kept if the input is unusable or during a hold.
     mx, my, mz = x[i], x[i + 1], x[i + 2]
@@ -540,6 +550,23 @@ def _law_step(
         length = math.sqrt(carried[0] ** 2 + carried[1] ** 2 + carried[2] ** 2)
         if 0.5 < length < 1.5:
             bx, by, bz = carried[0] / length, carried[1] / length, carried[2] / length
+
+    # The tracked tool axis a: toward b at most max_turn per step (along the great circle),
+    # where it is in a hold.
+    ax, ay, az = x[zh], x[zh + 1], x[zh + 2]
+    length = math.sqrt(ax * ax + ay * ay + az * az)
+    if not (0.5 < length < 1.5):
+        ax, ay, az, length = bx, by, bz, 1.0
+    ax, ay, az = ax / length, ay / length, az / length
+    if not hold:
+        cos_ab = min(max(ax * bx + ay * by + az * bz, -1.0), 1.0)
+        angle = math.acos(cos_ab)
+        sin_ab = math.sin(angle)
+        if angle <= max_turn or sin_ab < 1e-9:
+            ax, ay, az = bx, by, bz
+        else:
+            ka, kb = math.sin(angle - max_turn) / sin_ab, math.sin(max_turn) / sin_ab
+            ax, ay, az = ka * ax + kb * bx, ka * ay + kb * by, ka * az + kb * bz
 
     # Contact mode: approach → contact above the threshold; back after a spell without force;
     # retreat while the setpoint is negative, then approach again.
@@ -668,8 +695,8 @@ def _law_step(
     gain_e = kp if kp * lead <= max_feedback else max_feedback / lead
 
     # Task velocities [ω; v], orientation rows weighted: the tool axis turns towards the target
-    # b (−n by default; in a hold, stays at the latched axis), ω = k (z × g), g = −b.
-    gx, gy, gz = (-ax, -ay, -az) if hold else (-bx, -by, -bz)
+    # a (b, −n by default, rate-limited; in a hold, where it was), ω = k (z × g), g = −a.
+    gx, gy, gz = -ax, -ay, -az
     wx = weight * kr * (z[2] * gy - z[1] * gz)
     wy = weight * kr * (z[0] * gz - z[2] * gx)
     wz = weight * kr * (z[1] * gx - z[0] * gy)
