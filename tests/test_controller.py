@@ -191,9 +191,10 @@ def test_the_tool_axis_turns_towards_a_commanded_axis_and_slides_tilted():
 
 
 def test_a_hold_or_a_jumping_axis_target_does_not_step_the_orientation():
-    """Turning toward a tilted axis command: the hold's first step keeps the tracked axis where
-    it was and the joint velocity setpoint where it was (it did drop the turn at once, and the
-    arm lurched); a target that jumps by 0.4 rad moves the tracked axis by max_axis_rate·dt."""
+    """Turning toward a tilted axis command: the hold's first step keeps the joint velocity
+    setpoint's turn within 5 % (it did drop the turn at once, and the arm lurched) and turns the
+    tracked axis toward the measured one by max_axis_rate·dt, and so does a target that jumps
+    by 0.4 rad; a hold ends with the tracked axis on the measured one."""
     law = make_law(normal_filter_time=0.0)
     s = law.layout
     lean = np.array([np.sin(0.4), 0.0, -np.cos(0.4)])
@@ -209,12 +210,23 @@ def test_a_hold_or_a_jumping_axis_target_does_not_step_the_orientation():
     turning, held = step(lean), step(lean, hold=True)
     spin = np.abs(turning[s.v_d][3:6]).max()
     assert spin > 0.1  # still turning
-    np.testing.assert_allclose(held[s.tracked_axis], x[s.tracked_axis], atol=1e-15)
     assert np.abs(held[s.v_d][3:6] - turning[s.v_d][3:6]).max() < 0.05 * spin
+
+    def angle(a, b):
+        return np.arccos(np.clip(a @ b / np.linalg.norm(a) / np.linalg.norm(b), -1, 1))
+
+    a0 = x[s.tracked_axis]
+    assert angle(a0, held[s.tracked_axis]) == pytest.approx(law.gains.max_axis_rate * DT)
+    assert angle(held[s.tracked_axis], z) < angle(a0, z)
     other = np.array([-np.sin(0.4), 0.0, -np.cos(0.4)])
-    a0, a1 = x[s.tracked_axis], step(other)[s.tracked_axis]
-    turn = np.arccos(np.clip(a0 @ a1 / np.linalg.norm(a0) / np.linalg.norm(a1), -1, 1))
-    assert turn == pytest.approx(law.gains.max_axis_rate * DT, rel=1e-6)
+    assert angle(a0, step(other)[s.tracked_axis]) == pytest.approx(law.gains.max_axis_rate * DT)
+    for _ in range(2000):  # a long hold: the tracked axis ends on the measured one
+        p, z = toy_kinematics(x[s.q_d])
+        x = law.step(
+            x, zeros, 5.0, UP, wall_force(p), p, z, J_TOY, np.zeros(7), axis_command=lean,
+            hold=True,
+        )  # fmt: skip
+    assert angle(x[s.tracked_axis], toy_kinematics(x[s.q_d])[1]) < 1e-3
 
 
 def test_contact_is_released_only_after_a_spell_without_force():

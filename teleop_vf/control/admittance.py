@@ -60,7 +60,7 @@ velocity, P = I − n nᵀ):
    the tool stops there while the force is still regulated.
 5. A hold holds a position. With the ``hold`` input set the law latches, on its first step, the
    measured tip p_h and the filtered normal n_h; during the hold the normal input is ignored,
-   the tracked tool axis a stays where it is, v_t = sat_{hold_speed}(k_h P (p_h − p)) and the
+   the tracked tool axis a turns toward the measured axis (the tool keeps the axis it has), v_t = sat_{hold_speed}(k_h P (p_h − p)) and the
    force loop runs along n_h with ``hold_force_ratio`` times its gain.
 6. No jump in the orientation task. The axis the law turns the tool toward, a, follows the
    target b (the axis command carried to the filtered normal, −n by default) along the great
@@ -163,8 +163,8 @@ class AdmittanceGains:
     max_feedback_speed: float = 0.01
     #: Turns the tool axis towards −n, rad/s per rad.
     orientation_gain: float = 10.0
-    #: The tool axis the law tracks turns toward its target at most this fast, rad/s, and
-    #: stops where it is in a hold: a target that jumps (a hold's start or end, a new cloud's
+    #: The tool axis the law tracks turns toward its target (in a hold: the measured axis) at
+    #: most this fast, rad/s: a target that jumps (a hold's start or end, a new cloud's
     #: normal) would step the joints' velocity setpoint, and the arm lurches.
     max_axis_rate: float = 1.5
     #: Weight of the orientation task against the tip's position (1: equal; smaller lets the
@@ -224,7 +224,7 @@ class StateLayout:
         self.limit = 3 * n + 12  # what slowed the last step most (index in LIMITS)
         self.holding = 3 * n + 13  # 1 during a hold
         self.p_hold = slice(3 * n + 14, 3 * n + 17)  # the measured tip when the hold began
-        # The tool axis tracked: toward its target at max_axis_rate, still during a hold.
+        # The tool axis tracked: toward its target at max_axis_rate (a hold's: the measured).
         self.tracked_axis = slice(3 * n + 17, 3 * n + 20)
         self.size = 3 * n + 20
 
@@ -551,22 +551,23 @@ def _law_step(
         if 0.5 < length < 1.5:
             bx, by, bz = carried[0] / length, carried[1] / length, carried[2] / length
 
-    # The tracked tool axis a: toward b at most max_turn per step (along the great circle),
-    # where it is in a hold.
+    # The tracked tool axis a: at most max_turn per step (along the great circle) toward b,
+    # in a hold toward the measured axis z (the turn in progress dies out; the tool keeps the
+    # axis it has).
     ax, ay, az = x[zh], x[zh + 1], x[zh + 2]
     length = math.sqrt(ax * ax + ay * ay + az * az)
     if not (0.5 < length < 1.5):
         ax, ay, az, length = bx, by, bz, 1.0
     ax, ay, az = ax / length, ay / length, az / length
-    if not hold:
-        cos_ab = min(max(ax * bx + ay * by + az * bz, -1.0), 1.0)
-        angle = math.acos(cos_ab)
-        sin_ab = math.sin(angle)
-        if angle <= max_turn or sin_ab < 1e-9:
-            ax, ay, az = bx, by, bz
-        else:
-            ka, kb = math.sin(angle - max_turn) / sin_ab, math.sin(max_turn) / sin_ab
-            ax, ay, az = ka * ax + kb * bx, ka * ay + kb * by, ka * az + kb * bz
+    tx_, ty_, tz_ = (z[0], z[1], z[2]) if hold else (bx, by, bz)
+    cos_ab = min(max(ax * tx_ + ay * ty_ + az * tz_, -1.0), 1.0)
+    angle = math.acos(cos_ab)
+    sin_ab = math.sin(angle)
+    if angle <= max_turn or sin_ab < 1e-9:
+        ax, ay, az = tx_, ty_, tz_
+    else:
+        ka, kb = math.sin(angle - max_turn) / sin_ab, math.sin(max_turn) / sin_ab
+        ax, ay, az = ka * ax + kb * tx_, ka * ay + kb * ty_, ka * az + kb * tz_
 
     # Contact mode: approach → contact above the threshold; back after a spell without force;
     # retreat while the setpoint is negative, then approach again.
@@ -695,7 +696,7 @@ def _law_step(
     gain_e = kp if kp * lead <= max_feedback else max_feedback / lead
 
     # Task velocities [ω; v], orientation rows weighted: the tool axis turns towards the target
-    # a (b, −n by default, rate-limited; in a hold, where it was), ω = k (z × g), g = −a.
+    # a (toward b, −n by default, or in a hold toward z; rate-limited), ω = k (z × g), g = −a.
     gx, gy, gz = -ax, -ay, -az
     wx = weight * kr * (z[2] * gy - z[1] * gz)
     wy = weight * kr * (z[0] * gz - z[2] * gx)
