@@ -85,11 +85,12 @@ class SafetyMonitor(LeafSystem):
         if field is None:
             return False, False
         p = self._position.Eval(context)
-        s = field.sample(p)
-        deep = bool(s.in_obstacle) and field.obstacle_depth[s.index] > self.config.region_tolerance
-        edge = s.region == SCAN_EDGE
-        forbidden = deep and not edge and (self._forbidden is None or s.region in self._forbidden)
-        far = not math.dist(p.tolist(), s.point.tolist()) <= self.config.off_scan_distance
+        i, y = field.locate(p)  # (the contact point's cell, as the fixture's sample has it)
+        region = field.region_names[field.query.region[i]]
+        deep = bool(field.obstacle[i]) and field.obstacle_depth[i] > self.config.region_tolerance
+        edge = region == SCAN_EDGE
+        forbidden = deep and not edge and (self._forbidden is None or region in self._forbidden)
+        far = not math.dist(p.tolist(), y.tolist()) <= self.config.off_scan_distance
         return forbidden, (deep and edge) or far
 
     def _update(self, context, discrete_state) -> None:

@@ -649,11 +649,18 @@ class FixtureField:
     def points(self) -> np.ndarray:
         return self.query.points
 
+    def locate(self, x: np.ndarray) -> tuple[int, np.ndarray]:
+        """The contact point of a tool at x (finite): the nearest cloud point of x projected
+        onto the local surface, and that projection (:meth:`sample`'s ``index`` and ``point``,
+        without the rest of a sample)."""
+        y = self.query.at(x).point
+        return self.query.nearest_index(y), y
+
     def forbids(self, x: np.ndarray) -> bool:
         """Whether a tool at x is inside a forbidden region: the nearest cloud point of its
         contact point (x projected onto the local surface, as in :meth:`sample`) is an obstacle
         point (x finite)."""
-        return bool(self.obstacle[self.query.nearest_index(self.query.at(x).point)])
+        return bool(self.obstacle[self.locate(x)[0]])
 
     def sample(self, x: np.ndarray) -> FixtureSample:
         """The fixture at contact point x (one per control step; x finite).
