@@ -241,6 +241,16 @@ def test_invariants_for_any_command_and_point(plane, dome, situation):
         )
     if d <= margin:
         assert v @ nu <= 1e-12
+    # Along a wall: no faster than a stop at wall_deceleration within the least room, unless
+    # moving away from that wall.
+    rows = [(room, nu - (nu @ s.normal) * s.normal)]
+    for b, *u in s.obstacle_facets:
+        u = np.array(u)
+        rows.append((max(0.0, b - backstop), u - (u @ s.normal) * s.normal))
+    least, away = min(rows, key=lambda r: r[0])
+    if v @ away >= 1e-12 * config.max_speed:
+        cap = max(config.wall_slide_speed, math.sqrt(2.0 * config.wall_deceleration * least))
+        assert np.linalg.norm(v) <= cap * (1 + 1e-9) + 1e-12
     after = s.point + v * period
     assert scene.region(after) != 1
     assert scene.region(scene.query.at(after).point) != 1

@@ -107,7 +107,10 @@ class FixtureConfig:
     cloud's border noise may add to the commanded step. ``wall_deceleration`` (m/s²): toward
     an obstacle the command is never faster than a stop at this deceleration before the margin
     (or the backstop's) would allow, so the arm, whose tracking lags its command, arrives
-    there slowly instead of being stopped dead at it. ``climb_speed`` (m/s): the fastest the
+    there slowly instead of being stopped dead at it; along a wall (not moving away from the
+    nearest) it is no faster than that stop allows within the least room left, and at least
+    ``wall_slide_speed`` (m/s), so that a ragged border turning into its path finds it slow.
+    ``climb_speed`` (m/s): the fastest the
     tool may move into the surface ahead where it rises against the motion (a concave
     corner, the foot of a slope): the force loop absorbs a rise at that rate, where a tool
     sliding on at full speed would be driven into the slope in a few milliseconds.
@@ -142,6 +145,7 @@ class FixtureConfig:
     stroke_damping: float = 0.95
     stroke_confidence: float = 0.5
     climb_speed: float = 0.01
+    wall_slide_speed: float = 0.01
     orientation: bool = True
     axis_rate_deg: float = 60.0
     max_tilt_deg: float = 45.0
@@ -164,6 +168,7 @@ class FixtureConfig:
             "stroke_damping",
             "stroke_confidence",
             "climb_speed",
+            "wall_slide_speed",
             "axis_rate_deg",
             "max_tilt_deg",
         ):
@@ -181,6 +186,7 @@ class FixtureConfig:
             "wall_deceleration",
             "stroke_confidence",
             "climb_speed",
+            "wall_slide_speed",
             "axis_rate_deg",
         ):
             if getattr(self, name) <= 0:
@@ -990,7 +996,8 @@ def _law(
     stroke weight, stroke direction (3)]; returns a reason code. params = [default_speed,
     max_speed, obstacle_margin, escape_speed, control_period, regulate speed (0/1; the field's
     speed unless NaN), guide (0/1), forbid (0/1), backstop_margin, stroke (0/1),
-    stroke_damping, stroke_confidence, wall_deceleration, climb_speed]; ``rise`` the sample's
+    stroke_damping, stroke_confidence, wall_deceleration, climb_speed, wall_slide_speed];
+    ``rise`` the sample's
     ``surface_rise`` rows (s, e)."""
     for a in range(3):
         if not (
@@ -1023,7 +1030,7 @@ def _law(
     backstop = params[8]
     stroke, damping, full = params[9] > 0, params[10], params[11]
     brake2 = 2.0 * params[12]
-    climb = params[13]
+    climb, slide = params[13], params[14]
     c = cmd.copy()
     top = max(abs(c[0]), abs(c[1]), abs(c[2]))
     if top > _COMMAND_CEILING:
@@ -1081,15 +1088,19 @@ def _law(
         k = facets.shape[0] + 1 if walls else 0
         U = np.empty((k + rows, 3))
         lim = np.empty(k + rows)
+        nearest, least = 0, np.inf  # the wall row with the least room, and that room
         if walls:
             # The smooth distance's row, then the facets' with the backstop's margin: one period.
             U[0] = _tangent_unit(nu, n)
             room = max(0.0, distance - margin)
             lim[0] = min(room / period, np.sqrt(brake2 * room))
+            nearest, least = 0, room
             for j in range(k - 1):
                 U[j + 1] = facets[j, 1:] - _dot(facets[j, 1:], n) * n
                 room = max(0.0, facets[j, 0] - max(v_max * period, backstop))
                 lim[j + 1] = min(room / period, np.sqrt(brake2 * room))
+                if room < least:
+                    nearest, least = j + 1, room
         r = k
         for j in range(rise.shape[0]):
             if rise[j, 0] > _RISE_ONSET:
@@ -1108,6 +1119,14 @@ def _law(
             norm = np.sqrt(_dot(v, v))
             if norm * period > 0.5 * radius:  # no step comes near the cells beyond the facets
                 v *= 0.5 * radius / (norm * period)
+                reason = _OBSTACLE
+            # Along a wall, no faster than a stop at the wall's deceleration within the least
+            # room (at least slide): a ragged border that turns into the path finds the tool
+            # slow. Moving away from the nearest wall is not held back.
+            norm = np.sqrt(_dot(v, v))
+            cap = max(slide, np.sqrt(brake2 * least))
+            if norm > cap and _dot(v, U[nearest]) >= 0.0:
+                v *= cap / norm
                 reason = _OBSTACLE
 
     norm = np.sqrt(_dot(v, v))
@@ -1198,6 +1217,7 @@ def _law_params(config: FixtureConfig, guided: bool) -> np.ndarray:
             config.stroke_confidence,
             config.wall_deceleration,
             config.climb_speed,
+            config.wall_slide_speed,
         ]
     )
     params.setflags(write=False)
@@ -1247,7 +1267,9 @@ def filter_command(
        ``backstop_margin``), and |v|·T ≤ r/2 with r the
        free radius. v becomes the closest velocity that meets them all (it slides along the
        border; one constraint alone would let it slip, at a corner, through the next), so it is
-       never longer than before (the feasible set is convex and holds 0). Inside an obstacle
+       never longer than before (the feasible set is convex and holds 0). Then, unless it
+       moves away from the wall row with the least room g_min, |v| ≤ max(``wall_slide_speed``,
+       √(2 a g_min)), v scaled (still feasible). Inside an obstacle
        v = max(escape_speed, v_op·ν) ν along the outward ν (the obstacle flow), whatever the
        operator pushes inward, capped at max_speed;
     6. force: clip(force field if regulated, else ``default_force``, 0, max_force).
