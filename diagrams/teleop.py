@@ -133,6 +133,8 @@ class FixtureParams:
     stroke: bool = FixtureConfig.stroke
     stroke_damping: float = FixtureConfig.stroke_damping
     stroke_confidence: float = FixtureConfig.stroke_confidence
+    climb_speed: float = FixtureConfig.climb_speed
+    wall_slide_speed: float = FixtureConfig.wall_slide_speed
     orientation: bool = FixtureConfig.orientation
     axis_rate_deg: float = FixtureConfig.axis_rate_deg
     max_tilt_deg: float = FixtureConfig.max_tilt_deg
