@@ -145,7 +145,7 @@ class FixtureConfig:
     stroke_damping: float = 0.95
     stroke_confidence: float = 0.5
     climb_speed: float = 0.01
-    wall_slide_speed: float = 0.01
+    wall_slide_speed: float = 0.02
     orientation: bool = True
     axis_rate_deg: float = 60.0
     max_tilt_deg: float = 45.0
