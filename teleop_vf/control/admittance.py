@@ -60,8 +60,9 @@ velocity, P = I − n nᵀ):
    the tool stops there while the force is still regulated.
 5. A hold holds a position. With the ``hold`` input set the law latches, on its first step, the
    measured tip p_h and the filtered normal n_h; during the hold the normal input is ignored,
-   the tracked tool axis a turns toward the measured axis (the tool keeps the axis it has), v_t = sat_{hold_speed}(k_h P (p_h − p)) and the
-   force loop runs along n_h with ``hold_force_ratio`` times its gain.
+   the tracked tool axis a turns toward the measured axis (the tool keeps the axis it has),
+   v_t = sat_{hold_speed}(k_h P (p_h − p)) and the force loop runs along n_h with
+   ``hold_force_ratio`` times its gain.
 6. No jump in the orientation task. The axis the law turns the tool toward, a, follows the
    target b (the axis command carried to the filtered normal, −n by default) along the great
    circle at no more than ``max_axis_rate``: the orientation's share of the joint velocity

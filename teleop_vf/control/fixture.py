@@ -14,7 +14,8 @@ territory is the union of the obstacle points' Voronoi cells. For the tool, that
 cloud point of its contact point on the scanned surface: the tool's position projected onto the
 cloud's local surface (``FixtureSample.point``). The tool runs a few millimetres off a noisy
 cloud, and where the cloud is sparse, the cells' borders are steep: a tool's own nearest point
-would change with the force loop's motion along the normal, which no tangential wall can stop. Two layers keep the tool out:
+would change with the force loop's motion along the normal, which no tangential wall can stop.
+Two layers keep the tool out:
 
 - the fixture proper keeps a smooth distance d to the obstacle's border points at least the
   margin, by the paper's kind of constraint on the velocity along its gradient; being smooth, it
@@ -43,8 +44,9 @@ from scipy.spatial import cKDTree
 from teleop_vf.arrays import freeze_fields, set_state_readonly
 from teleop_vf.field.grid import UniformGrid
 from teleop_vf.field.pipeline import FieldResult
-from teleop_vf.field.query import FieldQuery, grid_knn, query_grid
+from teleop_vf.field.query import FieldQuery, SurfaceSample, grid_knn, query_grid
 from teleop_vf.field.regions import boundary_of, clear_of
+from teleop_vf.field.tangent import tangent_basis
 
 #: Non-obstacle points per obstacle point that the clearance compares it with.
 CLEARANCE_FREE = 4
@@ -110,10 +112,10 @@ class FixtureConfig:
     there slowly instead of being stopped dead at it; along a wall (not moving away from the
     nearest) it is no faster than that stop allows within the least room left, and at least
     ``wall_slide_speed`` (m/s), so that a ragged border turning into its path finds it slow.
-    ``climb_speed`` (m/s): the fastest the
-    tool may move into the surface ahead where it rises against the motion (a concave
-    corner, the foot of a slope): the force loop absorbs a rise at that rate, where a tool
-    sliding on at full speed would be driven into the slope in a few milliseconds.
+    ``climb_speed`` (m/s): the fastest the tool may move into the surface ahead where it rises
+    against the motion (a concave corner, the foot of a slope): the force loop absorbs a rise
+    at that rate, where a tool sliding on at full speed would be driven into the slope in a few
+    milliseconds.
 
     Stroke (a direction field): at weight a = α·clip(c / ``stroke_confidence``, 0, 1), with c
     the field's confidence, the command's part across the stroke direction is scaled by
@@ -659,8 +661,14 @@ class FixtureField:
         """The contact point of a tool at x (finite): the nearest cloud point of x projected
         onto the local surface, and that projection (:meth:`sample`'s ``index`` and ``point``,
         without the rest of a sample)."""
-        y = self.query.at(x).point
-        return self.query.nearest_index(y), y
+        s, i = self._contact(x)
+        return i, s.point
+
+    def _contact(self, x: np.ndarray) -> tuple[SurfaceSample, int]:
+        """The query at x and the nearest cloud point of its projection (the contact point's
+        cell, the module docstring)."""
+        s = self.query.at(x)
+        return s, self.query.nearest_index(s.point)
 
     def forbids(self, x: np.ndarray) -> bool:
         """Whether a tool at x is inside a forbidden region: the nearest cloud point of its
@@ -696,9 +704,8 @@ class FixtureField:
         largest of them. The normals must face the tool's side, as a camera cloud's do
         (oriented toward its viewpoint).
         """
-        s = self.query.at(x)
+        s, i = self._contact(x)
         y, n = s.point, s.normal
-        i = self.query.nearest_index(y)  # the contact point's cell (the module docstring)
         flow = _tangent_unit(s.flow, n)
         speed = None if self.speed_query is None else self.speed_query.at(x).value
         stroke, confidence = _ZERO3, 0.0
@@ -794,26 +801,13 @@ def _rise_kernel(
     at 360°/K apart, s_k = max(0, −m·e_k) over the normals m of the 4 nearest cloud points of
     y + (L/2) e_k and of y + L e_k."""
     k = out.shape[0]
-    # An orthonormal tangent basis (t1, t2) of n.
-    ax = (
-        0
-        if abs(n[0]) <= abs(n[1]) and abs(n[0]) <= abs(n[2])
-        else (1 if abs(n[1]) <= abs(n[2]) else 2)
-    )
-    a = np.zeros(3)
-    a[ax] = 1.0
-    t1 = a - _dot(a, n) * n
-    t1 /= np.sqrt(_dot(t1, t1))
-    t2 = np.empty(3)
-    t2[0] = n[1] * t1[2] - n[2] * t1[1]
-    t2[1] = n[2] * t1[0] - n[0] * t1[2]
-    t2[2] = n[0] * t1[1] - n[1] * t1[0]
+    e1, e2 = tangent_basis(n)
     idx = np.empty(4, np.int64)
     d2 = np.empty(4)
     x = np.empty(3)
     for j in range(k):
         phi = 2.0 * np.pi * j / k
-        e = np.cos(phi) * t1 + np.sin(phi) * t2
+        e = np.cos(phi) * e1 + np.sin(phi) * e2
         rise = 0.0
         for step in (0.5, 1.0):
             for c in range(3):
@@ -930,7 +924,6 @@ def _facet_cells(
 # Reason codes of the compiled law, in the order of LIMIT_REASONS.
 _FREE, _OBSTACLE, _ESCAPE, _NON_FINITE, _CLIMB = 0, 1, 2, 3, 7
 _AT_OBSTACLE = (_OBSTACLE, _ESCAPE)
-_RISE_ONSET = RISE_ONSET
 _EDGE_REASON = "scan_edge"
 
 
@@ -997,8 +990,7 @@ def _law(
     max_speed, obstacle_margin, escape_speed, control_period, regulate speed (0/1; the field's
     speed unless NaN), guide (0/1), forbid (0/1), backstop_margin, stroke (0/1),
     stroke_damping, stroke_confidence, wall_deceleration, climb_speed, wall_slide_speed];
-    ``rise`` the sample's
-    ``surface_rise`` rows (s, e)."""
+    ``rise`` the sample's ``surface_rise`` rows (s, e)."""
     for a in range(3):
         if not (
             np.isfinite(cmd[a])
@@ -1076,7 +1068,7 @@ def _law(
     # forbidden regions': one closest feasible velocity for them all.
     rows = 0
     for j in range(rise.shape[0]):
-        if rise[j, 0] > _RISE_ONSET:
+        if rise[j, 0] > RISE_ONSET:
             rows += 1
     reason = _FREE
     if forbid and in_obstacle:
@@ -1103,7 +1095,7 @@ def _law(
                     nearest, least = j + 1, room
         r = k
         for j in range(rise.shape[0]):
-            if rise[j, 0] > _RISE_ONSET:
+            if rise[j, 0] > RISE_ONSET:
                 U[r] = rise[j, 1:] - _dot(rise[j, 1:], n) * n
                 lim[r] = climb / rise[j, 0]
                 r += 1

@@ -38,6 +38,21 @@ def tangent_frames(normals: np.ndarray) -> TangentFrames:
     return TangentFrames(e1, e2)
 
 
+@numba.njit(cache=True)
+def tangent_basis(n):  # pragma: no cover - compiled
+    """:func:`tangent_frames`' basis (e1, e2) of one unit normal n, for compiled callers."""
+    i = (
+        0
+        if abs(n[0]) <= abs(n[1]) and abs(n[0]) <= abs(n[2])
+        else (1 if abs(n[1]) <= abs(n[2]) else 2)
+    )
+    axis = np.zeros(3)
+    axis[i] = 1.0
+    e1 = np.cross(n, axis)
+    e1 /= np.sqrt(e1[0] ** 2 + e1[1] ** 2 + e1[2] ** 2)
+    return e1, np.cross(n, e1)
+
+
 @numba.njit(cache=True, inline="always")
 def in_tangent_plane(points, e1, e2, i, q):  # pragma: no cover - compiled
     """Coordinates (x, y) of points[q] − points[i] in point i's tangent basis (e1, e2)."""
