@@ -210,7 +210,12 @@ def test_recorded_guidance_run_over_zenoh_reaches_the_target() -> None:
             record=True,
         )
     outcome = guidance_outcome(run, ["goal"])
-    assert run.report.error is None and run.link["accepted"] > 50, (run.report, run.link)
+    # The link carried the job: every command but the last in flight when the run stopped was
+    # accepted, at least half a second of them at 50 Hz (a fast station reaches the goal in
+    # about a second).
+    report, link = run.report, run.link
+    assert report.error is None and report.sent >= 25, (report, link)
+    assert link["rejected"] == 0 and link["accepted"] >= report.sent - 2, (report, link)
     assert outcome.reached and outcome.obstacle_entries == 0, (outcome, run.metrics)
     assert outcome.contact_fraction >= 0.99
     assert run.metrics["sim_time_s"] < 12.0  # stopped at the target, not at the time limit
