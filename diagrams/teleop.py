@@ -80,9 +80,10 @@ CREASE_CLEARANCE = TOOL_TIP_RADIUS
 #: The band along the scan's edge kept free of the tool: the tip's radius, so the contact point
 #: stays a tip radius inside what the camera saw.
 SCAN_EDGE_BAND = TOOL_TIP_RADIUS
-#: How far the band may come nearer per cloud, as a fraction of the obstacle margin that the
-#: fixture keeps between the tool and it: a tool held at the margin stays out of the next band.
-SCAN_EDGE_STEP = 0.5
+#: How far a forbidden band (the scan's edge, a crease) may come nearer per cloud, as a fraction
+#: of the obstacle margin that the fixture keeps between the tool and it: a tool held at the
+#: margin stays out of the next band, and the wall pushes a tool that stands in its way out.
+BAND_STEP = 0.5
 
 
 @dc.dataclass
@@ -98,7 +99,8 @@ class FixtureParams:
     within ``crease_clearance`` of a region of the scenario's specs. With a
     guidance field they are an obstacle region of it, named ``crease``, so the flow goes
     around; otherwise they are forbidden in the fixture. A region of the scenario's specs keeps
-    its points.
+    its points. A forbidden crease moves at most half ``obstacle_margin`` per cloud
+    (:func:`teleop_vf.control.fixture.approach_limited`).
 
     ``scan_edge_band`` (m; 0: none) makes the points within that distance of the scan's open
     boundary the forbidden region ``scan_edge``: the tool slides along the edge of what the
@@ -316,7 +318,7 @@ def build_teleop(
             asynchronous=asynchronous,
             crease=scenario.fixture.crease(),
             edge_band=scenario.fixture.scan_edge_band,
-            edge_step=SCAN_EDGE_STEP * scenario.fixture.obstacle_margin,
+            band_step=BAND_STEP * scenario.fixture.obstacle_margin,
         ),
     )
     try:

@@ -9,6 +9,7 @@ orientation fields of the scenario, each by :func:`teleop_vf.field.pipeline.comp
 from __future__ import annotations
 
 import concurrent.futures as cf
+import dataclasses
 import logging
 import multiprocessing
 import os
@@ -19,7 +20,14 @@ import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import LeafSystem
 
-from teleop_vf.control.fixture import BASE_ORDER, SCAN_EDGE, FixtureField, ScanEdge, scan_edge
+from teleop_vf.control.fixture import (
+    BASE_ORDER,
+    SCAN_EDGE,
+    FixtureField,
+    ForbiddenBand,
+    approach_limited,
+    scan_edge,
+)
 from teleop_vf.field.cloud import PointCloud
 from teleop_vf.field.pipeline import compute_field
 from teleop_vf.field.regions import CreaseSelector
@@ -48,6 +56,10 @@ ROLE_KINDS = {
 }
 #: The name of the region of creases the tool tip cannot follow (see fixture_field_from_cloud).
 CREASE_REGION = "crease"
+#: Within this distance (m) of the tool a forbidden crease moves at most a step per cloud
+#: (:func:`fixture_field_from_cloud`): four of the scenarios' 2.5 mm steps and a tip radius
+#: beyond, as far as a growing crease could reach toward the tool before the next cloud.
+CREASE_LIMIT_RADIUS = 0.02
 
 
 def fixture_field_from_cloud(
@@ -56,8 +68,9 @@ def fixture_field_from_cloud(
     reach: float = 0.02,
     crease: CreaseSelector | None = None,
     edge_band: float = 0.0,
-    edge_step: float = 0.0,
-    previous_edge: ScanEdge | None = None,
+    band_step: float = 0.0,
+    previous: tuple[tuple[str, ForbiddenBand], ...] = (),
+    tool: np.ndarray | None = None,
 ) -> FixtureField:
     """Compute every spec of ``specs`` (role → world-frame spec) on ``cloud`` and bundle them.
     Runs in the worker process too: it must stay picklable by reference (module level).
@@ -68,9 +81,11 @@ def fixture_field_from_cloud(
     (:meth:`FixtureField.from_results`). Either way a region of the specs keeps its points.
     ``edge_band`` (m, 0: none) makes the points within that distance of the scan's open
     boundary (``Surface.edge``, the border of what the camera saw) the forbidden region
-    :data:`SCAN_EDGE`: a wall the tool slides along or stops at. ``previous_edge`` (the last
-    field's ``scan_edge``) and ``edge_step`` (m) limit how far that wall comes nearer per cloud
-    (:func:`teleop_vf.control.fixture.scan_edge`)."""
+    :data:`SCAN_EDGE`: a wall the tool slides along or stops at. ``previous`` (the last
+    field's ``bands``) and ``band_step`` (m) limit how far each of these forbidden regions
+    comes nearer per cloud (:func:`teleop_vf.control.fixture.approach_limited`): the scan's
+    edge everywhere, a crease within :data:`CREASE_LIMIT_RADIUS` of ``tool`` (the tool's
+    position when the cloud was taken up; without it, everywhere)."""
     specs = dict(specs)
     guided = "guidance" in specs
     if crease is not None and guided:
@@ -79,15 +94,28 @@ def fixture_field_from_cloud(
         )
     results = {role: compute_field(cloud, spec, name=role) for role, spec in specs.items()}
     base = next(results[r] for r in BASE_ORDER if r in results)
-    forbidden, clearance, edge = {}, {}, None
+    forbidden, clearance, before = {}, {}, dict(previous)
+    points = base.surface.points
     if crease is not None and not guided:
-        forbidden[CREASE_REGION] = crease.mask(base.cloud, base.surface.normals)
+        # The creases proper, widened by the selector's margin as a band: a band, not its mask,
+        # keeps a point that the noise takes out of one cloud's creases for that cloud.
+        core = dataclasses.replace(crease, margin=0.0).mask(base.cloud, base.surface.normals)
+        forbidden[CREASE_REGION] = approach_limited(
+            points,
+            core,
+            crease.margin,
+            previous=before.get(CREASE_REGION),
+            step=band_step,
+            around=tool,
+            radius=CREASE_LIMIT_RADIUS,
+        )
         clearance[CREASE_REGION] = crease.clearance
     if edge_band > 0:
-        edge = scan_edge(base.surface, edge_band, previous=previous_edge, step=edge_step)
-        forbidden[SCAN_EDGE] = edge.band
+        forbidden[SCAN_EDGE] = scan_edge(
+            base.surface, edge_band, previous=before.get(SCAN_EDGE), step=band_step
+        )
     return FixtureField.from_results(
-        reach=reach, forbidden=forbidden, forbidden_clearance=clearance, scan_edge=edge, **results
+        reach=reach, forbidden=forbidden, forbidden_clearance=clearance, **results
     )
 
 
@@ -139,8 +167,8 @@ class FieldComputation(LeafSystem):
 
     ``specs`` maps fixture roles (:data:`FIXTURE_ROLES`) to world-frame field specs;
     ``crease`` (a :class:`CreaseSelector`, world metres) makes every field keep the tool off the
-    creases its tip cannot follow, and ``edge_band`` (m) off the band along the scan's edge,
-    which comes at most ``edge_step`` (m) nearer per cloud (see
+    creases its tip cannot follow, and ``edge_band`` (m) off the band along the scan's edge;
+    each comes at most ``band_step`` (m) nearer per cloud (see
     :func:`fixture_field_from_cloud`).
 
     The first field. An initialisation event computes it synchronously when the cloud on the
@@ -172,7 +200,7 @@ class FieldComputation(LeafSystem):
         reach: float = 0.02,
         crease: CreaseSelector | None = None,
         edge_band: float = 0.0,
-        edge_step: float = 0.0,
+        band_step: float = 0.0,
         max_waits: int = 2,
     ) -> None:
         super().__init__()
@@ -180,8 +208,8 @@ class FieldComputation(LeafSystem):
             raise ValueError(f"max_waits must not be negative, got {max_waits}")
         if not edge_band >= 0:
             raise ValueError(f"edge_band must not be negative, got {edge_band}")
-        if not edge_step >= 0:
-            raise ValueError(f"edge_step must not be negative, got {edge_step}")
+        if not band_step >= 0:
+            raise ValueError(f"band_step must not be negative, got {band_step}")
         unknown = set(specs) - set(FIXTURE_ROLES)
         if unknown or not specs:
             raise ValueError(f"fixture fields need roles among {FIXTURE_ROLES}, got {list(specs)}")
@@ -193,7 +221,7 @@ class FieldComputation(LeafSystem):
         self._specs = dict(specs)
         self._reach = float(reach)
         # What fixture_field_from_cloud takes beside the cloud.
-        self._arguments = (self._specs, self._reach, crease, float(edge_band), float(edge_step))
+        self._arguments = (self._specs, self._reach, crease, float(edge_band), float(band_step))
         self._executor: cf.Executor | None = None
         self._future: cf.Future | None = None
         self._pending_stamp = 0
@@ -225,15 +253,20 @@ class FieldComputation(LeafSystem):
             prerequisites_of_calc={self.abstract_state_ticket(self._field)},
         )
 
-    def _arguments_after(self, field: FixtureField | None) -> tuple:
-        """fixture_field_from_cloud's arguments beside the cloud, after ``field`` (its edge)."""
-        return (*self._arguments, None if field is None else field.scan_edge)
+    def _arguments_after(self, context, field: FixtureField | None) -> tuple:
+        """fixture_field_from_cloud's arguments beside the cloud, after ``field`` (its bands),
+        with the tool where it is now (if its port is connected)."""
+        tool = None
+        if self._tool.HasValue(context):
+            x = np.array(self._tool.Eval(context), dtype=float)
+            tool = x if np.isfinite(x).all() else None
+        return (*self._arguments, () if field is None else field.bands, tool)
 
     def _compute_now(self, context, state) -> None:
         stamp = int(self._stamp.Eval(context)[0])
         held = context.get_abstract_state(self._field).get_value()
         field = fixture_field_from_cloud(
-            self._cloud.Eval(context), *self._arguments_after(held.field)
+            self._cloud.Eval(context), *self._arguments_after(context, held.field)
         )
         self._take(context, state, held, field, stamp)
 
@@ -289,7 +322,7 @@ class FieldComputation(LeafSystem):
             self._compute_now(context, state)
             return
         self._pending_stamp = stamp
-        arguments = self._arguments_after(field)
+        arguments = self._arguments_after(context, field)
         try:
             self._future = self._executor.submit(fixture_field_from_cloud, cloud, *arguments)
         except cf.process.BrokenProcessPool as e:

@@ -24,6 +24,7 @@ from teleop_vf.control.fixture import (
     FixtureConfig,
     FixtureField,
     FixtureSample,
+    approach_limited,
     filter_command,
     scan_edge,
 )
@@ -1310,3 +1311,21 @@ def test_a_tool_below_a_noisy_cloud_keeps_its_contact_points_region():
             assert deeper.region == s.region
             assert deeper.in_obstacle == s.in_obstacle
             assert scene.fixture.forbids(x + depth * down) == s.in_obstacle
+
+
+def test_a_band_moves_a_step_per_cloud_only_around_the_tool(plane):
+    """A disc band grown from 2 to 3 cm in one cloud, limited to 2.5 mm per cloud within 1 cm
+    of a tool at its east side: there it has come one step; on its west side it is the new
+    cloud's own."""
+    p, centre = plane.fixture.points, np.array([0.1, 0.1, 0.0])
+    r = np.linalg.norm(p - centre, axis=1)
+    first = approach_limited(p, r <= 0.02, 0.0)
+    tool = centre + np.array([0.03, 0.0, 0.0])
+    grown = approach_limited(
+        p, r <= 0.03, 0.0, previous=first, step=0.0025, around=tool, radius=0.01
+    )
+    near = np.linalg.norm(p - tool, axis=1) <= 0.01
+    east, west = near & (p[:, 0] > 0.1), (~near) & (p[:, 0] < 0.1)
+    assert not grown.band[east & (r > 0.02 + 0.0025 + 1e-9)].any()
+    np.testing.assert_array_equal(grown.band[west], (r <= 0.03)[west])
+    assert (grown.band[east] == (r <= 0.03)[east]).mean() < 1.0  # it did hold some back

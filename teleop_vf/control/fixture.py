@@ -333,11 +333,11 @@ def _tangent_unit(v, n):  # pragma: no cover
 
 
 @dataclass(frozen=True)
-class ScanEdge:
-    """The scan's edge as one cloud's fixture walls it off: per point of that cloud, its
-    distance (m) to the edge (inf beyond ``cap``) after the approach limit of :func:`scan_edge`;
-    the points within ``width`` form the :data:`SCAN_EDGE` band. Handed to the next cloud's
-    :func:`scan_edge` as its ``previous``."""
+class ForbiddenBand:
+    """A forbidden band as one cloud's fixture walls it off: per point of that cloud, its
+    distance (m) to the band's source (the scan's open boundary, a crease's points; inf beyond
+    ``cap``) after the approach limit of :func:`approach_limited`; the points within ``width``
+    form the band. Handed to the next cloud's :func:`approach_limited` as its ``previous``."""
 
     points: np.ndarray  # (N, 3)
     distance: np.ndarray  # (N,) m, inf beyond cap
@@ -352,41 +352,77 @@ class ScanEdge:
 
     @property
     def band(self) -> np.ndarray:
-        """The points within ``width`` of the edge (bool, N)."""
+        """The points within ``width`` of the source (bool, N)."""
         return self.distance <= self.width
+
+
+def approach_limited(
+    points: np.ndarray,
+    source: np.ndarray,
+    width: float,
+    *,
+    previous: ForbiddenBand | None = None,
+    step: float = 0.0,
+    around: np.ndarray | None = None,
+    radius: float = math.inf,
+) -> ForbiddenBand:
+    """The band of ``width`` (m, ≥ 0) around the ``source`` points (bool, one per point of
+    ``points``), moving at most ``step`` (m) per cloud; with ``around`` (a point, e.g. the
+    tool's) only within ``radius`` (m) of it, the band elsewhere being the cloud's own.
+
+    A band found afresh in each noisy cloud jumps by millimetres from one to the next, and at
+    grazing views a piece of it comes and goes; a jump onto a tool standing at its wall puts
+    the tool inside at once. With ``previous`` (the last cloud's band) and ``step`` > 0, the
+    source comes at most ``step`` nearer to any place per cloud and goes at most ``step``
+    farther: a point's distance is its own clipped to its nearest previous point's ± ``step``,
+    distances beyond ``cap`` = ``width + 4 step`` counting as that, so that a new piece reaches
+    its full band within four clouds and a vanished one leaves it within four. A tool let into
+    a band that vanished for one cloud would find it back under it with the next. Where no
+    tool is, a band that grows at once costs nothing, and one that grows slowly lets a tool
+    come there before it."""
+    if not (math.isfinite(width) and width >= 0):
+        raise ValueError(f"a band's width must not be negative, got {width}")
+    if not (math.isfinite(step) and step >= 0):
+        raise ValueError(f"a band's step must not be negative, got {step}")
+    source = np.flatnonzero(np.asarray(source, dtype=bool))
+    cap = width + 4.0 * step
+    distance = np.full(len(points), np.inf)
+    if len(source):
+        distance, _ = cKDTree(points[source]).query(points, distance_upper_bound=cap, workers=-1)
+        distance[source] = 0.0
+    if previous is not None and step > 0 and len(previous.points):
+        _, j = cKDTree(previous.points).query(points, workers=-1)
+        before = np.minimum(previous.distance[j], cap)
+        limited = np.clip(np.minimum(distance, cap), before - step, before + step)
+        limited[limited >= cap] = np.inf
+        if around is None:
+            distance = limited
+        else:
+            near = np.linalg.norm(points - np.asarray(around, dtype=float), axis=1) <= radius
+            distance = np.where(near, limited, distance)
+    return ForbiddenBand(points=points, distance=distance, width=float(width), cap=float(cap))
 
 
 def scan_edge(
     surface,
     width: float,
     *,
-    previous: ScanEdge | None = None,
+    previous: ForbiddenBand | None = None,
     step: float = 0.0,
     min_extent: float | None = None,
-) -> ScanEdge:
+) -> ForbiddenBand:
     """The band of ``width`` (m) along the open boundary ``surface.edge`` of ``surface`` (a
-    :class:`teleop_vf.field.surface.Surface`): what the camera did not see beyond.
+    :class:`teleop_vf.field.surface.Surface`): what the camera did not see beyond, moving at
+    most ``step`` per cloud after ``previous`` (:func:`approach_limited`).
 
     Pieces. Only the boundary's pieces at least ``min_extent`` (m; default ``2 * width``, the
     tip's diameter when ``width`` is its radius) across count: a piece is a connected set of
     boundary points on the surface's neighbour graph, its extent the largest side of its
     bounding box. Smaller pieces are a few missing pixels or noise in one cloud: a tip wider
-    than them rests on their rim, and they come and go from cloud to cloud.
-
-    Rate limit. The border of the silhouette moves by millimetres from one noisy cloud to the
-    next, and at grazing views a piece of it comes and goes. With ``previous`` (the last
-    cloud's :class:`ScanEdge`) and ``step`` > 0, the edge comes at most ``step`` nearer to any
-    place per cloud and goes at most ``step`` farther: a point's distance is its own clipped
-    to its nearest previous point's ± ``step``, distances beyond ``width + 4 step`` counting as
-    that, so that a new piece of edge reaches its full band within four clouds and a vanished
-    one leaves it within four. A tool let into a band that vanished for one cloud would find it
-    back under it with the next."""
+    than them rests on their rim, and they come and go from cloud to cloud."""
     if not (math.isfinite(width) and width > 0):
         raise ValueError(f"the scan edge's width must be positive, got {width}")
-    if not (math.isfinite(step) and step >= 0):
-        raise ValueError(f"the scan edge's step must not be negative, got {step}")
     points = surface.points
-    cap = width + 4.0 * step
     on_edge = np.flatnonzero(np.asarray(surface.edge.mask, dtype=bool))
     min_extent = 2.0 * width if min_extent is None else float(min_extent)
     if len(on_edge) and min_extent > 0:
@@ -397,15 +433,9 @@ def scan_edge(
         np.minimum.at(low, piece, points[on_edge])
         np.maximum.at(high, piece, points[on_edge])
         on_edge = on_edge[(high - low).max(axis=1)[piece] >= min_extent]
-    distance = np.full(len(points), np.inf)
-    if len(on_edge):
-        distance, _ = cKDTree(points[on_edge]).query(points, distance_upper_bound=cap, workers=-1)
-    if previous is not None and step > 0 and len(previous.points):
-        _, j = cKDTree(previous.points).query(points, workers=-1)
-        before = np.minimum(previous.distance[j], cap)
-        distance = np.clip(np.minimum(distance, cap), before - step, before + step)
-        distance[distance >= cap] = np.inf
-    return ScanEdge(points=points, distance=distance, width=float(width), cap=float(cap))
+    source = np.zeros(len(points), dtype=bool)
+    source[on_edge] = True
+    return approach_limited(points, source, width, previous=previous, step=step)
 
 
 def _carried(result: FieldResult) -> np.ndarray | None:
@@ -493,8 +523,9 @@ class FixtureField:
     #: The obstacle points' uniform grid (:func:`teleop_vf.field.query.query_grid`); the obstacle
     #: points and their free points are stored in its cell order.
     obstacle_grid: UniformGrid
-    #: The scan's edge whose band is the :data:`SCAN_EDGE` region, if any (for the next cloud).
-    scan_edge: ScanEdge | None = None
+    #: The forbidden regions given as :class:`ForbiddenBand` (name, band), for the next
+    #: cloud's approach limit (:meth:`band`).
+    bands: tuple[tuple[str, ForbiddenBand], ...] = ()
     #: How far ahead (m) a sample looks for the surface rising (``FixtureSample.surface_rise``):
     #: about the tool tip's radius, within which a rising surface meets the tip.
     lookahead: float = 0.008
@@ -515,9 +546,8 @@ class FixtureField:
         direction: FieldResult | None = None,
         orientation: FieldResult | None = None,
         reach: float = 0.02,
-        forbidden: Mapping[str, np.ndarray] | None = None,
+        forbidden: Mapping[str, np.ndarray | ForbiddenBand] | None = None,
         forbidden_clearance: Mapping[str, float] | None = None,
-        scan_edge: ScanEdge | None = None,
         lookahead: float = 0.008,
     ) -> FixtureField:
         """Bundle computed fields (each optional, at least one): ``force`` and ``speed`` with a
@@ -531,8 +561,9 @@ class FixtureField:
         (:class:`CreaseSelector`) or the band along the scan's edge (:data:`SCAN_EDGE`): the
         points of each mask not in another region, nor within its ``forbidden_clearance`` (m,
         by name; 0 if not given) of one of the specs' regions, form a region of that name, and
-        the obstacle constraints keep the tool out of it like any obstacle. ``scan_edge``: the
-        :class:`ScanEdge` whose band is ``forbidden[SCAN_EDGE]``, kept with the field.
+        the obstacle constraints keep the tool out of it like any obstacle. A mask given as a
+        :class:`ForbiddenBand` (its ``band``) is kept with the field (:meth:`band`), for the
+        next cloud's approach limit.
         ``lookahead`` (m): how far ahead a sample measures the surface's rise."""
         # Guidance first: its regions get the lowest codes (the order of ``names`` below).
         given = dict(
@@ -572,8 +603,9 @@ class FixtureField:
         forbidden = dict(forbidden or {})
         clearance = dict(forbidden_clearance or {})
         regions = code > 0  # the specs' regions, which forbidden masks keep clear of
+        bands = tuple((k, m) for k, m in forbidden.items() if isinstance(m, ForbiddenBand))
         for name, mask in forbidden.items():
-            extra = np.asarray(mask, dtype=bool)
+            extra = np.asarray(mask.band if isinstance(mask, ForbiddenBand) else mask, dtype=bool)
             if extra.shape != (n,):
                 raise ValueError(f"forbidden {name!r} must be one bool per point ({n})")
             if name in names:
@@ -649,13 +681,17 @@ class FixtureField:
             obstacle_depth=depth,
             reach=float(reach),
             obstacle_grid=grid,
-            scan_edge=scan_edge,
+            bands=bands,
             lookahead=float(lookahead),
         )
 
     @property
     def points(self) -> np.ndarray:
         return self.query.points
+
+    def band(self, name: str) -> ForbiddenBand | None:
+        """The forbidden region ``name`` as given to :meth:`from_results`, if a band."""
+        return dict(self.bands).get(name)
 
     def locate(self, x: np.ndarray) -> tuple[int, np.ndarray]:
         """The contact point of a tool at x (finite): the nearest cloud point of x projected
