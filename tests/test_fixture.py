@@ -1313,6 +1313,63 @@ def test_a_tool_below_a_noisy_cloud_keeps_its_contact_points_region():
             assert scene.fixture.forbids(x + depth * down) == s.in_obstacle
 
 
+# ------------------------------------------------------------------------------------------------
+# A forbidden band that a new cloud brings to the tool
+
+
+def _grown_disc_run(plane: Scene, step: float) -> tuple[int, list[float]]:
+    """A forbidden disc (width-0 band) of radius 2 cm, then 2.8 cm in every later cloud (a
+    crease that grew by more than the margin), each cloud 0.5 s; the tool starts at the wall and
+    is pushed at the disc's centre at full stick throughout. Returns the steps inside the disc
+    and, per cloud, the tool's distance from the centre less the cloud's own radius."""
+    config = FixtureConfig(control_period=0.004)
+    p, centre = plane.fixture.points, np.array([0.1, 0.1, 0.0])
+    r = np.linalg.norm(p - centre, axis=1)
+    x = centre + np.array([0.02 + config.obstacle_margin + plane.h, 0.0, 0.0])
+    band, inside, clearance = None, 0, []
+    for radius in (0.02, 0.028, 0.028, 0.028, 0.028, 0.028):
+        band = approach_limited(p, r <= radius, 0.0, previous=band, step=step)
+        fixture = FixtureField.from_results(force=plane.force, forbidden={"crease": band})
+        for _ in range(125):
+            s = fixture.sample(x)
+            inside += s.region == "crease"
+            out = filter_command(_toward(plane, x, centre, 0.2), s, config, assist=0.0)
+            x = s.point + out.velocity * config.control_period
+        clearance.append(float(np.linalg.norm(x - centre)) - radius)
+    return inside, clearance
+
+
+def test_a_band_a_new_cloud_brings_to_a_standing_tool_pushes_it_out(plane):
+    """Approach-limited by half the margin per cloud, the grown disc reaches the tool's margin
+    and its wall pushes the tool back, a step per cloud, while the operator keeps pushing in:
+    the tool is never inside. Without the limit the new cloud's disc lies under it at once."""
+    step = 0.5 * CONFIG.obstacle_margin
+    inside, clearance = _grown_disc_run(plane, step)
+    assert inside == 0
+    # Led out to the margin of the grown disc within the clouds it took to arrive (8 mm in
+    # steps of 2.5 mm), and kept there.
+    assert clearance[-1] > 0.7 * CONFIG.obstacle_margin
+    inside, _ = _grown_disc_run(plane, 0.0)
+    assert inside > 0
+
+
+def test_within_the_margin_the_wall_pushes_out_from_zero_to_the_escape_speed(plane):
+    """A tool at rest (no command) within the obstacle's margin moves straight away from it at
+    escape·(1 − d/m)²; at the margin and beyond it does not move."""
+    config = FixtureConfig(control_period=0.004)
+    centre, m = plane.obstacle_centre, config.obstacle_margin
+    for gap in (0.0005, 0.002, 0.004, 0.006, 0.01):
+        x = centre + np.array([0.0, plane.obstacle_radius + 0.5 * plane.h + gap, 0.0])
+        s = plane.fixture.sample(x)
+        assert not s.in_obstacle
+        out = filter_command(np.zeros(3), s, config, assist=0.0)
+        d = s.obstacle_distance
+        push = config.escape_speed * max(0.0, 1.0 - d / m) ** 2
+        assert out.velocity @ s.obstacle_direction == pytest.approx(-push, abs=1e-9)
+        assert np.linalg.norm(out.velocity) == pytest.approx(push, abs=1e-9)
+        assert (out.reason == "obstacle") == (push > 0)
+
+
 def test_a_band_moves_a_step_per_cloud_only_around_the_tool(plane):
     """A disc band grown from 2 to 3 cm in one cloud, limited to 2.5 mm per cloud within 1 cm
     of a tool at its east side: there it has come one step; on its west side it is the new

@@ -96,7 +96,9 @@ class FixtureConfig:
     ``assist`` is the default guidance weight α ∈ [0, 1]. ``obstacle_margin`` (m, e.g. the tool
     tip's radius) is kept between the contact point and every obstacle; it must exceed one
     period's travel at ``max_speed``. ``escape_speed`` (m/s) is the outward speed inside an
-    obstacle. Each switch acts only where its field exists.
+    obstacle; within the margin a wall pushes the tool back out, at a speed rising from 0 at
+    the margin, as the square of the depth, to ``escape_speed`` at the obstacle's border.
+    Each switch acts only where its field exists.
 
     ``on_hold`` (:data:`ON_HOLD`) is what a hold does: "hold" stands still and keeps the force
     setpoint; "retreat" lifts the tool off along the surface normal at ``retreat_speed`` (m/s)
@@ -1143,6 +1145,19 @@ def _law(
                     if _dot(U[j], w) >= lim[j] - 1e-9 * (1.0 + abs(lim[j])):
                         reason = _OBSTACLE
             v = w
+        if walls and distance < margin and k > 0:
+            # Within the margin (a new cloud's border came to the tool, or the arm's lag carried
+            # it in) the wall pushes the tool back out, at escape·(1 − d/m)²: from 0 and flat at
+            # the margin, where a tool the operator pushes in rests, to the escape speed at the
+            # border. Not where it would cross another row (a passage narrower than two
+            # margins): there the closest feasible velocity stands.
+            depth = (margin - distance) / margin
+            over = _dot(v, U[0]) + escape * depth * depth
+            if over > 0.0 and _dot(U[0], U[0]) > 0.0:
+                w = v - over * U[0]
+                if _feasible(w, U[1:], lim[1:]):
+                    v = w
+                    reason = _OBSTACLE
         if walls:
             norm = np.sqrt(_dot(v, v))
             if norm * period > 0.5 * radius:  # no step comes near the cells beyond the facets
@@ -1297,7 +1312,10 @@ def filter_command(
        border; one constraint alone would let it slip, at a corner, through the next), so it is
        never longer than before (the feasible set is convex and holds 0). Then, unless it
        moves away from the wall row with the least room g_min, |v| ≤ max(``wall_slide_speed``,
-       √(2 a g_min)), v scaled (still feasible). Inside an obstacle
+       √(2 a g_min)), v scaled (still feasible). Within the margin (d < m) the wall pushes
+       back: v·ν ≤ −e (1 − d/m)², e = ``escape_speed``, where that keeps the other rows (a
+       border that a new cloud brought to a standing tool moves it out before it reaches it,
+       and a tool the arm's lag carried in is led back). Inside an obstacle
        v = max(escape_speed, v_op·ν) ν along the outward ν (the obstacle flow), whatever the
        operator pushes inward, capped at max_speed;
     6. force: clip(force field if regulated, else ``default_force``, 0, max_force).
