@@ -18,6 +18,7 @@ from teleop_vf.control.admittance import (
     BRAKE_LAG_RATIO,
     CONTACT,
     LIMITS,
+    PRESS_MEMORY,
     RETREAT,
     RETREAT_SETPOINT,
     AdmittanceGains,
@@ -618,6 +619,43 @@ def test_no_tangential_motion_without_contact(normal, command, force, seed):
     x1 = law.step(x, command, 10.0, normal, force * normal, p, z, J_TOY, np.zeros(7))
     before, after = np.linalg.norm(x[s.v_t]), np.linalg.norm(x1[s.v_t])
     assert after <= max(before - g.max_tangential_deceleration * DT, 0.0) + 1e-12
+
+
+def _slide(law, x, command, setpoint, force, steps):
+    s = law.layout
+    for _ in range(steps):
+        p, z = toy_kinematics(x[s.q_d])
+        x = law.step(x, command, setpoint, UP, force * UP, p, z, J_TOY, np.zeros(7))
+    return x
+
+
+@given(setpoint=st.floats(4.0, 20.0), ratio=st.floats(0.0, 1.0), heading=st.floats(0.0, 6.3))
+def test_a_lost_press_slows_the_slide_a_lagging_one_does_not(setpoint, ratio, heading):
+    """Sliding at full stick while pressing with its setpoint, the force falls to a share of it
+    (the surface drops away): below press_follow_ratio (0.5) of the force pressed with of late
+    (its peak fading with PRESS_MEMORY) the tangential speed scales by (f − f_contact) /
+    (0.5 f_peak − f_contact). A force that lags a setpoint that jumps up does not slow it."""
+    law = make_law(normal_filter_time=0.0)
+    s, g = law.layout, law.gains
+    command = 0.05 * np.array([np.cos(heading), np.sin(heading), 0.0])
+    x = start(law, z0=0.0)
+    x[s.mode] = CONTACT
+    x = _slide(law, x, command, setpoint, setpoint, 300)
+    assert x[s.pressed] == pytest.approx(setpoint)
+    force = max(ratio * setpoint, 1.01 * g.contact_threshold)
+    x = _slide(law, x, command, setpoint, force, 40)
+    peak = max(force, setpoint * (1.0 - DT / PRESS_MEMORY) ** 40)
+    assert x[s.pressed] == pytest.approx(peak)
+    lost = g.press_follow_ratio * peak
+    share = min(1.0, (force - g.contact_threshold) / (lost - g.contact_threshold))
+    assert x[s.mode] == CONTACT
+    assert np.linalg.norm(x[s.v_t]) == pytest.approx(0.05 * share, rel=2e-3, abs=1e-9)
+    # A setpoint that jumps from the force pressed with to four times it: full speed.
+    x = _slide(law, start(law, z0=0.0), command, 1.5, 1.5, 1)
+    x[s.mode] = CONTACT
+    x = _slide(law, x, command, 1.5, 1.5, 300)
+    x = _slide(law, x, command, 6.0, 1.5, 40)
+    assert np.linalg.norm(x[s.v_t]) == pytest.approx(0.05, rel=1e-9)
 
 
 def test_near_a_joint_limit_the_tool_stops_and_the_force_is_still_regulated():

@@ -32,7 +32,12 @@ velocity, P = I − n nᵀ):
 2. The measured tangential speed under ``max_tip_speed``. The command's tangential part is
    scaled by s = min(s_contact, s_tilt, s_speed, s_force) ∈ [0, 1]:
    s_contact = 0 without contact and (f_n − f_release)/(f_contact − f_release) in light contact
-   (no tangential motion unless in contact); s_tilt = clip((θ_stop − θ)/(θ_stop − θ_slow), 0, 1)
+   (no tangential motion unless in contact), and (f_n − f_contact)/(ρ f_d − f_contact) while the
+   force is below ρ = ``press_follow_ratio`` of f_p = min(f_d, f_peak), f_d its setpoint and
+   f_peak the force it pressed with of late (the measured force's peak, fading with
+   :data:`PRESS_MEMORY`): a tool outrunning a surface that drops away slows before it loses
+   contact, instead of sliding on downhill to an impact where the surface rises again, while a
+   force that lags a rising setpoint does not slow it; s_tilt = clip((θ_stop − θ)/(θ_stop − θ_slow), 0, 1)
    with θ the tool axis' angle off the commanded axis, −n by default (over a convex edge or a
    steep slope the tool waits for its orientation, so it follows the surface or stops at the
    edge); s_speed = clip((V − |P u|) /
@@ -88,6 +93,7 @@ __all__ = [
     "BRAKE_LAG_RATIO",
     "CONTACT",
     "LIMITS",
+    "PRESS_MEMORY",
     "RETREAT",
     "RETREAT_SETPOINT",
     "AdmittanceGains",
@@ -113,6 +119,10 @@ _NONE, _CONTACT, _TILT, _SPEED, _JOINT, _APPROACH, _FORCE = range(len(LIMITS))
 #: brakes: the setpoint's lag behind the measured arm may then be this fraction of
 #: ``max_tangential_lag`` in every direction.
 BRAKE_LAG_RATIO = 0.1
+#: How long (s) the force a tool pressed with is remembered (its peak fades by dt / this per
+#: step): long enough to tell a press lost to a surface dropping away, within a tenth of a
+#: second, from a force that follows its setpoint down over a region's border.
+PRESS_MEMORY = 0.5
 
 
 @dataclass
@@ -187,6 +197,11 @@ class AdmittanceGains:
     max_normal_lag: float = 0.006
     max_rotation_lag: float = 0.02
     max_joint_lag: float = 0.01
+    #: Below this fraction of the force it pressed with of late (and of its setpoint) the
+    #: tangential speed falls with the force: a tool that outruns a surface dropping away
+    #: slows before it loses contact, instead of sliding on downhill to an impact where the
+    #: surface rises again.
+    press_follow_ratio: float = 0.5
     #: A hold regulates the tip back to where it began at this gain, 1/s, at most at
     #: ``hold_speed``, m/s, with the force gain times ``hold_force_ratio``.
     hold_gain: float = 2.0
@@ -227,7 +242,10 @@ class StateLayout:
         self.p_hold = slice(3 * n + 14, 3 * n + 17)  # the measured tip when the hold began
         # The tool axis tracked: toward its target at max_axis_rate (a hold's: the measured).
         self.tracked_axis = slice(3 * n + 17, 3 * n + 20)
-        self.size = 3 * n + 20
+        # The force the tool pressed with of late: the measured normal force's peak, fading
+        # with PRESS_MEMORY (0 out of contact).
+        self.pressed = 3 * n + 20
+        self.size = 3 * n + 21
 
 
 #: Gains that must be positive.
@@ -294,6 +312,10 @@ class HybridForceMotionLaw:
         for name in ("hold_gain", "hold_force_ratio", "reach_wall"):
             if not getattr(gains, name) >= 0:
                 raise ValueError(f"{name} must not be negative, got {getattr(gains, name)}")
+        if not 0 <= gains.press_follow_ratio < 1:
+            raise ValueError(
+                f"press_follow_ratio must be in [0, 1), got {gains.press_follow_ratio}"
+            )
         self.gains = gains
         self.layout = StateLayout(n)
         self.dt = float(time_step)
@@ -344,6 +366,7 @@ class HybridForceMotionLaw:
                 g.reach_wall,
                 g.max_inward_speed,
                 g.max_axis_rate * self.dt,
+                g.press_follow_ratio,
             ]
         )
         self._params.setflags(write=False)
@@ -502,6 +525,7 @@ def _law_step(
     k, i, j = 3 * n, 3 * n + 3, 3 * n + 6  # p_d, normal, v_t
     mode_at, timer_at, travel_at, limit_at = 3 * n + 9, 3 * n + 10, 3 * n + 11, 3 * n + 12
     holding_at, ph, zh = 3 * n + 13, 3 * n + 14, 3 * n + 17  # (zh: the tracked axis)
+    pressed_at = 3 * n + 20
     dt, blend = prm[0], prm[1]
     contact_threshold, release_threshold, release_time = prm[2], prm[3], prm[4]
     max_speed, max_change, max_normal = prm[5], prm[6], prm[7]
@@ -513,7 +537,7 @@ def _law_step(
     lag_t, lag_n, lag_r, lag_q = prm[24], prm[25], prm[26], prm[27]
     hold_gain, hold_speed, hold_ratio = prm[28], prm[29], prm[30]
     braking, wall, max_inward = prm[31], prm[32], prm[33]
-    max_turn = prm[34]
+    max_turn, follow = prm[34], prm[35]
 
     # 5. A hold latches, on its first step, the measured tip.
     hx, hy, hz = x[ph], x[ph + 1], x[ph + 2]
@@ -596,6 +620,10 @@ def _law_step(
         timer = 0.0
     if mode == CONTACT:
         travel = 0.0
+    # The force pressed with of late: its peak, fading (0 out of contact).
+    pressed = 0.0
+    if mode == CONTACT:
+        pressed = max(f_n, x[pressed_at] * (1.0 - dt / PRESS_MEMORY), 0.0)
 
     # The measured tip velocity u = J_v(q) v and its part tangent to the normal.
     ux = uy = uz = 0.0
@@ -635,6 +663,11 @@ def _law_step(
             scale, limit = 0.0, _CONTACT
         elif f_n < contact_threshold:
             s = max(f_n - release_threshold, 0.0) / (contact_threshold - release_threshold)
+            if s < scale:
+                scale, limit = s, _CONTACT
+        lost = follow * min(f_d, pressed)
+        if mode == CONTACT and lost > contact_threshold and f_n < lost:
+            s = max(f_n - contact_threshold, 0.0) / (lost - contact_threshold)
             if s < scale:
                 scale, limit = s, _CONTACT
         cos_tilt = z[0] * bx + z[1] * by + z[2] * bz
@@ -868,3 +901,4 @@ def _law_step(
     out[holding_at] = 1.0 if hold else 0.0
     out[ph], out[ph + 1], out[ph + 2] = hx, hy, hz
     out[zh], out[zh + 1], out[zh + 2] = ax, ay, az
+    out[pressed_at] = pressed
