@@ -17,6 +17,7 @@ from teleop_vf.control.admittance import (
     APPROACH,
     BRAKE_LAG_RATIO,
     CONTACT,
+    HOLD_SETTLE,
     LIMITS,
     PRESS_MEMORY,
     RETREAT,
@@ -656,6 +657,44 @@ def test_a_lost_press_slows_the_slide_a_lagging_one_does_not(setpoint, ratio, he
     x = _slide(law, x, command, 1.5, 1.5, 300)
     x = _slide(law, x, command, 6.0, 1.5, 40)
     assert np.linalg.norm(x[s.v_t]) == pytest.approx(0.05, rel=1e-9)
+
+
+@given(
+    normal=unit_vector,
+    speed=st.floats(0.0, 0.05),
+    heading=st.floats(0.0, 6.3),
+    seed=st.integers(0, 2**16),
+)
+def test_a_settled_hold_whose_tip_slides_brakes_the_slide_not_the_press(
+    normal, speed, heading, seed
+):
+    """In a hold older than HOLD_SETTLE, a tip measured sliding faster than hold_speed gets no
+    joint velocity feed-forward and a tangential lag within BRAKE_LAG_RATIO of its bound; the
+    normal lag keeps its bound. Sliding slower, or in the hold's first HOLD_SETTLE, the lag
+    keeps its bound."""
+    law = make_law(normal_filter_time=0.0)
+    s, g = law.layout, law.gains
+    x, p, z = settled(law, np.random.default_rng(seed), normal, CONTACT, v_t_scale=0.0)
+    f = 10.0 * normal
+    side = unit(np.cross(normal, [np.cos(heading), np.sin(heading), 0.7]))
+    v = np.zeros(7)
+    v[:3] = speed * side  # the toy's tip velocity is its translation joints'
+    lags = []
+    for steps in (1, int(HOLD_SETTLE / DT) + 2):
+        y = x
+        for _ in range(steps):
+            y = law.step(y, np.zeros(3), 10.0, normal, f, p, z, J_TOY, np.zeros(7), hold=True)
+        q = y[s.q_d] - 0.004 * np.r_[side, 0, 0, 0, 0]  # an arm 4 mm behind the setpoint
+        y = law.step(y, np.zeros(3), 10.0, normal, f, p, z, J_TOY, np.zeros(7), q=q, v=v, hold=True)
+        dq = J_TOY[3:] @ (y[s.q_d] - q)
+        lags.append((np.linalg.norm(dq - (dq @ normal) * normal), y))
+    (early, _), (late, y) = lags
+    assert early == pytest.approx(g.max_tangential_lag, rel=1e-6)
+    if speed > g.hold_speed * (1 + 1e-9):
+        assert not y[s.v_d].any()
+        assert late <= BRAKE_LAG_RATIO * g.max_tangential_lag * (1 + 1e-9)
+    else:
+        assert late == pytest.approx(g.max_tangential_lag, rel=1e-6)
 
 
 def test_near_a_joint_limit_the_tool_stops_and_the_force_is_still_regulated():

@@ -67,7 +67,10 @@ velocity, P = I − n nᵀ):
    measured tip p_h and the filtered normal n_h; during the hold the normal input is ignored,
    the tracked tool axis a turns toward the measured axis (the tool keeps the axis it has),
    v_t = sat_{hold_speed}(k_h P (p_h − p)) and the force loop runs along n_h with
-   ``hold_force_ratio`` times its gain.
+   ``hold_force_ratio`` times its gain. After :data:`HOLD_SETTLE`, a tip measured sliding
+   faster than ``hold_speed`` in contact brakes the slide as a fast tip does: the tangential
+   lag shrinks to :data:`BRAKE_LAG_RATIO` of its bound and the joint velocity feed-forward is
+   dropped, so the joint PD damps it (the normal lag, which presses, is kept).
 6. No jump in the orientation task. The axis the law turns the tool toward, a, follows the
    target b (the axis command carried to the filtered normal, −n by default) along the great
    circle at no more than ``max_axis_rate``: the orientation's share of the joint velocity
@@ -92,6 +95,7 @@ __all__ = [
     "APPROACH",
     "BRAKE_LAG_RATIO",
     "CONTACT",
+    "HOLD_SETTLE",
     "LIMITS",
     "PRESS_MEMORY",
     "RETREAT",
@@ -123,6 +127,9 @@ BRAKE_LAG_RATIO = 0.1
 #: step): long enough to tell a press lost to a surface dropping away, within a tenth of a
 #: second, from a force that follows its setpoint down over a region's border.
 PRESS_MEMORY = 0.5
+#: A hold settles within this time (s); after it a tip measured sliding faster than
+#: ``hold_speed`` brakes (bound 5 of the module docstring).
+HOLD_SETTLE = 0.3
 
 
 @dataclass
@@ -245,7 +252,8 @@ class StateLayout:
         # The force the tool pressed with of late: the measured normal force's peak, fading
         # with PRESS_MEMORY (0 out of contact).
         self.pressed = 3 * n + 20
-        self.size = 3 * n + 21
+        self.held = 3 * n + 21  # time in the current hold, s
+        self.size = 3 * n + 22
 
 
 #: Gains that must be positive.
@@ -525,7 +533,7 @@ def _law_step(
     k, i, j = 3 * n, 3 * n + 3, 3 * n + 6  # p_d, normal, v_t
     mode_at, timer_at, travel_at, limit_at = 3 * n + 9, 3 * n + 10, 3 * n + 11, 3 * n + 12
     holding_at, ph, zh = 3 * n + 13, 3 * n + 14, 3 * n + 17  # (zh: the tracked axis)
-    pressed_at = 3 * n + 20
+    pressed_at, held_at = 3 * n + 20, 3 * n + 21
     dt, blend = prm[0], prm[1]
     contact_threshold, release_threshold, release_time = prm[2], prm[3], prm[4]
     max_speed, max_change, max_normal = prm[5], prm[6], prm[7]
@@ -844,12 +852,19 @@ def _law_step(
     # 3. The joint setpoint's lag δq = q_d,next − q behind the measured arm, bounded as a
     # tangential and a normal tip offset J_v(q) δq, a rotation J_ω(q) δq and per joint.
     braking_now = tip_speed > tip_cap or f_all > force_cap
+    # 5. A settled hold whose tip slides faster than hold_speed brakes the slide (not the press).
+    held = x[held_at] + dt if hold else 0.0
+    sliding = (
+        hold and held > HOLD_SETTLE and mode == CONTACT and tangential_speed > hold_speed
+    ) and not braking_now
     lt, ln = lag_t, lag_n
     if mode == APPROACH or (mode == CONTACT and f_n < release_threshold):
         ln = min(ln, lag_t)  # nothing pressed: no press stored to spring back when it is gone
     if braking_now:
         lt = ln = BRAKE_LAG_RATIO * lag_t
         limit = _SPEED if tip_speed > tip_cap else _FORCE
+    elif sliding:
+        lt = BRAKE_LAG_RATIO * lag_t
     dq = np.empty(n)
     worst = 0.0
     for c in range(n):
@@ -881,7 +896,7 @@ def _law_step(
         q_next = min(max(q_m[c] + c_lag * dq[c], lower[c]), upper[c])
         out[c] = q_next
         at_limit = q_next <= lower[c] or q_next >= upper[c]
-        out[n + c] = 0.0 if at_limit or braking_now or unusable else v_ff[c] * v_scale
+        out[n + c] = 0.0 if at_limit or braking_now or sliding or unusable else v_ff[c] * v_scale
         out[2 * n + c] = tau_ff[c]
     # The setpoint advances, and the tangential velocity is kept, by the share the joints
     # carry out (nothing stored against a limit; it ramps up again from there).
@@ -902,3 +917,4 @@ def _law_step(
     out[ph], out[ph + 1], out[ph + 2] = hx, hy, hz
     out[zh], out[zh + 1], out[zh + 2] = ax, ay, az
     out[pressed_at] = pressed
+    out[held_at] = held
