@@ -99,8 +99,8 @@ class FixtureParams:
     within ``crease_clearance`` of a region of the scenario's specs. With a
     guidance field they are an obstacle region of it, named ``crease``, so the flow goes
     around; otherwise they are forbidden in the fixture. A region of the scenario's specs keeps
-    its points. A forbidden crease moves at most half ``obstacle_margin`` per cloud
-    (:func:`teleop_vf.control.fixture.approach_limited`).
+    its points. Within 2 cm of the tool a forbidden crease moves at most half
+    ``obstacle_margin`` per cloud (:func:`teleop_vf.systems.fields.fixture_field_from_cloud`).
 
     ``scan_edge_band`` (m; 0: none) makes the points within that distance of the scan's open
     boundary the forbidden region ``scan_edge``: the tool slides along the edge of what the

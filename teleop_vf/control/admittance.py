@@ -32,12 +32,13 @@ velocity, P = I − n nᵀ):
 2. The measured tangential speed under ``max_tip_speed``. The command's tangential part is
    scaled by s = min(s_contact, s_tilt, s_speed, s_force) ∈ [0, 1]:
    s_contact = 0 without contact and (f_n − f_release)/(f_contact − f_release) in light contact
-   (no tangential motion unless in contact), and (f_n − f_contact)/(ρ f_d − f_contact) while the
-   force is below ρ = ``press_follow_ratio`` of f_p = min(f_d, f_peak), f_d its setpoint and
+   (no tangential motion unless in contact), and (f_n − f_contact)/(ρ f_p − f_contact) while
+   f_n < ρ f_p, with ρ = ``press_follow_ratio``, f_p = min(f_d, f_peak), f_d the setpoint and
    f_peak the force it pressed with of late (the measured force's peak, fading with
    :data:`PRESS_MEMORY`): a tool outrunning a surface that drops away slows before it loses
    contact, instead of sliding on downhill to an impact where the surface rises again, while a
-   force that lags a rising setpoint does not slow it; s_tilt = clip((θ_stop − θ)/(θ_stop − θ_slow), 0, 1)
+   force that lags a rising setpoint does not slow it;
+   s_tilt = clip((θ_stop − θ)/(θ_stop − θ_slow), 0, 1)
    with θ the tool axis' angle off the commanded axis, −n by default (over a convex edge or a
    steep slope the tool waits for its orientation, so it follows the surface or stops at the
    edge); s_speed = clip((V − |P u|) /
