@@ -336,6 +336,9 @@ def build_teleop(
             fields.GetOutputPort("fixture_field"), fixture.GetInputPort("fixture_field")
         )
         builder.Connect(
+            fields.GetOutputPort("waiting_field"), fixture.GetInputPort("waiting_field")
+        )
+        builder.Connect(
             station.GetOutputPort("tool_position"), fixture.GetInputPort("tool_position")
         )
         builder.Connect(

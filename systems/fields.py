@@ -140,18 +140,25 @@ def _init_worker() -> None:
 
 
 class _Held:
-    """The state's value: a field (or None), its cloud's stamp and how many newer fields in a
-    row waited (see :class:`FieldComputation`). Drake copies a system's state for every
+    """The state's value: a field (or None), its cloud's stamp, how many newer fields in a
+    row waited and the newest of them (see :class:`FieldComputation`). Drake copies a system's state for every
     unrestricted update (pydrake deep-copies Python values): a deep copy of a FixtureField
     costs tens of milliseconds, 20 times a second. The field is immutable and the state is only
     ever replaced, so a copy may share it."""
 
-    __slots__ = ("field", "stamp", "waited")
+    __slots__ = ("field", "stamp", "waited", "waiting")
 
-    def __init__(self, field: FixtureField | None, stamp: int, waited: int = 0) -> None:
+    def __init__(
+        self,
+        field: FixtureField | None,
+        stamp: int,
+        waited: int = 0,
+        waiting: FixtureField | None = None,
+    ) -> None:
         self.field = field
         self.stamp = stamp
         self.waited = waited
+        self.waiting = waiting
 
     def __copy__(self) -> _Held:
         return self
@@ -162,8 +169,15 @@ class _Held:
 
 class FieldComputation(LeafSystem):
     """Input ports ``point_cloud`` (abstract PointCloud, world frame) and ``cloud_stamp`` (1: the
-    capture's number, 0 before the first); output ``fixture_field`` (abstract
-    :class:`FixtureField`, or None until the first field exists).
+    capture's number, 0 before the first), ``tool_position`` (3, optional); outputs
+    ``fixture_field`` (abstract :class:`FixtureField`, or None until the first field exists)
+    and ``waiting_field`` (the field that waits, or None).
+
+    A field that waits. A new field that would put the tool inside a forbidden region where the
+    field in use does not waits, up to ``max_waits`` clouds in a row (the newest one waiting;
+    ``waits`` counts them): the fixture keeps the tool a margin from the border of the field it
+    has, not of the next one. Meanwhile it is on ``waiting_field``, and the fixture filter
+    steers the tool out of that region with it, so that the field is taken with the tool clear.
 
     ``specs`` maps fixture roles (:data:`FIXTURE_ROLES`) to world-frame field specs;
     ``crease`` (a :class:`CreaseSelector`, world metres) makes every field keep the tool off the
@@ -252,6 +266,12 @@ class FieldComputation(LeafSystem):
             self.CalcFixtureField,
             prerequisites_of_calc={self.abstract_state_ticket(self._field)},
         )
+        self.DeclareAbstractOutputPort(
+            "waiting_field",
+            lambda: AbstractValue.Make(None),
+            self.CalcWaitingField,
+            prerequisites_of_calc={self.abstract_state_ticket(self._field)},
+        )
 
     def _arguments_after(self, context, field: FixtureField | None) -> tuple:
         """fixture_field_from_cloud's arguments beside the cloud, after ``field`` (its bands),
@@ -282,7 +302,7 @@ class FieldComputation(LeafSystem):
             self.waits += 1
             log.info("the field of cloud %d waits: it has a forbidden region under the tool", stamp)
             state.get_mutable_abstract_state(self._field).set_value(
-                _Held(held.field, held.stamp, held.waited + 1)
+                _Held(held.field, held.stamp, held.waited + 1, new)
             )
             return held.field
         self.latest = new
@@ -349,6 +369,9 @@ class FieldComputation(LeafSystem):
 
     def CalcFixtureField(self, context, output: AbstractValue) -> None:
         output.set_value(context.get_abstract_state(self._field).get_value().field)
+
+    def CalcWaitingField(self, context, output: AbstractValue) -> None:
+        output.set_value(context.get_abstract_state(self._field).get_value().waiting)
 
     def close(self) -> None:
         """Stop the worker process (a running computation is abandoned)."""

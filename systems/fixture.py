@@ -122,7 +122,12 @@ class FixtureFilter(LeafSystem):
       - ``fixture_overrides`` (:data:`OVERRIDE_FIELDS`; optional: unconnected, nothing is
         overridden), read at every control step, e.g. from Meshcat's sliders
         (:class:`teleop_vf.systems.visualization.MeshcatFixtureControls`);
-      - ``tool_axis`` (3, optional): the measured tool axis, for ``tool_axis_error_deg``.
+      - ``tool_axis`` (3, optional): the measured tool axis, for ``tool_axis_error_deg``;
+      - ``waiting_field`` (abstract FixtureField or None; optional): a newer field that waits
+        because it would put the tool inside a forbidden region
+        (:class:`teleop_vf.systems.fields.FieldComputation`). While it does and the field in
+        use does not, the command comes from the waiting field's sample (out of that region,
+        at the escape speed); the status reports the field in use.
 
     Output ports (held between updates, so one period of delay and no algebraic loop):
       - ``tool_velocity_command`` (3, m/s, world), ``force_setpoint`` (1, N;
@@ -162,6 +167,7 @@ class FixtureFilter(LeafSystem):
         self._field = self.DeclareAbstractInputPort("fixture_field", AbstractValue.Make(None))
         self._overrides = self.DeclareVectorInputPort("fixture_overrides", len(OVERRIDE_FIELDS))
         self._tool_axis = self.DeclareVectorInputPort("tool_axis", 3)
+        self._waiting = self.DeclareAbstractInputPort("waiting_field", AbstractValue.Make(None))
         self._axis_step = math.radians(self._config.axis_rate_deg) * self._config.control_period
         self._configs: dict[tuple, FixtureConfig] = {}
         self._by_bytes: dict[bytes, FixtureConfig] = {}
@@ -222,7 +228,15 @@ class FixtureFilter(LeafSystem):
             return
         old = self._get(context)
         command = self._command.Eval(context)
-        sample = field.sample(self._tool_position.Eval(context))
+        x = self._tool_position.Eval(context)
+        region = None  # the field in use's region, where the waiting field's sample steers
+        waiting = self._waiting.Eval(context) if self._waiting.HasValue(context) else None
+        if waiting is not None and waiting.forbids(x) and not field.forbids(x):
+            i, _ = field.locate(x)
+            region = field.region_names[field.query.region[i]]
+            sample = waiting.sample(x)
+        else:
+            sample = field.sample(x)
         alpha = float(command[OPERATOR_COMMAND.assist])
         assist = None if math.isnan(alpha) else alpha
         config = self._config
@@ -247,7 +261,7 @@ class FixtureFilter(LeafSystem):
         m = [a + k * (b - a) for a, b in zip(m, n, strict=True)]
         norm = math.sqrt(m[0] * m[0] + m[1] * m[1] + m[2] * m[2])
         m = np.array(m) / norm
-        inside = float(sample.in_obstacle)
+        inside = float(sample.in_obstacle and region is None)
         velocity, force, normal, status, hold, axis = self._groups
         # The tool axis: toward the orientation field's, rate-limited relative to the surface.
         oriented = config.orientation and field.orientation_query is not None
@@ -275,7 +289,7 @@ class FixtureFilter(LeafSystem):
         discrete_state.set_value(normal, m)
         discrete_state.set_value(axis, command)
         discrete_state.get_mutable_value(status)[:] = (
-            float(field.region_names.index(out.region)),
+            float(field.region_names.index(out.region if region is None else region)),
             float(out.hold),
             _LIMIT_CODE[out.reason],
             out.speed_setpoint,

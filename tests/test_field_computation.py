@@ -54,11 +54,15 @@ def test_a_new_edge_under_the_tool_waits_at_most_max_waits_clouds(clouds):
     system, simulator, context = _station(clouds, tool)
     first = system.GetOutputPort("fixture_field").Eval(context)
     assert not first.forbids(tool)
+    assert system.GetOutputPort("waiting_field").Eval(context) is None
     for stamp, waits in ((2, 1), (3, 2)):
         field = _next_cloud(system, simulator, context, clouds[1], stamp)
         assert field is first and system.waits == waits
+        waiting = system.GetOutputPort("waiting_field").Eval(context)
+        assert waiting is not None and waiting.forbids(tool)  # the newest that waits
     field = _next_cloud(system, simulator, context, clouds[1], 4)
     assert field is not first and field.forbids(tool)  # the region stayed: taken
+    assert system.GetOutputPort("waiting_field").Eval(context) is None
     assert system.waits == 2 and system.latest is field
     # A field that keeps the tool free is taken at once.
     field = _next_cloud(system, simulator, context, clouds[0], 5)
@@ -81,3 +85,36 @@ def test_no_waiting_without_max_waits(clouds):
     assert field.forbids(tool) and system.waits == 0
     with pytest.raises(ValueError, match="max_waits"):
         FieldComputation({"force": FieldSpec(regions=())}, max_waits=-1, asynchronous=False)
+
+
+def test_the_fixture_steers_the_tool_out_of_a_waiting_fields_region(clouds):
+    """The tool is free in the field in use and inside the waiting field's band, pushed at the
+    edge: the fixture's command leads it out of the band at the escape speed, and its status
+    reports the field in use's region. Without the waiting field, the wall holds it."""
+    from pydrake.common.value import AbstractValue
+
+    from teleop_vf.control.fixture import LIMIT_REASONS, FixtureConfig
+    from teleop_vf.systems.fixture import STATUS_INDEX, FixtureFilter
+
+    tool = np.array([0.016, 0.1, 0.0])
+    system, simulator, context = _station(clouds, tool)
+    first = system.GetOutputPort("fixture_field").Eval(context)
+    _next_cloud(system, simulator, context, clouds[1], 2)
+    waiting = system.GetOutputPort("waiting_field").Eval(context)
+    config = FixtureConfig(control_period=0.004)
+    fixture = FixtureFilter(config)
+    ctx = fixture.CreateDefaultContext()
+    fixture.GetInputPort("operator_command").FixValue(ctx, [-0.05, 0, 0, 0, 0, 0, 1, 0])
+    fixture.GetInputPort("tool_position").FixValue(ctx, tool)
+    fixture.GetInputPort("fixture_field").FixValue(ctx, AbstractValue.Make(first))
+    fixture.GetInputPort("waiting_field").FixValue(ctx, AbstractValue.Make(waiting))
+    update = fixture.EvalUniquePeriodicDiscreteUpdate(ctx)
+    velocity, status = update.get_vector(0).get_value(), update.get_vector(3).get_value()
+    assert np.linalg.norm(velocity) == pytest.approx(config.escape_speed, rel=1e-6)
+    assert velocity[0] > 0.8 * config.escape_speed  # away from the edge at x = 0
+    assert LIMIT_REASONS[int(status[STATUS_INDEX["reason"]])] == "scan_edge"
+    assert first.region_names[int(status[STATUS_INDEX["region"]])] == "free"
+    assert status[STATUS_INDEX["in_obstacle"]] == 0.0
+    fixture.GetInputPort("waiting_field").FixValue(ctx, AbstractValue.Make(None))
+    held = fixture.EvalUniquePeriodicDiscreteUpdate(ctx).get_vector(0).get_value()
+    assert held[0] >= -1e-12  # the field in use's wall: no nearer to the edge
