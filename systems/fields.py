@@ -141,8 +141,8 @@ def _init_worker() -> None:
 
 class _Held:
     """The state's value: a field (or None), its cloud's stamp, how many newer fields in a
-    row waited and the newest of them (see :class:`FieldComputation`). Drake copies a system's state for every
-    unrestricted update (pydrake deep-copies Python values): a deep copy of a FixtureField
+    row waited and the newest of them (see :class:`FieldComputation`). Drake copies a system's
+    state for every unrestricted update (pydrake deep-copies Python values): a deep copy of a FixtureField
     costs tens of milliseconds, 20 times a second. The field is immutable and the state is only
     ever replaced, so a copy may share it."""
 
@@ -275,12 +275,15 @@ class FieldComputation(LeafSystem):
 
     def _arguments_after(self, context, field: FixtureField | None) -> tuple:
         """fixture_field_from_cloud's arguments beside the cloud, after ``field`` (its bands),
-        with the tool where it is now (if its port is connected)."""
-        tool = None
-        if self._tool.HasValue(context):
-            x = np.array(self._tool.Eval(context), dtype=float)
-            tool = x if np.isfinite(x).all() else None
-        return (*self._arguments, () if field is None else field.bands, tool)
+        with the tool where it is now."""
+        return (*self._arguments, () if field is None else field.bands, self._tool_at(context))
+
+    def _tool_at(self, context) -> np.ndarray | None:
+        """The tool's position, or None if its port is unconnected or the value not finite."""
+        if not self._tool.HasValue(context):
+            return None
+        x = np.array(self._tool.Eval(context), dtype=float)
+        return x if np.isfinite(x).all() else None
 
     def _compute_now(self, context, state) -> None:
         stamp = int(self._stamp.Eval(context)[0])
@@ -352,10 +355,8 @@ class FieldComputation(LeafSystem):
     def _lays_region_under_tool(self, context, old: FixtureField, new: FixtureField) -> bool:
         """Whether ``new`` puts the tool (if its port is connected) in a forbidden region where
         ``old`` does not."""
-        if not self._tool.HasValue(context):
-            return False
-        x = self._tool.Eval(context)
-        return bool(np.isfinite(x).all()) and new.forbids(x) and not old.forbids(x)
+        x = self._tool_at(context)
+        return x is not None and new.forbids(x) and not old.forbids(x)
 
     def _fall_back_to_thread(self, error: BaseException) -> None:
         # A worker process that cannot start (e.g. a main script without the

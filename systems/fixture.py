@@ -231,12 +231,11 @@ class FixtureFilter(LeafSystem):
         x = self._tool_position.Eval(context)
         region = None  # the field in use's region, where the waiting field's sample steers
         waiting = self._waiting.Eval(context) if self._waiting.HasValue(context) else None
-        if waiting is not None and waiting.forbids(x) and not field.forbids(x):
+        if waiting is not None and waiting.forbids(x):
             i, _ = field.locate(x)
-            region = field.region_names[field.query.region[i]]
-            sample = waiting.sample(x)
-        else:
-            sample = field.sample(x)
+            if not field.obstacle[i]:  # (field.forbids, with the cell kept for the region)
+                region = field.region_names[field.query.region[i]]
+        sample = field.sample(x) if region is None else waiting.sample(x)
         alpha = float(command[OPERATOR_COMMAND.assist])
         assist = None if math.isnan(alpha) else alpha
         config = self._config

@@ -246,15 +246,14 @@ class StateLayout:
         self.timer = 3 * n + 10  # time spent below the release threshold in contact
         self.travel = 3 * n + 11  # inward setpoint travel since the last contact
         self.limit = 3 * n + 12  # what slowed the last step most (index in LIMITS)
-        self.holding = 3 * n + 13  # 1 during a hold
+        self.held = 3 * n + 13  # time in the current hold, s (0: no hold)
         self.p_hold = slice(3 * n + 14, 3 * n + 17)  # the measured tip when the hold began
         # The tool axis tracked: toward its target at max_axis_rate (a hold's: the measured).
         self.tracked_axis = slice(3 * n + 17, 3 * n + 20)
         # The force the tool pressed with of late: the measured normal force's peak, fading
         # with PRESS_MEMORY (0 out of contact).
         self.pressed = 3 * n + 20
-        self.held = 3 * n + 21  # time in the current hold, s
-        self.size = 3 * n + 22
+        self.size = 3 * n + 21
 
 
 #: Gains that must be positive.
@@ -533,8 +532,8 @@ def _law_step(
     n = len(lower)
     k, i, j = 3 * n, 3 * n + 3, 3 * n + 6  # p_d, normal, v_t
     mode_at, timer_at, travel_at, limit_at = 3 * n + 9, 3 * n + 10, 3 * n + 11, 3 * n + 12
-    holding_at, ph, zh = 3 * n + 13, 3 * n + 14, 3 * n + 17  # (zh: the tracked axis)
-    pressed_at, held_at = 3 * n + 20, 3 * n + 21
+    held_at, ph, zh = 3 * n + 13, 3 * n + 14, 3 * n + 17  # (zh: the tracked axis)
+    pressed_at = 3 * n + 20
     dt, blend = prm[0], prm[1]
     contact_threshold, release_threshold, release_time = prm[2], prm[3], prm[4]
     max_speed, max_change, max_normal = prm[5], prm[6], prm[7]
@@ -550,7 +549,7 @@ def _law_step(
 
     # 5. A hold latches, on its first step, the measured tip.
     hx, hy, hz = x[ph], x[ph + 1], x[ph + 2]
-    if hold and not x[holding_at] > 0.5:
+    if hold and not x[held_at] > 0.0:
         hx, hy, hz = p_m[0], p_m[1], p_m[2]
 
     # Surface normal: unit, filtered, and kept if the input is unusable or during a hold.
@@ -674,8 +673,8 @@ def _law_step(
             s = max(f_n - release_threshold, 0.0) / (contact_threshold - release_threshold)
             if s < scale:
                 scale, limit = s, _CONTACT
-        lost = follow * min(f_d, pressed)
-        if mode == CONTACT and lost > contact_threshold and f_n < lost:
+        lost = follow * min(f_d, pressed)  # (0 out of contact)
+        if lost > contact_threshold and f_n < lost:
             s = max(f_n - contact_threshold, 0.0) / (lost - contact_threshold)
             if s < scale:
                 scale, limit = s, _CONTACT
@@ -914,7 +913,6 @@ def _law_step(
     out[timer_at] = timer
     out[travel_at] = travel
     out[limit_at] = limit
-    out[holding_at] = 1.0 if hold else 0.0
     out[ph], out[ph + 1], out[ph + 2] = hx, hy, hz
     out[zh], out[zh + 1], out[zh + 2] = ax, ay, az
     out[pressed_at] = pressed

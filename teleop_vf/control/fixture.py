@@ -526,7 +526,7 @@ class FixtureField:
     #: points and their free points are stored in its cell order.
     obstacle_grid: UniformGrid
     #: The forbidden regions given as :class:`ForbiddenBand` (name, band), for the next
-    #: cloud's approach limit (:meth:`band`).
+    #: cloud's approach limit.
     bands: tuple[tuple[str, ForbiddenBand], ...] = ()
     #: How far ahead (m) a sample looks for the surface rising (``FixtureSample.surface_rise``):
     #: about the tool tip's radius, within which a rising surface meets the tip.
@@ -564,7 +564,7 @@ class FixtureField:
         points of each mask not in another region, nor within its ``forbidden_clearance`` (m,
         by name; 0 if not given) of one of the specs' regions, form a region of that name, and
         the obstacle constraints keep the tool out of it like any obstacle. A mask given as a
-        :class:`ForbiddenBand` (its ``band``) is kept with the field (:meth:`band`), for the
+        :class:`ForbiddenBand` (its ``band``) is kept with the field (``bands``), for the
         next cloud's approach limit.
         ``lookahead`` (m): how far ahead a sample measures the surface's rise."""
         # Guidance first: its regions get the lowest codes (the order of ``names`` below).
@@ -690,10 +690,6 @@ class FixtureField:
     @property
     def points(self) -> np.ndarray:
         return self.query.points
-
-    def band(self, name: str) -> ForbiddenBand | None:
-        """The forbidden region ``name`` as given to :meth:`from_results`, if a band."""
-        return dict(self.bands).get(name)
 
     def locate(self, x: np.ndarray) -> tuple[int, np.ndarray]:
         """The contact point of a tool at x (finite): the nearest cloud point of x projected
@@ -1145,7 +1141,7 @@ def _law(
                     if _dot(U[j], w) >= lim[j] - 1e-9 * (1.0 + abs(lim[j])):
                         reason = _OBSTACLE
             v = w
-        if walls and distance < margin and k > 0:
+        if walls and distance < margin:
             # Within the margin (a new cloud's border came to the tool, or the arm's lag carried
             # it in) the wall pushes the tool back out, at escape·(1 − d/m)²: from 0 and flat at
             # the margin, where a tool the operator pushes in rests, to the escape speed at the
