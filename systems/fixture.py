@@ -138,6 +138,9 @@ class FixtureFilter(LeafSystem):
         against ``surface_normal``) for the controller;
       - ``fixture_status`` (:data:`STATUS_FIELDS`).
 
+    A tool farther than ``config.off_scan_distance`` from its contact point (the sample's
+    surface point) holds with reason ``off_scan``: it is off the surface the camera saw.
+
     The normal sent on is the cloud's, low-pass filtered with ``normal_time_constant`` (s; the
     nearest cloud point's normal jumps by a few degrees from point to point on a noisy scan, and
     every jump would jolt the tool). The tool axis commanded is the orientation field's at the
@@ -253,6 +256,7 @@ class FixtureFilter(LeafSystem):
             enabled=bool(command[OPERATOR_COMMAND.enable] > 0.5),
             last_force=float(old[_F]),
             lift=float(old[_S["lift"]]),
+            gap=math.dist(x.tolist(), sample.point.tolist()),
         )
         # The normal's first-order filter, on floats.
         k = self._normal_gain

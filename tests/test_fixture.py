@@ -806,6 +806,30 @@ def test_meshcat_sliders_override_the_filters_assist_and_switches(plane):
         np.testing.assert_allclose(update[0:3], expected.velocity, atol=1e-15)
 
 
+@pytest.mark.drake
+def test_the_filter_holds_a_tool_far_from_the_scanned_surface(plane):
+    """The LeafSystem passes the tool's distance from its contact point on: beyond
+    off_scan_distance it holds (reason off_scan); back near the surface it moves again."""
+    from pydrake.common.value import AbstractValue
+
+    from teleop_vf.systems.fixture import STATUS_FIELDS, FixtureFilter
+
+    fixture = FixtureFilter(CONFIG)
+    ctx = fixture.CreateDefaultContext()
+    fixture.GetInputPort("operator_command").FixValue(ctx, np.r_[0.02, 0.0, 0.0, 0, 0, 0, 1, 0])
+    fixture.GetInputPort("fixture_field").FixValue(ctx, AbstractValue.Make(plane.fixture))
+    for height, held in (
+        (0.5 * CONFIG.off_scan_distance, False),
+        (1.5 * CONFIG.off_scan_distance, True),
+    ):
+        fixture.GetInputPort("tool_position").FixValue(ctx, np.array([0.1, 0.1, height]))
+        update = fixture.EvalUniquePeriodicDiscreteUpdate(ctx)
+        status = dict(zip(STATUS_FIELDS, update.get_vector(3).get_value()))
+        assert bool(status["hold"]) == held
+        assert (LIMIT_REASONS[int(status["reason"])] == "off_scan") == held
+        assert (np.linalg.norm(update.get_vector(0).get_value()) == 0.0) == held
+
+
 # ------------------------------------------------------------------------------------------------
 # The scan's edge is a wall
 
