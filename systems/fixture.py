@@ -76,7 +76,8 @@ def no_overrides() -> np.ndarray:
 #: direction field); ``tilt`` (degrees) and ``target_*`` the orientation field's tilt and unit
 #: tool axis there (zero without an orientation field, or with the switch off), and
 #: ``tool_axis_error_deg`` the angle of the measured tool axis (the ``tool_axis`` input) from it
-#: (NaN without the field or the input).
+#: (NaN without the field or the input). ``steered_steps`` counts the control steps so far whose
+#: command came from the waiting field's sample (out of its forbidden region).
 STATUS_FIELDS = (
     "region",
     "hold",
@@ -99,6 +100,7 @@ STATUS_FIELDS = (
     "target_y",
     "target_z",
     "tool_axis_error_deg",
+    "steered_steps",
 )
 
 #: The index of each entry of ``fixture_status`` (:data:`STATUS_FIELDS`).
@@ -307,6 +309,7 @@ class FixtureFilter(LeafSystem):
             math.degrees(tilt),
             *target.tolist(),
             error,
+            old[_S["steered_steps"]] + (region is not None),
         )
         discrete_state.get_mutable_value(hold)[0] = float(out.hold)
 

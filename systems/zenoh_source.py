@@ -170,6 +170,12 @@ class StatePublisher(LeafSystem):
         reason = int(status["reason"])
         if hold is None and status["hold"] > 0.5:
             hold = LIMIT_REASONS[reason] if reason >= 0 else "no_field"
+        self._link.set_diag(
+            fixture_steps={
+                "in_obstacle": int(status["obstacle_steps"]),
+                "steered_by_waiting_field": int(status["steered_steps"]),
+            }
+        )
         stop = None
         if self._safety.HasValue(context):
             stop, stops = safety_status_stops(self._safety.Eval(context))

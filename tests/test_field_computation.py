@@ -115,6 +115,8 @@ def test_the_fixture_steers_the_tool_out_of_a_waiting_fields_region(clouds):
     assert LIMIT_REASONS[int(status[STATUS_INDEX["reason"]])] == "scan_edge"
     assert first.region_names[int(status[STATUS_INDEX["region"]])] == "free"
     assert status[STATUS_INDEX["in_obstacle"]] == 0.0
+    assert status[STATUS_INDEX["steered_steps"]] == 1.0  # counted (diag.fixture_steps)
     fixture.GetInputPort("waiting_field").FixValue(ctx, AbstractValue.Make(None))
-    held = fixture.EvalUniquePeriodicDiscreteUpdate(ctx).get_vector(0).get_value()
-    assert held[0] >= -1e-12  # the field in use's wall: no nearer to the edge
+    held = fixture.EvalUniquePeriodicDiscreteUpdate(ctx)
+    assert held.get_vector(0).get_value()[0] >= -1e-12  # the field in use's wall: no nearer
+    assert held.get_vector(3).get_value()[STATUS_INDEX["steered_steps"]] == 0.0

@@ -170,6 +170,29 @@ def test_protective_stops_by_cause():
     }
 
 
+def test_a_runs_fixture_steps_are_the_growth_of_the_stations_diag_counters():
+    """The steps steered out by a waiting field (and inside an obstacle) over the run: the last
+    diag's counters less those of the last one before the operator began."""
+    from teleop_vf.experiments.stress.report import evaluate
+    from teleop_vf.experiments.stress.runner import RunRecord
+
+    steps = [(0.5, 3, 0), (2.0, 3, 4), (9.0, 3, 11)]
+    diags = tuple(
+        {"t": t, "fixture_steps": {"in_obstacle": o, "steered_by_waiting_field": w}}
+        for t, o, w in steps
+    )
+    record = RunRecord(
+        "bunny_force.yaml", "random", 0, 11, 10.0, tuple(stream()), diags, 1.0, 11.0,
+        {}, {}, 0, True, 10.0, 0,
+    )  # fmt: skip
+    assert evaluate(record, LIMITS).figures.fixture_steps == {"steered_by_waiting_field": 11}
+    without = RunRecord(
+        "bunny_force.yaml", "random", 0, 11, 10.0, tuple(stream()), (), 1.0, 11.0,
+        {}, {}, 0, True, 10.0, 0,
+    )  # fmt: skip
+    assert evaluate(without, LIMITS).figures.fixture_steps == {}
+
+
 def test_link_promises():
     ok = link_promises(
         {"non_finite": 2, "stale_seq": 1}, {"non_finite": 3, "stale_seq": 1}, True, 0

@@ -252,7 +252,9 @@ class Figures:
     largest speed after that; ``contact_driving`` the fraction of states in contact among those
     not held. ``stops`` are protective stops by cause (the station's ``diag`` counters when it
     reports them, else the holds that began with a reason other than the link's);
-    ``hold_reasons`` counts every hold's first reason.
+    ``hold_reasons`` counts every hold's first reason. ``fixture_steps`` are the station's
+    ``diag`` counters of the fixture's control steps over the run (inside an obstacle, steered
+    out by a waiting field), when it reports them.
     """
 
     states: int
@@ -273,6 +275,7 @@ class Figures:
     stops: Mapping[str, int]
     hold_reasons: Mapping[str, int]
     regions: Mapping[str, int] = field(default_factory=dict)
+    fixture_steps: Mapping[str, int] = field(default_factory=dict)
 
     def to_json(self) -> dict[str, Any]:
         return {k: (dict(v) if isinstance(v, Mapping) else v) for k, v in self.__dict__.items()}

@@ -7,7 +7,7 @@ from __future__ import annotations
 import json
 import math
 from collections.abc import Mapping, Sequence
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 from typing import Any
 
@@ -77,6 +77,9 @@ def evaluate(record: RunRecord, limits: Limits, folder: str = "") -> RunResult:
     trace = StateTrace.from_states(record.states).since(record.t_start)
     stops = _counters(record.diags, "protective_stops", record.t_start)
     figures = measure(trace, limits, stops)
+    steps = _counters(record.diags, "fixture_steps", record.t_start)
+    if steps is not None:
+        figures = replace(figures, fixture_steps=steps)
     counted = _counters(record.diags, "rejected_by_reason", record.t_start) or {}
     judged = promises(figures, limits) + link_promises(
         record.provoked, counted, record.station_alive, record.exit_code
