@@ -315,6 +315,30 @@ def test_the_posture_acts_only_in_the_null_space():
     np.testing.assert_allclose(p, [0.0, 0.0, 0.3], atol=1e-4)
 
 
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    gap=st.floats(1e-6, 1.0),
+    away=st.lists(st.floats(-0.8, 0.8), min_size=7, max_size=7),
+)
+def test_the_posture_moves_the_tip_no_faster_than_its_leak_bound(seed, gap, away):
+    """Standing in contact at the setpoint, with the posture far off and a Jacobian that may be
+    all but singular (two of its rows nearly parallel): one step's tip motion, the posture's
+    leak through the damped inverse, stays within max_posture_leak."""
+    rng = np.random.default_rng(seed)
+    J = rng.normal(0.0, 0.5, (6, 7))
+    J[4] = J[3] + gap * rng.normal(0.0, 0.5, 7)
+    gains = AdmittanceGains(posture_gain=5.0)
+    law = HybridForceMotionLaw(gains, LOWER, UPPER, SPEED, DT, posture=np.asarray(away))
+    s = law.layout
+    q = np.zeros(7)
+    p, z = np.array([0.0, 0.0, 0.3]), np.array([0.0, 0.0, -1.0])
+    x = law.initial_state(q, p, z, np.zeros(7))
+    x[s.mode] = CONTACT
+    nxt = law.step(x, np.zeros(3), 5.0, UP, np.array([0.0, 0.0, 5.0]), p, z, J, np.zeros(7))
+    tip = J[3:] @ (nxt[s.q_d] - x[s.q_d]) / DT
+    assert np.linalg.norm(tip) <= gains.max_posture_leak * (1.0 + 1e-6) + 1e-9
+
+
 def test_bad_gains_and_limits_are_refused():
     with pytest.raises(ValueError, match="force_gain"):
         make_law(force_gain=0.0)

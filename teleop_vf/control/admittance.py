@@ -193,6 +193,10 @@ class AdmittanceGains:
     damping: float = 0.01
     #: Null-space pull towards ``posture``, 1/s.
     posture_gain: float = 1.0
+    #: The tip speed the posture's pull may cause, m/s: the damped pseudo-inverse is no exact
+    #: null-space projector, least of all near a singularity, where the pull's leak moved a
+    #: standing tool and rang its force.
+    max_posture_leak: float = 0.0005
     posture: list[float] = field(default_factory=list)
     #: Time constant of the first-order filter on the surface-normal input (0: none), s.
     normal_filter_time: float = 0.02
@@ -317,7 +321,7 @@ class HybridForceMotionLaw:
                 raise ValueError(f"{name} must be positive, got {getattr(gains, name)}")
         if not 0 <= gains.tilt_slow < gains.tilt_stop:
             raise ValueError("tilt_slow must be in [0, tilt_stop)")
-        for name in ("hold_gain", "hold_force_ratio", "reach_wall"):
+        for name in ("hold_gain", "hold_force_ratio", "reach_wall", "max_posture_leak"):
             if not getattr(gains, name) >= 0:
                 raise ValueError(f"{name} must not be negative, got {getattr(gains, name)}")
         if not 0 <= gains.press_follow_ratio < 1:
@@ -375,6 +379,7 @@ class HybridForceMotionLaw:
                 g.max_inward_speed,
                 g.max_axis_rate * self.dt,
                 g.press_follow_ratio,
+                g.max_posture_leak,
             ]
         )
         self._params.setflags(write=False)
@@ -545,7 +550,7 @@ def _law_step(
     lag_t, lag_n, lag_r, lag_q = prm[24], prm[25], prm[26], prm[27]
     hold_gain, hold_speed, hold_ratio = prm[28], prm[29], prm[30]
     braking, wall, max_inward = prm[31], prm[32], prm[33]
-    max_turn, follow = prm[34], prm[35]
+    max_turn, follow, max_leak = prm[34], prm[35], prm[36]
 
     # 5. A hold latches, on its first step, the measured tip.
     hx, hy, hz = x[ph], x[ph + 1], x[ph + 2]
@@ -761,6 +766,7 @@ def _law_step(
         for r in range(6):
             Jw[r, c] = J[r, c] * (weight if r < 3 else 1.0)
     move = np.empty(n)
+    null = np.empty(n)
     keep = np.empty(n)
     v_ff = np.empty(n)
     B = np.empty((6, 4))
@@ -790,9 +796,23 @@ def _law_step(
                 y1 += Jw[r, c] * B[r, 1]
                 y2 += Jw[r, c] * B[r, 2]
                 y3 += Jw[r, c] * B[r, 3]
-            move[c] = h[c] * (y0 - y1) + pull[c]
+            null[c] = pull[c] - h[c] * y1
+            move[c] = h[c] * y0 + null[c]
             keep[c] = h[c] * y3
             v_ff[c] = h[c] * y2
+        # The posture's null-space motion leaks into the tip's (the damped inverse is no exact
+        # projector, least of all near a singularity): at most max_posture_leak of it.
+        lx = ly = lz = 0.0
+        for c in range(n):
+            lx += J[3, c] * null[c]
+            ly += J[4, c] * null[c]
+            lz += J[5, c] * null[c]
+        leak = math.sqrt(lx * lx + ly * ly + lz * lz)
+        if leak > max_leak:
+            cut_pull = 1.0 - max_leak / leak
+            for c in range(n):
+                move[c] -= cut_pull * null[c]
+        for c in range(n):
             total = move[c] + keep[c]
             room = upper[c] - x[c] if total > 0.0 else x[c] - lower[c]
             reach = math.sqrt(2.0 * braking * max(room, 0.0))
