@@ -16,7 +16,8 @@ never presses, until a setpoint of zero or more sends it back to approaching. Th
 towards the commanded axis a (an orientation fixture's, :mod:`teleop_vf.control.tool_axis`: given
 against the input normal, it is carried to the filtered one by the smallest rotation between
 them), by default −n. A damped pseudo-inverse of the tip's spatial-velocity Jacobian turns the task velocity
-into joint velocities, a posture term acts in its null space, and the integrated joint setpoint
+into joint velocities, a posture term acts in its null space (its leak into the tip's motion,
+the damped inverse being no exact projector, at most ``max_posture_leak``), and the integrated joint setpoint
 q_d goes to the plant's own joint PD, with gravity feed-forward added on the actuation input by
 the caller.
 
