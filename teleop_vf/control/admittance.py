@@ -509,6 +509,17 @@ def _solve_task(Jw, h, B, damping2):  # pragma: no cover
 
 
 @numba.njit(cache=True)
+def _tip_motion(J, qdot):  # pragma: no cover
+    """The tip's velocity J_v q̇ (the translational rows of the spatial Jacobian J), as floats."""
+    x = y = z = 0.0
+    for c in range(J.shape[1]):
+        x += J[3, c] * qdot[c]
+        y += J[4, c] * qdot[c]
+        z += J[5, c] * qdot[c]
+    return x, y, z
+
+
+@numba.njit(cache=True)
 def _law_step(
     x,
     command,
@@ -640,11 +651,7 @@ def _law_step(
         pressed = max(f_n, x[pressed_at] * (1.0 - dt / PRESS_MEMORY), 0.0)
 
     # The measured tip velocity u = J_v(q) v and its part tangent to the normal.
-    ux = uy = uz = 0.0
-    for c in range(n):
-        ux += J_m[3, c] * v_m[c]
-        uy += J_m[4, c] * v_m[c]
-        uz += J_m[5, c] * v_m[c]
+    ux, uy, uz = _tip_motion(J_m, v_m)
     tip_speed = math.sqrt(ux * ux + uy * uy + uz * uz)
     un = ux * mx + uy * my + uz * mz
     tangential_speed = math.sqrt(max(tip_speed * tip_speed - un * un, 0.0))
@@ -803,11 +810,7 @@ def _law_step(
             v_ff[c] = h[c] * y2
         # The posture's null-space motion leaks into the tip's (the damped inverse is no exact
         # projector, least of all near a singularity): at most max_posture_leak of it.
-        lx = ly = lz = 0.0
-        for c in range(n):
-            lx += J[3, c] * null[c]
-            ly += J[4, c] * null[c]
-            lz += J[5, c] * null[c]
+        lx, ly, lz = _tip_motion(J, null)
         leak = math.sqrt(lx * lx + ly * ly + lz * lz)
         if leak > max_leak:
             cut_pull = 1.0 - max_leak / leak

@@ -391,7 +391,7 @@ def approach_limited(
     distance = np.full(len(points), np.inf)
     if len(source):
         distance, _ = cKDTree(points[source]).query(points, distance_upper_bound=cap, workers=-1)
-        distance[source] = 0.0
+        distance[source] = 0.0  # (the bound is strict: with cap 0 the source itself is beyond)
     if previous is not None and step > 0 and len(previous.points):
         _, j = cKDTree(previous.points).query(points, workers=-1)
         before = np.minimum(previous.distance[j], cap)
