@@ -339,6 +339,53 @@ def test_the_posture_moves_the_tip_no_faster_than_its_leak_bound(seed, gap, away
     assert np.linalg.norm(tip) <= gains.max_posture_leak * (1.0 + 1e-6) + 1e-9
 
 
+def test_a_hold_keeps_no_tangential_lead():
+    """A setpoint that leads the tip along the surface when a hold begins is not released as
+    motion: the hold's first step keeps only the lead along the normal."""
+    law = make_law(normal_filter_time=0.0)
+    s = law.layout
+    x = start(law, z0=0.3)
+    x[s.mode] = CONTACT
+    p, z = toy_kinematics(x[s.q_d])
+    x[s.p_d] = p + np.array([0.002, -0.001, 0.0005])
+    nxt = law.step(
+        x, np.zeros(3), 5.0, UP, np.array([0.0, 0.0, 5.0]), p, z, J_TOY, np.zeros(7), hold=True
+    )
+    lead = nxt[s.p_d] - p
+    assert np.linalg.norm(lead[:2]) <= 1e-12
+    assert lead[2] == pytest.approx(0.0005, abs=1e-4)
+    free = law.step(x, np.zeros(3), 5.0, UP, np.array([0.0, 0.0, 5.0]), p, z, J_TOY, np.zeros(7))
+    assert np.linalg.norm((free[s.p_d] - p)[:2]) > 1e-3  # (not held: the lead is kept)
+
+
+@given(speed=st.floats(0.0, 0.1), steps=st.integers(1, 200))
+def test_a_hold_keeps_where_the_tip_stopped_within_the_settling_time(speed, steps):
+    """While the hold settles, a tip still sliding faster than ``hold_speed`` moves the held
+    position with it (the hold keeps where the tool stopped, not where it began); after the
+    settling time, or slower, the position stays latched."""
+    law = make_law(normal_filter_time=0.0)
+    s, g = law.layout, law.gains
+    x = start(law, z0=0.3)
+    x[s.mode] = CONTACT
+    p, z = toy_kinematics(x[s.q_d])
+    f = np.array([0.0, 0.0, 5.0])
+    v = np.r_[speed, np.zeros(6)]  # the measured tip velocity (speed, 0, 0), along the surface
+    x = law.step(x, np.zeros(3), 5.0, UP, f, p, z, J_TOY, np.zeros(7), hold=True)
+    began = x[s.p_hold].copy()
+    for k in range(steps):
+        moved = p + np.array([1e-4 * (k + 1), 0.0, 0.0])
+        settling = x[s.held] + DT <= HOLD_SETTLE
+        x = law.step(
+            x, np.zeros(3), 5.0, UP, f, p, z, J_TOY, np.zeros(7), v=v, p_measured=moved,
+            hold=True,
+        )  # fmt: skip
+        if settling and speed > g.hold_speed:
+            np.testing.assert_array_equal(x[s.p_hold], moved)
+            began = moved
+        else:
+            np.testing.assert_array_equal(x[s.p_hold], began)
+
+
 def test_bad_gains_and_limits_are_refused():
     with pytest.raises(ValueError, match="force_gain"):
         make_law(force_gain=0.0)

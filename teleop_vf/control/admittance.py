@@ -564,7 +564,9 @@ def _law_step(
     braking, wall, max_inward = prm[31], prm[32], prm[33]
     max_turn, follow, max_leak = prm[34], prm[35], prm[36]
 
-    # 5. A hold latches, on its first step, the measured tip.
+    # 5. A hold latches the measured tip on its first step, and again while the tip still
+    # slides faster than hold_speed within the settling time (the hold keeps where it stopped,
+    # not where it began; ``sliding`` below, with the measured speed).
     hx, hy, hz = x[ph], x[ph + 1], x[ph + 2]
     if hold and not x[held_at] > 0.0:
         hx, hy, hz = p_m[0], p_m[1], p_m[2]
@@ -655,6 +657,8 @@ def _law_step(
     tip_speed = math.sqrt(ux * ux + uy * uy + uz * uz)
     un = ux * mx + uy * my + uz * mz
     tangential_speed = math.sqrt(max(tip_speed * tip_speed - un * un, 0.0))
+    if hold and x[held_at] + dt <= HOLD_SETTLE and tangential_speed > hold_speed:
+        hx, hy, hz = p_m[0], p_m[1], p_m[2]
 
     # 2. Tangential setpoint velocity: the command's tangential part, bounded, times s; in a
     # hold, back to where the hold began.
@@ -743,6 +747,9 @@ def _law_step(
     ex = x[k] + dt * px - p_tip[0]
     ey = x[k + 1] + dt * py - p_tip[1]
     ez = x[k + 2] + dt * pz - p_tip[2]
+    if hold:  # a hold keeps no tangential lead: it would be released as a lurch
+        d = ex * mx + ey * my + ez * mz
+        ex, ey, ez = d * mx, d * my, d * mz
     lead = math.sqrt(ex * ex + ey * ey + ez * ez)
     if lead > max_offset:
         c = max_offset / lead
