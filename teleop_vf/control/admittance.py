@@ -17,7 +17,9 @@ towards the commanded axis a (an orientation fixture's, :mod:`teleop_vf.control.
 against the input normal, it is carried to the filtered one by the smallest rotation between
 them), by default −n. A damped pseudo-inverse of the tip's spatial-velocity Jacobian turns the task velocity
 into joint velocities, a posture term acts in its null space (its leak into the tip's motion,
-the damped inverse being no exact projector, at most ``max_posture_leak``), and the integrated joint setpoint
+the damped inverse being no exact projector, at most ``max_posture_leak``; the turn toward the
+tool axis's, where the arm cannot turn the tool about its tip, at most ``max_turn_leak``), and
+the integrated joint setpoint
 q_d goes to the plant's own joint PD, with gravity feed-forward added on the actuation input by
 the caller.
 
@@ -198,6 +200,10 @@ class AdmittanceGains:
     #: null-space projector, least of all near a singularity, where the pull's leak moved a
     #: standing tool and rang its force.
     max_posture_leak: float = 0.0005
+    #: The tip speed turning the tool toward its axis may cause, m/s: where the arm cannot turn
+    #: the tool about its tip (a joint at its limit, near a singularity) the turn is slowed,
+    #: and the tool tilts instead of its tip moving.
+    max_turn_leak: float = 0.002
     posture: list[float] = field(default_factory=list)
     #: Time constant of the first-order filter on the surface-normal input (0: none), s.
     normal_filter_time: float = 0.02
@@ -322,7 +328,13 @@ class HybridForceMotionLaw:
                 raise ValueError(f"{name} must be positive, got {getattr(gains, name)}")
         if not 0 <= gains.tilt_slow < gains.tilt_stop:
             raise ValueError("tilt_slow must be in [0, tilt_stop)")
-        for name in ("hold_gain", "hold_force_ratio", "reach_wall", "max_posture_leak"):
+        for name in (
+            "hold_gain",
+            "hold_force_ratio",
+            "reach_wall",
+            "max_posture_leak",
+            "max_turn_leak",
+        ):
             if not getattr(gains, name) >= 0:
                 raise ValueError(f"{name} must not be negative, got {getattr(gains, name)}")
         if not 0 <= gains.press_follow_ratio < 1:
@@ -381,6 +393,7 @@ class HybridForceMotionLaw:
                 g.max_axis_rate * self.dt,
                 g.press_follow_ratio,
                 g.max_posture_leak,
+                g.max_turn_leak,
             ]
         )
         self._params.setflags(write=False)
@@ -562,7 +575,7 @@ def _law_step(
     lag_t, lag_n, lag_r, lag_q = prm[24], prm[25], prm[26], prm[27]
     hold_gain, hold_speed, hold_ratio = prm[28], prm[29], prm[30]
     braking, wall, max_inward = prm[31], prm[32], prm[33]
-    max_turn, follow, max_leak = prm[34], prm[35], prm[36]
+    max_turn, follow, max_leak, max_turn_leak = prm[34], prm[35], prm[36], prm[37]
 
     # 5. A hold latches the measured tip on its first step, and again while the tip still
     # slides faster than hold_speed within the settling time (the hold keeps where it stopped,
@@ -768,9 +781,10 @@ def _law_step(
     # orientation rows weighted (the tip's position has priority where both cannot be met);
     # joints near a position limit are used less: h_i is the joint's distance to the nearer
     # limit over joint_limit_distance, in [0.02, 1] (weighted least norm). Four right-hand
-    # sides: 0 the motion that may be slowed (tangential and orientation), 1 the posture's
-    # task-space part (q̇ = J⁺ B₀ + (I − J⁺ J_w) pull), 2 the feed-forward of the commanded
-    # motion, 3 the kept motion (the force loop's normal motion and the lead's feedback).
+    # sides: 0 the tangential motion, 1 the posture's task-space part (q̇ = J⁺ B₀ +
+    # (I − J⁺ J_w) pull), 2 the orientation's turn, 3 the kept motion (the force loop's normal
+    # motion and the lead's feedback). The tangential motion, the turn and the posture may be
+    # slowed; the first two are the feed-forward of the commanded motion.
     Jw = np.empty((6, n))
     pull = np.empty(n)
     h = np.empty(n)
@@ -785,13 +799,15 @@ def _law_step(
     keep = np.empty(n)
     v_ff = np.empty(n)
     B = np.empty((6, 4))
-    turn = 1.0  # the orientation's share, reduced where a joint would outrun its braking reach
+    turned = np.empty(n)
+    # The orientation's share: reduced where a joint would outrun its braking reach, and so
+    # that the turn moves the tip no faster than max_turn_leak.
+    turn = 1.0
     for attempt in range(2):
-        B[0, 0] = B[0, 2] = turn * wx
-        B[1, 0] = B[1, 2] = turn * wy
-        B[2, 0] = B[2, 2] = turn * wz
+        B[0, 0] = B[1, 0] = B[2, 0] = 0.0
         B[3, 0], B[4, 0], B[5, 0] = tx, ty, tz
-        B[3, 2], B[4, 2], B[5, 2] = tx, ty, tz
+        B[0, 2], B[1, 2], B[2, 2] = wx, wy, wz
+        B[3, 2] = B[4, 2] = B[5, 2] = 0.0
         B[0, 3] = B[1, 3] = B[2, 3] = 0.0
         B[3, 3] = gain_e * ex - inward * mx
         B[4, 3] = gain_e * ey - inward * my
@@ -812,9 +828,19 @@ def _law_step(
                 y2 += Jw[r, c] * B[r, 2]
                 y3 += Jw[r, c] * B[r, 3]
             null[c] = pull[c] - h[c] * y1
-            move[c] = h[c] * y0 + null[c]
+            v_ff[c] = h[c] * y0
+            turned[c] = h[c] * y2
             keep[c] = h[c] * y3
-            v_ff[c] = h[c] * y2
+        # The turn leaks into the tip's motion where the arm cannot turn the tool about its tip
+        # (a joint at its limit, a singularity): at most max_turn_leak of it, the tool tilting
+        # instead of the tip wandering off (a hold whose tool had lagged its axis lurched).
+        lx, ly, lz = _tip_motion(J, turned)
+        leak = math.sqrt(lx * lx + ly * ly + lz * lz)
+        if turn * leak > max_turn_leak:
+            turn = max_turn_leak / leak
+        for c in range(n):
+            v_ff[c] += turn * turned[c]
+            move[c] = v_ff[c] + null[c]
         # The posture's null-space motion leaks into the tip's (the damped inverse is no exact
         # projector, least of all near a singularity): at most max_posture_leak of it.
         lx, ly, lz = _tip_motion(J, null)
