@@ -366,6 +366,33 @@ def test_turning_the_tool_moves_the_tip_no_faster_than_its_leak_bound(seed, gap,
     assert np.linalg.norm(tip) <= gains.max_turn_leak * (1.0 + 1e-6) + 1e-9
 
 
+@given(
+    seed=st.integers(0, 2**32 - 1),
+    gap=st.floats(1e-6, 1.0),
+    tilt=st.floats(0.05, 1.2),
+)
+def test_turning_the_tool_takes_at_most_its_share_of_each_joint(seed, gap, tilt):
+    """Standing in contact at the setpoint, the tool axis lagging the one tracked by ``tilt``
+    (rad), over Jacobians that may be all but singular: one step's joint velocities, the
+    turn's alone, stay within max_turn_share of each joint's velocity bound."""
+    rng = np.random.default_rng(seed)
+    J = rng.normal(0.0, 0.5, (6, 7))
+    J[4] = J[3] + gap * rng.normal(0.0, 0.5, 7)
+    gains = AdmittanceGains(posture_gain=0.0, max_turn_leak=1e9)  # (the share alone)
+    law = HybridForceMotionLaw(gains, LOWER, UPPER, SPEED, DT, posture=np.zeros(7))
+    s = law.layout
+    p = np.array([0.0, 0.0, 0.3])
+    z = np.array([np.sin(tilt), 0.0, -np.cos(tilt)])
+    x = law.initial_state(np.zeros(7), p, z, np.zeros(7))
+    x[s.mode] = CONTACT
+    x[s.normal] = UP
+    x[s.tracked_axis] = -UP
+    nxt = law.step(x, np.zeros(3), 5.0, UP, np.array([0.0, 0.0, 5.0]), p, z, J, np.zeros(7))
+    q_dot = (nxt[s.q_d] - x[s.q_d]) / DT
+    bound = gains.max_turn_share * gains.joint_velocity_fraction * SPEED
+    assert np.all(np.abs(q_dot) <= bound * (1.0 + 1e-6) + 1e-12)
+
+
 def test_a_hold_keeps_no_tangential_lead():
     """A setpoint that leads the tip along the surface when a hold begins is not released as
     motion: the hold's first step keeps only the lead along the normal."""

@@ -18,8 +18,9 @@ against the input normal, it is carried to the filtered one by the smallest rota
 them), by default −n. A damped pseudo-inverse of the tip's spatial-velocity Jacobian turns the task velocity
 into joint velocities, a posture term acts in its null space (its leak into the tip's motion,
 the damped inverse being no exact projector, at most ``max_posture_leak``; the turn toward the
-tool axis's, where the arm cannot turn the tool about its tip, at most ``max_turn_leak``), and
-the integrated joint setpoint
+tool axis's, where the arm cannot turn the tool about its tip, at most ``max_turn_leak``, and
+the turn takes at most ``max_turn_share`` of any joint's velocity bound), and the integrated
+joint setpoint
 q_d goes to the plant's own joint PD, with gravity feed-forward added on the actuation input by
 the caller.
 
@@ -204,6 +205,10 @@ class AdmittanceGains:
     #: the tool about its tip (a joint at its limit, near a singularity) the turn is slowed,
     #: and the tool tilts instead of its tip moving.
     max_turn_leak: float = 0.002
+    #: The share of a joint's velocity bound that turning the tool may take (0–1]: near the
+    #: edge of the arm's reach a few degrees of axis error asked the elbow and the wrist for
+    #: more than their speed limits, and the joints' share cut the tool's motion on and off.
+    max_turn_share: float = 0.7
     posture: list[float] = field(default_factory=list)
     #: Time constant of the first-order filter on the surface-normal input (0: none), s.
     normal_filter_time: float = 0.02
@@ -287,6 +292,7 @@ _POSITIVE = (
     "max_rotation_lag",
     "max_joint_lag",
     "hold_speed",
+    "max_turn_share",
     "joint_limit_distance",
     "joint_braking",
 )
@@ -394,6 +400,7 @@ class HybridForceMotionLaw:
                 g.press_follow_ratio,
                 g.max_posture_leak,
                 g.max_turn_leak,
+                g.max_turn_share,
             ]
         )
         self._params.setflags(write=False)
@@ -576,6 +583,7 @@ def _law_step(
     hold_gain, hold_speed, hold_ratio = prm[28], prm[29], prm[30]
     braking, wall, max_inward = prm[31], prm[32], prm[33]
     max_turn, follow, max_leak, max_turn_leak = prm[34], prm[35], prm[36], prm[37]
+    max_turn_share = prm[38]
 
     # 5. A hold latches the measured tip on its first step, and again while the tip still
     # slides faster than hold_speed within the settling time (the hold keeps where it stopped,
@@ -838,6 +846,11 @@ def _law_step(
         leak = math.sqrt(lx * lx + ly * ly + lz * lz)
         if turn * leak > max_turn_leak:
             turn = max_turn_leak / leak
+        load = 0.0
+        for c in range(n):
+            load = max(load, abs(turned[c]) * inverse_speed[c])
+        if turn * load > max_turn_share:
+            turn = max_turn_share / load
         for c in range(n):
             v_ff[c] += turn * turned[c]
             move[c] = v_ff[c] + null[c]
