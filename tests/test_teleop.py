@@ -62,6 +62,14 @@ def test_fixture_field_pickles_for_the_worker_process():
     assert load_spec  # the spec module stays importable without pydrake
 
 
+def _station_missing(sim: subprocess.Popen) -> str:
+    """Why a station process was not seen on the link: its exit and the end of its stderr, or
+    that it still runs (an assertion's message)."""
+    if sim.poll() is None:
+        return "the station process is running but was not seen on the link"
+    return f"the station exited with {sim.returncode}: {sim.stderr.read()[-2000:]}"
+
+
 def _run(name, duration, tmp_path, asynchronous=True):
     teleop = _teleop()
     scenario = teleop.TeleopScenario.load(CONFIGS / name)
@@ -287,7 +295,7 @@ def test_sim_driven_over_zenoh(tmp_path):
             open_session(SessionOptions(connect=(endpoint,), lease_ms=1000)) as session,
             OperatorLink(session, operator="tester") as link,
         ):
-            assert link.wait_for_station(60.0)
+            assert link.wait_for_station(60.0), _station_missing(sim)
             deadline = time.monotonic() + 60.0
             while sim.poll() is None and time.monotonic() < deadline:
                 state = link.latest_state()
@@ -416,7 +424,7 @@ def test_at_a_slow_real_time_factor_the_watchdog_still_acts_on_wall_clock_time(t
             open_session(SessionOptions(connect=(endpoint,), lease_ms=1000)) as session,
             OperatorLink(session, operator="tester") as link,
         ):
-            assert link.wait_for_station(60.0)
+            assert link.wait_for_station(60.0), _station_missing(sim)
             seen = None
 
             def watch(seconds: float, send: bool | None) -> None:
@@ -592,7 +600,7 @@ def test_a_protective_stop_shows_on_state_and_diag(tmp_path):
             open_session(SessionOptions(connect=(endpoint,), lease_ms=1000)) as session,
             OperatorLink(session, operator="tester") as link,
         ):
-            assert link.wait_for_station(120.0)
+            assert link.wait_for_station(120.0), _station_missing(sim)
             deadline = time.monotonic() + 240.0
             while time.monotonic() < deadline and sim.poll() is None:
                 link.send([0.0, 0.0, 0.0], enable=True, assist=0.0)
