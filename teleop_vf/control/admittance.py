@@ -17,12 +17,11 @@ towards the commanded axis a (an orientation fixture's, :mod:`teleop_vf.control.
 against the input normal, it is carried to the filtered one by the smallest rotation between
 them), by default −n. A damped pseudo-inverse of the tip's spatial-velocity Jacobian turns the task velocity
 into joint velocities, a posture term acts in its null space (its leak into the tip's motion,
-the damped inverse being no exact projector, at most ``max_posture_leak``; the turn toward the
-tool axis's, where the arm cannot turn the tool about its tip, at most ``max_turn_leak``, and
-the turn takes at most ``max_turn_share`` of any joint's velocity bound), and the integrated
-joint setpoint
-q_d goes to the plant's own joint PD, with gravity feed-forward added on the actuation input by
-the caller.
+the damped inverse being no exact projector, at most ``max_posture_leak``), turning the tool
+toward its axis moves the tip at most ``max_turn_leak`` (where the arm cannot turn the tool
+about its tip) and takes at most ``max_turn_share`` of any joint's velocity bound, and the
+integrated joint setpoint q_d goes to the plant's own joint PD, with gravity feed-forward added
+on the actuation input by the caller.
 
 The law is built so that it cannot cause a violation of the station's limits whatever the
 command, from the *measured* arm (q, v, its tip p and Jacobian J(q), u = J_v(q) v the measured tip
@@ -69,7 +68,9 @@ velocity, P = I − n nᵀ):
    that limit at no more than v_lim · room / ``reach_wall``: near the edge of the arm's reach
    the tool stops there while the force is still regulated.
 5. A hold holds a position. With the ``hold`` input set the law latches, on its first step, the
-   measured tip p_h and the filtered normal n_h; during the hold the normal input is ignored,
+   measured tip p_h and the filtered normal n_h, and p_h again while the tip still slides
+   faster than ``hold_speed`` within :data:`HOLD_SETTLE` (the hold keeps where the tool
+   stopped); the setpoint keeps no lead along the surface; during the hold the normal input is ignored,
    the tracked tool axis a turns toward the measured axis (the tool keeps the axis it has),
    v_t = sat_{hold_speed}(k_h P (p_h − p)) and the force loop runs along n_h with
    ``hold_force_ratio`` times its gain. After :data:`HOLD_SETTLE`, a tip measured sliding
@@ -808,8 +809,9 @@ def _law_step(
     v_ff = np.empty(n)
     B = np.empty((6, 4))
     turned = np.empty(n)
-    # The orientation's share: reduced where a joint would outrun its braking reach, and so
-    # that the turn moves the tip no faster than max_turn_leak.
+    # The orientation's share: reduced where a joint would outrun its braking reach, so that
+    # the turn moves the tip no faster than max_turn_leak, and so that it takes no more than
+    # max_turn_share of any joint's velocity bound.
     turn = 1.0
     for attempt in range(2):
         B[0, 0] = B[1, 0] = B[2, 0] = 0.0
@@ -846,6 +848,8 @@ def _law_step(
         leak = math.sqrt(lx * lx + ly * ly + lz * lz)
         if turn * leak > max_turn_leak:
             turn = max_turn_leak / leak
+        # Near the edge of the arm's reach a few degrees of axis error asked the elbow and the
+        # wrist for more than their bounds, and the joints' share cut the motion on and off.
         load = 0.0
         for c in range(n):
             load = max(load, abs(turned[c]) * inverse_speed[c])
