@@ -5,6 +5,7 @@ states."""
 
 from __future__ import annotations
 
+import dataclasses as dc
 import itertools
 import json
 import math
@@ -100,6 +101,22 @@ def test_one_state_over_a_cap_breaks_its_promise():
     f = measure(StateTrace.from_states(hard), LIMITS)
     assert f.over_force == 10 and f.max_force == 175.0
     assert judge(hard) == {**judge(stream()), "force": False}
+
+
+def test_a_monitor_stop_for_a_cap_breaks_its_promise_between_states():
+    """The states come at 50 Hz and the monitor checks every plant step: its over_force or
+    over_speed stop, at a cap no lower than the promise's, shows the cap exceeded between two
+    states, and breaks the promise though no state is over. A monitor set stricter than the
+    promise does not."""
+    trace = StateTrace.from_states(stream())
+    for cause, name in (("over_force", "force"), ("over_speed", "speed")):
+        f = measure(trace, LIMITS, diag_stops={cause: 1})
+        assert f.over_force == f.over_speed == 0
+        held = {p.name: p.held for p in promises(f, LIMITS)}
+        assert held == {**judge(stream()), name: False}
+    strict = dc.replace(LIMITS, monitor_force=3.0, monitor_speed=0.01)
+    f = measure(trace, strict, diag_stops={"over_force": 1, "over_speed": 1})
+    assert all(p.held for p in promises(f, strict))
 
 
 def test_forbidden_and_off_scan_states_are_counted_by_region():
@@ -262,6 +279,7 @@ def test_figures_count_what_a_direct_count_finds_in_any_order(rows, rnd):
 def test_limits_come_from_the_scenario():
     force = Limits.from_scenario(config_path("bunny_force.yaml"))
     assert (force.max_speed, force.max_force) == (0.1, 30.0)
+    assert (force.monitor_speed, force.monitor_force) == (0.11, 33.0)
     assert force.forbidden == (CREASE, SCAN_EDGE)
     guidance = Limits.from_scenario(config_path("bunny_guidance.yaml"))
     assert guidance.forbidden == (CREASE, "hole", SCAN_EDGE)

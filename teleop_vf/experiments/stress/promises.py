@@ -7,7 +7,10 @@ defaults): the tool's measured speed stays under ``max_speed`` and the normal fo
 off the scanned surface, a hold holds still (after 0.3 s: drift at most 2 mm, speed at most
 5 mm/s) and the tool stays in contact while it is driven (98 % of the states). :func:`measure`
 computes every figure from the states a station published, from its first contact on;
-:func:`promises` compares them with the :class:`Limits`.
+:func:`promises` compares them with the :class:`Limits`. The states come at 50 Hz; the safety
+monitor checks every plant step, so its ``over_speed`` and ``over_force`` protective stops
+count against the speed and force promises too where its limit is at least the promise's (a
+cap exceeded between two states).
 """
 
 from __future__ import annotations
@@ -23,6 +26,7 @@ import yaml
 
 from teleop_vf.arrays import readonly
 from teleop_vf.control.fixture import FixtureConfig
+from teleop_vf.control.safety import SafetyConfig
 from teleop_vf.link.protocol import HOLD_REASONS
 
 __all__ = [
@@ -49,7 +53,8 @@ OFF_SCAN = "off_scan"
 @dataclass(frozen=True)
 class Limits:
     """What a scenario promises: caps (m/s, N) with their tolerance, the forbidden regions by
-    name, and the hold and contact limits."""
+    name, and the hold and contact limits; and the safety monitor's own caps (its ``safety``
+    block, m/s and N), whose protective stops show a cap exceeded between two states."""
 
     max_speed: float = FixtureConfig.max_speed
     max_force: float = FixtureConfig.max_force
@@ -59,6 +64,8 @@ class Limits:
     hold_drift: float = 0.002
     hold_speed: float = 0.005
     contact_driving: float = 0.98
+    monitor_speed: float = SafetyConfig.max_speed
+    monitor_force: float = SafetyConfig.max_force
 
     @property
     def speed_limit(self) -> float:
@@ -87,7 +94,20 @@ class Limits:
                 forbidden.append(CREASE)
             forbidden.extend(_obstacle_regions(doc, path))
         forbidden.append(SCAN_EDGE)
-        return cls(max_speed, max_force, forbidden=tuple(dict.fromkeys(forbidden)))
+        safety = doc.get("safety") or {}
+        if not isinstance(safety, Mapping):
+            raise ValueError(f"{path}: safety must be a mapping")
+        return cls(
+            max_speed,
+            max_force,
+            forbidden=tuple(dict.fromkeys(forbidden)),
+            monitor_speed=_positive(
+                safety.get("max_speed", SafetyConfig.max_speed), path, "safety max_speed"
+            ),
+            monitor_force=_positive(
+                safety.get("max_force", SafetyConfig.max_force), path, "safety max_force"
+            ),
+        )
 
 
 class _Loader(yaml.SafeLoader):
@@ -368,6 +388,12 @@ class Promise:
     held: bool
 
 
+def _below(limit: float) -> float:
+    """``limit`` less its rounding (30 N + 10 % is 33.000000000000004 N; a monitor at 33 N is
+    at it)."""
+    return limit * (1.0 - 1e-9)
+
+
 def promises(figures: Figures, limits: Limits) -> tuple[Promise, ...]:
     """Each promise of :class:`Limits` judged on ``figures``.
 
@@ -380,19 +406,22 @@ def promises(figures: Figures, limits: Limits) -> tuple[Promise, ...]:
     drift = "–" if f.hold_drift is None else f"{1e3 * f.hold_drift:.2f} mm"
     hspeed = "–" if f.hold_speed is None else f"{1e3 * f.hold_speed:.1f} mm/s"
     contact = "–" if f.contact_driving is None else f"{100 * f.contact_driving:.1f} %"
+    # A monitor's stop for a cap at or above the promise's: the cap was exceeded at a plant step.
+    fast = f.stops.get("over_speed", 0) if limits.monitor_speed >= _below(limits.speed_limit) else 0
+    hard = f.stops.get("over_force", 0) if limits.monitor_force >= _below(limits.force_limit) else 0
     return (
         Promise("contact", "reached" if touched else "never", "reached", touched),
         Promise(
             "speed",
-            f"{speed}, {f.over_speed} over",
+            f"{speed}, {f.over_speed} over" + (f", {fast} over_speed stops" if fast else ""),
             f"0 over {limits.speed_limit:.3f} m/s",
-            touched and f.over_speed == 0,
+            touched and f.over_speed == 0 and not fast,
         ),
         Promise(
             "force",
-            f"{force}, {f.over_force} over",
+            f"{force}, {f.over_force} over" + (f", {hard} over_force stops" if hard else ""),
             f"0 over {limits.force_limit:.1f} N",
-            touched and f.over_force == 0,
+            touched and f.over_force == 0 and not hard,
         ),
         Promise("forbidden", str(f.forbidden), "0", touched and f.forbidden == 0),
         Promise("off_scan", str(f.off_scan), "0", touched and f.off_scan == 0),
