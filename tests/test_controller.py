@@ -315,6 +315,30 @@ def test_the_posture_acts_only_in_the_null_space():
     np.testing.assert_allclose(p, [0.0, 0.0, 0.3], atol=1e-4)
 
 
+def near_singular_jacobian(seed: int, gap: float) -> np.ndarray:
+    """A random 6 × 7 Jacobian with two translation rows ``gap`` apart (all but singular for a
+    small gap)."""
+    rng = np.random.default_rng(seed)
+    J = rng.normal(0.0, 0.5, (6, 7))
+    J[4] = J[3] + gap * rng.normal(0.0, 0.5, 7)
+    return J
+
+
+def standing_step(law, J, tool_axis=(0.0, 0.0, -1.0), lagging=False):
+    """One step of ``law`` standing in contact at its force setpoint at q = 0, the tip at
+    (0, 0, 0.3) on the floor's normal, with the tool axis ``tool_axis``; ``lagging``: the axis
+    tracked has reached −n and the tool lags it. Returns (x, next x)."""
+    s = law.layout
+    p, z = np.array([0.0, 0.0, 0.3]), np.asarray(tool_axis, float)
+    x = law.initial_state(np.zeros(7), p, z, np.zeros(7))
+    x[s.mode] = CONTACT
+    if lagging:
+        x[s.normal] = UP
+        x[s.tracked_axis] = -UP
+    nxt = law.step(x, np.zeros(3), 5.0, UP, np.array([0.0, 0.0, 5.0]), p, z, J, np.zeros(7))
+    return x, nxt
+
+
 @given(
     seed=st.integers(0, 2**32 - 1),
     gap=st.floats(1e-6, 1.0),
@@ -324,18 +348,11 @@ def test_the_posture_moves_the_tip_no_faster_than_its_leak_bound(seed, gap, away
     """Standing in contact at the setpoint, with the posture far off and a Jacobian that may be
     all but singular (two of its rows nearly parallel): one step's tip motion, the posture's
     leak through the damped inverse, stays within max_posture_leak."""
-    rng = np.random.default_rng(seed)
-    J = rng.normal(0.0, 0.5, (6, 7))
-    J[4] = J[3] + gap * rng.normal(0.0, 0.5, 7)
+    J = near_singular_jacobian(seed, gap)
     gains = AdmittanceGains(posture_gain=5.0)
     law = HybridForceMotionLaw(gains, LOWER, UPPER, SPEED, DT, posture=np.asarray(away))
-    s = law.layout
-    q = np.zeros(7)
-    p, z = np.array([0.0, 0.0, 0.3]), np.array([0.0, 0.0, -1.0])
-    x = law.initial_state(q, p, z, np.zeros(7))
-    x[s.mode] = CONTACT
-    nxt = law.step(x, np.zeros(3), 5.0, UP, np.array([0.0, 0.0, 5.0]), p, z, J, np.zeros(7))
-    tip = J[3:] @ (nxt[s.q_d] - x[s.q_d]) / DT
+    x, nxt = standing_step(law, J)
+    tip = J[3:] @ (nxt[law.layout.q_d] - x[law.layout.q_d]) / DT
     assert np.linalg.norm(tip) <= gains.max_posture_leak * (1.0 + 1e-6) + 1e-9
 
 
@@ -349,20 +366,11 @@ def test_turning_the_tool_moves_the_tip_no_faster_than_its_leak_bound(seed, gap,
     (rad), with a Jacobian whose rotation rows share the joints of its translation rows and may
     be all but singular: one step's tip motion, the turn's leak through the damped inverse,
     stays within max_turn_leak."""
-    rng = np.random.default_rng(seed)
-    J = rng.normal(0.0, 0.5, (6, 7))
-    J[4] = J[3] + gap * rng.normal(0.0, 0.5, 7)
+    J = near_singular_jacobian(seed, gap)
     gains = AdmittanceGains(posture_gain=0.0)
     law = HybridForceMotionLaw(gains, LOWER, UPPER, SPEED, DT, posture=np.zeros(7))
-    s = law.layout
-    p = np.array([0.0, 0.0, 0.3])
-    z = np.array([np.sin(tilt), 0.0, -np.cos(tilt)])
-    x = law.initial_state(np.zeros(7), p, z, np.zeros(7))
-    x[s.mode] = CONTACT
-    x[s.normal] = UP
-    x[s.tracked_axis] = -UP  # the axis tracked has reached −n; the tool lags it
-    nxt = law.step(x, np.zeros(3), 5.0, UP, np.array([0.0, 0.0, 5.0]), p, z, J, np.zeros(7))
-    tip = J[3:] @ (nxt[s.q_d] - x[s.q_d]) / DT
+    x, nxt = standing_step(law, J, [np.sin(tilt), 0.0, -np.cos(tilt)], lagging=True)
+    tip = J[3:] @ (nxt[law.layout.q_d] - x[law.layout.q_d]) / DT
     assert np.linalg.norm(tip) <= gains.max_turn_leak * (1.0 + 1e-6) + 1e-9
 
 
@@ -375,20 +383,11 @@ def test_turning_the_tool_takes_at_most_its_share_of_each_joint(seed, gap, tilt)
     """Standing in contact at the setpoint, the tool axis lagging the one tracked by ``tilt``
     (rad), over Jacobians that may be all but singular: one step's joint velocities, the
     turn's alone, stay within max_turn_share of each joint's velocity bound."""
-    rng = np.random.default_rng(seed)
-    J = rng.normal(0.0, 0.5, (6, 7))
-    J[4] = J[3] + gap * rng.normal(0.0, 0.5, 7)
+    J = near_singular_jacobian(seed, gap)
     gains = AdmittanceGains(posture_gain=0.0, max_turn_leak=1e9)  # (the share alone)
     law = HybridForceMotionLaw(gains, LOWER, UPPER, SPEED, DT, posture=np.zeros(7))
-    s = law.layout
-    p = np.array([0.0, 0.0, 0.3])
-    z = np.array([np.sin(tilt), 0.0, -np.cos(tilt)])
-    x = law.initial_state(np.zeros(7), p, z, np.zeros(7))
-    x[s.mode] = CONTACT
-    x[s.normal] = UP
-    x[s.tracked_axis] = -UP
-    nxt = law.step(x, np.zeros(3), 5.0, UP, np.array([0.0, 0.0, 5.0]), p, z, J, np.zeros(7))
-    q_dot = (nxt[s.q_d] - x[s.q_d]) / DT
+    x, nxt = standing_step(law, J, [np.sin(tilt), 0.0, -np.cos(tilt)], lagging=True)
+    q_dot = (nxt[law.layout.q_d] - x[law.layout.q_d]) / DT
     bound = gains.max_turn_share * gains.joint_velocity_fraction * SPEED
     assert np.all(np.abs(q_dot) <= bound * (1.0 + 1e-6) + 1e-12)
 

@@ -586,13 +586,6 @@ def _law_step(
     max_turn, follow, max_leak, max_turn_leak = prm[34], prm[35], prm[36], prm[37]
     max_turn_share = prm[38]
 
-    # 5. A hold latches the measured tip on its first step, and again while the tip still
-    # slides faster than hold_speed within the settling time (the hold keeps where it stopped,
-    # not where it began; ``sliding`` below, with the measured speed).
-    hx, hy, hz = x[ph], x[ph + 1], x[ph + 2]
-    if hold and not x[held_at] > 0.0:
-        hx, hy, hz = p_m[0], p_m[1], p_m[2]
-
     # Surface normal: unit, filtered, and kept if the input is unusable or during a hold.
     mx, my, mz = x[i], x[i + 1], x[i + 2]
     nx, ny, nz = surface_normal[0], surface_normal[1], surface_normal[2]
@@ -679,7 +672,12 @@ def _law_step(
     tip_speed = math.sqrt(ux * ux + uy * uy + uz * uz)
     un = ux * mx + uy * my + uz * mz
     tangential_speed = math.sqrt(max(tip_speed * tip_speed - un * un, 0.0))
-    if hold and x[held_at] + dt <= HOLD_SETTLE and tangential_speed > hold_speed:
+
+    # 5. A hold latches the measured tip on its first step, and again while the tip still
+    # slides faster than hold_speed within the settling time: it keeps where the tool stopped.
+    hx, hy, hz = x[ph], x[ph + 1], x[ph + 2]
+    held = x[held_at] + dt if hold else 0.0  # (time in the hold, this step included)
+    if hold and (not x[held_at] > 0.0 or (held <= HOLD_SETTLE and tangential_speed > hold_speed)):
         hx, hy, hz = p_m[0], p_m[1], p_m[2]
 
     # 2. Tangential setpoint velocity: the command's tangential part, bounded, times s; in a
@@ -927,7 +925,6 @@ def _law_step(
     # tangential and a normal tip offset J_v(q) δq, a rotation J_ω(q) δq and per joint.
     braking_now = tip_speed > tip_cap or f_all > force_cap
     # 5. A settled hold whose tip slides faster than hold_speed brakes the slide (not the press).
-    held = x[held_at] + dt if hold else 0.0
     sliding = (
         hold and held > HOLD_SETTLE and mode == CONTACT and tangential_speed > hold_speed
     ) and not braking_now

@@ -388,10 +388,11 @@ class Promise:
     held: bool
 
 
-def _below(limit: float) -> float:
-    """``limit`` less its rounding (30 N + 10 % is 33.000000000000004 N; a monitor at 33 N is
-    at it)."""
-    return limit * (1.0 - 1e-9)
+def _stops_over(stops: Mapping[str, int], cause: str, monitor: float, limit: float) -> int:
+    """The monitor's ``cause`` stops that show the promise's ``limit`` exceeded: all of them when
+    its cap ``monitor`` is at the limit or above (less the limit's rounding: 30 N + 10 % is
+    33.000000000000004 N, and a monitor at 33 N is at it), else none."""
+    return int(stops.get(cause, 0)) if monitor >= limit * (1.0 - 1e-9) else 0
 
 
 def promises(figures: Figures, limits: Limits) -> tuple[Promise, ...]:
@@ -407,8 +408,8 @@ def promises(figures: Figures, limits: Limits) -> tuple[Promise, ...]:
     hspeed = "–" if f.hold_speed is None else f"{1e3 * f.hold_speed:.1f} mm/s"
     contact = "–" if f.contact_driving is None else f"{100 * f.contact_driving:.1f} %"
     # A monitor's stop for a cap at or above the promise's: the cap was exceeded at a plant step.
-    fast = f.stops.get("over_speed", 0) if limits.monitor_speed >= _below(limits.speed_limit) else 0
-    hard = f.stops.get("over_force", 0) if limits.monitor_force >= _below(limits.force_limit) else 0
+    fast = _stops_over(f.stops, "over_speed", limits.monitor_speed, limits.speed_limit)
+    hard = _stops_over(f.stops, "over_force", limits.monitor_force, limits.force_limit)
     return (
         Promise("contact", "reached" if touched else "never", "reached", touched),
         Promise(
