@@ -208,6 +208,23 @@ def drop_stale(found: dict[str, Dispatcher], record: dict[str, str]) -> list[str
     return dropped
 
 
+def _recompile_callers_of_uncached(found: dict[str, Dispatcher]) -> list[str]:
+    """Compile afresh the kernels this process loaded that call a kernel numba's cache lacks:
+    a kernel only ever called from other kernels compiles (and is cached) with its callers, so
+    its cache, once gone, would not come back while theirs loads. Returns their names."""
+    missing = {k for k in found.values() if not _inlined(k) and not _cached(k)}
+    if not missing:
+        return []
+    again = [
+        name
+        for name, k in found.items()
+        if k not in missing and k.signatures and callees(k) & missing
+    ]
+    for name in again:
+        found[name].recompile()
+    return again
+
+
 # ----------------------------------------------------------------------------------------------
 # Progress
 
@@ -555,6 +572,7 @@ def warm_up(*, record: Path | None = RECORD, log: Log = print, prefix: str = "")
     try:
         with event.install_listener("numba:compile", progress):
             run_code_paths()
+            _recompile_callers_of_uncached(found)
     finally:
         if helper is not None:
             out, _ = helper.communicate()

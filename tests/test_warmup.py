@@ -101,3 +101,36 @@ def test_a_changed_callee_drops_its_callers_cache(tmp_path):
     changed = json.loads(_python(script).splitlines()[-1])
     assert changed["dropped"] == ["kpkg.caller.run", "kpkg.helper.twice"]
     assert changed["value"] == 10  # without the drop, numba would load run's stale 2 * x + 1
+
+
+def test_a_kernel_called_only_by_cached_kernels_is_compiled_again(tmp_path):
+    """A kernel only ever called from other kernels is compiled (and cached) with its callers:
+    with its cache gone and theirs kept, running the code loads them and leaves it missing.
+    The warm-up then compiles those callers afresh, which caches it again."""
+    pkg = tmp_path / "kpkg"
+    pkg.mkdir()
+    (pkg / "__init__.py").write_text("")
+    (pkg / "kernels.py").write_text(
+        "import numba\n\n\n@numba.njit(cache=True)\ndef twice(x):\n    return 2 * x\n\n\n"
+        "@numba.njit(cache=True)\ndef run(x):\n    return twice(x) + 1\n"
+    )
+    script = f"""
+        import json, sys
+        sys.path.insert(0, {str(tmp_path)!r})
+        from teleop_vf import warmup
+        import kpkg.kernels
+        found = warmup.kernels([kpkg.kernels])
+        value = kpkg.kernels.run(3)
+        before = sorted(n for n, k in found.items() if not warmup._cached(k))
+        again = warmup._recompile_callers_of_uncached(found)
+        after = sorted(n for n, k in found.items() if not warmup._cached(k))
+        print(json.dumps({{"value": value, "before": before, "again": again, "after": after}}))
+        """
+    first = json.loads(_python(script).splitlines()[-1])
+    assert first == {"value": 7, "before": [], "again": [], "after": []}
+    for stale in (pkg / "__pycache__").glob("kernels.twice-*"):
+        stale.unlink()
+    second = json.loads(_python(script).splitlines()[-1])
+    assert second["value"] == 7
+    assert second["before"] == ["kpkg.kernels.twice"]  # run loaded from its cache: twice not
+    assert second["again"] == ["kpkg.kernels.run"] and second["after"] == []
