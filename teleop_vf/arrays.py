@@ -42,8 +42,9 @@ def set_state_readonly(obj: Any, state: dict[str, Any]) -> None:
 
 
 def freeze_fields(obj: Any) -> None:
-    """Replace every ndarray attribute of a frozen dataclass by a read-only view (call from
-    ``__post_init__``)."""
+    """Replace every writeable ndarray attribute of a frozen dataclass by a read-only view (call
+    from ``__post_init__``); read-only ones are kept as they are (a per-step sample builds its
+    arrays read-only, and a view of each would cost more than the rest of its construction)."""
     for name, value in vars(obj).items():
-        if isinstance(value, np.ndarray):
+        if isinstance(value, np.ndarray) and value.flags.writeable:
             object.__setattr__(obj, name, readonly(value))

@@ -44,7 +44,14 @@ from scipy.spatial import cKDTree
 from teleop_vf.arrays import freeze_fields, set_state_readonly
 from teleop_vf.field.grid import UniformGrid
 from teleop_vf.field.pipeline import FieldResult
-from teleop_vf.field.query import FieldQuery, SurfaceSample, grid_knn, query_grid
+from teleop_vf.field.query import (
+    QUERY_NEIGHBORS,
+    FieldQuery,
+    SurfaceSample,
+    grid_knn,
+    interpolate_neighbors,
+    query_grid,
+)
 from teleop_vf.field.regions import boundary_of, clear_of
 from teleop_vf.field.tangent import tangent_basis
 
@@ -535,6 +542,11 @@ class FixtureField:
     def __post_init__(self) -> None:
         freeze_fields(self)
 
+    def __getstate__(self) -> dict:
+        state = dict(vars(self))
+        state.pop("sample_arrays", None)  # (a cache: rebuilt from the read-only arrays)
+        return state
+
     def __setstate__(self, state: dict) -> None:  # (sent from the field worker: read-only again)
         set_state_readonly(self, state)
 
@@ -738,93 +750,185 @@ class FixtureField:
         largest of them. The normals must face the tool's side, as a camera cloud's do
         (oriented toward its viewpoint).
         """
-        s, i = self._contact(x)
-        y, n = s.point, s.normal
-        flow = _tangent_unit(s.flow, n)
-        speed = None if self.speed_query is None else self.speed_query.at(x).value
-        stroke, confidence = _ZERO3, 0.0
-        if self.direction_query is not None:
-            d = self.direction_query.at(x)
-            stroke = _tangent_unit(d.flow, n)
-            confidence = min(max(d.value, 0.0), 1.0) if stroke.any() else 0.0
-        axis, tilt, lean = _ZERO3, 0.0, _ZERO3
-        if self.orientation_query is not None:
-            o = self.orientation_query.at(x)
-            lean = _tangent_unit(o.flow, n)
-            tilt = min(max(o.value, 0.0), _TILT_CEILING) if lean.any() else 0.0
-            theta = math.radians(tilt)
-            axis = math.sin(theta) * lean - math.cos(theta) * n
-        inside = bool(self.obstacle[i])
-        facets = _NO_FACETS
-        if len(self.obstacle_points) == 0:
-            distance, direction, radius = math.inf, np.zeros(3), math.inf
-        elif inside:
-            distance, radius = 0.0, 0.0
-            toward = self.obstacle_toward[i].copy()  # writeable, as every _tangent_unit input
-            direction = flow if flow.any() else _tangent_unit(toward, n)
-        else:
-            facets, radius = self._facets(y, i)
-            smooth = np.empty(4)
-            h = self.query.spacing
-            _smooth_kernel(y, self.obstacle_border, 0.25 * h, 0.5 * h, smooth)
-            distance = max(float(smooth[0]), 0.0)
-            direction = _tangent_unit(smooth[1:], n)
+        x = np.array(x, dtype=np.float64).reshape(3)  # a copy: one type for the kernels
+        if not np.isfinite(x).all():
+            raise ValueError("query point must be finite")
+        q = self.query
+        k = 1 + min(OBSTACLE_FACETS, len(self.obstacle_points))
+        out = np.empty(_SAMPLE_SIZE)
+        facets = np.empty((k, 4))
+        rise = np.empty((RISE_DIRECTIONS, 4))
+        idx, d2 = np.full(QUERY_NEIGHBORS, -1, np.int64), np.empty(QUERY_NEIGHBORS)
+        near = -1
+        while True:
+            code = _sample_kernel(x, idx, d2, near, *self.sample_arrays, out, facets, rise)
+            if code == _SAMPLED:
+                break
+            if code == _NEIGHBORS_FAR:  # beyond the grid's reach: the kd-tree's
+                idx, d2 = q.neighbors(x)
+            else:
+                near = q.nearest_index(out[_Y])
+        out.setflags(write=False)
+        facets.setflags(write=False)
+        rise.setflags(write=False)
+        i = int(out[_INDEX])
+        n_facets = int(out[_FACET_COUNT])
+        obstacles = len(self.obstacle_points) > 0
         return FixtureSample(
             index=i,
-            point=y,
-            normal=n,
-            region=self.region_names[self.query.region[i]],
-            force=s.value if self.has_force else None,
-            speed=speed,
-            flow=flow,
+            point=out[_Y],
+            normal=out[_NORMAL],
+            region=self.region_names[q.region[i]],
+            force=float(out[_FORCE]) if self.has_force else None,
+            speed=None if self.speed_query is None else float(out[_SPEED]),
+            flow=out[_FLOW],
             guided=self.has_guidance,
-            in_obstacle=inside,
-            obstacle_distance=distance,
-            obstacle_direction=direction,
-            obstacle_facets=facets,
-            obstacle_free_radius=radius,
-            obstacle_region=(
-                self.region_names[self.obstacle_region[i]] if len(self.obstacle_points) else ""
-            ),
-            direction=stroke,
-            direction_confidence=confidence,
-            tool_axis=axis,
-            tilt=tilt,
-            tilt_direction=lean,
-            surface_rise=self._rise(y, n),
+            in_obstacle=bool(out[_INSIDE]),
+            obstacle_distance=float(out[_DISTANCE]),
+            obstacle_direction=out[_DIRECTION],
+            obstacle_facets=facets[:n_facets] if n_facets else _NO_FACETS,
+            obstacle_free_radius=float(out[_RADIUS]),
+            obstacle_region=self.region_names[self.obstacle_region[i]] if obstacles else "",
+            direction=out[_STROKE],
+            direction_confidence=float(out[_CONFIDENCE]),
+            tool_axis=out[_AXIS],
+            tilt=float(out[_TILT]),
+            tilt_direction=out[_LEAN],
+            surface_rise=rise,
         )
 
-    def _rise(self, y: np.ndarray, n: np.ndarray) -> np.ndarray:
-        """``FixtureSample.surface_rise`` at y (unit normal n)."""
-        q, g = self.query, self.query.grid
-        out = np.empty((RISE_DIRECTIONS, 4))
-        _rise_kernel(
-            y, n, q.points, q.normals, g.origin, g.cell, g.dims, g.order, g.start,
-            self.lookahead, out,
+    @functools.cached_property
+    def sample_arrays(self) -> tuple:
+        """The arguments of the compiled sample that the field holds, in its order (built once:
+        :class:`teleop_vf.control.fixture_step.FixtureStep` passes them on)."""
+        q, g, og = self.query, self.query.grid, self.obstacle_grid
+
+        def value_and_flow(query: FieldQuery | None) -> tuple[np.ndarray, np.ndarray]:
+            return (_EMPTY, _EMPTY3) if query is None else (query.value, query.flow)
+
+        return (
+            q.points, q.normals, q.value, q.gradient, q.flow, q.spacing,
+            g.origin, g.cell, g.dims, g.order, g.start,
+            (_EMPTY if self.speed_query is None else self.speed_query.value),
+            *value_and_flow(self.direction_query),
+            *value_and_flow(self.orientation_query),
+            self.obstacle, self.obstacle_points, self.obstacle_border, self.obstacle_free_points,
+            self.obstacle_gap, self.obstacle_toward,
+            og.origin, og.cell, og.dims, og.start,
+            self.reach, self.lookahead,
         )  # fmt: skip
-        return out
 
-    def _facets(self, y: np.ndarray, i: int) -> tuple[np.ndarray, float]:
-        """The facets of :meth:`sample` at y (outside obstacles, nearest cloud point i)."""
-        p = self.query.points[i]
-        coarse = 0.5 * float(self.obstacle_gap[i]) - math.dist(y, p)
-        if coarse >= self.reach:
-            return np.concatenate([[coarse], self.obstacle_toward[i]])[None], coarse
-        k = min(OBSTACLE_FACETS, len(self.obstacle_points))
-        out = np.empty((k + 1, 4))
-        _facet_kernel(
-            y,
-            p,
-            self.obstacle_points,
-            self.obstacle_free_points,
-            self.obstacle_grid.origin,
-            self.obstacle_grid.cell,
-            self.obstacle_grid.dims,
-            self.obstacle_grid.start,
-            out,
+
+# The entries of _sample_kernel's ``out``.
+_Y, _NORMAL, _FORCE, _FLOW, _SPEED = slice(0, 3), slice(3, 6), 6, slice(7, 10), 10
+_STROKE, _CONFIDENCE, _AXIS, _TILT, _LEAN = slice(11, 14), 14, slice(15, 18), 18, slice(19, 22)
+_DISTANCE, _DIRECTION, _RADIUS, _INDEX, _FACET_COUNT, _INSIDE = 22, slice(23, 26), 26, 27, 28, 29
+_SAMPLE_SIZE = 30
+# _sample_kernel's return codes: done; x's nearest points lie beyond the grid's reach; the
+# contact point's nearest does.
+_SAMPLED, _NEIGHBORS_FAR, _NEAREST_FAR = 0, 1, 2
+_EMPTY = np.zeros(0)
+_EMPTY.setflags(write=False)
+_EMPTY3 = np.zeros((0, 3))
+_EMPTY3.setflags(write=False)
+
+
+@numba.njit(cache=True)
+def _sample_kernel(
+    x, idx, d2, near,
+    points, normals, value, gradient, flow, spacing,
+    origin, cell, dims, order, start,
+    speed_value, direction_value, direction_flow, orientation_value, orientation_flow,
+    obstacle, obstacle_points, obstacle_border, obstacle_free_points, obstacle_gap,
+    obstacle_toward, obstacle_origin, obstacle_cell, obstacle_dims, obstacle_start,
+    reach, lookahead,
+    out, facets, rise,
+):  # fmt: skip  # pragma: no cover
+    """:meth:`FixtureField.sample` at x in one call, into ``out`` (the entries ``_Y`` …),
+    ``facets`` (1 + the facets asked for, 4) and ``rise`` (RISE_DIRECTIONS, 4).
+
+    ``idx``/``d2``: x's nearest cloud points, searched on the grid when ``idx[0]`` < 0 (returns
+    _NEIGHBORS_FAR when they may lie beyond it: the caller asks the kd-tree and calls again);
+    ``near``: the contact point's nearest cloud point, searched likewise when negative
+    (_NEAREST_FAR, the contact point in ``out[_Y]``). The other fields' queries share the
+    field's points, so x's neighbours serve them all."""
+    k = len(idx)
+    if idx[0] < 0 and not grid_knn(x, points, origin, cell, dims, order, start, k, idx, d2):
+        return _NEIGHBORS_FAR
+    buf = np.empty(16)
+    interpolate_neighbors(x, idx, d2, points, normals, value, gradient, flow, spacing, buf)
+    y, n = buf[0:3].copy(), buf[3:6].copy()
+    out[0:3] = y
+    if near < 0:
+        nidx, nd2 = np.empty(k, np.int64), np.empty(k)
+        if not grid_knn(y, points, origin, cell, dims, order, start, k, nidx, nd2):
+            return _NEAREST_FAR
+        near = nidx[0]
+    i = near
+    out[3:6] = n
+    out[6] = buf[6]
+    guide = _tangent_unit(buf[10:13].copy(), n)
+    out[7:10] = guide
+    out[10:30] = 0.0
+    out[10] = np.nan
+    if len(speed_value):
+        interpolate_neighbors(
+            x, idx, d2, points, normals, speed_value, gradient, flow, spacing, buf
         )
-        np.maximum(out[:, 0], 0.0, out=out[:, 0])
-        return out[:k], float(out[k, 0])
+        out[10] = buf[6]
+    if len(direction_value):
+        interpolate_neighbors(
+            x, idx, d2, points, normals, direction_value, gradient, direction_flow, spacing, buf
+        )
+        stroke = _tangent_unit(buf[10:13].copy(), n)
+        if stroke[0] != 0.0 or stroke[1] != 0.0 or stroke[2] != 0.0:
+            out[11:14] = stroke
+            out[14] = min(max(buf[6], 0.0), 1.0)
+    if len(orientation_value):
+        interpolate_neighbors(
+            x, idx, d2, points, normals, orientation_value, gradient, orientation_flow, spacing,
+            buf,
+        )  # fmt: skip
+        lean = _tangent_unit(buf[10:13].copy(), n)
+        tilt = 0.0
+        if lean[0] != 0.0 or lean[1] != 0.0 or lean[2] != 0.0:
+            tilt = min(max(buf[6], 0.0), _TILT_CEILING)
+        theta = np.radians(tilt)
+        for a in range(3):
+            out[15 + a] = np.sin(theta) * lean[a] - np.cos(theta) * n[a]
+            out[19 + a] = lean[a]
+        out[18] = tilt
+    out[27] = i
+    inside = obstacle[i]
+    out[29] = 1.0 if inside else 0.0
+    if len(obstacle_points) == 0:
+        out[22], out[26] = np.inf, np.inf
+    elif inside:
+        if guide[0] != 0.0 or guide[1] != 0.0 or guide[2] != 0.0:
+            out[23:26] = guide
+        else:
+            out[23:26] = _tangent_unit(obstacle_toward[i].copy(), n)
+    else:
+        p = points[i]
+        coarse = 0.5 * obstacle_gap[i] - np.sqrt(_dot(y - p, y - p))
+        if coarse >= reach:
+            facets[0, 0] = coarse
+            facets[0, 1:] = obstacle_toward[i]
+            out[26], out[28] = coarse, 1.0
+        else:
+            _facet_kernel(
+                y, p, obstacle_points, obstacle_free_points, obstacle_origin, obstacle_cell,
+                obstacle_dims, obstacle_start, facets,
+            )  # fmt: skip
+            for r in range(len(facets)):
+                facets[r, 0] = max(facets[r, 0], 0.0)
+            out[26], out[28] = facets[len(facets) - 1, 0], len(facets) - 1
+        smooth = np.empty(4)
+        _smooth_kernel(y, obstacle_border, 0.25 * spacing, 0.5 * spacing, smooth)
+        out[22] = max(smooth[0], 0.0)
+        out[23:26] = _tangent_unit(smooth[1:].copy(), n)
+    _rise_kernel(y, n, points, normals, origin, cell, dims, order, start, lookahead, rise)
+    return _SAMPLED
 
 
 @numba.njit(cache=True)
@@ -1364,6 +1468,7 @@ def filter_command(
     )
     if code == _NON_FINITE:
         return _hold("non_finite", sample, config, last_force, lift)
+    out.setflags(write=False)  # (the command's arrays are views of it)
     edge = sample.obstacle_region == SCAN_EDGE
     setpoint = config.default_force
     if config.force_regulation and force is not None:

@@ -87,7 +87,7 @@ def grid_knn(x, points, origin, cell, dims, order, start, k, idx, d2):  # pragma
 
 
 @numba.njit(cache=True)
-def _interpolate(
+def interpolate_neighbors(
     x, idx, d2, points, normals, value, gradient, flow, spacing, out
 ):  # pragma: no cover
     """Inverse-square-distance interpolation (regularised at 0.1·h) of the neighbours ``idx``
@@ -174,7 +174,9 @@ class FieldQuery:
         """The uniform grid of the single-point searches (:func:`query_grid`)."""
         return self._grid
 
-    def _nearest(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    def neighbors(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """The :data:`QUERY_NEIGHBORS` nearest cloud points of x (float64, shape 3, finite) and
+        their squared distances, nearest first."""
         g = self._grid
         # Buffers per call keep concurrent callers independent.
         idx = np.empty(QUERY_NEIGHBORS, np.int64)
@@ -189,16 +191,16 @@ class FieldQuery:
     def nearest_index(self, x: np.ndarray) -> int:
         """The index of the cloud point nearest to x (finite)."""
         x = np.array(x, dtype=np.float64).reshape(3)
-        return int(self._nearest(x)[0][0])
+        return int(self.neighbors(x)[0][0])
 
     def at(self, x: np.ndarray) -> SurfaceSample:
         """The field at one point (a controller's per-step query)."""
         x = np.array(x, dtype=np.float64).reshape(3)  # a copy: one type for the kernels
         if not np.isfinite(x).all():
             raise ValueError("query point must be finite")
-        idx, d2 = self._nearest(x)
+        idx, d2 = self.neighbors(x)
         out = np.empty(16)
-        _interpolate(
+        interpolate_neighbors(
             x,
             idx,
             d2,
