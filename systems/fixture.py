@@ -17,6 +17,7 @@ from pydrake.systems.framework import LeafSystem
 
 from teleop_vf.control.admittance import RETREAT_SETPOINT
 from teleop_vf.control.fixture import LIMIT_REASONS, FixtureConfig, filter_command
+from teleop_vf.control.fixture_step import STATUS_FIELDS, STATUS_INDEX, FixtureStep, StepLayout
 from teleop_vf.control.tool_axis import lean_axis, step_tool_axis
 
 __all__ = [
@@ -67,45 +68,7 @@ def no_overrides() -> np.ndarray:
     return np.full(len(OVERRIDE_FIELDS), math.nan)
 
 
-#: The entries of the ``fixture_status`` output, in order. ``region`` is the index of the region
-#: name in the field's ``region_names`` (0 free, −1 before the first field); ``reason`` the index
-#: in :data:`teleop_vf.control.fixture.LIMIT_REASONS` (−1: no field yet); ``obstacle_steps`` counts the control
-#: steps so far with the contact point inside an obstacle; ``retreat`` (0/1) marks a hold that
-#: lifts off and ``lift`` (m) how far it has lifted so far. ``stroke`` is the stroke weight
-#: applied and ``direction_*`` the unit stroke direction at the contact point (zero without a
-#: direction field); ``tilt`` (degrees) and ``target_*`` the orientation field's tilt and unit
-#: tool axis there (zero without an orientation field, or with the switch off), and
-#: ``tool_axis_error_deg`` the angle of the measured tool axis (the ``tool_axis`` input) from it
-#: (NaN without the field or the input). ``steered_steps`` counts the control steps so far whose
-#: command came from the waiting field's sample (out of its forbidden region).
-STATUS_FIELDS = (
-    "region",
-    "hold",
-    "reason",
-    "speed_setpoint",
-    "assist",
-    "in_obstacle",
-    "obstacle_steps",
-    "guidance_x",
-    "guidance_y",
-    "guidance_z",
-    "retreat",
-    "lift",
-    "stroke",
-    "direction_x",
-    "direction_y",
-    "direction_z",
-    "tilt",
-    "target_x",
-    "target_y",
-    "target_z",
-    "tool_axis_error_deg",
-    "steered_steps",
-)
-
-#: The index of each entry of ``fixture_status`` (:data:`STATUS_FIELDS`).
-STATUS_INDEX = {name: i for i, name in enumerate(STATUS_FIELDS)}
-
+_STEP = StepLayout()
 _LIMIT_CODE = {reason: float(i) for i, reason in enumerate(LIMIT_REASONS)}
 _ZERO3 = np.zeros(3)
 
@@ -140,6 +103,11 @@ class FixtureFilter(LeafSystem):
         against ``surface_normal``) for the controller;
       - ``fixture_status`` (:data:`STATUS_FIELDS`).
 
+    The common step (a field in use and no waiting one, the deadman held, the tool on the
+    scan, every value finite) runs in one compiled call (:class:`FixtureStep`, which calls the
+    same compiled functions); every other, or every step with ``compiled=False``, in Python,
+    with the same values.
+
     A tool farther than ``config.off_scan_distance`` from its contact point (the sample's
     surface point) holds with reason ``off_scan``: it is off the surface the camera saw.
 
@@ -161,9 +129,11 @@ class FixtureFilter(LeafSystem):
         config: FixtureConfig | None = None,
         initial_normal=(0.0, 0.0, 1.0),
         normal_time_constant: float = 0.03,
+        compiled: bool = True,
     ) -> None:
         super().__init__()
         self._config = config or FixtureConfig()
+        self._compiled = bool(compiled)
         if not normal_time_constant >= 0:
             raise ValueError("normal_time_constant must not be negative")
         self._normal_gain = min(1.0, self._config.control_period / max(normal_time_constant, 1e-12))
@@ -174,6 +144,7 @@ class FixtureFilter(LeafSystem):
         self._tool_axis = self.DeclareVectorInputPort("tool_axis", 3)
         self._waiting = self.DeclareAbstractInputPort("waiting_field", AbstractValue.Make(None))
         self._axis_step = math.radians(self._config.axis_rate_deg) * self._config.control_period
+        self._step = FixtureStep(self._normal_gain, self._axis_step)
         self._configs: dict[tuple, FixtureConfig] = {}
         self._by_bytes: dict[bytes, FixtureConfig] = {}
         initial = np.zeros(_SIZE)
@@ -231,16 +202,8 @@ class FixtureFilter(LeafSystem):
         field = self._field.Eval(context)
         if field is None:
             return
-        old = self._get(context)
         command = self._command.Eval(context)
         x = self._tool_position.Eval(context)
-        region = None  # the field in use's region, where the waiting field's sample steers
-        waiting = self._waiting.Eval(context) if self._waiting.HasValue(context) else None
-        if waiting is not None and waiting.forbids(x):
-            i, _ = field.locate(x)
-            if not field.obstacle[i]:  # (field.forbids, with the cell kept for the region)
-                region = field.region_names[field.query.region[i]]
-        sample = field.sample(x) if region is None else waiting.sample(x)
         alpha = float(command[OPERATOR_COMMAND.assist])
         assist = None if math.isnan(alpha) else alpha
         config = self._config
@@ -250,31 +213,79 @@ class FixtureFilter(LeafSystem):
             alpha = float(overrides[0])
             if alpha >= 0.0:  # (False for NaN)
                 assist = min(alpha, 1.0)
+        waiting = self._waiting.Eval(context) if self._waiting.HasValue(context) else None
+        if self._compiled and waiting is None and command[OPERATOR_COMMAND.enable] > 0.5:
+            if self._compiled_update(context, discrete_state, field, command, x, config, assist):
+                return
+        self._python_update(context, discrete_state, field, command, x, config, assist, waiting)
+
+    def _compiled_update(self, context, discrete_state, field, command, x, config, assist) -> bool:
+        """The common step in one compiled call (:class:`FixtureStep`); False when it is not
+        the common one, with nothing written."""
+        velocity, force, normal, status, hold, axis = self._groups
+        state = context.get_discrete_state()
+        step, layout = self._step, _STEP
+        inputs = step.inputs
+        inputs[layout.x] = x
+        inputs[layout.command] = command[OPERATOR_COMMAND.linear]
+        inputs[layout.alpha] = config.assist if assist is None else assist
+        inputs[layout.force] = state.get_vector(force).get_value()[0]
+        inputs[layout.normal] = state.get_vector(normal).get_value()
+        inputs[layout.axis] = state.get_vector(axis).get_value()
+        old = state.get_vector(status).get_value()
+        inputs[layout.obstacle_steps] = old[STATUS_INDEX["obstacle_steps"]]
+        inputs[layout.steered_steps] = old[STATUS_INDEX["steered_steps"]]
+        measured = self._tool_axis.HasValue(context)
+        inputs[layout.tool_axis] = self._tool_axis.Eval(context) if measured else math.nan
+        if not step.step(field, config):
+            return False
+        out = step.out
+        discrete_state.set_value(velocity, out[layout.out_velocity])
+        discrete_state.get_mutable_value(force)[0] = out[layout.out_force]
+        discrete_state.set_value(normal, out[layout.out_normal])
+        discrete_state.set_value(status, out[layout.out_status])
+        discrete_state.get_mutable_value(hold)[0] = out[layout.out_hold]
+        discrete_state.set_value(axis, out[layout.out_axis])
+        return True
+
+    def _python_update(
+        self, context, discrete_state, field, command, x, config, assist, waiting
+    ) -> None:
+        """The step in Python: every case (holds, a waiting field, …)."""
+        velocity, force, normal, status, hold, axis = self._groups
+        state = context.get_discrete_state()
+        old = state.get_vector(status).get_value()  # (read-only views of the context's)
+        last_normal = state.get_vector(normal).get_value()
+        region = None  # the field in use's region, where the waiting field's sample steers
+        if waiting is not None and waiting.forbids(x):
+            i, _ = field.locate(x)
+            if not field.obstacle[i]:  # (field.forbids, with the cell kept for the region)
+                region = field.region_names[field.query.region[i]]
+        sample = field.sample(x) if region is None else waiting.sample(x)
         out = filter_command(
             command[OPERATOR_COMMAND.linear],
             sample,
             config,
             assist=assist,
             enabled=bool(command[OPERATOR_COMMAND.enable] > 0.5),
-            last_force=float(old[_F]),
-            lift=float(old[_S["lift"]]),
+            last_force=float(state.get_vector(force).get_value()[0]),
+            lift=float(old[STATUS_INDEX["lift"]]),
             gap=math.dist(x.tolist(), sample.point.tolist()),
         )
         # The normal's first-order filter, on floats.
         k = self._normal_gain
-        m, n = old[_N].tolist(), sample.normal.tolist()
+        m, n = last_normal.tolist(), sample.normal.tolist()
         m = [a + k * (b - a) for a, b in zip(m, n, strict=True)]
         norm = math.sqrt(m[0] * m[0] + m[1] * m[1] + m[2] * m[2])
         m = np.array(m) / norm
         inside = float(sample.in_obstacle and region is None)
-        velocity, force, normal, status, hold, axis = self._groups
         # The tool axis: toward the orientation field's, rate-limited relative to the surface.
         oriented = config.orientation and field.orientation_query is not None
         tilt = math.radians(sample.tilt) if oriented else 0.0
         max_tilt = math.radians(config.max_tilt_deg)
-        command = step_tool_axis(
-            context.get_discrete_state(axis).get_value(),
-            old[_N],
+        axis_command = step_tool_axis(
+            state.get_vector(axis).get_value(),
+            last_normal,
             m,
             tilt,
             sample.tilt_direction,
@@ -292,7 +303,7 @@ class FixtureFilter(LeafSystem):
             RETREAT_SETPOINT if out.retreat else out.force_setpoint
         )
         discrete_state.set_value(normal, m)
-        discrete_state.set_value(axis, command)
+        discrete_state.set_value(axis, axis_command)
         discrete_state.get_mutable_value(status)[:] = (
             float(field.region_names.index(out.region if region is None else region)),
             float(out.hold),
@@ -300,7 +311,7 @@ class FixtureFilter(LeafSystem):
             out.speed_setpoint,
             out.assist,
             inside,
-            old[_S["obstacle_steps"]] + inside,
+            old[STATUS_INDEX["obstacle_steps"]] + inside,
             *out.guidance.tolist(),
             float(out.retreat),
             out.lift,
@@ -309,12 +320,6 @@ class FixtureFilter(LeafSystem):
             math.degrees(tilt),
             *target.tolist(),
             error,
-            old[_S["steered_steps"]] + (region is not None),
+            old[STATUS_INDEX["steered_steps"]] + (region is not None),
         )
         discrete_state.get_mutable_value(hold)[0] = float(out.hold)
-
-    def _get(self, context) -> np.ndarray:
-        """The state as one vector (:data:`_SIZE`: velocity, force setpoint, normal, status)."""
-        return np.concatenate(
-            [context.get_discrete_state(group).get_value() for group in self._groups[:4]]
-        )

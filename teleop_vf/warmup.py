@@ -406,6 +406,7 @@ def _fixture(results: dict) -> None:
     """A fixture with guidance (an obstacle) and one with forbidden creases, sampled and
     filtering commands under each config, as the station's fixture filter does."""
     from teleop_vf.control.fixture import FixtureConfig, FixtureField, filter_command
+    from teleop_vf.control.fixture_step import FixtureStep, StepLayout
     from teleop_vf.control.tool_axis import lean_axis, step_tool_axis
 
     force, speed, guidance = results["view force"], results["view speed"], results["view guidance"]
@@ -424,6 +425,7 @@ def _fixture(results: dict) -> None:
         ),
     ]
     configs = [FixtureConfig(), FixtureConfig(on_hold="retreat", speed_regulation=False)]
+    step, layout = FixtureStep(0.1, 0.01), StepLayout()
     points = guidance.surface.points
     obstacle = np.flatnonzero(guidance.guidance.obstacle)
     at = [points[obstacle[0]], points[0] + 1e-3, points[len(points) // 2], [0.0, 0.0, 0.2]]
@@ -435,6 +437,7 @@ def _fixture(results: dict) -> None:
                     filter_command(np.array([0.02, 0.0, -0.01]), sample, config, enabled=enabled)
                 filter_command(np.array([np.nan, 0, 0]), sample, config, last_force=5.0, lift=0.01)
                 filter_command([0.01, 0.01, 0.0], sample, config, assist=1.0)
+                _fixture_step(step, layout, field, config, x)
     # A stroke and a tool axis: direction and orientation fields, as the fixture filter runs
     # them (the axis turned toward the field's, rate-limited).
     direction = results["sphere direction"]
@@ -445,6 +448,7 @@ def _fixture(results: dict) -> None:
     for x in direction.surface.points[:2]:
         sample = stroked.sample(np.asarray(x, dtype=np.float64))
         filter_command(np.array([0.02, 0.01, 0.0]), sample, configs[0], assist=1.0)
+        _fixture_step(step, layout, stroked, configs[0], x)
         n = np.array(sample.normal)
         axis = step_tool_axis(axis, normal, n, 0.3, sample.tilt_direction, 0.01, 0.7)
         lean_axis(n, 0.3, sample.tilt_direction, 0.7)
@@ -453,6 +457,17 @@ def _fixture(results: dict) -> None:
     query.at(points[3])
     query.at(np.array([1.0, 1.0, 1.0]))  # far from the cloud: the kd-tree's answer
     query.many(points[:10])
+
+
+def _fixture_step(step, layout, field, config, x) -> None:
+    """The fixture filter's compiled step at x, as the station's filter fills its inputs."""
+    step.inputs[:] = 0.0
+    step.inputs[layout.x] = x
+    step.inputs[layout.command] = (0.02, 0.0, -0.01)
+    step.inputs[layout.normal] = (0.0, 0.0, 1.0)
+    step.inputs[layout.axis] = (0.0, 0.0, -1.0)
+    step.inputs[layout.tool_axis] = (0.0, 0.0, -1.0)
+    step.step(field, config)
 
 
 def _control() -> None:

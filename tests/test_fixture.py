@@ -807,6 +807,59 @@ def test_meshcat_sliders_override_the_filters_assist_and_switches(plane):
 
 
 @pytest.mark.drake
+@settings(max_examples=400, deadline=None)
+@given(
+    name=st.sampled_from(["plane", "dome", "walled", "stroked", "valley"]),
+    where=st.tuples(st.floats(0.0, 1.0), st.floats(0.0, 1.0), st.floats(-0.012, 0.012)),
+    cmd=st.tuples(*[st.floats(-0.3, 0.3)] * 3),
+    enable=st.sampled_from([1.0, 1.0, 1.0, 0.0]),
+    assist=st.sampled_from([math.nan, 0.0, 0.4, 1.0]),
+    tilt=st.floats(0.0, 0.5),
+    config=st.sampled_from([CONFIG, *_CONFIGS, dataclasses.replace(CONFIG, on_hold="retreat")]),
+    steps=st.integers(1, 3),
+)
+def test_the_compiled_step_gives_the_python_steps_values(
+    request, name, where, cmd, enable, assist, tilt, config, steps
+):
+    """The filter's compiled step (:class:`FixtureStep`) and its Python path give the same
+    state from the same inputs and state, over fields with obstacles, a scan edge, a stroke
+    and a tool axis, and a rising surface; anywhere from on the surface to off the scan, and
+    for several steps in a row (the normal's filter, the axis, the counters carried on)."""
+    from pydrake.common.value import AbstractValue
+
+    from teleop_vf.systems.fixture import FixtureFilter
+
+    scenes = {"walled": "plane", "stroked": "plane", "valley": None}
+    scene = request.getfixturevalue(scenes.get(name, name) or name)
+    field = {
+        "walled": lambda: request.getfixturevalue("walled"),
+        "stroked": lambda: request.getfixturevalue("stroked").fixture,
+        "valley": lambda: scene,
+    }.get(name, lambda: scene.fixture)()
+    config = dataclasses.replace(config, orientation=True)
+    points, normals = field.points, field.query.normals
+    i = int(where[0] * (len(points) - 1))
+    x = points[i] + where[2] * normals[i] + 0.004 * where[1] * np.array([1.0, -1.0, 0.0])
+    command = np.r_[cmd, np.zeros(3), enable, assist]
+    axis = np.array([math.sin(tilt), 0.0, -math.cos(tilt)])
+    updates = []
+    for compiled in (True, False):
+        fixture = FixtureFilter(config, compiled=compiled)
+        ctx = fixture.CreateDefaultContext()
+        fixture.GetInputPort("operator_command").FixValue(ctx, command)
+        fixture.GetInputPort("tool_position").FixValue(ctx, x)
+        fixture.GetInputPort("fixture_field").FixValue(ctx, AbstractValue.Make(field))
+        fixture.GetInputPort("tool_axis").FixValue(ctx, axis)
+        values = []
+        for _ in range(steps):
+            update = fixture.EvalUniquePeriodicDiscreteUpdate(ctx)
+            ctx.SetDiscreteState(update)
+            values.append(np.concatenate([update.get_vector(g).get_value() for g in range(6)]))
+        updates.append(np.array(values))
+    np.testing.assert_allclose(updates[0], updates[1], rtol=0, atol=1e-12, equal_nan=True)
+
+
+@pytest.mark.drake
 def test_the_filter_holds_a_tool_far_from_the_scanned_surface(plane):
     """The LeafSystem passes the tool's distance from its contact point on: beyond
     off_scan_distance it holds (reason off_scan); back near the surface it moves again."""
