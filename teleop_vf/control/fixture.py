@@ -47,7 +47,6 @@ from teleop_vf.field.pipeline import FieldResult
 from teleop_vf.field.query import (
     QUERY_NEIGHBORS,
     FieldQuery,
-    SurfaceSample,
     grid_knn,
     interpolate_neighbors,
     query_grid,
@@ -707,14 +706,30 @@ class FixtureField:
         """The contact point of a tool at x (finite): the nearest cloud point of x projected
         onto the local surface, and that projection (:meth:`sample`'s ``index`` and ``point``,
         without the rest of a sample)."""
-        s, i = self._contact(x)
-        return i, s.point
+        _, _, _, i, contact = self._contact(x)
+        return i, contact[0:3]
 
-    def _contact(self, x: np.ndarray) -> tuple[SurfaceSample, int]:
-        """The query at x and the nearest cloud point of its projection (the contact point's
-        cell, the module docstring)."""
-        s = self.query.at(x)
-        return s, self.query.nearest_index(s.point)
+    def _contact(self, x: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, int, np.ndarray]:
+        """x (a float64 copy), its nearest cloud points and their squared distances, the
+        nearest cloud point of its projection (the contact point's cell, the module docstring)
+        and the query there (:func:`_contact_kernel`'s ``out``, read-only); the kd-tree answers
+        what lies beyond the grid's reach."""
+        x = np.array(x, dtype=np.float64).reshape(3)  # a copy: one type for the kernels
+        if not np.isfinite(x).all():
+            raise ValueError("query point must be finite")
+        q = self.query
+        out = np.empty(16)
+        idx, d2 = np.full(QUERY_NEIGHBORS, -1, np.int64), np.empty(QUERY_NEIGHBORS)
+        near = -1
+        while True:
+            i = _contact_kernel(x, idx, d2, near, *self.sample_arrays[:_CONTACT_ARRAYS], out)
+            if i >= 0:
+                out.setflags(write=False)
+                return x, idx, d2, i, out
+            if i == _NEIGHBORS_FAR:
+                idx, d2 = q.neighbors(x)
+            else:
+                near = q.nearest_index(out[0:3])
 
     def forbids(self, x: np.ndarray) -> bool:
         """Whether a tool at x is inside a forbidden region: the nearest cloud point of its
@@ -750,24 +765,13 @@ class FixtureField:
         largest of them. The normals must face the tool's side, as a camera cloud's do
         (oriented toward its viewpoint).
         """
-        x = np.array(x, dtype=np.float64).reshape(3)  # a copy: one type for the kernels
-        if not np.isfinite(x).all():
-            raise ValueError("query point must be finite")
+        x, idx, d2, near, _ = self._contact(x)
         q = self.query
         k = 1 + min(OBSTACLE_FACETS, len(self.obstacle_points))
         out = np.empty(_SAMPLE_SIZE)
         facets = np.empty((k, 4))
         rise = np.empty((RISE_DIRECTIONS, 4))
-        idx, d2 = np.full(QUERY_NEIGHBORS, -1, np.int64), np.empty(QUERY_NEIGHBORS)
-        near = -1
-        while True:
-            code = _sample_kernel(x, idx, d2, near, *self.sample_arrays, out, facets, rise)
-            if code == _SAMPLED:
-                break
-            if code == _NEIGHBORS_FAR:  # beyond the grid's reach: the kd-tree's
-                idx, d2 = q.neighbors(x)
-            else:
-                near = q.nearest_index(out[_Y])
+        _sample_kernel(x, idx, d2, near, *self.sample_arrays, out, facets, rise)
         out.setflags(write=False)
         facets.setflags(write=False)
         rise.setflags(write=False)
@@ -824,13 +828,42 @@ _Y, _NORMAL, _FORCE, _FLOW, _SPEED = slice(0, 3), slice(3, 6), 6, slice(7, 10), 
 _STROKE, _CONFIDENCE, _AXIS, _TILT, _LEAN = slice(11, 14), 14, slice(15, 18), 18, slice(19, 22)
 _DISTANCE, _DIRECTION, _RADIUS, _INDEX, _FACET_COUNT, _INSIDE = 22, slice(23, 26), 26, 27, 28, 29
 _SAMPLE_SIZE = 30
-# _sample_kernel's return codes: done; x's nearest points lie beyond the grid's reach; the
-# contact point's nearest does.
-_SAMPLED, _NEIGHBORS_FAR, _NEAREST_FAR = 0, 1, 2
+# The return codes of _sample_kernel (and, negative, _contact_kernel's): done; x's nearest
+# points lie beyond the grid's reach; the contact point's nearest does.
+_SAMPLED, _NEIGHBORS_FAR, _NEAREST_FAR = 0, -1, -2
 _EMPTY = np.zeros(0)
 _EMPTY.setflags(write=False)
 _EMPTY3 = np.zeros((0, 3))
 _EMPTY3.setflags(write=False)
+
+
+#: The leading entries of ``FixtureField.sample_arrays`` that :func:`_contact_kernel` reads.
+_CONTACT_ARRAYS = 11
+
+
+@numba.njit(cache=True)
+def _contact_kernel(
+    x, idx, d2, near, points, normals, value, gradient, flow, spacing, origin, cell, dims, order,
+    start, out,
+):  # fmt: skip  # pragma: no cover
+    """The query at x into ``out`` (:func:`teleop_vf.field.query.interpolate_neighbors`' 16
+    entries: the contact point, its normal, …) and the index of the contact point's nearest
+    cloud point, which it returns.
+
+    ``idx``/``d2``: x's nearest cloud points, searched on the grid when ``idx[0]`` < 0 (returns
+    _NEIGHBORS_FAR when they may lie beyond it: the caller asks the kd-tree and calls again);
+    ``near``: the contact point's nearest cloud point, searched likewise when negative
+    (_NEAREST_FAR, the contact point in ``out[0:3]``)."""
+    k = len(idx)
+    if idx[0] < 0 and not grid_knn(x, points, origin, cell, dims, order, start, k, idx, d2):
+        return _NEIGHBORS_FAR
+    interpolate_neighbors(x, idx, d2, points, normals, value, gradient, flow, spacing, out)
+    if near < 0:
+        nidx, nd2 = np.empty(k, np.int64), np.empty(k)
+        if not grid_knn(out[0:3].copy(), points, origin, cell, dims, order, start, k, nidx, nd2):
+            return _NEAREST_FAR
+        near = nidx[0]
+    return near
 
 
 @numba.njit(cache=True)
@@ -847,23 +880,18 @@ def _sample_kernel(
     """:meth:`FixtureField.sample` at x in one call, into ``out`` (the entries ``_Y`` …),
     ``facets`` (1 + the facets asked for, 4) and ``rise`` (RISE_DIRECTIONS, 4).
 
-    ``idx``/``d2``: x's nearest cloud points, searched on the grid when ``idx[0]`` < 0 (returns
-    _NEIGHBORS_FAR when they may lie beyond it: the caller asks the kd-tree and calls again);
-    ``near``: the contact point's nearest cloud point, searched likewise when negative
-    (_NEAREST_FAR, the contact point in ``out[_Y]``). The other fields' queries share the
-    field's points, so x's neighbours serve them all."""
-    k = len(idx)
-    if idx[0] < 0 and not grid_knn(x, points, origin, cell, dims, order, start, k, idx, d2):
-        return _NEIGHBORS_FAR
+    ``idx``, ``d2`` and ``near`` as :func:`_contact_kernel` takes them; returns its negative
+    codes (the contact point in ``out[_Y]``), else _SAMPLED. The other fields' queries share
+    the field's points, so x's neighbours serve them all."""
     buf = np.empty(16)
-    interpolate_neighbors(x, idx, d2, points, normals, value, gradient, flow, spacing, buf)
+    near = _contact_kernel(
+        x, idx, d2, near, points, normals, value, gradient, flow, spacing, origin, cell, dims,
+        order, start, buf,
+    )  # fmt: skip
     y, n = buf[0:3].copy(), buf[3:6].copy()
     out[0:3] = y
     if near < 0:
-        nidx, nd2 = np.empty(k, np.int64), np.empty(k)
-        if not grid_knn(y, points, origin, cell, dims, order, start, k, nidx, nd2):
-            return _NEAREST_FAR
-        near = nidx[0]
+        return near
     i = near
     out[3:6] = n
     out[6] = buf[6]
