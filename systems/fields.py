@@ -177,7 +177,8 @@ class FieldComputation(LeafSystem):
     field in use does not waits, up to ``max_waits`` clouds in a row (the newest one waiting;
     ``waits`` counts them): the fixture keeps the tool a margin from the border of the field it
     has, not of the next one. Meanwhile it is on ``waiting_field``, and the fixture filter
-    steers the tool out of that region with it, so that the field is taken with the tool clear.
+    steers the tool out of that region and its margin with it, so that the field is taken with
+    the tool clear.
 
     ``specs`` maps fixture roles (:data:`FIXTURE_ROLES`) to world-frame field specs;
     ``crease`` (a :class:`CreaseSelector`, world metres) makes every field keep the tool off the

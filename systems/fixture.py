@@ -90,9 +90,11 @@ class FixtureFilter(LeafSystem):
       - ``tool_axis`` (3, optional): the measured tool axis, for ``tool_axis_error_deg``;
       - ``waiting_field`` (abstract FixtureField or None; optional): a newer field that waits
         because it would put the tool inside a forbidden region
-        (:class:`teleop_vf.systems.fields.FieldComputation`). While it does and the field in
-        use does not, the command comes from the waiting field's sample (out of that region,
-        at the escape speed); the status reports the field in use.
+        (:class:`teleop_vf.systems.fields.FieldComputation`). While the tool is inside one of
+        its forbidden regions or within ``config.obstacle_margin`` of one, and not inside one
+        of the field in use, the command comes from the waiting field's sample: its walls lead
+        the tool out of the region at the escape speed and on to the margin, so that the next
+        field is taken with the tool clear. The status reports the field in use.
 
     Output ports (held between updates, so one period of delay and no algebraic loop):
       - ``tool_velocity_command`` (3, m/s, world), ``force_setpoint`` (1, N;
@@ -257,11 +259,16 @@ class FixtureFilter(LeafSystem):
         old = state.get_vector(status).get_value()  # (read-only views of the context's)
         last_normal = state.get_vector(normal).get_value()
         region = None  # the field in use's region, where the waiting field's sample steers
-        if waiting is not None and waiting.forbids(x):
+        sample = None
+        if waiting is not None:
             i, _ = field.locate(x)
             if not field.obstacle[i]:  # (field.forbids, with the cell kept for the region)
-                region = field.region_names[field.query.region[i]]
-        sample = field.sample(x) if region is None else waiting.sample(x)
+                ahead = waiting.sample(x)
+                if ahead.in_obstacle or ahead.obstacle_distance < config.obstacle_margin:
+                    region = field.region_names[field.query.region[i]]
+                    sample = ahead
+        if sample is None:
+            sample = field.sample(x)
         out = filter_command(
             command[OPERATOR_COMMAND.linear],
             sample,

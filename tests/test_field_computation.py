@@ -90,10 +90,11 @@ def test_no_waiting_without_max_waits(clouds):
 def test_the_fixture_steers_the_tool_out_of_a_waiting_fields_region(clouds):
     """The tool is free in the field in use and inside the waiting field's band, pushed at the
     edge: the fixture's command leads it out of the band at the escape speed, and its status
-    reports the field in use's region. Without the waiting field, the wall holds it."""
+    reports the field in use's region. Without the waiting field, the field in use's wall
+    governs."""
     from pydrake.common.value import AbstractValue
 
-    from teleop_vf.control.fixture import LIMIT_REASONS, FixtureConfig
+    from teleop_vf.control.fixture import LIMIT_REASONS, FixtureConfig, filter_command
     from teleop_vf.systems.fixture import STATUS_INDEX, FixtureFilter
 
     tool = np.array([0.016, 0.1, 0.0])
@@ -118,5 +119,43 @@ def test_the_fixture_steers_the_tool_out_of_a_waiting_fields_region(clouds):
     assert status[STATUS_INDEX["steered_steps"]] == 1.0  # counted (diag.fixture_steps)
     fixture.GetInputPort("waiting_field").FixValue(ctx, AbstractValue.Make(None))
     held = fixture.EvalUniquePeriodicDiscreteUpdate(ctx)
-    assert held.get_vector(0).get_value()[0] >= -1e-12  # the field in use's wall: no nearer
+    own = filter_command(np.array([-0.05, 0.0, 0.0]), first.sample(tool), config)
+    np.testing.assert_allclose(held.get_vector(0).get_value(), own.velocity, atol=1e-12)
+    assert own.reason == "scan_edge"  # the field in use's wall governs
     assert held.get_vector(3).get_value()[STATUS_INDEX["steered_steps"]] == 0.0
+
+
+def test_the_waiting_fields_walls_keep_the_tool_its_margin_away(clouds):
+    """The tool is free in both fields and outside the waiting field's band but within the
+    margin of it, pushed at the edge: the waiting field's wall leads it away from the band,
+    where the field in use (its band far away) would let it go on toward the edge."""
+    from pydrake.common.value import AbstractValue
+
+    from teleop_vf.control.fixture import FixtureConfig
+    from teleop_vf.systems.fixture import STATUS_INDEX, FixtureFilter
+
+    tool = np.array([0.016, 0.1, 0.0])
+    system, simulator, context = _station(clouds, tool)
+    first = system.GetOutputPort("fixture_field").Eval(context)
+    _next_cloud(system, simulator, context, clouds[1], 2)
+    waiting = system.GetOutputPort("waiting_field").Eval(context)
+    config = FixtureConfig(control_period=0.004)
+    band = waiting.points[waiting.obstacle]
+    edge = band[(band[:, 0] < 0.05) & (np.abs(band[:, 1] - 0.1) < 0.02), 0].max()  # at x = 0
+    near = np.array([edge + 0.001, 0.1, 0.0])
+    ahead = waiting.sample(near)
+    assert not ahead.in_obstacle and ahead.obstacle_distance < 0.8 * config.obstacle_margin
+    assert not first.forbids(near) and first.sample(near).obstacle_distance > 0.01
+    fixture = FixtureFilter(config)
+    ctx = fixture.CreateDefaultContext()
+    fixture.GetInputPort("operator_command").FixValue(ctx, [-0.05, 0, 0, 0, 0, 0, 1, 0])
+    fixture.GetInputPort("tool_position").FixValue(ctx, near)
+    fixture.GetInputPort("fixture_field").FixValue(ctx, AbstractValue.Make(first))
+    fixture.GetInputPort("waiting_field").FixValue(ctx, AbstractValue.Make(waiting))
+    update = fixture.EvalUniquePeriodicDiscreteUpdate(ctx)
+    steered = update.get_vector(0).get_value()
+    assert steered @ ahead.obstacle_direction < -1e-3  # away from the band, by the wall's push
+    assert update.get_vector(3).get_value()[STATUS_INDEX["steered_steps"]] == 1.0
+    fixture.GetInputPort("waiting_field").FixValue(ctx, AbstractValue.Make(None))
+    free = fixture.EvalUniquePeriodicDiscreteUpdate(ctx).get_vector(0).get_value()
+    assert free @ ahead.obstacle_direction > 0.04  # the field in use lets it go on
