@@ -504,7 +504,8 @@ class FixtureField:
     direction (its ``flow``) and the tilt in degrees (its ``value``). The queries' region codes
     index ``region_names`` (0 "free", then the regions of the guidance, force, speed, direction
     and orientation specs; a point takes the first that holds it). For the obstacles
-    (see :meth:`sample`): their border points ∂Ω_obstacle; for the backstop, the obstacle points, each one's nearest non-obstacle points and,
+    (see :meth:`sample`): their border points ∂Ω_obstacle (on the surface's neighbour graph, and
+    each non-obstacle point's nearest obstacle point); for the backstop, the obstacle points, each one's nearest non-obstacle points and,
     per cloud point, the distance to the nearest obstacle point and the unit tangent toward it
     (inside obstacles: toward the nearest non-obstacle point); per cloud point the region code of
     the nearest obstacle point (``obstacle_region``) and how deep the point lies in the obstacle
@@ -522,6 +523,9 @@ class FixtureField:
     obstacle: np.ndarray  # (N,) bool
     obstacle_points: np.ndarray  # (No, 3)
     obstacle_border: np.ndarray  # (Nb, 3)
+    #: Per border point, half its distance to the nearest non-obstacle point: where its cell
+    #: meets the free ones (about half a spacing on an even cloud, more where it is sparse).
+    obstacle_border_offset: np.ndarray  # (Nb,) m
     obstacle_free_points: np.ndarray  # (No, CLEARANCE_FREE, 3)
     obstacle_gap: np.ndarray  # (N,)
     obstacle_toward: np.ndarray  # (N, 3)
@@ -655,15 +659,21 @@ class FixtureField:
         gap, toward = np.full(n, np.inf), np.zeros((n, 3))
         free_of = np.zeros((0, CLEARANCE_FREE), dtype=np.int64)
         nearest_region, depth = np.zeros(n, np.int64), np.zeros(n)
+        half = np.full(n, 0.5 * h)  # (without non-obstacle points: half a spacing)
         if len(inside) and len(outside):
             k = min(CLEARANCE_FREE, len(outside))
             dist, j = cKDTree(points[outside]).query(points[inside], k=k, workers=-1)
             dist = np.asarray(dist).reshape(len(inside), k)[:, 0]
             depth[inside] = np.maximum(dist - 0.5 * h, 0.0)
+            half[inside] = 0.5 * dist
             free_of = outside[np.asarray(j).reshape(len(inside), k)]
             free_of = np.concatenate([free_of, free_of[:, -1:].repeat(CLEARANCE_FREE - k, 1)], 1)
             gap, j = cKDTree(points[inside]).query(points, workers=-1)
             gap[inside] = 0.0
+            if len(border) < len(inside):
+                # The rim on the neighbour graph, and every free point's nearest obstacle point
+                # (where the cloud is sparse, at a grazing view, the graph misses some).
+                border = np.union1d(border, inside[j[outside]])
             nearest_region = code[inside[j]]
             ahead = points[inside[j]]
             ahead[inside] = points[free_of[:, 0]]
@@ -687,6 +697,7 @@ class FixtureField:
             obstacle=obstacle,
             obstacle_points=points[inside][by_cell],
             obstacle_border=points[border],
+            obstacle_border_offset=half[border],
             obstacle_free_points=points[free_of][by_cell],
             obstacle_gap=gap,
             obstacle_toward=toward,
@@ -740,10 +751,13 @@ class FixtureField:
     def sample(self, x: np.ndarray) -> FixtureSample:
         """The fixture at contact point x (one per control step; x finite).
 
-        Smooth distance: d = −τ log Σ_b exp(−|y − b|/τ) − h/2 over the obstacle border points b,
-        with τ = h/4: a soft minimum of the distances (smooth, and within τ·log of the number
-        of nearest points below the minimum), less half a spacing, as the cells' border lies
-        about halfway between neighbours. Its direction is the softmax-weighted mean of the unit
+        Smooth distance: d = −τ log Σ_b exp(−(|y − b| − s_b)/τ) over the obstacle border points
+        b, with τ = h/4 and s_b half the distance from b to its nearest non-obstacle point
+        (``obstacle_border_offset``): a soft minimum (smooth, and within τ·log of the number of
+        nearest points below the minimum) of the distances to where b's cell meets the free
+        ones, which lies about halfway between neighbours: half a spacing on an even cloud,
+        farther where it is sparse (a grazing view), where a fixed half spacing let a tool held
+        a margin away stand in b's cell. Its direction is the softmax-weighted mean of the unit
         vectors toward the border points.
 
         Facets: for each obstacle point o, the tightest half-space H(o, q) over q among o's
@@ -816,7 +830,8 @@ class FixtureField:
             (_EMPTY if self.speed_query is None else self.speed_query.value),
             *value_and_flow(self.direction_query),
             *value_and_flow(self.orientation_query),
-            self.obstacle, self.obstacle_points, self.obstacle_border, self.obstacle_free_points,
+            self.obstacle, self.obstacle_points, self.obstacle_border, self.obstacle_border_offset,
+            self.obstacle_free_points,
             self.obstacle_gap, self.obstacle_toward,
             og.origin, og.cell, og.dims, og.start,
             self.reach, self.lookahead,
@@ -872,8 +887,8 @@ def _sample_kernel(
     points, normals, value, gradient, flow, spacing,
     origin, cell, dims, order, start,
     speed_value, direction_value, direction_flow, orientation_value, orientation_flow,
-    obstacle, obstacle_points, obstacle_border, obstacle_free_points, obstacle_gap,
-    obstacle_toward, obstacle_origin, obstacle_cell, obstacle_dims, obstacle_start,
+    obstacle, obstacle_points, obstacle_border, obstacle_border_offset, obstacle_free_points,
+    obstacle_gap, obstacle_toward, obstacle_origin, obstacle_cell, obstacle_dims, obstacle_start,
     reach, lookahead,
     out, facets, rise,
 ):  # fmt: skip  # pragma: no cover
@@ -952,7 +967,7 @@ def _sample_kernel(
                 facets[r, 0] = max(facets[r, 0], 0.0)
             out[26], out[28] = facets[len(facets) - 1, 0], len(facets) - 1
         smooth = np.empty(4)
-        _smooth_kernel(y, obstacle_border, 0.25 * spacing, 0.5 * spacing, smooth)
+        _smooth_kernel(y, obstacle_border, obstacle_border_offset, 0.25 * spacing, smooth)
         out[22] = max(smooth[0], 0.0)
         out[23:26] = _tangent_unit(smooth[1:].copy(), n)
     _rise_kernel(y, n, points, normals, origin, cell, dims, order, start, lookahead, rise)
@@ -988,29 +1003,31 @@ def _rise_kernel(
 
 
 @numba.njit(cache=True)
-def _smooth_kernel(y, border, tau, offset, out):  # pragma: no cover
+def _smooth_kernel(y, border, offset, tau, out):  # pragma: no cover
     """The smooth distance of :meth:`FixtureField.sample` into out[0] and its direction (toward
-    the border, not normalised) into out[1:4]. Terms beyond 40τ past the nearest are negligible
-    (e^-40 relative) and skipped."""
+    the border, not normalised) into out[1:4]: the soft minimum over the border points b of
+    |y − b| less b's ``offset``. Terms beyond 40τ past the nearest are negligible (e^-40
+    relative) and skipped."""
     r_min = np.inf
     for i in range(len(border)):
-        r2 = (y[0] - border[i, 0]) ** 2 + (y[1] - border[i, 1]) ** 2 + (y[2] - border[i, 2]) ** 2
-        r_min = min(r_min, r2)
-    r_min = np.sqrt(r_min)
+        r = np.sqrt(
+            (y[0] - border[i, 0]) ** 2 + (y[1] - border[i, 1]) ** 2 + (y[2] - border[i, 2]) ** 2
+        )
+        r_min = min(r_min, r - offset[i])
     total = 0.0
     out[1:] = 0.0
     for i in range(len(border)):
         r = np.sqrt(
             (y[0] - border[i, 0]) ** 2 + (y[1] - border[i, 1]) ** 2 + (y[2] - border[i, 2]) ** 2
         )
-        if r > r_min + 40.0 * tau:
+        if r - offset[i] > r_min + 40.0 * tau:
             continue
-        w = np.exp(-(r - r_min) / tau)
+        w = np.exp(-(r - offset[i] - r_min) / tau)
         total += w
         if r > 0.0:
             for a in range(3):
                 out[1 + a] += w * (border[i, a] - y[a]) / r
-    out[0] = r_min - tau * np.log(total) - offset
+    out[0] = r_min - tau * np.log(total)
 
 
 @numba.njit(cache=True)

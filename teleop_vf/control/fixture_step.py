@@ -51,7 +51,7 @@ __all__ = ["STATUS_FIELDS", "STATUS_INDEX", "FixtureStep", "StepLayout"]
 #: and unit tool axis there (zero without an orientation field, or with the switch off), and
 #: ``tool_axis_error_deg`` the angle of the measured tool axis from it (NaN without the field
 #: or the measurement). ``steered_steps`` counts the control steps so far whose command came
-#: from a waiting field's sample (out of its forbidden region).
+#: from a waiting field's sample (out of its forbidden regions and their margin).
 STATUS_FIELDS = (
     "region",
     "hold",
@@ -187,8 +187,8 @@ def _fixture_step(
     points, normals, value, gradient, flow, spacing,
     origin, cell, dims, order, start,
     speed_value, direction_value, direction_flow, orientation_value, orientation_flow,
-    obstacle, obstacle_points, obstacle_border, obstacle_free_points, obstacle_gap,
-    obstacle_toward, obstacle_origin, obstacle_cell, obstacle_dims, obstacle_start,
+    obstacle, obstacle_points, obstacle_border, obstacle_border_offset, obstacle_free_points,
+    obstacle_gap, obstacle_toward, obstacle_origin, obstacle_cell, obstacle_dims, obstacle_start,
     reach, lookahead,
     region, obstacle_region, status_region, edge, has_force, has_speed,
     out,
@@ -208,9 +208,9 @@ def _fixture_step(
         points, normals, value, gradient, flow, spacing,
         origin, cell, dims, order, start,
         speed_value, direction_value, direction_flow, orientation_value, orientation_flow,
-        obstacle, obstacle_points, obstacle_border, obstacle_free_points, obstacle_gap,
-        obstacle_toward, obstacle_origin, obstacle_cell, obstacle_dims, obstacle_start,
-        reach, lookahead, s, facets, rise,
+        obstacle, obstacle_points, obstacle_border, obstacle_border_offset, obstacle_free_points,
+        obstacle_gap, obstacle_toward, obstacle_origin, obstacle_cell, obstacle_dims,
+        obstacle_start, reach, lookahead, s, facets, rise,
     )  # fmt: skip
     if code != _SAMPLED:
         return False
