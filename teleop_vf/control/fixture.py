@@ -486,8 +486,6 @@ _RESULT_KIND = {
 
 _NO_FACETS = np.zeros((0, 4))
 _NO_FACETS.setflags(write=False)
-_ZERO3 = np.zeros(3)
-_ZERO3.setflags(write=False)
 #: The largest tilt (degrees) a sample reports: an orientation field's tilts are below 90°.
 _TILT_CEILING = 89.0
 
