@@ -437,7 +437,7 @@ def _fixture(results: dict) -> None:
                     filter_command(np.array([0.02, 0.0, -0.01]), sample, config, enabled=enabled)
                 filter_command(np.array([np.nan, 0, 0]), sample, config, last_force=5.0, lift=0.01)
                 filter_command([0.01, 0.01, 0.0], sample, config, assist=1.0)
-                _fixture_step(step, layout, field, config, x)
+                _run_fixture_step(step, layout, field, config, x)
     # A stroke and a tool axis: direction and orientation fields, as the fixture filter runs
     # them (the axis turned toward the field's, rate-limited).
     direction = results["sphere direction"]
@@ -448,7 +448,7 @@ def _fixture(results: dict) -> None:
     for x in direction.surface.points[:2]:
         sample = stroked.sample(np.asarray(x, dtype=np.float64))
         filter_command(np.array([0.02, 0.01, 0.0]), sample, configs[0], assist=1.0)
-        _fixture_step(step, layout, stroked, configs[0], x)
+        _run_fixture_step(step, layout, stroked, configs[0], x)
         n = np.array(sample.normal)
         axis = step_tool_axis(axis, normal, n, 0.3, sample.tilt_direction, 0.01, 0.7)
         lean_axis(n, 0.3, sample.tilt_direction, 0.7)
@@ -459,7 +459,7 @@ def _fixture(results: dict) -> None:
     query.many(points[:10])
 
 
-def _fixture_step(step, layout, field, config, x) -> None:
+def _run_fixture_step(step, layout, field, config, x) -> None:
     """The fixture filter's compiled step at x, as the station's filter fills its inputs."""
     step.inputs[:] = 0.0
     step.inputs[layout.x] = x

@@ -87,6 +87,31 @@ def test_no_waiting_without_max_waits(clouds):
         FieldComputation({"force": FieldSpec(regions=())}, max_waits=-1, asynchronous=False)
 
 
+def _waiting(clouds):
+    """The field of the whole square in use and that of the cut one waiting, the tool free in
+    the first and inside the second's band."""
+    system, simulator, context = _station(clouds, np.array([0.016, 0.1, 0.0]))
+    first = system.GetOutputPort("fixture_field").Eval(context)
+    _next_cloud(system, simulator, context, clouds[1], 2)
+    return first, system.GetOutputPort("waiting_field").Eval(context)
+
+
+def _filter(config, x, field, waiting):
+    """A fixture filter and its context: the tool at x pushed at the edge (x = 0) at 5 cm/s,
+    ``field`` in use and ``waiting`` waiting."""
+    from pydrake.common.value import AbstractValue
+
+    from teleop_vf.systems.fixture import FixtureFilter
+
+    fixture = FixtureFilter(config)
+    ctx = fixture.CreateDefaultContext()
+    fixture.GetInputPort("operator_command").FixValue(ctx, [-0.05, 0, 0, 0, 0, 0, 1, 0])
+    fixture.GetInputPort("tool_position").FixValue(ctx, x)
+    fixture.GetInputPort("fixture_field").FixValue(ctx, AbstractValue.Make(field))
+    fixture.GetInputPort("waiting_field").FixValue(ctx, AbstractValue.Make(waiting))
+    return fixture, ctx
+
+
 def test_the_fixture_steers_the_tool_out_of_a_waiting_fields_region(clouds):
     """The tool is free in the field in use and inside the waiting field's band, pushed at the
     edge: the fixture's command leads it out of the band at the escape speed, and its status
@@ -95,20 +120,12 @@ def test_the_fixture_steers_the_tool_out_of_a_waiting_fields_region(clouds):
     from pydrake.common.value import AbstractValue
 
     from teleop_vf.control.fixture import LIMIT_REASONS, FixtureConfig, filter_command
-    from teleop_vf.systems.fixture import STATUS_INDEX, FixtureFilter
+    from teleop_vf.systems.fixture import STATUS_INDEX
 
     tool = np.array([0.016, 0.1, 0.0])
-    system, simulator, context = _station(clouds, tool)
-    first = system.GetOutputPort("fixture_field").Eval(context)
-    _next_cloud(system, simulator, context, clouds[1], 2)
-    waiting = system.GetOutputPort("waiting_field").Eval(context)
+    first, waiting = _waiting(clouds)
     config = FixtureConfig(control_period=0.004)
-    fixture = FixtureFilter(config)
-    ctx = fixture.CreateDefaultContext()
-    fixture.GetInputPort("operator_command").FixValue(ctx, [-0.05, 0, 0, 0, 0, 0, 1, 0])
-    fixture.GetInputPort("tool_position").FixValue(ctx, tool)
-    fixture.GetInputPort("fixture_field").FixValue(ctx, AbstractValue.Make(first))
-    fixture.GetInputPort("waiting_field").FixValue(ctx, AbstractValue.Make(waiting))
+    fixture, ctx = _filter(config, tool, first, waiting)
     update = fixture.EvalUniquePeriodicDiscreteUpdate(ctx)
     velocity, status = update.get_vector(0).get_value(), update.get_vector(3).get_value()
     assert np.linalg.norm(velocity) == pytest.approx(config.escape_speed, rel=1e-6)
@@ -132,13 +149,9 @@ def test_the_waiting_fields_walls_keep_the_tool_its_margin_away(clouds):
     from pydrake.common.value import AbstractValue
 
     from teleop_vf.control.fixture import FixtureConfig
-    from teleop_vf.systems.fixture import STATUS_INDEX, FixtureFilter
+    from teleop_vf.systems.fixture import STATUS_INDEX
 
-    tool = np.array([0.016, 0.1, 0.0])
-    system, simulator, context = _station(clouds, tool)
-    first = system.GetOutputPort("fixture_field").Eval(context)
-    _next_cloud(system, simulator, context, clouds[1], 2)
-    waiting = system.GetOutputPort("waiting_field").Eval(context)
+    first, waiting = _waiting(clouds)
     config = FixtureConfig(control_period=0.004)
     band = waiting.points[waiting.obstacle]
     edge = band[(band[:, 0] < 0.05) & (np.abs(band[:, 1] - 0.1) < 0.02), 0].max()  # at x = 0
@@ -146,12 +159,7 @@ def test_the_waiting_fields_walls_keep_the_tool_its_margin_away(clouds):
     ahead = waiting.sample(near)
     assert not ahead.in_obstacle and ahead.obstacle_distance < 0.8 * config.obstacle_margin
     assert not first.forbids(near) and first.sample(near).obstacle_distance > 0.01
-    fixture = FixtureFilter(config)
-    ctx = fixture.CreateDefaultContext()
-    fixture.GetInputPort("operator_command").FixValue(ctx, [-0.05, 0, 0, 0, 0, 0, 1, 0])
-    fixture.GetInputPort("tool_position").FixValue(ctx, near)
-    fixture.GetInputPort("fixture_field").FixValue(ctx, AbstractValue.Make(first))
-    fixture.GetInputPort("waiting_field").FixValue(ctx, AbstractValue.Make(waiting))
+    fixture, ctx = _filter(config, near, first, waiting)
     update = fixture.EvalUniquePeriodicDiscreteUpdate(ctx)
     steered = update.get_vector(0).get_value()
     assert steered @ ahead.obstacle_direction < -1e-3  # away from the band, by the wall's push

@@ -850,8 +850,9 @@ _EMPTY3 = np.zeros((0, 3))
 _EMPTY3.setflags(write=False)
 
 
-#: The leading entries of ``FixtureField.sample_arrays`` that :func:`_contact_kernel` reads.
-_CONTACT_ARRAYS = 11
+#: The leading entries of ``FixtureField.sample_arrays`` that :func:`_contact_kernel` reads, and
+#: the position of the obstacle points among them.
+_CONTACT_ARRAYS, _OBSTACLE_POINTS = 11, 17
 
 
 @numba.njit(cache=True)

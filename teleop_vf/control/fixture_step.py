@@ -24,6 +24,7 @@ from teleop_vf.control.fixture import (
     _EDGE_REASON,
     _FORCE,
     _NON_FINITE,
+    _OBSTACLE_POINTS,
     _SAMPLE_SIZE,
     _SAMPLED,
     LIMIT_REASONS,
@@ -133,7 +134,7 @@ class FixtureStep:
             status_region.setflags(write=False)
             edge.setflags(write=False)
             self._field_arrays = (
-                *field.sample_arrays,
+                field.sample_arrays,
                 field.query.region,
                 field.obstacle_region,
                 status_region,
@@ -183,35 +184,22 @@ class FixtureStep:
 
 @numba.njit(cache=True)
 def _fixture_step(
-    inputs, constants,
-    points, normals, value, gradient, flow, spacing,
-    origin, cell, dims, order, start,
-    speed_value, direction_value, direction_flow, orientation_value, orientation_flow,
-    obstacle, obstacle_points, obstacle_border, obstacle_border_offset, obstacle_free_points,
-    obstacle_gap, obstacle_toward, obstacle_origin, obstacle_cell, obstacle_dims, obstacle_start,
-    reach, lookahead,
-    region, obstacle_region, status_region, edge, has_force, has_speed,
-    out,
+    inputs, constants, sampled, region, obstacle_region, status_region, edge, has_force,
+    has_speed, out,
 ):  # fmt: skip  # pragma: no cover
-    """:meth:`FixtureStep.step`: the sample, the law and the filter's state, in one call."""
+    """:meth:`FixtureStep.step`: the sample, the law and the filter's state, in one call
+    (``sampled``: the field's ``sample_arrays``)."""
     x = inputs[0:3].copy()
     for a in range(3):
         if not np.isfinite(x[a]):
             return False
+    obstacle_points = sampled[_OBSTACLE_POINTS]
     idx = np.full(QUERY_NEIGHBORS, -1, np.int64)
     d2 = np.empty(QUERY_NEIGHBORS)
     s = np.empty(_SAMPLE_SIZE)
     facets = np.empty((1 + min(OBSTACLE_FACETS, len(obstacle_points)), 4))
     rise = np.empty((RISE_DIRECTIONS, 4))
-    code = _sample_kernel(
-        x, idx, d2, -1,
-        points, normals, value, gradient, flow, spacing,
-        origin, cell, dims, order, start,
-        speed_value, direction_value, direction_flow, orientation_value, orientation_flow,
-        obstacle, obstacle_points, obstacle_border, obstacle_border_offset, obstacle_free_points,
-        obstacle_gap, obstacle_toward, obstacle_origin, obstacle_cell, obstacle_dims,
-        obstacle_start, reach, lookahead, s, facets, rise,
-    )  # fmt: skip
+    code = _sample_kernel(x, idx, d2, -1, *sampled, s, facets, rise)
     if code != _SAMPLED:
         return False
     y, n = s[0:3].copy(), s[3:6].copy()
