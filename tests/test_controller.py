@@ -658,6 +658,34 @@ def test_a_contact_force_over_the_cap_brakes_whatever_its_direction(
 
 @given(
     normal=unit_vector,
+    heading=unit_vector,
+    command=command_vector,
+    pressed=st.floats(2.0, 35.0),
+    sideways=st.floats(0.0, 25.0),
+    seed=st.integers(0, 2**16),
+)
+def test_the_tangential_speed_keeps_to_the_force_headroom(
+    normal, heading, command, pressed, sideways, seed
+):
+    """In contact the tangential setpoint speed is at most ``headroom_speed`` times the
+    headroom from the whole contact force to ``max_contact_force``: a step in the surface
+    that the cloud does not show is met slowly enough for the force loop to take it up. (The
+    tool on its axis, the force at its setpoint: nothing else slows it.)"""
+    law = make_law(normal_filter_time=0.0)
+    s, g = law.layout, law.gains
+    rng = np.random.default_rng(seed)
+    x, p, _ = settled(law, rng, normal, CONTACT, v_t_scale=0.0)
+    across = heading - (heading @ normal) * normal
+    across = unit(across) if np.linalg.norm(across) > 1e-3 else np.zeros(3)
+    f = pressed * normal + sideways * across
+    room = g.headroom_speed * max(g.max_contact_force - np.linalg.norm(f), 0.0)
+    for _ in range(100):  # (long enough for the setpoint to reach the command's speed)
+        x = law.step(x, command, pressed, normal, f, p, -normal, J_TOY, np.zeros(7))
+        assert np.linalg.norm(x[s.v_t]) <= room + 1e-12
+
+
+@given(
+    normal=unit_vector,
     command=command_vector,
     force=st.floats(0.0, 60.0),
     lag=st.lists(st.floats(-0.05, 0.05), min_size=7, max_size=7).map(np.array),
@@ -759,8 +787,9 @@ def test_a_lost_press_slows_the_slide_a_lagging_one_does_not(setpoint, ratio, he
     """Sliding at full stick while pressing with its setpoint, the force falls to a share of it
     (the surface drops away): below press_follow_ratio (0.5) of the force pressed with of late
     (its peak fading with PRESS_MEMORY) the tangential speed scales by (f − f_contact) /
-    (0.5 f_peak − f_contact). A force that lags a setpoint that jumps up does not slow it."""
-    law = make_law(normal_filter_time=0.0)
+    (0.5 f_peak − f_contact). A force that lags a setpoint that jumps up does not slow it.
+    (The force headroom's bound, tested on its own, is set aside.)"""
+    law = make_law(normal_filter_time=0.0, headroom_speed=0.0)
     s, g = law.layout, law.gains
     command = 0.05 * np.array([np.cos(heading), np.sin(heading), 0.0])
     x = start(law, z0=0.0)

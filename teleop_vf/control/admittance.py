@@ -47,7 +47,10 @@ velocity, P = I − n nᵀ):
    edge); s_speed = clip((V − |P u|) /
    (V/4), 0, 1) and s_force = clip((F − |f|)/(F/4), 0, 1) slow it before the caps V =
    ``max_tip_speed`` and F = ``max_contact_force``, with |f| the whole contact force (a tip
-   jammed against a wall beside it pushes sideways, not along n). Then |v_t|² + w² ≤ V² (the
+   jammed against a wall beside it pushes sideways, not along n); in contact, also
+   |s v_t| ≤ h (F − |f|) with h = ``headroom_speed``: a step in the surface that the cloud does
+   not show raises the force at the contact's stiffness times the speed into it before the
+   loop can react, so the tool meets it slowly. Then |v_t|² + w² ≤ V² (the
    normal motion has priority); slow-downs may change v_t at ``max_tangential_deceleration``,
    speed-ups at ``max_tangential_acceleration``. A tip measured above V, or a contact force
    above F, brakes: v_d = 0 and the setpoint's lag shrinks to :data:`BRAKE_LAG_RATIO` of its
@@ -177,6 +180,12 @@ class AdmittanceGains:
     max_tip_speed: float = 0.1
     #: The measured normal force the law slows down before, N (the fixture's ``max_force``).
     max_contact_force: float = 30.0
+    #: In contact the tangential setpoint speed stays under this speed per newton of headroom
+    #: to ``max_contact_force``, m/(N·s): a step in the surface that the cloud does not show
+    #: (a ridge finer than the camera resolves) raises the force at the contact's stiffness
+    #: times the speed into it for the loop's reaction time, so the speed is kept to what
+    #: that rise leaves under the cap (0: no such bound).
+    headroom_speed: float = 0.004
     #: Tool axis off the inward normal: the tangential speed falls linearly from full at
     #: ``tilt_slow`` to zero at ``tilt_stop``, rad.
     tilt_slow: float = 0.2
@@ -336,6 +345,7 @@ class HybridForceMotionLaw:
         if not 0 <= gains.tilt_slow < gains.tilt_stop:
             raise ValueError("tilt_slow must be in [0, tilt_stop)")
         for name in (
+            "headroom_speed",
             "hold_gain",
             "hold_force_ratio",
             "reach_wall",
@@ -402,6 +412,7 @@ class HybridForceMotionLaw:
                 g.max_posture_leak,
                 g.max_turn_leak,
                 g.max_turn_share,
+                g.headroom_speed,
             ]
         )
         self._params.setflags(write=False)
@@ -584,7 +595,7 @@ def _law_step(
     hold_gain, hold_speed, hold_ratio = prm[28], prm[29], prm[30]
     braking, wall, max_inward = prm[31], prm[32], prm[33]
     max_turn, follow, max_leak, max_turn_leak = prm[34], prm[35], prm[36], prm[37]
-    max_turn_share = prm[38]
+    max_turn_share, headroom_speed = prm[38], prm[39]
 
     # Surface normal: unit, filtered, and kept if the input is unusable or during a hold.
     mx, my, mz = x[i], x[i + 1], x[i + 2]
@@ -726,6 +737,11 @@ def _law_step(
         s = min(max((tip_cap - tangential_speed) / (0.25 * tip_cap), 0.0), 1.0)
         if s < scale:
             scale, limit = s, _SPEED
+        # The force's headroom bounds the speed: an unseen step ahead is met slowly.
+        wanted = math.sqrt(tx * tx + ty * ty + tz * tz)
+        room = headroom_speed * max(force_cap - f_all, 0.0)
+        if headroom_speed > 0.0 and scale * wanted > room:
+            scale, limit = room / wanted, _FORCE
         tx, ty, tz = scale * tx, scale * ty, scale * tz
     ox, oy, oz = x[j], x[j + 1], x[j + 2]
     dx, dy, dz = tx - ox, ty - oy, tz - oz
