@@ -2,8 +2,9 @@
 
 Each scenario (``configs/bunny_force.yaml``, ``bunny_speed.yaml``, ``bunny_guidance.yaml`` by
 default) runs at its own rates (plant step, ``control_period``, ``fixture_period``) with the
-camera capturing at 1 Hz (:data:`BENCH_OVERRIDES`; each capture computes a new field in the
-worker process) and Meshcat on and recording, as fast as it can. It reports the real-time factor
+camera capturing at 1 Hz (:data:`BENCH_OVERRIDES`; a capture starts a new field in the worker
+process when none is pending, so a loop faster than the worker skips captures) and Meshcat on
+and recording, as fast as it can. It reports the real-time factor
 of the whole run (the first field is computed on the loop, as in ``teleop-vf sim``) and after
 ``warm_up`` seconds, the tracking metrics, and the wall time per simulated millisecond spent in
 each stage: the Python systems' callbacks, and the camera's render (Drake's VTK engine, C++,
