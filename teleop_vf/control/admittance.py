@@ -738,7 +738,7 @@ def _law_step(
         if s < scale:
             scale, limit = s, _SPEED
         # The force's headroom bounds the speed: an unseen step ahead is met slowly.
-        wanted = math.sqrt(tx * tx + ty * ty + tz * tz)
+        wanted = min(speed, max_speed)  # |(tx, ty, tz)|, clipped above
         room = headroom_speed * max(force_cap - f_all, 0.0)
         if headroom_speed > 0.0 and scale * wanted > room:
             scale, limit = room / wanted, _FORCE
