@@ -717,11 +717,50 @@ def test_nothing_is_stored_beyond_the_lag_and_lead_bounds(
     assert abs(along) <= g.max_normal_lag + tol
     touching = x1[s.mode] == CONTACT and force < g.release_threshold
     if x1[s.mode] == APPROACH or touching:  # no press stored to spring back
-        assert abs(along) <= g.max_tangential_lag + tol
+        assert abs(along) <= g.max_approach_lag + tol
     assert np.linalg.norm(offset - along * normal) <= g.max_tangential_lag + tol
     assert np.linalg.norm(J_TOY[:3] @ dq) <= g.max_rotation_lag + tol
     assert np.abs(dq).max() <= g.max_joint_lag + tol
     assert np.linalg.norm(x1[s.p_d] - p_d) <= g.max_setpoint_offset + tol
+
+
+@given(
+    normal=unit_vector,
+    press=st.floats(-0.004, 0.004),
+    slide=st.lists(st.floats(-0.005, 0.005), min_size=3, max_size=3).map(np.array),
+    turn=st.lists(st.floats(-0.05, 0.05), min_size=3, max_size=3).map(np.array),
+    seed=st.integers(0, 2**16),
+)
+def test_a_lag_over_its_tangential_or_rotation_bound_keeps_the_press(
+    normal, press, slide, turn, seed
+):
+    """A joint setpoint that lags the measured arm further than ``max_tangential_lag`` along
+    the surface, or ``max_rotation_lag`` as a turn, is brought back within those bounds from
+    those parts alone: the tip's lag along the normal (the press it holds) is kept as it is
+    without them. (No posture pull: the toy's rotation and translation joints are apart.)"""
+    law = make_law(normal_filter_time=0.0, posture_gain=0.0)
+    s, g = law.layout, law.gains
+    x, _, _ = settled(law, np.random.default_rng(seed), normal, CONTACT, v_t_scale=0.0)
+    x[s.q_d] *= 0.5  # (away from the joint limits, which the lag may not cross)
+    q = x[s.q_d].copy()
+    p, _ = toy_kinematics(q)
+    along = []
+    for tangential, rotation in ((slide - (slide @ normal) * normal, turn), (0.0, 0.0)):
+        x_lag = x.copy()
+        x_lag[s.q_d][:3] += press * normal + tangential
+        x_lag[s.q_d][3:6] += rotation
+        p_d, z_d = toy_kinematics(x_lag[s.q_d])
+        x_lag[s.p_d] = p_d  # (no lead)
+        x1 = law.step(
+            x_lag, np.zeros(3), 10.0, normal, 10.0 * normal, p_d, z_d, J_TOY, np.zeros(7),
+            q=q, p_measured=p,
+        )  # fmt: skip
+        dq = x1[s.q_d] - q
+        offset = J_TOY[3:] @ dq
+        along.append(offset @ normal)
+        assert np.linalg.norm(offset - along[-1] * normal) <= g.max_tangential_lag * (1 + 1e-6)
+        assert np.linalg.norm(J_TOY[:3] @ dq) <= g.max_rotation_lag * (1 + 1e-6)
+    assert abs(along[0] - along[1]) <= 1e-3 * abs(along[1]) + 1e-7  # (0.1 µm)
 
 
 @given(

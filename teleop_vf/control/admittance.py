@@ -59,9 +59,14 @@ velocity, P = I − n nᵀ):
    and its feedback |k_p e| ≤ ``max_feedback_speed``; the joint setpoint's lag δq = q_d − q,
    as δp = J_v(q) δq, is bounded tangentially (|P δp| ≤ ``max_tangential_lag``), along the
    normal (|δp·n| ≤ ``max_normal_lag``, the lag that presses; while approaching, or in
-   contact below ``release_threshold``, no more than the tangential bound, so that a surface
-   that drops away does not release a press as a spring-back; a retreat keeps the full bound), as a rotation (|J_ω(q) δq| ≤
-   ``max_rotation_lag``) and per joint (‖δq‖_∞ ≤ ``max_joint_lag``), by scaling δq.
+   contact below ``release_threshold``, no more than ``max_approach_lag``, so that a surface
+   that drops away does not release a press as a spring-back; a retreat keeps the full bound),
+   as a rotation (|J_ω(q) δq| ≤ ``max_rotation_lag``) and per joint (‖δq‖_∞ ≤
+   ``max_joint_lag``). A tip held back by friction, or a turn held back by the contact, is
+   released when it slips, and the joint PD releases it joint by joint (a rotation not about
+   the tip swings the tip), so the tangential and rotation excess is taken from those parts
+   alone, by the least joint change that keeps the rest (the press stays); what is still over
+   a bound after that is met by scaling δq.
 4. Direction-preserving joint limits. A joint moving towards a limit may go no faster than
    r_i = min(``joint_velocity_fraction`` v_lim,i, sqrt(2 a_brake room_i)) (it could stop within
    its room at ``joint_braking``). The joint motion is q̇ = q̇_keep + α q̇_move with *keep* the
@@ -226,10 +231,16 @@ class AdmittanceGains:
     max_setpoint_offset: float = 0.003
     #: The joint setpoint's lag behind the measured arm, as tip offsets tangent to and along
     #: the normal (m; the normal one leaves room for the pressing deflection F/K), as a
-    #: rotation of the tool (rad) and per joint (rad).
-    max_tangential_lag: float = 0.0015
+    #: rotation of the tool (rad) and per joint (rad). The tangential lag and the rotation are
+    #: what friction and the contact hold back until the tip slips, and then the tip jumps by
+    #: them: they are kept small (bound 3 of the module docstring).
+    max_tangential_lag: float = 0.0008
     max_normal_lag: float = 0.006
-    max_rotation_lag: float = 0.02
+    #: The lag along the normal while approaching, or in contact below
+    #: ``release_threshold``, m: the approach moves the arm by this lag (its speed is not fed
+    #: forward), and nothing pressed is stored to spring back when the surface drops away.
+    max_approach_lag: float = 0.0015
+    max_rotation_lag: float = 0.005
     max_joint_lag: float = 0.01
     #: Below this fraction of the force it pressed with of late (and of its setpoint) the
     #: tangential speed falls with the force: a tool that outruns a surface dropping away
@@ -299,6 +310,7 @@ _POSITIVE = (
     "max_setpoint_offset",
     "max_tangential_lag",
     "max_normal_lag",
+    "max_approach_lag",
     "max_rotation_lag",
     "max_joint_lag",
     "hold_speed",
@@ -413,6 +425,7 @@ class HybridForceMotionLaw:
                 g.max_turn_leak,
                 g.max_turn_share,
                 g.headroom_speed,
+                g.max_approach_lag,
             ]
         )
         self._params.setflags(write=False)
@@ -552,6 +565,20 @@ def _tip_motion(J, qdot):  # pragma: no cover
 
 
 @numba.njit(cache=True)
+def _lag_offsets(J, dq):  # pragma: no cover
+    """The rotation and the tip offset J(q) δq of a joint lag δq, as six floats."""
+    rx = ry = rz = ox = oy = oz = 0.0
+    for c in range(J.shape[1]):
+        rx += J[0, c] * dq[c]
+        ry += J[1, c] * dq[c]
+        rz += J[2, c] * dq[c]
+        ox += J[3, c] * dq[c]
+        oy += J[4, c] * dq[c]
+        oz += J[5, c] * dq[c]
+    return rx, ry, rz, ox, oy, oz
+
+
+@numba.njit(cache=True)
 def _law_step(
     x,
     command,
@@ -595,7 +622,7 @@ def _law_step(
     hold_gain, hold_speed, hold_ratio = prm[28], prm[29], prm[30]
     braking, wall, max_inward = prm[31], prm[32], prm[33]
     max_turn, follow, max_leak, max_turn_leak = prm[34], prm[35], prm[36], prm[37]
-    max_turn_share, headroom_speed = prm[38], prm[39]
+    max_turn_share, headroom_speed, lag_a = prm[38], prm[39], prm[40]
 
     # Surface normal: unit, filtered, and kept if the input is unusable or during a hold.
     mx, my, mz = x[i], x[i + 1], x[i + 2]
@@ -946,7 +973,7 @@ def _law_step(
     ) and not braking_now
     lt, ln = lag_t, lag_n
     if mode == APPROACH or (mode == CONTACT and f_n < release_threshold):
-        ln = min(ln, lag_t)  # nothing pressed: no press stored to spring back when it is gone
+        ln = min(ln, lag_a)  # nothing pressed: no press stored to spring back when it is gone
     if braking_now:
         lt = ln = BRAKE_LAG_RATIO * lag_t
         limit = _SPEED if tip_speed > tip_cap else _FORCE
@@ -958,14 +985,34 @@ def _law_step(
         q_next = x[c] if unusable else x[c] + dt * (keep_scale * keep[c] + alpha * move[c])
         dq[c] = min(max(q_next, lower[c]), upper[c]) - q_m[c]
         worst = max(worst, abs(dq[c]))
-    rx = ry = rz = ox = oy = oz = 0.0
-    for c in range(n):
-        rx += J_m[0, c] * dq[c]
-        ry += J_m[1, c] * dq[c]
-        rz += J_m[2, c] * dq[c]
-        ox += J_m[3, c] * dq[c]
-        oy += J_m[4, c] * dq[c]
-        oz += J_m[5, c] * dq[c]
+    rx, ry, rz, ox, oy, oz = _lag_offsets(J_m, dq)
+    for _ in range(2):  # (twice: the damping leaves a little of the excess the first time)
+        # A lag over its tangential or its rotation bound is taken from that part alone, by
+        # the least joint change that keeps the rest (J(q)'s damped inverse): the press that
+        # the normal part holds stays. A tip held back by friction, or a tool's turn held
+        # back by the contact, is released when it slips, and the joint PD releases it joint
+        # by joint (a rotation not about the tip: it swings the tip), so little may be stored.
+        on = ox * mx + oy * my + oz * mz
+        sx, sy, sz = ox - on * mx, oy - on * my, oz - on * mz
+        ot = math.sqrt(sx * sx + sy * sy + sz * sz)
+        rot = math.sqrt(rx * rx + ry * ry + rz * rz)
+        if ot <= lt * (1.0 + 1e-9) and rot <= lag_r * (1.0 + 1e-9):
+            break
+        cut_r = 1.0 - lag_r / rot if rot > lag_r else 0.0
+        cut_t = 1.0 - lt / ot if ot > lt else 0.0
+        E = np.empty((6, 1))
+        E[0, 0], E[1, 0], E[2, 0] = -cut_r * rx, -cut_r * ry, -cut_r * rz
+        E[3, 0], E[4, 0], E[5, 0] = -cut_t * sx, -cut_t * sy, -cut_t * sz
+        _solve_task(J_m, h, E, damping2)  # (weighted as the task: a joint at a limit is spared)
+        worst = 0.0
+        for c in range(n):
+            d = 0.0
+            for r in range(6):
+                d += J_m[r, c] * E[r, 0]
+            d *= h[c]
+            dq[c] = min(max(q_m[c] + dq[c] + d, lower[c]), upper[c]) - q_m[c]
+            worst = max(worst, abs(dq[c]))
+        rx, ry, rz, ox, oy, oz = _lag_offsets(J_m, dq)
     on = ox * mx + oy * my + oz * mz
     ot = math.sqrt(max(ox * ox + oy * oy + oz * oz - on * on, 0.0))
     rot = math.sqrt(rx * rx + ry * ry + rz * rz)
