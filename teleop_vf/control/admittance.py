@@ -567,14 +567,12 @@ def _tip_motion(J, qdot):  # pragma: no cover
 @numba.njit(cache=True)
 def _lag_offsets(J, dq):  # pragma: no cover
     """The rotation and the tip offset J(q) δq of a joint lag δq, as six floats."""
-    rx = ry = rz = ox = oy = oz = 0.0
+    rx = ry = rz = 0.0
     for c in range(J.shape[1]):
         rx += J[0, c] * dq[c]
         ry += J[1, c] * dq[c]
         rz += J[2, c] * dq[c]
-        ox += J[3, c] * dq[c]
-        oy += J[4, c] * dq[c]
-        oz += J[5, c] * dq[c]
+    ox, oy, oz = _tip_motion(J, dq)
     return rx, ry, rz, ox, oy, oz
 
 
@@ -987,11 +985,8 @@ def _law_step(
         worst = max(worst, abs(dq[c]))
     rx, ry, rz, ox, oy, oz = _lag_offsets(J_m, dq)
     for _ in range(2):  # (twice: the damping leaves a little of the excess the first time)
-        # A lag over its tangential or its rotation bound is taken from that part alone, by
-        # the least joint change that keeps the rest (J(q)'s damped inverse): the press that
-        # the normal part holds stays. A tip held back by friction, or a tool's turn held
-        # back by the contact, is released when it slips, and the joint PD releases it joint
-        # by joint (a rotation not about the tip: it swings the tip), so little may be stored.
+        # The tangential and the rotation excess, taken from those parts alone by the least
+        # joint change that keeps the rest: the press stays.
         on = ox * mx + oy * my + oz * mz
         sx, sy, sz = ox - on * mx, oy - on * my, oz - on * mz
         ot = math.sqrt(sx * sx + sy * sy + sz * sz)
