@@ -494,6 +494,35 @@ def test_any_input_keeps_the_joint_setpoints_finite_and_within_the_limits(
 
 
 @given(
+    row=st.integers(0, 5),
+    column=st.integers(0, 6),
+    bad=st.sampled_from([np.nan, np.inf, -np.inf]),
+    lag=st.lists(st.floats(-0.05, 0.05), min_size=7, max_size=7).map(np.array),
+    seed=st.integers(0, 2**16),
+)
+def test_a_non_finite_measured_jacobian_keeps_the_joint_setpoints_finite(
+    row, column, bad, lag, seed
+):
+    """The lag's bounds, measured through J(q), are met whatever that Jacobian holds: a
+    non-finite entry raises nothing, and the joint setpoints stay finite within the limits."""
+    law = make_law()
+    s = law.layout
+    x, p, _ = settled(law, np.random.default_rng(seed), UP, CONTACT)
+    q = x[s.q_d].copy()
+    x[s.q_d] = np.clip(q + lag, law.lower, law.upper)
+    p_d, z_d = toy_kinematics(x[s.q_d])
+    J_m = J_TOY.copy()
+    J_m[row, column] = bad
+    x1 = law.step(
+        x, np.zeros(3), 10.0, UP, 10.0 * UP, p_d, z_d, J_TOY, np.zeros(7),
+        q=q, p_measured=p, J_measured=J_m,
+    )  # fmt: skip
+    q_d = x1[s.q_d]
+    assert np.isfinite(q_d).all()
+    assert np.all(q_d >= law.lower - 1e-12) and np.all(q_d <= law.upper + 1e-12)
+
+
+@given(
     command=vector,
     normal=vector,
     force=vector,

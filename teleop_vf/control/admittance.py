@@ -991,8 +991,8 @@ def _law_step(
         sx, sy, sz = ox - on * mx, oy - on * my, oz - on * mz
         ot = math.sqrt(sx * sx + sy * sy + sz * sz)
         rot = math.sqrt(rx * rx + ry * ry + rz * rz)
-        if ot <= lt * (1.0 + 1e-9) and rot <= lag_r * (1.0 + 1e-9):
-            break
+        if not math.isfinite(ot + rot) or (ot <= lt * (1.0 + 1e-9) and rot <= lag_r * (1.0 + 1e-9)):
+            break  # (nothing to take back, or nothing usable to take it back with)
         cut_r = 1.0 - lag_r / rot if rot > lag_r else 0.0
         cut_t = 1.0 - lt / ot if ot > lt else 0.0
         E = np.empty((6, 1))
