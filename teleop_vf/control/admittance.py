@@ -554,25 +554,27 @@ def _solve_task(Jw, h, B, damping2):  # pragma: no cover
 
 
 @numba.njit(cache=True)
-def _tip_motion(J, qdot):  # pragma: no cover
-    """The tip's velocity J_v q̇ (the translational rows of the spatial Jacobian J), as floats."""
+def _three_rows(J, v, first):  # pragma: no cover
+    """Rows first, first + 1 and first + 2 of J v, as floats."""
     x = y = z = 0.0
     for c in range(J.shape[1]):
-        x += J[3, c] * qdot[c]
-        y += J[4, c] * qdot[c]
-        z += J[5, c] * qdot[c]
+        x += J[first, c] * v[c]
+        y += J[first + 1, c] * v[c]
+        z += J[first + 2, c] * v[c]
     return x, y, z
+
+
+@numba.njit(cache=True)
+def _tip_motion(J, qdot):  # pragma: no cover
+    """The tip's velocity J_v q̇ (the translational rows of the spatial Jacobian J), as floats."""
+    return _three_rows(J, qdot, 3)
 
 
 @numba.njit(cache=True)
 def _lag_offsets(J, dq):  # pragma: no cover
     """The rotation and the tip offset J(q) δq of a joint lag δq, as six floats."""
-    rx = ry = rz = 0.0
-    for c in range(J.shape[1]):
-        rx += J[0, c] * dq[c]
-        ry += J[1, c] * dq[c]
-        rz += J[2, c] * dq[c]
-    ox, oy, oz = _tip_motion(J, dq)
+    rx, ry, rz = _three_rows(J, dq, 0)
+    ox, oy, oz = _three_rows(J, dq, 3)
     return rx, ry, rz, ox, oy, oz
 
 
@@ -984,6 +986,7 @@ def _law_step(
         dq[c] = min(max(q_next, lower[c]), upper[c]) - q_m[c]
         worst = max(worst, abs(dq[c]))
     rx, ry, rz, ox, oy, oz = _lag_offsets(J_m, dq)
+    E = np.empty((6, 1))  # (the excess to take back, solved in place)
     for _ in range(2):  # (twice: the damping leaves a little of the excess the first time)
         # The tangential and the rotation excess, taken from those parts alone by the least
         # joint change that keeps the rest: the press stays.
@@ -995,7 +998,6 @@ def _law_step(
             break  # (nothing to take back, or nothing usable to take it back with)
         cut_r = 1.0 - lag_r / rot if rot > lag_r else 0.0
         cut_t = 1.0 - lt / ot if ot > lt else 0.0
-        E = np.empty((6, 1))
         E[0, 0], E[1, 0], E[2, 0] = -cut_r * rx, -cut_r * ry, -cut_r * rz
         E[3, 0], E[4, 0], E[5, 0] = -cut_t * sx, -cut_t * sy, -cut_t * sz
         _solve_task(J_m, h, E, damping2)  # (weighted as the task: a joint at a limit is spared)
