@@ -631,34 +631,37 @@ def run(
         t = 0.0
         slow = RealTimeWatch(realtime_rate)
         slow.lap(context.get_time(), wall_start)
-        while t < duration:
-            t = min(duration, math.floor(t + 1.0))
-            try:
+        # (A signal is a KeyboardInterrupt wherever it lands in the loop, not only inside an
+        # advance: the report below is written either way.)
+        try:
+            while t < duration:
+                t = min(duration, math.floor(t + 1.0))
                 _advance_paced(simulator, t)
-            except KeyboardInterrupt:
-                interrupted = True
-                progress(f"interrupted at t = {context.get_time():.2f} s")
-                break
-            sub = handles.fixture.GetMyContextFromRoot(context)
-            status = handles.fixture.GetOutputPort("fixture_status").Eval(sub)
-            speed, region, hold = (
-                status[STATUS_INDEX[k]] for k in ("speed_setpoint", "region", "hold")
-            )
-            station_context = handles.station.station.GetMyContextFromRoot(context)
-            force = handles.station.station.GetOutputPort("normal_force").Eval(station_context)[0]
-            now = time.perf_counter()
-            factor = slow.lap(context.get_time(), now)
-            progress(
-                f"t = {context.get_time():5.1f} s  force {force:5.2f} N  "
-                f"speed setpoint {speed:.3f} m/s  region {int(region)}  "
-                f"hold {int(hold)}  wall {now - wall_start:.1f} s  real time {factor:.2f}x"
-            )
-            if slow.warn():
-                progress(
-                    f"warning: the simulation runs at {factor:.2f}x real time, below the target "
-                    f"{realtime_rate:g}x: this machine cannot keep up. Motion is slowed; the "
-                    "operator's watchdog still acts on wall-clock time (docs/protocol.md)"
+                sub = handles.fixture.GetMyContextFromRoot(context)
+                status = handles.fixture.GetOutputPort("fixture_status").Eval(sub)
+                speed, region, hold = (
+                    status[STATUS_INDEX[k]] for k in ("speed_setpoint", "region", "hold")
                 )
+                station = handles.station.station
+                station_context = station.GetMyContextFromRoot(context)
+                force = station.GetOutputPort("normal_force").Eval(station_context)[0]
+                now = time.perf_counter()
+                factor = slow.lap(context.get_time(), now)
+                progress(
+                    f"t = {context.get_time():5.1f} s  force {force:5.2f} N  "
+                    f"speed setpoint {speed:.3f} m/s  region {int(region)}  "
+                    f"hold {int(hold)}  wall {now - wall_start:.1f} s  real time {factor:.2f}x"
+                )
+                if slow.warn():
+                    progress(
+                        f"warning: the simulation runs at {factor:.2f}x real time, below the "
+                        f"target {realtime_rate:g}x: this machine cannot keep up. Motion is "
+                        "slowed; the operator's watchdog still acts on wall-clock time "
+                        "(docs/protocol.md)"
+                    )
+        except KeyboardInterrupt:
+            interrupted = True
+            progress(f"interrupted at t = {context.get_time():.2f} s")
         wall = time.perf_counter() - wall_start
     finally:
         handles.close()

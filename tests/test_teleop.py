@@ -540,6 +540,26 @@ def _running_station(tmp_path):
     return sim, children
 
 
+def test_an_interrupt_between_two_advances_still_writes_the_report(tmp_path):
+    """A signal is a KeyboardInterrupt wherever it lands: here in the first progress line after
+    an advance, outside the simulator. The run ends there with its report written."""
+    teleop = _teleop()
+    scenario = teleop.TeleopScenario.load(CONFIGS / "bunny_force.yaml")
+    diagram, handles = teleop.build_teleop(scenario, asynchronous=False)
+
+    def progress(line: str) -> None:
+        if line.startswith("t = "):
+            raise KeyboardInterrupt
+
+    try:
+        metrics = teleop.run(diagram, handles, 3.0, 0.0, report_dir=tmp_path, progress=progress)
+    except KeyboardInterrupt:
+        pytest.fail("the interrupt escaped the run, which wrote no report")
+    assert metrics["interrupted"] is True
+    written = json.loads((tmp_path / "metrics.json").read_text())
+    assert written["interrupted"] is True and written["sim_time_s"] == pytest.approx(1.0, abs=0.01)
+
+
 @pytest.mark.slow
 @pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGHUP])
 def test_sigterm_and_sighup_stop_a_station_as_ctrl_c_does(tmp_path, signum):
