@@ -3,13 +3,11 @@ makes protective stops (the rule is :meth:`teleop_vf.control.safety.SafetyCheck.
 
 from __future__ import annotations
 
-import math
-
 import numpy as np
 from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import BasicVector, LeafSystem
 
-from teleop_vf.control.fixture import SCAN_EDGE
+from teleop_vf.control.monitor_step import MonitorStep
 from teleop_vf.control.safety import CAUSES, LATCH_SIZE, Latch, SafetyCheck, SafetyConfig
 from teleop_vf.systems.fixture import OPERATOR_COMMAND, OPERATOR_COMMAND_SIZE
 
@@ -39,12 +37,11 @@ class SafetyMonitor(LeafSystem):
     the controller and
     ``safety_status`` (:data:`SAFETY_STATUS_FIELDS`).
 
-    Every ``config.period`` it checks the measured arm (:meth:`SafetyCheck.step`). The tool is in a
-    forbidden region when its nearest cloud point is an obstacle point deeper than
-    ``region_tolerance`` in the obstacle territory (``FixtureField.obstacle_depth``); off the
-    scan when that region is the scan's edge (:data:`SCAN_EDGE`) or the tool is farther than
-    ``off_scan_distance`` from the scanned surface. ``forbidden_regions`` names the regions
-    that count (None: every obstacle region but the scan's edge).
+    Every ``config.period`` it checks the measured arm and where the tool lies on the field in
+    one compiled call (:class:`teleop_vf.control.monitor_step.MonitorStep`: its rule for the
+    forbidden regions, the scan's edge and the distance off the scan; :meth:`SafetyCheck.step`
+    for the latch). ``forbidden_regions`` names the regions that count (None: every obstacle
+    region but the scan's edge).
     """
 
     def __init__(
@@ -57,10 +54,11 @@ class SafetyMonitor(LeafSystem):
     ) -> None:
         super().__init__()
         self.config = config
-        self._check = SafetyCheck(config, lower, upper, velocity_limit)
+        self._step = MonitorStep(
+            SafetyCheck(config, lower, upper, velocity_limit), forbidden_regions
+        )
         n = len(lower)
         self._n = n
-        self._forbidden = None if forbidden_regions is None else frozenset(forbidden_regions)
         self._iiwa_state = self.DeclareVectorInputPort("iiwa_state", 2 * n)
         self._velocity = self.DeclareVectorInputPort("tool_velocity", 3)
         self._force = self.DeclareVectorInputPort("contact_force", 3)
@@ -80,36 +78,22 @@ class SafetyMonitor(LeafSystem):
             prerequisites_of_calc=ticket,
         )
 
-    def _where(self, context, field) -> tuple[bool, bool]:
-        """(in a forbidden region, off the scan) at the tool's position."""
-        if field is None:
-            return False, False
-        p = self._position.Eval(context)
-        i, y = field.locate(p)  # (the contact point's cell, as the fixture's sample has it)
-        region = field.region_names[field.query.region[i]]
-        deep = bool(field.obstacle[i]) and field.obstacle_depth[i] > self.config.region_tolerance
-        edge = region == SCAN_EDGE
-        forbidden = deep and not edge and (self._forbidden is None or region in self._forbidden)
-        far = not math.dist(p.tolist(), y.tolist()) <= self.config.off_scan_distance
-        return forbidden, (deep and edge) or far
-
     def _update(self, context, discrete_state) -> None:
         old = context.get_discrete_state(self._state).get_value()
         field = self._field.Eval(context)
-        forbidden, off_scan = self._where(context, field)
         # The field's identity (an address, exact in a float) marks the first check on a new one.
         identity = float(id(field)) if field is not None else 0.0
         x = self._iiwa_state.Eval(context)
         n = self._n
         new = discrete_state.get_mutable_value(self._state)
-        self._check.step(
+        self._step.step(
             old[:_FIELD],
+            field,
+            self._position.Eval(context),
             self._velocity.Eval(context),
             self._force.Eval(context),
             x[:n],
             x[n:],
-            in_forbidden=forbidden,
-            off_scan=off_scan,
             enable=bool(self._command.Eval(context)[OPERATOR_COMMAND.enable] > 0.5),
             new_field=identity != old[_FIELD],
             out=new[:_FIELD],

@@ -404,9 +404,12 @@ def _fields(sphere, view) -> dict:
 
 def _fixture(results: dict) -> None:
     """A fixture with guidance (an obstacle) and one with forbidden creases, sampled and
-    filtering commands under each config, as the station's fixture filter does."""
+    filtering commands under each config, as the station's fixture filter does, and checked
+    as the safety monitor does."""
     from teleop_vf.control.fixture import FixtureConfig, FixtureField, filter_command
     from teleop_vf.control.fixture_step import FixtureStep, StepLayout
+    from teleop_vf.control.monitor_step import MonitorStep
+    from teleop_vf.control.safety import LATCH_SIZE, SafetyCheck, SafetyConfig
     from teleop_vf.control.tool_axis import lean_axis, step_tool_axis
 
     force, speed, guidance = results["view force"], results["view speed"], results["view guidance"]
@@ -438,6 +441,23 @@ def _fixture(results: dict) -> None:
                 filter_command(np.array([np.nan, 0, 0]), sample, config, last_force=5.0, lift=0.01)
                 filter_command([0.01, 0.01, 0.0], sample, config, assist=1.0)
                 _run_fixture_step(step, layout, field, config, x)
+    # The safety monitor's check on each field, as its LeafSystem runs it: the latch a
+    # read-only slice of its state, the measurements writeable arrays.
+    n = 7
+    monitor = MonitorStep(
+        SafetyCheck(SafetyConfig(), np.full(n, -2.9), np.full(n, 2.9), np.full(n, 1.5))
+    )
+    latch = np.zeros(LATCH_SIZE + 1)
+    latch.setflags(write=False)
+    arm, out = np.zeros(2 * n), np.empty(LATCH_SIZE + 1)
+    for field in fields:
+        for x in at:
+            position = np.array(x, dtype=np.float64)
+            zero = np.zeros(3)
+            monitor.step(
+                latch[:LATCH_SIZE], field, position, zero, zero, arm[:n], arm[n:], True, False,
+                out[:LATCH_SIZE],
+            )  # fmt: skip
     # A stroke and a tool axis: direction and orientation fields, as the fixture filter runs
     # them (the axis turned toward the field's, rate-limited).
     direction = results["sphere direction"]

@@ -1,13 +1,20 @@
-"""The safety monitor's rule (pure: :mod:`teleop_vf.control.safety`) and its LeafSystem in a
-small diagram with a real field (the station's own test with a protective stop is in
-tests/test_teleop.py)."""
+"""The safety monitor's rule (pure: :mod:`teleop_vf.control.safety`) and its check in one
+compiled call on a real field (:mod:`teleop_vf.control.monitor_step`); the station's own test
+with a protective stop is in tests/test_teleop.py."""
 
 import numpy as np
 import pytest
-from hypothesis import given
+from helpers import hemisphere
+from hypothesis import given, settings
 from hypothesis import strategies as st
 
+from teleop_vf.control.fixture import SCAN_EDGE, FixtureField
+from teleop_vf.control.monitor_step import MonitorStep
 from teleop_vf.control.safety import CAUSES, Latch, SafetyCheck, SafetyConfig
+from teleop_vf.field.cloud import PointCloud
+from teleop_vf.field.pipeline import compute_field
+from teleop_vf.field.regions import SphereSelector
+from teleop_vf.field.spec import FieldSpec, RegionSpec
 
 N = 7
 LOWER = np.full(N, -2.0)
@@ -151,3 +158,106 @@ def test_bad_limits_and_a_retreat_are_refused():
         SafetyConfig(period=float("nan"))
     with pytest.raises(ValueError, match="retreat from a protective stop is not available"):
         SafetyConfig(on_stop="retreat")
+
+
+# -- the monitor's check in one compiled call ---------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def dome_field() -> FixtureField:
+    """A hemisphere (r = 10 cm; its rim is the scan's edge) with a forbidden hole on its side."""
+    c = hemisphere(4000, radius=0.1)
+    force = compute_field(
+        PointCloud(c.points),
+        FieldSpec(regions=(RegionSpec("soft", SphereSelector((0.0, 0.0, 0.1), 0.03), value=5.0),)),
+    )
+    points = force.surface.points
+    hole = np.linalg.norm(points - np.array([0.07, 0.0, 0.07]), axis=1) < 0.02
+    return FixtureField.from_results(
+        force=force, forbidden={"hole": hole, SCAN_EDGE: force.surface.edge.mask}
+    )
+
+
+class _CountingStep(MonitorStep):
+    """A MonitorStep that counts the checks its Python path made."""
+
+    python_checks = 0
+
+    def where(self, field, p):
+        self.python_checks += 1
+        return super().where(field, p)
+
+
+#: The default check, and one whose off-scan distance lies within the field's grid.
+CHECKS = (CHECK, SafetyCheck(SafetyConfig(off_scan_distance=0.004), LOWER, UPPER, VLIM))
+
+
+@settings(max_examples=200, deadline=None)
+@given(
+    point=st.integers(0, 10**6),
+    in_hole=st.booleans(),
+    check=st.sampled_from(CHECKS),
+    lift=st.one_of(st.just(0.0), st.floats(-0.008, 0.05)),
+    shift=st.tuples(*[st.floats(-0.004, 0.004)] * 3),
+    latch=st.tuples(
+        st.booleans(), st.integers(-1, len(CAUSES) - 1), st.booleans(), st.booleans(),
+        st.lists(st.integers(0, 3), min_size=len(CAUSES), max_size=len(CAUSES)),
+    ),
+    speed=st.floats(0.0, 0.15),
+    force=st.floats(0.0, 40.0),
+    enable=st.booleans(),
+    new_field=st.booleans(),
+    regions=st.sampled_from([None, ("hole",), ()]),
+)  # fmt: skip
+def test_the_compiled_check_gives_the_python_checks_latch(
+    dome_field, point, in_hole, check, lift, shift, latch, speed, force, enable, new_field,
+    regions,
+):  # fmt: skip
+    """Anywhere on, in and off the dome, in any latch state, the one-call check gives the latch
+    that the rule's Python path gives, and takes that path only beyond the field's grid."""
+    field = dome_field
+    hole = np.flatnonzero(field.obstacle) if in_hole else np.arange(len(field.points))
+    i = hole[point % len(hole)]
+    p = field.points[i] + lift * field.query.normals[i] + np.asarray(shift)
+    stopped, cause, seen_off, recovering, counts = latch
+    before = Latch(stopped, cause if stopped else -1, seen_off, recovering, tuple(counts))
+    x = before.to_vector()
+    x.setflags(write=False)
+    u, f = np.array([speed, 0.0, 0.0]), np.array([0.0, 0.0, force])
+    q, v = np.zeros(N), np.zeros(N)
+    step = _CountingStep(check, regions)
+    out = np.empty(len(x))
+    step.step(x, field, p, u, f, q, v, enable, new_field, out)
+    reference = MonitorStep(check, regions)
+    forbidden, off_scan = reference.where(field, p)
+    expected = check.step(
+        x, u, f, q, v, in_forbidden=forbidden, off_scan=off_scan, enable=enable,
+        new_field=new_field,
+    )  # fmt: skip
+    np.testing.assert_array_equal(out, expected)
+    if lift == 0.0:  # within 7 mm of a cloud point, well inside the grid: the compiled path
+        assert step.python_checks == 0
+
+
+def test_the_one_call_check_stops_in_the_hole_and_off_the_scan(dome_field):
+    """Deep in the hole: a forbidden stop unless the hole does not count; beside the rim and
+    5 cm above the dome: off the scan."""
+    field = dome_field
+    idle = Latch().to_vector()
+
+    def cause(p, regions=None):
+        out = np.empty(len(idle))
+        MonitorStep(CHECK, regions).step(
+            idle, field, np.asarray(p, float), np.zeros(3), np.zeros(3), np.zeros(N),
+            np.zeros(N), True, False, out,
+        )  # fmt: skip
+        latch = Latch.from_vector(out)
+        return CAUSES[latch.cause] if latch.stopped else None
+
+    centre = np.array([0.07, 0.0, 0.07])
+    assert cause(centre) == "forbidden"
+    assert cause(centre, ("other",)) is None
+    assert cause([0.0, 0.0, 0.1]) is None
+    assert cause([0.0, 0.0, 0.15]) == "off_scan"
+    rim = field.points[np.argmin(field.points[:, 2])]
+    assert cause(rim) == "off_scan"

@@ -153,6 +153,12 @@ class SafetyCheck:
             ]
         )
 
+    @property
+    def bounds(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The kernels' bounds: [max_speed², max_force², forbidden (0/1), off_scan (0/1)], and
+        the joints' lower and upper bounds (with the margin) and speed bounds (read-only)."""
+        return self._limits, self._low, self._high, self._fast
+
     def violation(
         self,
         tip_velocity: np.ndarray,
