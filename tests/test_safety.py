@@ -261,3 +261,15 @@ def test_the_one_call_check_stops_in_the_hole_and_off_the_scan(dome_field):
     assert cause([0.0, 0.0, 0.15]) == "off_scan"
     rim = field.points[np.argmin(field.points[:, 2])]
     assert cause(rim) == "off_scan"
+
+
+def test_a_tool_position_that_is_not_finite_stops_off_the_scan(dome_field):
+    """Where the tool is is not known: off the scan, a stop (the check does not raise)."""
+    out = np.empty(len(Latch().to_vector()))
+    for p in ([np.nan, 0.0, 0.1], [0.0, np.inf, 0.1]):
+        MonitorStep(CHECK).step(
+            Latch().to_vector(), dome_field, np.array(p), np.zeros(3), np.zeros(3),
+            np.zeros(N), np.zeros(N), True, False, out,
+        )  # fmt: skip
+        latch = Latch.from_vector(out)
+        assert latch.stopped and CAUSES[latch.cause] == "off_scan"

@@ -45,9 +45,12 @@ class MonitorStep:
         self._field_arrays: tuple = ()
 
     def where(self, field: FixtureField | None, p: np.ndarray) -> tuple[bool, bool]:
-        """(in a forbidden region, off the scan) for a tool at p (finite) on ``field``."""
+        """(in a forbidden region, off the scan) for a tool at p on ``field``; a position that
+        is not finite is off the scan (where the tool is is not known)."""
         if field is None:
             return False, False
+        if not np.isfinite(p).all():
+            return False, True
         config = self.check.config
         i, y = field.locate(p)  # (the contact point's cell, as the fixture's sample has it)
         region = field.region_names[field.query.region[i]]
