@@ -16,7 +16,7 @@ from pydrake.common.value import AbstractValue
 from pydrake.systems.framework import LeafSystem
 
 from teleop_vf.control.admittance import RETREAT_SETPOINT
-from teleop_vf.control.fixture import LIMIT_REASONS, FixtureConfig, filter_command
+from teleop_vf.control.fixture import LIMIT_REASONS, FixtureConfig, filter_command, within_walls
 from teleop_vf.control.fixture_step import STATUS_FIELDS, STATUS_INDEX, FixtureStep, StepLayout
 from teleop_vf.control.tool_axis import lean_axis, step_tool_axis
 
@@ -279,6 +279,11 @@ class FixtureFilter(LeafSystem):
             lift=float(old[STATUS_INDEX["lift"]]),
             gap=math.dist(x.tolist(), sample.point.tolist()),
         )
+        if region is not None:
+            # Steered by the waiting field's walls, the command keeps to the field in use's
+            # walls too: the tool stays out of both fields' forbidden regions.
+            here = field.sample(x)
+            out = within_walls(out, here, config, gap=math.dist(x.tolist(), here.point.tolist()))
         # The normal's first-order filter, on floats.
         k = self._normal_gain
         m, n = last_normal.tolist(), sample.normal.tolist()

@@ -167,3 +167,37 @@ def test_the_waiting_fields_walls_keep_the_tool_its_margin_away(clouds):
     fixture.GetInputPort("waiting_field").FixValue(ctx, AbstractValue.Make(None))
     free = fixture.EvalUniquePeriodicDiscreteUpdate(ctx).get_vector(0).get_value()
     assert free @ ahead.obstacle_direction > 0.04  # the field in use lets it go on
+
+
+def test_under_a_waiting_fields_steering_the_field_in_uses_walls_hold(clouds):
+    """The field in use has its band along x = 0 (to x = 10 mm); the waiting field has none
+    there but a forbidden disc at x = 16–28 mm. The tool, 3 mm from the band and 3 mm from the
+    disc, is pushed toward the band: the disc's wall steers it that way, and the band's wall
+    keeps it from going on into the band, as it would without the waiting field."""
+    from teleop_vf.control.fixture import FixtureConfig, FixtureField, filter_command
+    from teleop_vf.field.pipeline import compute_field
+    from teleop_vf.systems.fixture import STATUS_INDEX
+
+    cloud = clouds[0]
+    spec = FieldSpec(regions=(RegionSpec("a", SphereSelector((0.1, 0.1, 0.0), 0.01), value=5.0),))
+    result = compute_field(cloud, spec)
+    points = result.surface.points
+    band = points[:, 0] < 0.010
+    disc = np.linalg.norm(points - np.array([0.022, 0.1, 0.0]), axis=1) < 0.006
+    in_use = FixtureField.from_results(force=result, forbidden={"scan_edge": band})
+    waiting = FixtureField.from_results(force=result, forbidden={"crease": disc})
+    tool = np.array([0.0128, 0.1, 0.0])
+    config = FixtureConfig(control_period=0.004)
+    ahead, here = waiting.sample(tool), in_use.sample(tool)
+    assert not ahead.in_obstacle and ahead.obstacle_distance < config.obstacle_margin
+    assert not here.in_obstacle and here.obstacle_distance < config.obstacle_margin
+    command = np.array([-0.05, 0.0, 0.0])
+    unbounded = filter_command(command, ahead, config).velocity
+    toward_band = here.obstacle_direction
+    assert unbounded @ toward_band > 0.01  # the disc's wall alone would send it into the band
+    fixture, ctx = _filter(config, tool, in_use, waiting)
+    update = fixture.EvalUniquePeriodicDiscreteUpdate(ctx)
+    steered = update.get_vector(0).get_value()
+    assert update.get_vector(3).get_value()[STATUS_INDEX["steered_steps"]] == 1.0
+    alone = filter_command(command, here, config).velocity
+    assert steered @ toward_band <= max(alone @ toward_band, 0.0) + 1e-9

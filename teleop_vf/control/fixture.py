@@ -30,6 +30,7 @@ Two layers keep the tool out:
 
 from __future__ import annotations
 
+import dataclasses
 import functools
 import math
 from collections.abc import Mapping
@@ -1529,3 +1530,26 @@ def filter_command(
         stroke=float(out[8]),
         direction=out[9:12],
     )
+
+
+def within_walls(
+    command: FilteredCommand, sample: FixtureSample, config: FixtureConfig, *, gap: float = 0.0
+) -> FilteredCommand:
+    """``command`` (made on another field's sample, e.g. a waiting field's steering) kept to
+    ``sample``'s limits too: its velocity passes :func:`filter_command` on ``sample`` with no
+    speed regulation, guidance or stroke, so that only the caps, the climb and the forbidden
+    regions' walls act on it, and the tool enters neither field's forbidden regions. Where
+    ``sample`` would hold (or the command holds) the command is left as it is; ``reason`` is
+    ``sample``'s where its walls changed the velocity."""
+    if command.hold:
+        return command
+    own = filter_command(command.velocity, sample, _limits_only(config), assist=0.0, gap=gap)
+    if own.hold or np.array_equal(own.velocity, command.velocity):
+        return command
+    return dataclasses.replace(command, velocity=own.velocity, reason=own.reason)
+
+
+@functools.lru_cache(maxsize=32)
+def _limits_only(config: FixtureConfig) -> FixtureConfig:
+    """``config`` without speed regulation and stroke: :func:`within_walls`' pass."""
+    return dataclasses.replace(config, speed_regulation=False, stroke=False)
