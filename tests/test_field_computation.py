@@ -171,9 +171,9 @@ def test_the_waiting_fields_walls_keep_the_tool_its_margin_away(clouds):
 
 def test_under_a_waiting_fields_steering_the_field_in_uses_walls_hold(clouds):
     """The field in use has its band along x = 0 (to x = 10 mm); the waiting field has none
-    there but a forbidden disc at x = 16–28 mm. The tool, 3 mm from the band and 3 mm from the
-    disc, is pushed toward the band: the disc's wall steers it that way, and the band's wall
-    keeps it from going on into the band, as it would without the waiting field."""
+    there but a forbidden disc at x = 16–28 mm. The tool, 2 mm from the band and 1.7 mm from the
+    disc (both within the margin), is pushed toward the band: the disc's wall alone lets it go
+    on into the band; the band's wall keeps it out, as it does without the waiting field."""
     from teleop_vf.control.fixture import FixtureConfig, FixtureField, filter_command
     from teleop_vf.field.pipeline import compute_field
     from teleop_vf.systems.fixture import STATUS_INDEX
