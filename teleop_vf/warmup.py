@@ -449,11 +449,10 @@ def _fixture(results: dict) -> None:
     )
     latch = np.zeros(LATCH_SIZE + 1)
     latch.setflags(write=False)
-    arm, out = np.zeros(2 * n), np.empty(LATCH_SIZE + 1)
+    arm, out, zero = np.zeros(2 * n), np.empty(LATCH_SIZE + 1), np.zeros(3)
     for field in fields:
         for x in at:
             position = np.array(x, dtype=np.float64)
-            zero = np.zeros(3)
             monitor.step(
                 latch[:LATCH_SIZE], field, position, zero, zero, arm[:n], arm[n:], True, False,
                 out[:LATCH_SIZE],

@@ -51,34 +51,33 @@ class MonitorStep:
             return False, False
         if not np.isfinite(p).all():
             return False, True
-        config = self.check.config
         i, y = field.locate(p)  # (the contact point's cell, as the fixture's sample has it)
-        region = field.region_names[field.query.region[i]]
-        deep = bool(field.obstacle[i]) and field.obstacle_depth[i] > config.region_tolerance
-        edge = region == SCAN_EDGE
-        forbidden = deep and not edge and (self._forbidden is None or region in self._forbidden)
-        far = not math.dist(p.tolist(), y.tolist()) <= config.off_scan_distance
-        return forbidden, (deep and edge) or far
+        deep, region, forbids, edge = self._arrays(field)[:4]
+        r = region[i]
+        far = not math.dist(p.tolist(), y.tolist()) <= self.check.config.off_scan_distance
+        return bool(deep[i] and forbids[r]), bool(deep[i] and edge[r]) or far
 
     def _arrays(self, field: FixtureField) -> tuple:
-        """The field's arguments of the kernel (built once per field): per cloud point, deep in
-        an obstacle and its region; per region, forbidden and the scan's edge."""
+        """The rule's arrays on a field, and the kernel's arguments (built once per field): per
+        cloud point, deep in an obstacle (beyond ``region_tolerance``) and its region; per
+        region, whether it forbids (an obstacle region that counts, not the scan's edge) and
+        whether it is the scan's edge."""
         if field is not self._field:
             names = field.region_names
             deep = field.obstacle & (field.obstacle_depth > self.check.config.region_tolerance)
-            counts = np.array(
+            forbids = np.array(
                 [
                     n != SCAN_EDGE and (self._forbidden is None or n in self._forbidden)
                     for n in names
                 ]
             )
             edge = np.array([n == SCAN_EDGE for n in names])
-            for a in (deep, counts, edge):
+            for a in (deep, forbids, edge):
                 a.setflags(write=False)
             self._field_arrays = (
                 deep,
                 field.query.region,
-                counts,
+                forbids,
                 edge,
                 *field.sample_arrays[:_CONTACT_ARRAYS],
             )
@@ -117,12 +116,12 @@ class MonitorStep:
 @numba.njit(cache=True)
 def _monitor_step(
     latch, limits, low, high, fast, p, u, f, q, v, enable, new_field, off_scan_distance,
-    deep, region, counts, edge,
+    deep, region, forbids, edge,
     points, normals, value, gradient, flow, spacing, origin, cell, dims, order, start,
     out,
 ):  # fmt: skip  # pragma: no cover
     """:meth:`MonitorStep.step`'s common case; False, with nothing written, when p is not
-    finite or its nearest points lie beyond the grid (``deep``, ``region``, ``counts`` and
+    finite or its nearest points lie beyond the grid (``deep``, ``region``, ``forbids`` and
     ``edge`` are :meth:`MonitorStep._arrays`)."""
     x = np.empty(3)
     for a in range(3):
@@ -139,7 +138,7 @@ def _monitor_step(
     if i < 0:
         return False
     r = region[i]
-    forbidden = deep[i] and counts[r]
+    forbidden = deep[i] and forbids[r]
     gap = math.sqrt((x[0] - buf[0]) ** 2 + (x[1] - buf[1]) ** 2 + (x[2] - buf[2]) ** 2)
     off_scan = (deep[i] and edge[r]) or not gap <= off_scan_distance
     _latch_step(
