@@ -233,14 +233,16 @@ class AdmittanceGains:
     #: the normal (m; the normal one leaves room for the pressing deflection F/K), as a
     #: rotation of the tool (rad) and per joint (rad). The tangential lag and the rotation are
     #: what friction and the contact hold back until the tip slips, and then the tip jumps by
-    #: them: they are kept small (bound 3 of the module docstring).
+    #: them: they are kept small (bound 3 of the module docstring). The contact's torque on
+    #: the tool alone deflects the wrist by more than the rotation bound: the tool's axis then
+    #: gives way to it instead of storing it.
     max_tangential_lag: float = 0.0008
     max_normal_lag: float = 0.006
     #: The lag along the normal while approaching, or in contact below
     #: ``release_threshold``, m: the approach moves the arm by this lag (its speed is not fed
     #: forward), and nothing pressed is stored to spring back when the surface drops away.
     max_approach_lag: float = 0.0015
-    max_rotation_lag: float = 0.005
+    max_rotation_lag: float = 0.002
     max_joint_lag: float = 0.01
     #: Below this fraction of the force it pressed with of late (and of its setpoint) the
     #: tangential speed falls with the force: a tool that outruns a surface dropping away
