@@ -258,17 +258,12 @@ class FixtureFilter(LeafSystem):
         state = context.get_discrete_state()
         old = state.get_vector(status).get_value()  # (read-only views of the context's)
         last_normal = state.get_vector(normal).get_value()
-        region = None  # the field in use's region, where the waiting field's sample steers
-        sample = None
-        if waiting is not None:
-            i, _ = field.locate(x)
-            if not field.obstacle[i]:  # (field.forbids, with the cell kept for the region)
-                ahead = waiting.sample(x)
-                if ahead.in_obstacle or ahead.obstacle_distance < config.obstacle_margin:
-                    region = field.region_names[field.query.region[i]]
-                    sample = ahead
-        if sample is None:
-            sample = field.sample(x)
+        here = field.sample(x)  # (the field in use's, which the status reports)
+        sample, region = here, None  # (region: here's, where the waiting field's sample steers)
+        if waiting is not None and not here.in_obstacle:
+            ahead = waiting.sample(x)
+            if ahead.in_obstacle or ahead.obstacle_distance < config.obstacle_margin:
+                sample, region = ahead, here.region
         out = filter_command(
             command[OPERATOR_COMMAND.linear],
             sample,
@@ -282,7 +277,6 @@ class FixtureFilter(LeafSystem):
         if region is not None:
             # Steered by the waiting field's walls, the command keeps to the field in use's
             # walls too: the tool stays out of both fields' forbidden regions.
-            here = field.sample(x)
             out = within_walls(out, here, config, gap=math.dist(x.tolist(), here.point.tolist()))
         # The normal's first-order filter, on floats.
         k = self._normal_gain

@@ -234,8 +234,8 @@ class AdmittanceGains:
     #: rotation of the tool (rad) and per joint (rad). The tangential lag and the rotation are
     #: what friction and the contact hold back until the tip slips, and then the tip jumps by
     #: them: they are kept small (bound 3 of the module docstring). The contact's torque on
-    #: the tool alone deflects the wrist by more than the rotation bound: the tool's axis then
-    #: gives way to it instead of storing it.
+    #: the tool by itself deflects the wrist past the rotation bound: the tool's axis then gives
+    #: way to it instead of storing it.
     max_tangential_lag: float = 0.0008
     max_normal_lag: float = 0.006
     #: The lag along the normal while approaching, or in contact below
