@@ -100,15 +100,12 @@ _BUNNY_OBJ_VERSION = 2
 _BUNNY_TRIANGLES = 16301
 
 # In-plant joint PD gains, N·m/rad and N·m·s/rad: twice the stiffness that first held the arm
-# in contact (kp = [4000, 4000, 3000, 3000, 1500, 1000, 500], kd = 1.8·√(kp·[4, 4, 3.5, 3.5,
-# 1.4, 1.2, 1.2])), with the damping ratio kept. A contact force that changes along the
-# path (friction, the facets' normals) deflects the arm by its compliance: with the softer gains
-# the tip lagged the setpoint by 1.2 ± 0.6 mm along the sweep and its speed wavered by 8 mm/s
-# RMS at 2–10 Hz (the setpoint's own speed within 0.5 mm/s). Twice as stiff: 5.4 mm/s and a
-# force error of 0.11 N instead of 0.15 N; 4× gives 3.5 mm/s and 0.07 N, but SAP then takes
-# 20–35 % longer per step (the plant alone, sliding), which the 1 kHz loop cannot afford.
+# in contact (its deflection under a contact force that changes along the path makes the tip's
+# speed waver), and damping 2.4·√(kp·m) with m a nominal inertia per joint (4/3 of the first
+# ratio): a tip that friction held back and let go overshoots its setpoint less. What each
+# choice costs and gains: docs/simulation.md, "The arm's joint PD".
 IIWA_KP = 2.0 * np.array([4000.0, 4000.0, 3000.0, 3000.0, 1500.0, 1000.0, 500.0])
-IIWA_KD = 1.8 * np.sqrt(IIWA_KP * np.array([4.0, 4.0, 3.5, 3.5, 1.4, 1.2, 1.2]))
+IIWA_KD = 2.4 * np.sqrt(IIWA_KP * np.array([4.0, 4.0, 3.5, 3.5, 1.4, 1.2, 1.2]))
 
 
 def models_package_map_path() -> Path:
