@@ -408,8 +408,9 @@ def test_a_report_that_is_a_file_is_bad_input(tmp_path, capsys):
 def test_a_short_stress_run_over_the_real_link(tmp_path):
     """A station process driven over zenoh by the adversarial command stream (commands far
     above the cap, bad payloads) for a few seconds of its clock: the report exists, its
-    figures are those of the recorded states, the exit status says whether a promise broke,
-    and the station counted every bad message and kept running."""
+    figures are those of the recorded states, the run ends with a hold that is measured, the
+    exit status says whether a promise broke, and the station counted every bad message and
+    kept running."""
     report = tmp_path / "stress"
     argv = [
         sys.executable, "-m", "teleop_vf", "stress", "--config",
@@ -435,6 +436,9 @@ def test_a_short_stress_run_over_the_real_link(tmp_path):
         assert run["figures"]["over_force"] == again["over_force"]
         assert run["figures"]["states"] == again["states"] > 100
         assert run["figures"]["seconds"] >= 2.9
+        # The closing hold: the run ends with a hold long enough to measure.
+        assert run["figures"]["holds"] >= 1 and run["figures"]["hold_drift"] is not None
+        assert states[-1]["hold"] and "deadman" in {s["hold_reason"] for s in states[-60:]}
         assert run["broken"] == [p["name"] for p in run["promises"] if not p["held"]]
         held = {p["name"]: p["held"] for p in run["promises"]}
         assert held["station"] and held["rejections"], run["promises"]

@@ -5,9 +5,10 @@ the station's ``state`` stream recorded.
 tcp/127.0.0.1:<free port>``, opens a zenoh session to it, holds still (deadman held, zero
 velocity) until the station has reported contact for half a second of its clock, maps the
 targets of the adversarial operators from the station's ``field`` queries on a grid above the
-tool, then plays the operator for ``seconds`` of the station's clock, sends one disabled
-command, waits for the next ``diag`` and stops the station with SIGINT, as Ctrl-C would (it
-writes its summary and exits). Every ``state`` and ``diag`` message is recorded (a FIFO
+tool, then plays the operator for ``seconds`` of the station's clock, keeps the deadman
+released for ``closing_hold`` seconds of it (every run ends with a hold to measure), waits for
+the next ``diag`` and stops the station with SIGINT, as Ctrl-C would (it writes its summary and
+exits). Every ``state`` and ``diag`` message is recorded (a FIFO
 callback: none is dropped) and written with the station's log into the run's folder.
 """
 
@@ -75,8 +76,8 @@ class StationFailed(RuntimeError):
 class RunSettings:
     """How long to wait (wall seconds) for the station to appear, to reach contact, for a state,
     for the station to stop; the station's simulated seconds beyond the run (``spare``: its
-    ``--duration`` is the run's seconds plus that) and its own options (``extra`` arguments of
-    ``teleop-vf sim``)."""
+    ``--duration`` is the run's seconds plus that), its own options (``extra`` arguments of
+    ``teleop-vf sim``) and the closing hold."""
 
     start_timeout: float = 300.0
     contact_timeout: float = 180.0
@@ -85,6 +86,9 @@ class RunSettings:
     stop_timeout: float = 90.0
     spare: float = 300.0
     extra: tuple[str, ...] = ()
+    #: Station seconds the deadman stays released after the operator's run: every run ends
+    #: with a hold long enough to measure (its drift and speed count after ``hold_settle``).
+    closing_hold: float = 1.0
 
 
 @dataclass(frozen=True)
@@ -360,6 +364,27 @@ def _play(
     return t_start, t_start + seconds
 
 
+def _closing_hold(
+    station: _Station,
+    recorder: _Recorder,
+    link: OperatorLink,
+    until: float,
+    settings: RunSettings,
+    stop: threading.Event,
+) -> None:
+    """Keep the deadman released until station time ``until`` (the closing hold)."""
+    while not stop.is_set():
+        state = recorder.latest()
+        if state is not None and float(state["t"]) >= until:
+            return
+        if recorder.state_age() > settings.stale_timeout:
+            raise StationFailed(f"no state for {settings.stale_timeout:g} s")
+        station.check("in the closing hold")
+        link.send((0.0, 0.0, 0.0), enable=False)
+        stop.wait(0.02)
+    raise KeyboardInterrupt
+
+
 def _final_diag(recorder: _Recorder, station: _Station, after: float, timeout: float) -> None:
     """Wait for a ``diag`` newer than station time ``after`` (its counters include the run)."""
     deadline = time.monotonic() + timeout
@@ -431,8 +456,9 @@ def run_one(
                 rng = np.random.default_rng(run_seed(seed, run, operator, config))
                 op = make_operator(operator, rng, seconds, limits.max_speed, found)
                 t_start, t_end = _play(station, recorder, sender, op, seconds, settings, stop)
-                link.send((0.0, 0.0, 0.0), enable=False)
-                _final_diag(recorder, station, t_end + 0.05, 30.0)
+                _closing_hold(station, recorder, link, t_end + settings.closing_hold, settings,
+                              stop)  # fmt: skip
+                _final_diag(recorder, station, t_end + settings.closing_hold + 0.05, 30.0)
                 alive = station.process.poll() is None
             except StationFailed as e:
                 error = str(e)
