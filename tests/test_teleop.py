@@ -520,14 +520,25 @@ def _alive(pids: set[int]) -> set[int]:
     return alive
 
 
-def _running_station(tmp_path):
+def _ignore_sigint() -> None:
+    signal.signal(signal.SIGINT, signal.SIG_IGN)
+
+
+def _running_station(tmp_path, sigint_ignored: bool = False):
     """A `teleop-vf sim --operator zenoh` run well into its simulation (its field worker
-    started), and its descendant processes."""
+    started), and its descendant processes. ``sigint_ignored``: started as a background job of
+    a non-interactive shell is, with SIGINT ignored."""
     endpoint = f"tcp/127.0.0.1:{free_port()}"
     command = [sys.executable, "-m", "teleop_vf", "sim", "--config"]
     command += [str(CONFIGS / "bunny_force.yaml"), "--operator", "zenoh", "--listen", endpoint]
     command += ["--duration", "60", "--no-meshcat", "--report", str(tmp_path / "report")]
-    sim = subprocess.Popen(command, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    sim = subprocess.Popen(
+        command,
+        stdout=subprocess.PIPE,
+        stderr=subprocess.PIPE,
+        text=True,
+        preexec_fn=_ignore_sigint if sigint_ignored else None,
+    )
     lines = []
     for line in sim.stderr:
         lines.append(line)
@@ -573,6 +584,27 @@ def test_sigterm_and_sighup_stop_a_station_as_ctrl_c_does(tmp_path, signum):
         if sim.poll() is None:
             sim.kill()
     assert sim.returncode == 128 + signum, stderr
+    metrics = json.loads((tmp_path / "report" / "metrics.json").read_text())
+    assert metrics["interrupted"] is True
+    deadline = time.monotonic() + 10.0
+    while _alive(children) and time.monotonic() < deadline:
+        time.sleep(0.1)
+    assert not _alive(children)
+
+
+@pytest.mark.slow
+def test_sigint_stops_a_station_started_with_sigint_ignored(tmp_path):
+    """A station started in the background of a script (SIGINT ignored, as a non-interactive
+    shell's ``&`` leaves it) still stops on SIGINT, as Ctrl-C and the stress harness stop it:
+    its report written, every worker gone."""
+    sim, children = _running_station(tmp_path, sigint_ignored=True)
+    try:
+        sim.send_signal(signal.SIGINT)
+        _, stderr = sim.communicate(timeout=120)
+    finally:
+        if sim.poll() is None:
+            sim.kill()
+    assert sim.returncode == 0, stderr
     metrics = json.loads((tmp_path / "report" / "metrics.json").read_text())
     assert metrics["interrupted"] is True
     deadline = time.monotonic() + 10.0

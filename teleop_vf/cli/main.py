@@ -541,7 +541,9 @@ class _Stopped:
 def _stop_on_signals() -> None:
     """SIGTERM and SIGHUP stop a command as Ctrl-C does: a KeyboardInterrupt in the main thread
     (a run writes its report, the zenoh session is closed, the workers are stopped); the exit
-    status is then 128 + the signal's number, so a supervisor can tell them apart."""
+    status is then 128 + the signal's number, so a supervisor can tell them apart. SIGINT gets
+    Python's own handler back even when the command was started with it ignored (a background
+    job of a non-interactive shell, ``nohup``): a supervisor's SIGINT must stop it all the same."""
 
     def interrupt(signum: int, _frame) -> None:
         _Stopped.signum = signum
@@ -553,6 +555,7 @@ def _stop_on_signals() -> None:
     for name in ("SIGTERM", "SIGHUP"):
         if hasattr(signal, name):
             signal.signal(getattr(signal, name), interrupt)
+    signal.signal(signal.SIGINT, signal.default_int_handler)
 
 
 def main(argv: Sequence[str] | None = None) -> int:
