@@ -354,16 +354,19 @@ def _replay(
     now: Callable[[], float] = time.perf_counter,
     knot_period: float = 0.25,
 ) -> float:
-    """:func:`plant_alone_step` along the run's path in contact, a knot every ``knot_period``."""
+    """:func:`plant_alone_step` along the run's path in contact, a knot every ``knot_period``
+    and one at its last contact, timed from 0.5 s after the first contact; NaN if the run's
+    contact ends before that."""
     contact = np.flatnonzero(np.asarray(log.in_contact) > 0.5)
     if len(contact) < 2:
         return math.nan
     first, last = contact[0], contact[-1]
-    times = np.arange(0.0, log.time[last], knot_period)
+    begin = log.time[first] + 0.5
+    times = np.append(np.arange(0.0, log.time[last], knot_period), log.time[last])
+    if not times[-1] > begin:
+        return math.nan
     rows = np.clip(np.searchsorted(log.time, times), first, last)
-    return plant_alone_step(
-        scenario, times, log.tool_position[rows], begin=log.time[first] + 0.5, now=now
-    )
+    return plant_alone_step(scenario, times, log.tool_position[rows], begin=begin, now=now)
 
 
 def run_sim_bench(
