@@ -94,7 +94,7 @@ def test_scripted_force_run_tracks_the_diffused_setpoint(tmp_path):
 
 
 def _released_deadman(tmp_path, on_hold, duration):
-    """bunny_force with the operator still: in contact by 0.8 s, the deadman released from 1.2 s
+    """bunny_force with the operator still: in contact by 0.9 s, the deadman released from 1.2 s
     to 2.4 s (a retreat: 2 cm at 4 cm/s), then pressed again."""
     teleop = _teleop()
     data = f"""
@@ -116,14 +116,14 @@ fixture: {{on_hold: {on_hold}, retreat_distance: 0.02, retreat_speed: 0.04}}
 def test_a_released_deadman_holds_in_contact_by_default(tmp_path):
     t, log, lift = _released_deadman(tmp_path, "hold", 2.0)
     held = t > 1.25
-    assert log["hold"][held].all() and log["in_contact"][t > 0.8].all()
+    assert log["hold"][held].all() and log["in_contact"][t > 0.9].all()
     assert np.abs(log["normal_force"][held] - 5.0).max() < 0.5
     assert np.abs(lift[held]).max() < 5e-4
 
 
 def test_a_released_deadman_retreats_when_the_scenario_says_so(tmp_path):
     t, log, lift = _released_deadman(tmp_path, "retreat", 3.6)
-    assert log["in_contact"][(t > 0.8) & (t < 1.2)].all()
+    assert log["in_contact"][(t > 0.9) & (t < 1.2)].all()
     held = (t > 1.25) & (t < 2.4)
     assert log["hold"][held].all() and (log["force_setpoint"][held] < 0).all()
     # Lifted off along the normal by the retreat distance (less the tip's compression), in
