@@ -572,39 +572,28 @@ def test_an_interrupt_between_two_advances_still_writes_the_report(tmp_path):
 
 
 @pytest.mark.slow
-@pytest.mark.parametrize("signum", [signal.SIGTERM, signal.SIGHUP])
-def test_sigterm_and_sighup_stop_a_station_as_ctrl_c_does(tmp_path, signum):
+@pytest.mark.parametrize(
+    ("signum", "sigint_ignored", "status"),
+    [
+        (signal.SIGTERM, False, 128 + signal.SIGTERM),
+        (signal.SIGHUP, False, 128 + signal.SIGHUP),
+        # Started in the background of a script (SIGINT ignored, as a non-interactive shell's
+        # ``&`` leaves it), a station still stops on SIGINT as Ctrl-C and the stress harness
+        # stop it: its summary written, exit 0.
+        (signal.SIGINT, True, 0),
+    ],
+)
+def test_signals_stop_a_station_as_ctrl_c_does(tmp_path, signum, sigint_ignored, status):
     """The report is written, the zenoh session closed and every worker gone; the exit status
-    is 128 + the signal's number."""
-    sim, children = _running_station(tmp_path)
+    is 128 + the signal's number for SIGTERM and SIGHUP."""
+    sim, children = _running_station(tmp_path, sigint_ignored=sigint_ignored)
     try:
         sim.send_signal(signum)
         _, stderr = sim.communicate(timeout=120)
     finally:
         if sim.poll() is None:
             sim.kill()
-    assert sim.returncode == 128 + signum, stderr
-    metrics = json.loads((tmp_path / "report" / "metrics.json").read_text())
-    assert metrics["interrupted"] is True
-    deadline = time.monotonic() + 10.0
-    while _alive(children) and time.monotonic() < deadline:
-        time.sleep(0.1)
-    assert not _alive(children)
-
-
-@pytest.mark.slow
-def test_sigint_stops_a_station_started_with_sigint_ignored(tmp_path):
-    """A station started in the background of a script (SIGINT ignored, as a non-interactive
-    shell's ``&`` leaves it) still stops on SIGINT, as Ctrl-C and the stress harness stop it:
-    its report written, every worker gone."""
-    sim, children = _running_station(tmp_path, sigint_ignored=True)
-    try:
-        sim.send_signal(signal.SIGINT)
-        _, stderr = sim.communicate(timeout=120)
-    finally:
-        if sim.poll() is None:
-            sim.kill()
-    assert sim.returncode == 0, stderr
+    assert sim.returncode == status, stderr
     metrics = json.loads((tmp_path / "report" / "metrics.json").read_text())
     assert metrics["interrupted"] is True
     deadline = time.monotonic() + 10.0
