@@ -174,11 +174,14 @@ class FieldComputation(LeafSystem):
     and ``waiting_field`` (the field that waits, or None).
 
     A field that waits. A new field that would put the tool inside a forbidden region where the
-    field in use does not waits, up to ``max_waits`` clouds in a row (the newest one waiting;
-    ``waits`` counts them): the fixture keeps the tool a margin from the border of the field it
-    has, not of the next one. Meanwhile it is on ``waiting_field``, and the fixture filter
-    steers the tool out of that region and its margin with it, so that the field is taken with
-    the tool clear.
+    field in use does not waits, for as long as it would (the newest one waiting; ``waits``
+    counts them), or at most ``max_waits`` clouds in a row if that is given: the fixture keeps
+    the tool a margin from the border of the field it has, not of the next one, so a field
+    taken with the tool inside would make a violation that no motion of the tool made.
+    Meanwhile the field is on ``waiting_field``, and the fixture filter steers the tool out of
+    that region and its margin with it, so that the field is taken with the tool clear. Where
+    the arm cannot move the tool that way (at the edge of its reach, or while the tool waits
+    for its orientation on a steep slope) the field in use stays until the tool is clear.
 
     ``specs`` maps fixture roles (:data:`FIXTURE_ROLES`) to world-frame field specs;
     ``crease`` (a :class:`CreaseSelector`, world metres) makes every field keep the tool off the
@@ -216,10 +219,10 @@ class FieldComputation(LeafSystem):
         crease: CreaseSelector | None = None,
         edge_band: float = 0.0,
         band_step: float = 0.0,
-        max_waits: int = 2,
+        max_waits: int | None = None,
     ) -> None:
         super().__init__()
-        if not max_waits >= 0:
+        if max_waits is not None and not max_waits >= 0:
             raise ValueError(f"max_waits must not be negative, got {max_waits}")
         if not edge_band >= 0:
             raise ValueError(f"edge_band must not be negative, got {edge_band}")
@@ -240,7 +243,7 @@ class FieldComputation(LeafSystem):
         self._executor: cf.Executor | None = None
         self._future: cf.Future | None = None
         self._pending_stamp = 0
-        self._max_waits = int(max_waits)
+        self._max_waits = None if max_waits is None else int(max_waits)
         self.computations = 0
         #: New fields that waited because they would have put the tool in a forbidden region.
         self.waits = 0
@@ -300,7 +303,7 @@ class FieldComputation(LeafSystem):
         self.computations += 1
         if (
             held.field is not None
-            and held.waited < self._max_waits
+            and (self._max_waits is None or held.waited < self._max_waits)
             and self._lays_region_under_tool(context, held.field, new)
         ):
             self.waits += 1

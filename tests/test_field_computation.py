@@ -1,5 +1,6 @@
 """FieldComputation in a simulator: a new field never lays a forbidden region under the tool
-at once (the scan's edge moving inward between two clouds), and waits at most ``max_waits``."""
+(the scan's edge moving inward between two clouds): it waits while it would, or at most
+``max_waits`` clouds when that is given."""
 
 from __future__ import annotations
 
@@ -28,7 +29,7 @@ def clouds() -> tuple[PointCloud, PointCloud]:
     return PointCloud(g.points), PointCloud(g.points[g.points[:, 0] >= 0.012])
 
 
-def _station(clouds, tool, max_waits=2):
+def _station(clouds, tool, max_waits=None):
     spec = FieldSpec(regions=(RegionSpec("a", SphereSelector((0.1, 0.1, 0.0), 0.01), value=1.0),))
     system = FieldComputation(
         {"force": spec}, check_period=CHECK, asynchronous=False, edge_band=BAND, max_waits=max_waits
@@ -49,9 +50,28 @@ def _next_cloud(system, simulator, context, cloud, stamp):
     return system.GetOutputPort("fixture_field").Eval(context)
 
 
-def test_a_new_edge_under_the_tool_waits_at_most_max_waits_clouds(clouds):
+def test_a_new_edge_under_the_tool_waits_while_the_tool_is_inside(clouds):
     tool = np.array([0.016, 0.1, 0.0])  # free in the whole square, in the cut one's band
     system, simulator, context = _station(clouds, tool)
+    first = system.GetOutputPort("fixture_field").Eval(context)
+    assert not first.forbids(tool)
+    for stamp in range(2, 8):
+        field = _next_cloud(system, simulator, context, clouds[1], stamp)
+        assert field is first and system.waits == stamp - 1
+        waiting = system.GetOutputPort("waiting_field").Eval(context)
+        assert waiting is not None and waiting.forbids(tool)  # the newest that waits
+    # The tool out of the band (where the fixture steers it): the next field is taken.
+    clear = np.array([0.05, 0.1, 0.0])
+    system.GetInputPort("tool_position").FixValue(context, clear)
+    field = _next_cloud(system, simulator, context, clouds[1], 8)
+    assert field is not first and not field.forbids(clear) and system.latest is field
+    assert system.GetOutputPort("waiting_field").Eval(context) is None
+    assert system.waits == 6
+
+
+def test_a_new_edge_under_the_tool_waits_at_most_max_waits_clouds(clouds):
+    tool = np.array([0.016, 0.1, 0.0])  # free in the whole square, in the cut one's band
+    system, simulator, context = _station(clouds, tool, max_waits=2)
     first = system.GetOutputPort("fixture_field").Eval(context)
     assert not first.forbids(tool)
     assert system.GetOutputPort("waiting_field").Eval(context) is None
