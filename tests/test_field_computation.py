@@ -7,6 +7,8 @@ from __future__ import annotations
 import numpy as np
 import pytest
 from helpers import jittered_grid
+from hypothesis import HealthCheck, given, settings
+from hypothesis import strategies as st
 
 pytest.importorskip("pydrake")
 
@@ -67,6 +69,39 @@ def test_a_new_edge_under_the_tool_waits_while_the_tool_is_inside(clouds):
     assert field is not first and not field.forbids(clear) and system.latest is field
     assert system.GetOutputPort("waiting_field").Eval(context) is None
     assert system.waits == 6
+
+
+@settings(
+    max_examples=15, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture]
+)
+@given(
+    steps=st.lists(
+        st.tuples(
+            st.sampled_from((0, 1)),
+            st.sampled_from((0.004, 0.014, 0.018, 0.03, 0.06)),
+            st.integers(1, 4),
+        ),
+        min_size=1,
+        max_size=4,
+    )
+)
+def test_no_field_is_taken_with_the_tool_inside_a_region_it_lays_under_it(clouds, steps):
+    """Clouds (the whole square or the cut one, each some times in a row) with the tool at
+    places across the cut one's band: whenever a new field is taken, it forbids the tool's
+    place only where the field it replaces did too, and a field that waits forbids it."""
+    system, simulator, context = _station(clouds, np.array([0.1, 0.1, 0.0]))
+    stamp = 1
+    for which, x, times in steps:
+        tool = np.array([x, 0.1, 0.0])
+        system.GetInputPort("tool_position").FixValue(context, tool)
+        for _ in range(times):
+            stamp += 1
+            before = system.GetOutputPort("fixture_field").Eval(context)
+            after = _next_cloud(system, simulator, context, clouds[which], stamp)
+            if after is not before:
+                assert not after.forbids(tool) or before.forbids(tool)
+            waiting = system.GetOutputPort("waiting_field").Eval(context)
+            assert waiting is None or (waiting.forbids(tool) and not after.forbids(tool))
 
 
 def test_a_new_edge_under_the_tool_waits_at_most_max_waits_clouds(clouds):
