@@ -8,7 +8,7 @@ simulation_duration: 4.0
 # A 3 ms SAP plant (implicit: the contact stays stable), its output ports computed when read,
 # the controller at 333 Hz (the iiwa's FRI runs at 1-5 ms) and the fixture filter at the same rate
 # (every control step sees the fields' limits); the bunny's contact surface decimated to
-# 4,000 triangles (the camera sees the scan). What each costs in fidelity: docs/simulation.md.
+# 2,000 triangles (the camera sees the scan). What each costs in fidelity: docs/simulation.md.
 # `teleop-vf bench-sim` times it.
 plant_config:
   time_step: 0.003
@@ -21,7 +21,7 @@ safety: {period: 0.003}
 fixture_period: 0.003
 iiwa_positions: [0.0, 0.1, 0.0, -1.2, 0.0, 1.6, 0.0]
 tool_start: [0.6109, -0.0703, 0.2473]
-bunny: {x: 0.6, y: 0.0, yaw_deg: 90.0, scale: 1.8, collision_triangles: 4000}
+bunny: {x: 0.6, y: 0.0, yaw_deg: 90.0, scale: 1.8, collision_triangles: 2000}
 controller:
   force_gain: 0.05
   approach_speed: 0.03
