@@ -348,6 +348,10 @@ def _run_one(
     return row, scenario, log
 
 
+#: s after the run's first contact from which the plant-alone replay is timed (the press settled).
+_REPLAY_SETTLE = 0.5
+
+
 def _replay(
     scenario: TeleopScenario,
     log: RunLog,
@@ -355,13 +359,13 @@ def _replay(
     knot_period: float = 0.25,
 ) -> float:
     """:func:`plant_alone_step` along the run's path in contact, a knot every ``knot_period``
-    and one at its last contact, timed from 0.5 s after the first contact; NaN if the run's
-    contact ends before that."""
+    and one at its last contact, timed from :data:`_REPLAY_SETTLE` after the first contact;
+    NaN if the run's contact ends before that."""
     contact = np.flatnonzero(np.asarray(log.in_contact) > 0.5)
     if len(contact) < 2:
         return math.nan
     first, last = contact[0], contact[-1]
-    begin = log.time[first] + 0.5
+    begin = log.time[first] + _REPLAY_SETTLE
     times = np.append(np.arange(0.0, log.time[last], knot_period), log.time[last])
     if not times[-1] > begin:
         return math.nan
